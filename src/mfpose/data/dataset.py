@@ -1,0 +1,393 @@
+"""The mfpose dataset format (SPEC §3): read, write and validate.
+
+A dataset is a folder::
+
+    dataset.json   classes, image size, camera model, each object's origin pose O when known
+    rounds.json    per round: object, grasp, environment, round-origin difference pose D, counts
+    frames.csv     one row per image (columns FRAME_COLUMNS): raw end-effector pose E (ee_*) and the
+                   relative object pose label (x..qw, empty for noclass frames)
+    images/        the images, paths relative to the dataset folder
+    truth.csv      simulated data only: the simulator's true relative object pose   (evaluation only)
+    gt_masks/      simulated data only: PNG masks, object = 255, same path and stem  (evaluation only)
+
+Poses follow ``mfpose.geometry``: ``[x, y, z, qx, qy, qz, qw]``, metres, xyzw. The camera block of
+``dataset.json`` holds the intrinsics ``K`` (3x3, pixels) and ``camera_to_robot``, the pose of the
+OpenCV camera frame (x right, y down, z forward) in the robot frame. An object's pose in the camera
+frame is then ``inverse(camera_to_robot) ∘ O ∘ label``. Readers of ``truth.csv`` and ``gt_masks/``
+live in :mod:`mfpose.data.ground_truth`, apart, so that no training code can reach them by accident.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from mfpose.io import write_json, write_text
+
+FORMAT_VERSION = 1
+NOCLASS = "noclass"
+SPLITS = ("train", "val", "test", "test2", "test2_bg")
+TRAINING_SPLITS = ("train", "val", "test")  # rounds of the training environment
+EE_COLUMNS = ("ee_x", "ee_y", "ee_z", "ee_qx", "ee_qy", "ee_qz", "ee_qw")
+POSE_COLUMNS = ("x", "y", "z", "qx", "qy", "qz", "qw")
+FRAME_COLUMNS = (
+    "frame_id", "image", "object", "class_id", "round", "environment", "split",
+    "position_index", "rotation_index", "t", *EE_COLUMNS, *POSE_COLUMNS,
+)  # fmt: skip
+REQUIRED_COLUMNS = (
+    "frame_id", "image", "object", "class_id", "round", "environment", "split", *EE_COLUMNS, *POSE_COLUMNS,
+)  # fmt: skip
+QUAT_TOLERANCE = 1e-3
+
+
+class DatasetError(ValueError):
+    """A dataset that cannot be used; the message names the file and the problem."""
+
+
+@dataclass
+class Frame:
+    """One row of ``frames.csv``.
+
+    ``ee_pose`` is E ``(7,)``; ``pose`` the relative object pose label ``(7,)``, ``None`` for noclass.
+    ``position_index`` / ``rotation_index`` name the grid target (-1 when not on the grid).
+    """
+
+    frame_id: str
+    image: str
+    object: str
+    class_id: int
+    round: int
+    environment: str
+    split: str
+    ee_pose: np.ndarray
+    pose: np.ndarray | None
+    position_index: int = -1
+    rotation_index: int = -1
+    t: float = 0.0
+
+    def row(self) -> dict[str, str]:
+        out = {
+            "frame_id": self.frame_id, "image": self.image, "object": self.object,
+            "class_id": str(self.class_id), "round": str(self.round), "environment": self.environment,
+            "split": self.split, "position_index": str(self.position_index),
+            "rotation_index": str(self.rotation_index), "t": f"{self.t:.4f}",
+        }  # fmt: skip
+        out.update({c: repr(float(v)) for c, v in zip(EE_COLUMNS, self.ee_pose)})
+        out.update({c: ("" if self.pose is None else repr(float(v))) for c, v in zip(POSE_COLUMNS, _pose_or_none(self.pose))})
+        return out
+
+
+def _pose_or_none(p: np.ndarray | None) -> Iterable:
+    return [None] * 7 if p is None else p
+
+
+@dataclass
+class Round:
+    """One round of collection: one object, one grasp, one environment, its D."""
+
+    object: str
+    round: int
+    environment: str
+    grasp: str
+    D: list[float] | None
+    targets: int = 0
+    reached: int = 0
+    ik_failures: int = 0
+    extra: dict = field(default_factory=dict)
+
+    def to_json(self) -> dict:
+        return {
+            "object": self.object, "round": self.round, "environment": self.environment, "grasp": self.grasp,
+            "D": self.D, "targets": self.targets, "reached": self.reached, "ik_failures": self.ik_failures,
+            **self.extra,
+        }  # fmt: skip
+
+    @classmethod
+    def from_json(cls, d: dict) -> "Round":
+        known = {"object", "round", "environment", "grasp", "D", "targets", "reached", "ik_failures"}
+        return cls(
+            object=d["object"], round=int(d["round"]), environment=d.get("environment", ""),
+            grasp=d.get("grasp", ""), D=d.get("D"), targets=int(d.get("targets", 0)),
+            reached=int(d.get("reached", 0)), ik_failures=int(d.get("ik_failures", 0)),
+            extra={k: v for k, v in d.items() if k not in known},
+        )  # fmt: skip
+
+
+@dataclass
+class Dataset:
+    """A dataset folder in memory. ``Dataset.load(root)`` reads one; ``save()`` writes one atomically.
+
+    >>> ds = Dataset.load("my_collection")                    # doctest: +SKIP
+    >>> train = ds.select(split="train", objects=["mug"])      # doctest: +SKIP
+    >>> ds.poses(train).shape                                  # doctest: +SKIP
+    (420, 7)
+    """
+
+    root: Path
+    info: dict
+    frames: list[Frame]
+    rounds: list[Round]
+
+    @property
+    def classes(self) -> list[str]:
+        return list(self.info["classes"])
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        """``(height, width)`` of every image."""
+        h, w = self.info["image_size"]
+        return int(h), int(w)
+
+    @property
+    def K(self) -> np.ndarray | None:
+        cam = self.info.get("camera") or {}
+        return None if cam.get("K") is None else np.asarray(cam["K"], dtype=np.float64)
+
+    @property
+    def camera_to_robot(self) -> np.ndarray | None:
+        cam = self.info.get("camera") or {}
+        return None if cam.get("camera_to_robot") is None else np.asarray(cam["camera_to_robot"], dtype=np.float64)
+
+    def origin_pose(self, obj: str) -> np.ndarray | None:
+        o = (self.info.get("objects") or {}).get(obj, {}).get("origin_pose")
+        return None if o is None else np.asarray(o, dtype=np.float64)
+
+    def image_path(self, frame: Frame) -> Path:
+        return self.root / frame.image
+
+    def select(self, split: str | Sequence[str] | None = None, objects: Sequence[str] | None = None) -> list[Frame]:
+        """Frames of the given split(s) and object(s) (``None``: all), in file order."""
+        splits = None if split is None else ({split} if isinstance(split, str) else set(split))
+        objs = None if objects is None else set(objects)
+        return [f for f in self.frames if (splits is None or f.split in splits) and (objs is None or f.object in objs)]
+
+    @staticmethod
+    def poses(frames: Sequence[Frame]) -> np.ndarray:
+        """Labels ``(N, 7)`` of object frames; raises for a noclass frame."""
+        missing = [f.frame_id for f in frames if f.pose is None]
+        if missing:
+            raise DatasetError(f"frames without a pose label (noclass?): {', '.join(missing[:5])}")
+        return np.stack([f.pose for f in frames]) if frames else np.zeros((0, 7))
+
+    @classmethod
+    def load(cls, root: str | Path) -> "Dataset":
+        """Read a dataset folder; one clear :class:`DatasetError` if it cannot be read at all."""
+        root = Path(root)
+        if not root.is_dir():
+            raise DatasetError(f"{root}: no such dataset folder")
+        info = _read_json(root / "dataset.json")
+        rounds_doc = _read_json(root / "rounds.json")
+        rounds = [Round.from_json(r) for r in rounds_doc.get("rounds", [])]
+        frames, problems = _read_frames(root / "frames.csv", info.get("classes", []))
+        if problems:
+            raise DatasetError(problems[0] + (f" (and {len(problems) - 1} more problems)" if len(problems) > 1 else ""))
+        return cls(root=root, info=info, frames=frames, rounds=rounds)
+
+    def save(self) -> None:
+        """Write ``dataset.json``, ``rounds.json`` and ``frames.csv`` atomically (images are written by their maker)."""
+        write_json(self.root / "dataset.json", self.info)
+        write_json(self.root / "rounds.json", {"rounds": [r.to_json() for r in self.rounds]})
+        write_frames_csv(self.root / "frames.csv", self.frames)
+
+
+def new_info(classes: Sequence[str], image_size: tuple[int, int], K: np.ndarray | None,
+             camera_to_robot: np.ndarray | None, origin_poses: dict[str, np.ndarray | None],
+             source: str, **extra) -> dict:  # fmt: skip
+    """The ``dataset.json`` document; ``classes[0]`` should be ``noclass`` when the dataset has one."""
+    return {
+        "format_version": FORMAT_VERSION,
+        "source": source,
+        "classes": list(classes),
+        "image_size": [int(image_size[0]), int(image_size[1])],
+        "camera": {
+            "K": None if K is None else np.asarray(K).tolist(),
+            "camera_to_robot": None if camera_to_robot is None else np.asarray(camera_to_robot).tolist(),
+        },
+        "objects": {o: {"origin_pose": None if p is None else np.asarray(p).tolist()} for o, p in origin_poses.items()},
+        **extra,
+    }
+
+
+def write_frames_csv(path: Path, frames: Sequence[Frame]) -> None:
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(FRAME_COLUMNS), lineterminator="\n")
+    writer.writeheader()
+    for f in frames:
+        writer.writerow(f.row())
+    write_text(path, buf.getvalue())
+
+
+def _read_json(path: Path) -> dict:
+    if not path.is_file():
+        raise DatasetError(f"{path}: missing")
+    try:
+        doc = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise DatasetError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(doc, dict):
+        raise DatasetError(f"{path}: expected a JSON object")
+    return doc
+
+
+def _parse_float(row: dict, col: str, where: str, problems: list[str]) -> float | None:
+    text = (row.get(col) or "").strip()
+    try:
+        v = float(text)
+    except ValueError:
+        problems.append(f"{where}: column {col} is {text!r}, not a number")
+        return None
+    if not math.isfinite(v):
+        problems.append(f"{where}: column {col} is {text}")
+        return None
+    return v
+
+
+def _parse_pose(row: dict, cols: Sequence[str], where: str, problems: list[str]) -> np.ndarray | None:
+    n_before = len(problems)
+    vals = [_parse_float(row, c, where, problems) for c in cols]
+    if len(problems) > n_before:
+        return None
+    pose = np.array(vals, dtype=np.float64)
+    norm = float(np.linalg.norm(pose[3:]))
+    if abs(norm - 1.0) > QUAT_TOLERANCE:
+        problems.append(f"{where}: quaternion {','.join(cols[3:])} has norm {norm:.4f}, not 1")
+        return None
+    return pose
+
+
+def _read_frames(path: Path, classes: Sequence[str]) -> tuple[list[Frame], list[str]]:
+    """Parse ``frames.csv`` into frames; every row-level problem is named by file, line and column."""
+    if not path.is_file():
+        return [], [f"{path}: missing"]
+    problems: list[str] = []
+    frames: list[Frame] = []
+    with path.open(newline="") as fh:
+        reader = csv.DictReader(fh)
+        header = reader.fieldnames or []
+        missing = [c for c in REQUIRED_COLUMNS if c not in header]
+        if missing:
+            return [], [f"{path}: missing columns {', '.join(missing)}"]
+        for line, row in enumerate(reader, start=2):
+            where = f"{path} line {line} (frame_id {row.get('frame_id')!r})"
+            n_before = len(problems)
+            ee = _parse_pose(row, EE_COLUMNS, where, problems)
+            label_cells = [(row.get(c) or "").strip() for c in POSE_COLUMNS]
+            obj = (row.get("object") or "").strip()
+            pose = None
+            if any(label_cells) or obj != NOCLASS:
+                pose = _parse_pose(row, POSE_COLUMNS, where, problems)
+            try:
+                class_id, rnd = int(row["class_id"]), int(row["round"])
+            except ValueError:
+                problems.append(f"{where}: class_id and round must be integers")
+                continue
+            if obj not in classes:
+                problems.append(f"{where}: object {obj!r} is not one of the classes {list(classes)} of dataset.json")
+            elif classes.index(obj) != class_id:
+                problems.append(f"{where}: class_id {class_id} but {obj!r} is class {classes.index(obj)} in dataset.json")
+            if row["split"] not in SPLITS:
+                problems.append(f"{where}: split {row['split']!r} is not one of {', '.join(SPLITS)}")
+            if len(problems) > n_before or ee is None:
+                continue
+            frames.append(
+                Frame(
+                    frame_id=row["frame_id"], image=row["image"], object=obj, class_id=class_id, round=rnd,
+                    environment=row["environment"], split=row["split"], ee_pose=ee, pose=pose,
+                    position_index=int(row.get("position_index") or -1),
+                    rotation_index=int(row.get("rotation_index") or -1),
+                    t=float(row.get("t") or 0.0),
+                )
+            )  # fmt: skip
+    return frames, problems
+
+
+def read_image_checked(path: Path, size: tuple[int, int] | None = None) -> np.ndarray:
+    """Read an RGB image ``(H, W, 3)`` uint8; a missing, corrupt or wrongly sized file raises a
+    :class:`DatasetError` naming it.
+
+    Pillow's full decode catches truncated files that OpenCV would return half-grey.
+    """
+    from PIL import Image, UnidentifiedImageError
+
+    if not path.is_file():
+        raise DatasetError(f"{path}: image file is missing")
+    try:
+        with Image.open(path) as im:
+            im.load()
+            arr = np.asarray(im.convert("RGB"))
+    except (OSError, UnidentifiedImageError, SyntaxError, ValueError) as e:
+        raise DatasetError(f"{path}: image cannot be read ({e})") from None
+    if size is not None and arr.shape[:2] != tuple(size):
+        raise DatasetError(f"{path}: image is {arr.shape[0]}x{arr.shape[1]}, the dataset says {size[0]}x{size[1]}")
+    return arr
+
+
+def validate_dataset(root: str | Path, check_images: bool = True) -> list[str]:
+    """Every problem of a dataset folder, one sentence each (empty list: valid).
+
+    Checks the three manifests, each row (numbers, NaN, unit quaternions, classes, splits, duplicate
+    ids), every image (present, decodable, of the declared size), split leaks between rounds and
+    environments, and the simulator's ``truth.csv`` and ``gt_masks/`` where present.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        return [f"{root}: no such dataset folder"]
+    problems: list[str] = []
+    try:
+        info = _read_json(root / "dataset.json")
+    except DatasetError as e:
+        return [str(e)]
+    for key in ("classes", "image_size"):
+        if key not in info:
+            problems.append(f"{root / 'dataset.json'}: missing key {key!r}")
+    if problems:
+        return problems
+    size = tuple(int(v) for v in info["image_size"])
+    try:
+        rounds = [Round.from_json(r) for r in _read_json(root / "rounds.json").get("rounds", [])]
+    except (DatasetError, KeyError, TypeError, ValueError) as e:
+        problems.append(str(e) if isinstance(e, DatasetError) else f"{root / 'rounds.json'}: malformed round ({e})")
+        rounds = []
+    frames, row_problems = _read_frames(root / "frames.csv", info["classes"])
+    problems += row_problems
+    if not frames and not row_problems:
+        problems.append(f"{root / 'frames.csv'}: no frames")
+
+    seen: dict[str, int] = {}
+    for f in frames:
+        seen[f.frame_id] = seen.get(f.frame_id, 0) + 1
+    problems += [f"{root / 'frames.csv'}: frame_id {k!r} appears {n} times" for k, n in seen.items() if n > 1]
+
+    known_rounds = {(r.object, r.round) for r in rounds}
+    round_splits: dict[tuple[str, int], set[str]] = {}
+    for f in frames:
+        round_splits.setdefault((f.object, f.round), set()).add(f.split)
+    for key, splits in sorted(round_splits.items()):
+        if rounds and key not in known_rounds:
+            problems.append(f"{root / 'rounds.json'}: no entry for round {key[1]} of {key[0]!r}")
+        kinds = {"train" if s in TRAINING_SPLITS else s for s in splits}
+        if len(kinds) > 1:
+            problems.append(f"{root / 'frames.csv'}: round {key[1]} of {key[0]!r} leaks across splits {sorted(splits)}")
+    train_envs = {f.environment for f in frames if f.split in TRAINING_SPLITS}
+    for split in ("test2", "test2_bg"):
+        leaked = train_envs & {f.environment for f in frames if f.split == split}
+        if leaked:
+            problems.append(f"{root / 'frames.csv'}: environment {sorted(leaked)} appears in training splits and in {split}")
+
+    if check_images:
+        for f in frames:
+            try:
+                read_image_checked(root / f.image, size)
+            except DatasetError as e:
+                problems.append(f"{e} (frame_id {f.frame_id!r})")
+
+    from mfpose.data.ground_truth import validate_ground_truth
+
+    problems += validate_ground_truth(root, frames, size, check_images)
+    return problems

@@ -1,0 +1,98 @@
+"""The simulator's ground truth: ``truth.csv`` and ``gt_masks/``. **For evaluation only.**
+
+The method is self-supervised: no Labeler, Segmenter or Regressor training code may import this
+module (a test checks it). Evaluation and validation use it.
+"""
+from __future__ import annotations
+
+import csv
+import io
+from pathlib import Path
+from typing import TYPE_CHECKING, Sequence
+
+import numpy as np
+
+from mfpose.data.dataset import POSE_COLUMNS, DatasetError, _parse_pose
+from mfpose.io import write_text
+
+if TYPE_CHECKING:
+    from mfpose.data.dataset import Frame
+
+TRUTH_COLUMNS = ("frame_id", *POSE_COLUMNS)
+
+
+def gt_mask_path(root: Path, frame: "Frame") -> Path:
+    """``gt_masks/<same relative path and stem as the image>.png``."""
+    rel = Path(frame.image)
+    if rel.parts and rel.parts[0] == "images":
+        rel = Path(*rel.parts[1:])
+    return Path(root) / "gt_masks" / rel.with_suffix(".png")
+
+
+def load_gt_mask(root: Path, frame: "Frame") -> np.ndarray:
+    """The ground-truth mask ``(H, W)`` bool of a frame (all False for a frame without the object)."""
+    import cv2
+
+    path = gt_mask_path(root, frame)
+    mask = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if mask is None:
+        raise DatasetError(f"{path}: ground-truth mask is missing or unreadable (frame_id {frame.frame_id!r})")
+    return mask > 127
+
+
+def read_truth(root: Path) -> dict[str, np.ndarray]:
+    """``truth.csv`` as ``{frame_id: pose (7,)}``; empty when the dataset has none."""
+    path = Path(root) / "truth.csv"
+    if not path.is_file():
+        return {}
+    truth, problems = _read_truth(path)
+    if problems:
+        raise DatasetError(problems[0])
+    return truth
+
+
+def _read_truth(path: Path) -> tuple[dict[str, np.ndarray], list[str]]:
+    truth: dict[str, np.ndarray] = {}
+    problems: list[str] = []
+    with path.open(newline="") as fh:
+        reader = csv.DictReader(fh)
+        missing = [c for c in TRUTH_COLUMNS if c not in (reader.fieldnames or [])]
+        if missing:
+            return {}, [f"{path}: missing columns {', '.join(missing)}"]
+        for line, row in enumerate(reader, start=2):
+            pose = _parse_pose(row, POSE_COLUMNS, f"{path} line {line} (frame_id {row['frame_id']!r})", problems)
+            if pose is not None:
+                truth[row["frame_id"]] = pose
+    return truth, problems
+
+
+def write_truth(path: Path, truth: Sequence[tuple[str, np.ndarray]]) -> None:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(TRUTH_COLUMNS)
+    for frame_id, pose in truth:
+        w.writerow([frame_id, *(repr(float(v)) for v in pose)])
+    write_text(path, buf.getvalue())
+
+
+def validate_ground_truth(root: Path, frames: Sequence["Frame"], size: tuple[int, int], check_images: bool) -> list[str]:
+    """Problems of ``truth.csv`` and ``gt_masks/`` where the dataset has them."""
+    import cv2
+
+    root = Path(root)
+    problems: list[str] = []
+    if (root / "truth.csv").is_file():
+        truth, problems = _read_truth(root / "truth.csv")
+        ids = {f.frame_id for f in frames if f.pose is not None}
+        lacking = sorted(ids - truth.keys())
+        if lacking and not problems:
+            problems.append(f"{root / 'truth.csv'}: no row for {len(lacking)} object frames, e.g. {lacking[0]!r}")
+    if check_images and (root / "gt_masks").is_dir():
+        for f in frames:
+            path = gt_mask_path(root, f)
+            mask = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.is_file() else None
+            if mask is None:
+                problems.append(f"{path}: ground-truth mask is missing or unreadable (frame_id {f.frame_id!r})")
+            elif mask.shape != tuple(size):
+                problems.append(f"{path}: mask is {mask.shape[0]}x{mask.shape[1]}, the dataset says {size[0]}x{size[1]}")
+    return problems

@@ -1,0 +1,1 @@
+"""Metrics, tables, plots and reports; used by every stage, imports none of them."""
