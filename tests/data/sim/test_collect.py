@@ -1,0 +1,180 @@
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from mfpose.config import CollectConfig
+from mfpose.data.dataset import Dataset, validate_dataset
+from mfpose.data.ground_truth import load_gt_mask, read_truth
+from mfpose.data.sim.collect import CollectionError, collect_sim, grid_targets, plan_rounds
+from mfpose.data.sim.scene import default_camera
+
+
+def _T(pose):
+    m = np.eye(4)
+    m[:3, :3] = Rotation.from_quat(pose[3:]).as_matrix()
+    m[:3, 3] = pose[:3]
+    return m
+
+
+def test_labels_from_E_and_D_equal_the_simulators_truth(tiny_collection):
+    """Recompute every label from frames.csv (E), rounds.json (D) and dataset.json (O) with plain matrices."""
+    root = tiny_collection.root
+    info = json.loads((root / "dataset.json").read_text())
+    D = {(r["object"], r["round"]): np.array(r["D"]) for r in json.loads((root / "rounds.json").read_text())["rounds"] if r["D"]}
+    truth = read_truth(root)
+    frames = [f for f in Dataset.load(root).frames if f.object != "noclass"]
+    assert len(frames) > 50 and len(truth) == len(frames)
+    for f in frames:
+        O = _T(np.array(info["objects"][f.object]["origin_pose"]))
+        label = np.linalg.inv(O) @ _T(f.ee_pose) @ np.linalg.inv(_T(D[(f.object, f.round)])) @ O
+        true = _T(truth[f.frame_id])
+        assert np.linalg.norm(label[:3, 3] - true[:3, 3]) < 1e-3  # 1 mm
+        angle = np.degrees(Rotation.from_matrix(label[:3, :3].T @ true[:3, :3]).magnitude())
+        assert angle < 0.1
+        assert np.allclose(_T(f.pose), label, atol=1e-6)  # the label written is that one
+
+
+def test_rounds_splits_and_environments(tiny_collection):
+    ds = tiny_collection
+    assert {(r.object, r.round) for r in ds.rounds} == {(p.object, p.round) for p in plan_rounds(["mug", "remote"])}
+    for r in ds.rounds:
+        assert r.reached + r.ik_failures == r.targets == 9
+        frames = [f for f in ds.frames if (f.object, f.round) == (r.object, r.round)]
+        assert len(frames) == r.reached
+    envs = {s: {f.environment for f in ds.select(s)} for s in ("train", "val", "test", "test2", "test2_bg")}
+    assert envs["train"] == envs["test"] == {"wall"} and envs["test2"] == envs["test2_bg"] == {"room"}
+    assert {f.object for f in ds.select("test2")} == {"mug", "remote", "noclass"}
+    assert "noclass" not in {f.object for f in ds.select("test2_bg")}
+    grasps = {(r.object, r.round): r.grasp for r in ds.rounds}
+    assert grasps[("mug", 4)] == grasps[("mug", 1)] != grasps[("mug", 3)] != grasps[("mug", 2)]
+    assert len({tuple(np.round(r.D, 6)) for r in ds.rounds if r.object == "mug"}) == 3  # a D per grasp
+
+
+def test_camera_model_projects_the_object_onto_its_mask(tiny_collection):
+    from mfpose.data.contact_sheet import label_in_camera
+    from mfpose.geometry import project_points
+
+    ds = tiny_collection
+    hits = []
+    for f in ds.select(objects=["mug", "remote"]):
+        mask = load_gt_mask(ds.root, f)
+        if mask.sum() < 5:
+            continue
+        u, v = project_points(label_in_camera(ds, f)[:3], ds.K)
+        ys, xs = np.nonzero(mask)
+        hits.append(xs.min() - 2 <= u <= xs.max() + 2 and ys.min() - 2 <= v <= ys.max() + 2)
+    assert len(hits) > 40 and np.mean(hits) > 0.95
+
+
+def test_grid_is_conical_and_rotations_differ_between_positions():
+    cfg = CollectConfig(seed=0)
+    cam = default_camera(240, 427)
+    t = grid_targets(cfg, cam)
+    assert t.shape == (27, 9, 7)
+    depth = np.linalg.norm(t[:, 0, :3] - np.array(cam.position), axis=1)
+    assert np.allclose(sorted(set(np.round(depth, 3))), [0.62, 0.74, 0.86])
+    spread = [np.ptp(t[9 * i : 9 * i + 9, 0, 1]) for i in range(3)]
+    assert spread[0] < spread[1] < spread[2]  # wider farther from the camera: a cone
+    assert not np.allclose(t[0, 1:, 3:], t[1, 1:, 3:])
+    assert not np.allclose(grid_targets(CollectConfig(seed=1), cam)[:, 1:], t[:, 1:])
+
+
+def test_noise_on_D_makes_labels_differ_from_truth(tmp_path):
+    cfg = CollectConfig(objects=["mug"], image_size=(32, 57), grid="2x2", noise_d_mm=5.0, noise_d_deg=2.0)
+    ds = collect_sim(cfg, tmp_path / "noisy", workers=1, show_progress=False)
+    truth = read_truth(ds.root)
+    err = [np.linalg.norm(f.pose[:3] - truth[f.frame_id][:3]) for f in ds.select(objects=["mug"])]
+    assert 5e-4 < np.mean(err) < 0.05
+
+
+def test_continuous_mode_records_while_moving(tmp_path):
+    cfg = CollectConfig(objects=["mug"], image_size=(32, 57), grid="2x2", hz=15.0)
+    ds = collect_sim(cfg, tmp_path / "hz", workers=2, show_progress=False)
+    r1 = [f for f in ds.frames if (f.object, f.round) == ("mug", 1)]
+    assert len(r1) > 4 * 3  # more than one frame per target
+    assert np.allclose(np.diff([f.t for f in r1]), 1 / 15.0, atol=1e-3)
+    assert any(f.position_index == -1 for f in r1) and any(f.position_index >= 0 for f in r1)
+    truth = read_truth(ds.root)
+    assert max(np.linalg.norm(f.pose[:3] - truth[f.frame_id][:3]) for f in r1) < 1e-3
+    assert validate_dataset(ds.root) == []
+
+
+def test_bad_backgrounds_and_settings_fail_clearly(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no photos"):
+        collect_sim(CollectConfig(backgrounds=str(tmp_path)), tmp_path / "a", show_progress=False)
+    with pytest.raises(CollectionError, match="unknown object 'teapot'"):
+        collect_sim(CollectConfig(objects=["teapot"]), tmp_path / "b", show_progress=False)
+    with pytest.raises(ValueError, match="--grid"):
+        collect_sim(CollectConfig(grid="99x9"), tmp_path / "c", show_progress=False)
+
+
+def _digest(root: Path) -> dict[str, str]:
+    files = [p for p in root.rglob("*") if p.is_file() and ".rounds" not in p.parts and p.name != "dataset.json"]
+    return {str(p.relative_to(root)): hashlib.md5(p.read_bytes()).hexdigest() for p in files}
+
+
+def _collect_cmd(out: Path) -> list[str]:
+    return [sys.executable, "-m", "mfpose.cli", "collect", "sim", str(out), "--objects", "mug",
+            "--image-size", "40x71", "--grid", "4x3", "--workers", "1"]  # fmt: skip
+
+
+def test_killed_collection_resumes_without_duplicates_or_gaps(tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[3] / "src")}
+    clean = tmp_path / "clean"
+    subprocess.run(_collect_cmd(clean), check=True, env=env, capture_output=True)
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen(_collect_cmd(killed), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)  # fmt: skip
+    deadline = time.time() + 120
+    while not (killed / ".rounds" / "mug-r2.json").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)  # the collector and its worker, mid-round
+    proc.wait()
+    partial = Dataset.load(killed)
+    assert 0 < len(partial.rounds) < 6 and validate_dataset(killed) == []  # a valid dataset of finished rounds
+    subprocess.run(_collect_cmd(killed), check=True, env=env, capture_output=True)
+    ds = Dataset.load(killed)
+    ids = [f.frame_id for f in ds.frames]
+    assert len(ids) == len(set(ids)) == len(Dataset.load(clean).frames)
+    assert _digest(killed) == _digest(clean)  # same frames, labels, images and masks as an uninterrupted run
+
+
+def test_settings_of_an_existing_collection_are_protected(tiny_collection):
+    cfg = CollectConfig(objects=["mug", "remote"], image_size=(48, 85), grid="3x3", seed=1)
+    with pytest.raises(CollectionError, match="other settings \\(seed\\)"):
+        collect_sim(cfg, tiny_collection.root, show_progress=False)
+
+
+@pytest.mark.slow
+def test_objects_are_seen_at_a_useful_size_at_240x427():
+    """At the thesis' scale the held object covers >= 800 px in 90 % of frames (every object and grasp)."""
+    from mfpose.data.sim.collect import _photos
+    from mfpose.data.sim.scene import GRASPS, ORIGIN_POSE, World, grasp_object_in_gripper
+    from mfpose.geometry import pose_compose, pose_inverse
+
+    cfg = CollectConfig()
+    cam = default_camera(240, 427)
+    targets = grid_targets(cfg, cam).reshape(-1, 7)[::9]  # 27 positions, several rotations
+    areas = []
+    for obj, grasps in GRASPS.items():
+        world = World(cam, "wall", _photos(cfg, "wall"), 0, obj)
+        for grasp in grasps:
+            world.solve_ik(pose_compose(ORIGIN_POSE, pose_inverse(grasp_object_in_gripper(obj, grasp))))
+            in_hand = pose_compose(pose_inverse(world.ee_pose()), ORIGIN_POSE)
+            for t in targets[::3]:
+                if world.solve_ik(t) is None:
+                    continue
+                world.place_object(pose_compose(world.ee_pose(), in_hand))
+                areas.append(world.render()[1].sum())
+        world.close()
+    assert len(areas) > 50
+    assert np.mean(np.array(areas) >= 800) >= 0.9

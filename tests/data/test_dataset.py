@@ -1,0 +1,139 @@
+import csv
+import shutil
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from mfpose.cli import app
+from mfpose.data.dataset import Dataset, DatasetError, validate_dataset
+
+runner = CliRunner()
+
+
+@pytest.fixture
+def copy(tiny_collection, tmp_path):
+    dst = tmp_path / "ds"
+    shutil.copytree(tiny_collection.root, dst)
+    return dst
+
+
+def edit_frames(root, line, column, value):
+    """Set one cell of frames.csv (``line`` counts the header as line 1)."""
+    with open(root / "frames.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    rows[line - 2][column] = value
+    with open(root / "frames.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]), lineterminator="\n")
+        w.writeheader()
+        w.writerows(rows)
+    return rows[line - 2]
+
+
+def first_object_line(root):
+    with open(root / "frames.csv", newline="") as fh:
+        for i, row in enumerate(csv.DictReader(fh), start=2):
+            if row["object"] != "noclass":
+                return i, row
+
+
+def test_tiny_collection_is_valid(tiny_collection):
+    assert validate_dataset(tiny_collection.root) == []
+    result = runner.invoke(app, ["data", "validate", str(tiny_collection.root)])
+    assert result.exit_code == 0, result.output
+    assert "valid" in result.output
+
+
+def test_load_round_trips_the_manifest(tiny_collection):
+    ds = Dataset.load(tiny_collection.root)
+    assert [f.frame_id for f in ds.frames] == [f.frame_id for f in tiny_collection.frames]
+    assert np.allclose(ds.poses(ds.select("train", ["mug"])), tiny_collection.poses(tiny_collection.select("train", ["mug"])))
+    assert ds.classes == ["noclass", "mug", "remote"]
+    assert all(f.pose is None for f in ds.select(objects=["noclass"]))
+
+
+def problems_of(root):
+    result = runner.invoke(app, ["data", "validate", str(root)])
+    assert result.exit_code != 0
+    return result.output
+
+
+def test_corrupt_image_is_named(copy):
+    line, row = first_object_line(copy)
+    data = (copy / row["image"]).read_bytes()
+    (copy / row["image"]).write_bytes(data[: len(data) // 2])  # truncated JPEG
+    out = problems_of(copy)
+    assert row["image"] in out and "cannot be read" in out and row["frame_id"] in out
+
+
+def test_garbage_image_is_named(copy):
+    _, row = first_object_line(copy)
+    (copy / row["image"]).write_bytes(b"not an image at all")
+    assert "cannot be read" in problems_of(copy)
+
+
+def test_missing_image_is_named(copy):
+    _, row = first_object_line(copy)
+    (copy / row["image"]).unlink()
+    out = problems_of(copy)
+    assert row["image"] in out and "missing" in out
+
+
+def test_non_unit_quaternion_is_named_with_file_and_line(copy):
+    line, row = first_object_line(copy)
+    edit_frames(copy, line, "qw", str(float(row["qw"]) + 0.5))
+    out = problems_of(copy)
+    assert f"frames.csv line {line}" in out and "norm" in out and row["frame_id"] in out
+
+
+def test_nan_is_named(copy):
+    line, _ = first_object_line(copy)
+    edit_frames(copy, line, "ee_y", "nan")
+    out = problems_of(copy)
+    assert f"frames.csv line {line}" in out and "ee_y is nan" in out
+
+
+def test_duplicate_id_and_split_leak_are_found(copy):
+    line, row = first_object_line(copy)
+    edit_frames(copy, line + 1, "frame_id", row["frame_id"])
+    edit_frames(copy, line, "split", "test2")  # a training round's frame put in test2
+    problems = validate_dataset(copy)
+    assert any("appears 2 times" in p for p in problems)
+    assert any("leaks across splits" in p for p in problems)
+    assert any("environment ['wall'] appears in training splits and in test2" in p for p in problems)
+
+
+def test_wrong_image_size_is_named(copy):
+    import cv2
+
+    _, row = first_object_line(copy)
+    cv2.imwrite(str(copy / row["image"]), np.zeros((10, 10, 3), np.uint8))
+    assert "is 10x10, the dataset says 48x85" in problems_of(copy)
+
+
+def test_missing_mask_and_unknown_class(copy):
+    line, row = first_object_line(copy)
+    next((copy / "gt_masks").rglob("*.png")).unlink()
+    edit_frames(copy, line, "object", "teapot")
+    problems = validate_dataset(copy)
+    assert any("ground-truth mask is missing" in p for p in problems)
+    assert any("'teapot' is not one of the classes" in p for p in problems)
+
+
+def test_load_refuses_a_broken_manifest_with_one_sentence(copy):
+    (copy / "dataset.json").write_text("{ not json")
+    with pytest.raises(DatasetError, match="dataset.json: not valid JSON"):
+        Dataset.load(copy)
+    assert validate_dataset(copy / "nowhere") == [f"{copy / 'nowhere'}: no such dataset folder"]
+
+
+def test_contact_sheet_draws_axes(tiny_collection, tmp_path):
+    import cv2
+
+    out = tmp_path / "sheet.png"
+    result = runner.invoke(app, ["data", "show", str(tiny_collection.root), "--out", str(out), "--n", "8", "--columns", "4"])
+    assert result.exit_code == 0, result.output
+    sheet = cv2.imread(str(out))[..., ::-1]
+    assert sheet.shape[0] > 48 and sheet.shape[1] == 4 * 214
+    red = (sheet[..., 0] > 200) & (sheet[..., 1] < 80) & (sheet[..., 2] < 80)
+    assert red.sum() > 20  # the x axes (and the red mug)
