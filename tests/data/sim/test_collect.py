@@ -178,3 +178,17 @@ def test_objects_are_seen_at_a_useful_size_at_240x427():
         world.close()
     assert len(areas) > 50
     assert np.mean(np.array(areas) >= 800) >= 0.9
+
+
+def test_the_three_grasps_object_orientations_overlap():
+    """test2's grasp is new, but its object orientations are near training ones (no IK needed to see it)."""
+    from mfpose.data.sim.scene import GRASPS, grasp_object_in_gripper
+    from mfpose.geometry import quat_multiply, rotation_error_deg
+
+    ee = grid_targets(CollectConfig(seed=0), default_camera(240, 427)).reshape(-1, 7)[:, 3:]
+    for obj, grasps in GRASPS.items():
+        rot = {g: quat_multiply(ee, grasp_object_in_gripper(obj, g)[3:]) for g in grasps}
+        train = np.concatenate([rot[g] for g in list(grasps)[:2]])
+        nearest = rotation_error_deg(rot[list(grasps)[2]][:, None], train[None]).min(1)
+        assert np.mean(nearest < 20) > 0.5, obj
+        assert np.median(nearest) > 2  # and they are not the same orientations
