@@ -137,6 +137,101 @@ def demo(
     console.print(f"dataset: {data} ({len(ds.frames)} frames, valid)\ncontact sheet: {sheet}")
 
 
+# ----------------------------------------------------------------------------- import (issue 8)
+import_app = typer.Typer(help="Import real data (BOP scenes, ROS bags, a folder of images) as a dataset.",
+                         no_args_is_help=True)  # fmt: skip
+app.add_typer(import_app, name="import")
+
+
+def _import_report(summary: dict, out: Path) -> None:
+    splits = ", ".join(f"{k} {v}" for k, v in summary["splits"].items() if v)
+    console.print(f"wrote {summary['frames']} frames of {summary['object']} to {out} ({splits})")
+
+
+@import_app.command("bop")
+def import_bop_cmd(
+    scene_dir: Path = typer.Argument(..., help="A BOP scene folder (scene_gt.json, scene_camera.json, rgb/) or a folder of scenes."),
+    out: Path = typer.Argument(..., help="New dataset folder to write."),
+    object_id: int = typer.Option(..., "--object", help="BOP obj_id of the object to import."),
+    models: Optional[Path] = typer.Option(None, help="BOP models folder (models_info.json, obj_*.ply): diameter, points, masks."),
+    min_visible: float = typer.Option(0.1, help="Leave out frames whose visib_fract is below this."),
+    seed: int = typer.Option(0, help="Seed of the 75/10/15 split."),
+    split_by: str = typer.Option("random", help="Split frames at random, or whole scenes ('scene')."),
+    rotation_tolerance: float = typer.Option(1e-2, help="Largest |singular value - 1| of cam_R_m2c accepted."),
+) -> None:
+    """Import one object of a BOP scene: its pose in the camera is the label."""
+    from mfpose.data.importers import ImporterError
+    from mfpose.data.importers.bop import import_bop
+
+    try:
+        s = import_bop(scene_dir, out, object_id, models=models, min_visible=min_visible, seed=seed,
+                       split_by=split_by, rotation_tolerance=rotation_tolerance)  # fmt: skip
+    except ImporterError as e:
+        fail(str(e))
+    for scene, c in s["skipped"].items():
+        console.print(f"scene {scene}: {c['images']} images, left out {c['without_object']} without the object, "
+                      f"{c['several_instances']} with several instances, {c['below_min_visible']} below "
+                      f"--min-visible {min_visible:g}; rotations off orthonormal by up to "
+                      f"{c.get('max_rotation_deviation', 0):.2g}", highlight=False)  # fmt: skip
+    if s["gt_masks"]:
+        console.print(f"gt_masks: {s['gt_masks']}", highlight=False)
+    _import_report(s, out)
+
+
+@import_app.command("rosbag")
+def import_rosbag_cmd(
+    bags: list[Path] = typer.Argument(..., help="Bag files (ROS 1 .bag) or folders (ROS 2), then the output folder."),
+    image_topic: str = typer.Option(..., help="sensor_msgs/Image or CompressedImage topic."),
+    object_name: str = typer.Option(..., "--object", help="Name of the object held."),
+    pose_topic: Optional[str] = typer.Option(None, help="geometry_msgs/PoseStamped topic of the end effector."),
+    tf_parent: Optional[str] = typer.Option(None, help="TF frame the end effector is expressed in (e.g. base_link)."),
+    tf_child: Optional[str] = typer.Option(None, help="TF frame of the end effector."),
+    tolerance: float = typer.Option(0.02, help="Largest image-to-pose time difference (s)."),
+    rounds: Optional[str] = typer.Option(None, help="Rounds as time ranges 't0-t1,t2-t3' (s since the bag start); default one per bag."),
+    round_origin: str = typer.Option("first", help="Each round's D: 'first' synchronised pose, or x,y,z,qx,qy,qz,qw."),
+    seed: int = typer.Option(0, help="Seed of the 75/10/15 split."),
+) -> None:
+    """Import ROS 1 / ROS 2 bags: images synchronised with end-effector poses, labels E·D⁻¹ per round."""
+    from mfpose.data.importers import ImporterError
+    from mfpose.data.importers.rosbag import import_rosbag
+
+    if len(bags) < 2:
+        fail("give at least one bag and the output folder")
+    *inputs, out = bags
+    try:
+        s = import_rosbag(inputs, out, image_topic, object_name, pose_topic=pose_topic, tf_parent=tf_parent,
+                          tf_child=tf_child, tolerance=tolerance, rounds=rounds, round_origin=round_origin,
+                          seed=seed)  # fmt: skip
+    except ImporterError as e:
+        fail(str(e))
+    for rnd, r in s["rounds"].items():
+        console.print(f"round {rnd}: {r['frames']} frames, D = {', '.join(f'{v:.4f}' for v in r['D'])}", highlight=False)
+    sk = s["skipped"]
+    console.print(f"left out {sk['no_pose_within_tolerance']} images without a pose within {tolerance:g} s, "
+                  f"{sk['outside_rounds']} outside the rounds, {sk['duplicate_stamp']} with a repeated stamp",
+                  highlight=False)  # fmt: skip
+    _import_report(s, out)
+
+
+@import_app.command("folder")
+def import_folder_cmd(
+    images: Path = typer.Argument(..., help="Folder of images."),
+    poses: Path = typer.Argument(..., help="CSV (or JSON) with columns image,x,y,z,qx,qy,qz,qw[,round,split,environment]."),
+    out: Path = typer.Argument(..., help="New dataset folder to write."),
+    object_name: str = typer.Option("object", "--object", help="Name of the object."),
+    seed: int = typer.Option(0, help="Seed of the 75/10/15 split of rows without a split."),
+) -> None:
+    """Import a folder of images with a table of their label poses."""
+    from mfpose.data.importers import ImporterError
+    from mfpose.data.importers.folder import import_folder
+
+    try:
+        s = import_folder(images, poses, out, object_name=object_name, seed=seed)
+    except ImporterError as e:
+        fail(str(e))
+    _import_report(s, out)
+
+
 def main() -> None:
     try:
         app()

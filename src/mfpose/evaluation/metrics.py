@@ -44,3 +44,93 @@ def mean_pose_baseline(train: np.ndarray, evaluate: np.ndarray) -> dict[str, flo
     """Errors of predicting the training mean pose for every pose in ``evaluate`` ``(N, 7)``."""
     evaluate = np.asarray(evaluate, float)
     return pose_error_summary(np.broadcast_to(mean_pose(train), evaluate.shape), evaluate)
+
+
+# ----------------------------------------------------------------------------- model-based metrics (BOP, ADD)
+# Poses follow mfpose.geometry: (..., 7) [x, y, z, qx, qy, qz, qw], metres, xyzw; model points (M, 3) are in
+# the object's frame, in metres. ADD / ADD-S (Hinterstoisser et al. 2012) are in metres; a pose is correct
+# when its error is below 10 % of the object's diameter.
+
+
+def _transform_points(poses: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Points ``(M, 3)`` moved by each pose ``(N, 7)``: ``(N, M, 3)``."""
+    from mfpose.geometry import quat_rotate
+
+    q = np.broadcast_to(poses[:, None, 3:], (len(poses), len(points), 4))
+    return poses[:, None, :3] + quat_rotate(q, np.broadcast_to(points, (len(poses),) + points.shape))
+
+
+def _poses_points(pred, true, points) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    pred, true, points = np.asarray(pred, float), np.asarray(true, float), np.asarray(points, float)
+    single = pred.ndim == 1
+    pred, true = np.atleast_2d(pred), np.atleast_2d(true)
+    if pred.shape != true.shape or pred.shape[-1] != 7:
+        raise ValueError(f"pred and true must both be (7,) or (N, 7), got {pred.shape} and {true.shape}")
+    if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
+        raise ValueError(f"points must be (M, 3) with M > 0, got {points.shape}")
+    return pred, true, points, single
+
+
+def add_metric(pred: np.ndarray, true: np.ndarray, points: np.ndarray) -> np.ndarray | float:
+    """ADD: mean distance (metres) between the model ``points`` moved by ``pred`` and by ``true`` poses.
+
+    ``pred``/``true`` ``(7,)`` or ``(N, 7)``; returns a float or ``(N,)``.
+
+    >>> round(add_metric([0.1, 0, 0, 0, 0, 0, 1], [0, 0, 0, 0, 0, 0, 1], np.eye(3)), 9)
+    0.1
+    """
+    pred, true, points, single = _poses_points(pred, true, points)
+    d = np.linalg.norm(_transform_points(pred, points) - _transform_points(true, points), axis=-1).mean(-1)
+    return float(d[0]) if single else d
+
+
+def adds_metric(pred: np.ndarray, true: np.ndarray, points: np.ndarray) -> np.ndarray | float:
+    """ADD-S (symmetric objects): mean over the ``true``-posed points of the distance to the nearest ``pred``-posed
+    point (metres, ``scipy.spatial.cKDTree``). ``pred``/``true`` ``(7,)`` or ``(N, 7)``; a float or ``(N,)``.
+
+    >>> adds_metric([0, 0, 0, 0, 0, 1, 0], [0, 0, 0, 0, 0, 0, 1], np.array([[1.0, 0, 0], [-1.0, 0, 0]]))
+    0.0
+    """
+    from scipy.spatial import cKDTree
+
+    pred, true, points, single = _poses_points(pred, true, points)
+    p, t = _transform_points(pred, points), _transform_points(true, points)
+    d = np.array([cKDTree(pi).query(ti, k=1)[0].mean() for pi, ti in zip(p, t)])
+    return float(d[0]) if single else d
+
+
+def add_accuracy(errors: np.ndarray, diameter: float, fraction: float = 0.1) -> float:
+    """Fraction of ADD / ADD-S ``errors`` (metres) below ``fraction`` (10 %) of the object's ``diameter`` (metres).
+
+    >>> add_accuracy(np.array([0.005, 0.02]), diameter=0.1)
+    0.5
+    """
+    errors = np.atleast_1d(np.asarray(errors, float))
+    if len(errors) == 0:
+        raise ValueError("add_accuracy needs at least one error")
+    return float(np.mean(errors < fraction * diameter))
+
+
+def re(R_est: np.ndarray, R_gt: np.ndarray) -> np.ndarray | float:
+    """BOP rotation error in degrees of rotation matrices ``(..., 3, 3)``: ``arccos((trace(R_e^T R_g) - 1) / 2)``.
+
+    The argument is clipped to [-1, 1]; ``arccos`` is ill-conditioned near 0°, where
+    :func:`mfpose.geometry.rotation_error_deg` (quaternion ``atan2``) is the better choice.
+
+    >>> round(re(np.eye(3), np.diag([1.0, -1.0, -1.0])), 6)
+    180.0
+    """
+    R_est, R_gt = np.asarray(R_est, float), np.asarray(R_gt, float)
+    tr = np.einsum("...ji,...ji->...", R_est, R_gt)  # trace(R_est^T R_gt)
+    e = np.degrees(np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)))
+    return float(e) if np.ndim(e) == 0 else e
+
+
+def te(t_est: np.ndarray, t_gt: np.ndarray) -> np.ndarray | float:
+    """BOP translation error: Euclidean distance of translations ``(..., 3)``, in their unit (metres here).
+
+    >>> te([0.03, 0.04, 0.0], [0.0, 0.0, 0.0])
+    0.05
+    """
+    d = np.linalg.norm(np.asarray(t_est, float) - np.asarray(t_gt, float), axis=-1)
+    return float(d) if np.ndim(d) == 0 else d

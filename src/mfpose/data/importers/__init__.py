@@ -1,0 +1,103 @@
+"""Importers of real data into the mfpose dataset format (SPEC §3 "Importers of real data").
+
+- :mod:`.bop` — one object of a BOP scene (``scene_gt.json``, ``scene_camera.json``, ``rgb/``).
+- :mod:`.rosbag` — ROS 1 / ROS 2 bags: an image topic plus a pose or TF stream, rounds marked by the user.
+- :mod:`.folder` — a plain folder of images with a CSV (or JSON) of poses.
+
+Every importer validates all of its input before it writes anything and raises :class:`ImporterError`
+with one sentence naming the file and the problem; it writes the images first and the manifests last
+(``dataset.json`` last of all), atomically, so ``mfpose data validate OUT`` passes on what it wrote.
+``OUT`` must be a new or empty folder.
+"""
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from mfpose.io import atomic_write
+
+IDENTITY_POSE = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
+SPLIT_FRACTIONS = (0.75, 0.10, 0.15)
+
+
+class ImporterError(ValueError):
+    """Input that an importer cannot turn into a dataset; the message names the file and the problem."""
+
+
+def prepare_out(out: str | Path) -> Path:
+    """``out`` as a Path, created; raises :class:`ImporterError` when it exists and is not an empty folder."""
+    out = Path(out)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise ImporterError(f"{out} already exists and is not an empty folder; choose a new output folder")
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def random_splits(n: int, rng: np.random.Generator, fractions: Sequence[float] = SPLIT_FRACTIONS) -> list[str]:
+    """``n`` split names, a seeded random 75/10/15 % of ``train`` / ``val`` / ``test`` (as the simulator's).
+
+    >>> random_splits(20, np.random.default_rng(0)).count("train")
+    15
+    """
+    order = rng.permutation(n)
+    n_train = int(round(fractions[0] * n))
+    n_val = int(round(fractions[1] * n))
+    out = [""] * n
+    for rank, idx in enumerate(order):
+        out[idx] = "train" if rank < n_train else "val" if rank < n_train + n_val else "test"
+    return out
+
+
+def copy_file(src: Path, dst: Path) -> Path:
+    """Copy ``src`` to ``dst`` atomically (a copy, not a link: the dataset stays valid if ``src`` goes)."""
+    return atomic_write(dst, lambda tmp: shutil.copyfile(src, tmp))
+
+
+def image_size_of(path: Path) -> tuple[int, int]:
+    """``(height, width)`` of an image file from its header; :class:`ImporterError` when missing or unreadable."""
+    from PIL import Image, UnidentifiedImageError
+
+    if not path.is_file():
+        raise ImporterError(f"{path}: image file is missing")
+    try:
+        with Image.open(path) as im:
+            w, h = im.size
+    except (OSError, UnidentifiedImageError, SyntaxError, ValueError) as e:
+        raise ImporterError(f"{path}: image cannot be read ({e})") from None
+    return int(h), int(w)
+
+
+def parse_pose_text(text: str, what: str) -> np.ndarray:
+    """A pose ``(7,)`` from ``"x,y,z,qx,qy,qz,qw"`` (metres, xyzw), normalised; :class:`ImporterError` if malformed.
+
+    >>> parse_pose_text("1,2,3,0,0,0,2", "--round-origin")
+    array([1., 2., 3., 0., 0., 0., 1.])
+    """
+    try:
+        vals = np.array([float(v) for v in text.split(",")], dtype=np.float64)
+    except ValueError:
+        vals = np.zeros(0)
+    if vals.shape != (7,) or not np.all(np.isfinite(vals)) or np.linalg.norm(vals[3:]) < 1e-9:
+        raise ImporterError(f"{what} {text!r} is not a pose x,y,z,qx,qy,qz,qw (7 finite numbers, non-zero quaternion)")
+    vals[3:] /= np.linalg.norm(vals[3:])
+    return vals
+
+
+def format_list(items: Sequence, limit: int = 10) -> str:
+    """``a, b, c`` — at most ``limit`` items, then ``(and N more)``.
+
+    >>> format_list([1, 2, 3], limit=2)
+    '1, 2 (and 1 more)'
+    """
+    items = [str(i) for i in items]
+    text = ", ".join(items[:limit])
+    return text + (f" (and {len(items) - limit} more)" if len(items) > limit else "")
+
+
+__all__ = [
+    "ImporterError", "IDENTITY_POSE", "SPLIT_FRACTIONS", "prepare_out", "random_splits", "copy_file",
+    "image_size_of", "parse_pose_text", "format_list",
+]  # fmt: skip
