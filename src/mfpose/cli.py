@@ -16,7 +16,7 @@ data_app = typer.Typer(help="Check and look at datasets.", no_args_is_help=True)
 app.add_typer(collect_app, name="collect")
 app.add_typer(data_app, name="data")
 console = Console()
-err = Console(stderr=True)
+err = Console(stderr=True, soft_wrap=True)  # one sentence stays one line, for people and for grep
 
 
 def fail(message: str, code: int = 1) -> None:
@@ -230,6 +230,217 @@ def import_folder_cmd(
     except ImporterError as e:
         fail(str(e))
     _import_report(s, out)
+
+
+# ----------------------------------------------------------------------------- regress, evaluate (issue 5)
+regress_app = typer.Typer(help="Train the pose Regressor (VGGSibs).", no_args_is_help=True)
+app.add_typer(regress_app, name="regress")
+
+
+@regress_app.command("train")
+def regress_train(
+    data: Path = typer.Argument(..., help="Dataset folder."),
+    run: Path = typer.Argument(..., help="Run folder (created; an existing one is resumed)."),
+    input: str = typer.Option("raw", help="raw images (the thesis' Baseline) or segmented ones."),
+    segmented_dir: Optional[Path] = typer.Option(None, help="With --input segmented: the folder of segmented images."),
+    loss: str = typer.Option("mse+quatdif", help="mse+mse or mse+quatdif."),
+    object_name: str = typer.Option("mug", "--object", help="An object of the dataset, or 'all'."),
+    backbone: str = typer.Option("efficientnet_lite0", help="efficientnet_lite0 or vgg16."),
+    base_end: Optional[str] = typer.Option(None, help="Layer where the shared base ends (default per backbone)."),
+    profile: str = typer.Option("cpu", help="Size profile: tiny, cpu or thesis."),
+    split: str = typer.Option("thesis", help="thesis (the dataset's random split) or positions (hold out grid positions)."),
+    architecture: str = typer.Option("vggsibs", help="vggsibs, or unified (the thesis' preliminary model)."),
+    rotation_head: str = typer.Option("quat", help="quat (the thesis), 6d or 9d."),
+    iterations: Optional[int] = typer.Option(None, help="Override the profile's iterations."),
+    image_scale: Optional[float] = typer.Option(None, help="Resize images by this factor before the base."),
+    weights: Optional[Path] = typer.Option(None, help="A local state dict for the backbone (e.g. VGG16 ImageNet)."),
+    pretrained: bool = typer.Option(True, help="Start from ImageNet weights (--no-pretrained: random, trainable base)."),
+    feature_cache: Optional[bool] = typer.Option(None, help="Train on cached base features of augmented copies."),
+    orientation_crop: int = typer.Option(0, help="Feed the orientation sibling an object-centred crop of N x N px (0: off)."),
+    crop_extent: float = typer.Option(0.30, help="Width of that crop in metres at the object's depth."),
+    seed: int = typer.Option(0, help="Seed of initialisation, sampling and augmentation."),
+    threads: int = typer.Option(2, help="torch threads."),
+) -> None:
+    """Train the Regressor on one object (or all) and evaluate it; resumes an interrupted run."""
+    from mfpose.backbones import WeightsUnavailable
+    from mfpose.config import RegressorConfig
+    from mfpose.data.dataset import DatasetError
+    from mfpose.regressor.train import RegressorError, train_regressor
+
+    try:
+        cfg = RegressorConfig.for_profile(
+            profile, objects=object_name, input=input, segmented_dir=str(segmented_dir) if segmented_dir else None,
+            loss=loss, backbone=backbone, base_end=base_end, split=split, architecture=architecture,
+            rotation_head=rotation_head, iterations=iterations, image_scale=image_scale,
+            weights=str(weights) if weights else None, pretrained=pretrained, feature_cache=feature_cache,
+            orientation_crop=orientation_crop, crop_extent=crop_extent, seed=seed, threads=threads,
+        )  # fmt: skip
+        metrics = train_regressor(data, run, cfg)
+    except (RegressorError, DatasetError, WeightsUnavailable, ValueError) as e:
+        fail(str(e))
+    if metrics:
+        _print_pose_metrics(metrics)
+        console.print(f"metrics: {run / 'metrics.json'}")
+
+
+def _print_pose_metrics(metrics: dict) -> None:
+    t = Table("split", "n", "cm mean", "cm median", "deg mean", "deg median", "5cm/5°", "10cm/10°", "baseline cm", "baseline deg",
+              title="Pose errors (baseline: predict the training mean pose)")  # fmt: skip
+    for split, m in metrics["splits"].items():
+        b = metrics["mean_pose_baseline"].get(split, {})
+        t.add_row(split, str(m["n"]), f"{m['position_cm_mean']:.2f}", f"{m['position_cm_median']:.2f}",
+                  f"{m['orientation_deg_mean']:.2f}", f"{m['orientation_deg_median']:.2f}", f"{m['acc_5cm_5deg']:.2f}",
+                  f"{m['acc_10cm_10deg']:.2f}", f"{b.get('position_cm_mean', float('nan')):.2f}",
+                  f"{b.get('orientation_deg_mean', float('nan')):.2f}")  # fmt: skip
+    console.print(t)
+
+
+@app.command("evaluate")
+def evaluate_cmd(
+    run: Path = typer.Argument(..., help="A run folder with a trained Regressor."),
+    data: Optional[Path] = typer.Option(None, help="Dataset to evaluate on (default: the one it was trained on)."),
+) -> None:
+    """Per-split pose errors, the mean-pose baseline, predictions.csv, plots; merged into RUN/metrics.json."""
+    from mfpose.data.dataset import DatasetError
+    from mfpose.evaluation.evaluate import evaluate_regressor
+    from mfpose.regressor.train import RegressorError
+
+    try:
+        metrics = evaluate_regressor(run, data)
+    except (RegressorError, DatasetError, FileNotFoundError) as e:
+        fail(str(e))
+    _print_pose_metrics(metrics)
+    console.print(f"metrics: {run / 'metrics.json'}; predictions: {run / 'predictions.csv'}; plots: {run / 'plots'}")
+
+
+# ----------------------------------------------------------------------------- label (issue 3)
+label_app = typer.Typer(help="The Approximate Labeler: GAP-HiRes classifier, CAM + CSM, GrabCut masks.",
+                        no_args_is_help=True)  # fmt: skip
+app.add_typer(label_app, name="label")
+
+
+@label_app.command("train")
+def label_train_cmd(
+    data: Path = typer.Argument(..., help="Dataset folder."),
+    run: Path = typer.Argument(..., help="Run folder (the checkpoint goes to RUN/labeler/; resumes when present)."),
+    setting: str = typer.Option("sol", help="sol: the object vs noclass; mol: every object + noclass."),
+    object_name: Optional[str] = typer.Option(None, "--object", help="The object of the SOL setting."),
+    backbone: Optional[str] = typer.Option(None, help="vgg16 or efficientnet_lite0 (default: the profile's)."),
+    backbone_end: Optional[str] = typer.Option(None, help="Layer to cut the backbone at, e.g. stride16, conv5_3_hires."),
+    weights: Optional[Path] = typer.Option(None, help="Local backbone weights file (a torchvision state dict)."),
+    profile: str = typer.Option("cpu", help="Size profile: tiny (tests), cpu (this machine), thesis (the paper)."),
+    iterations: Optional[int] = typer.Option(None, help="Training steps (default: the profile's)."),
+    image_size: Optional[str] = typer.Option(None, help="HEIGHTxWIDTH of the classifier's input (default: the profile's)."),
+    seed: int = typer.Option(0, help="Seed of sampling and augmentation."),
+    threads: int = typer.Option(0, help="Torch CPU threads (0: torch's default)."),
+) -> None:
+    """Train the Labeler's GAP-HiRes classifier (resumes an interrupted run)."""
+    from mfpose.backbones import WeightsUnavailable
+    from mfpose.config import LabelerConfig, parse_image_size
+    from mfpose.data.dataset import DatasetError
+    from mfpose.labeler.classifier import LabelerError, train_labeler
+
+    if threads:
+        import torch
+
+        torch.set_num_threads(threads)
+    try:
+        cfg = LabelerConfig.for_profile(
+            profile, setting=setting.lower(), object=object_name, backbone=backbone, backbone_end=backbone_end,
+            weights=str(weights) if weights else None, iterations=iterations, seed=seed,
+            image_size=parse_image_size(image_size) if image_size else None,
+        )  # fmt: skip
+        r = train_labeler(data, run, cfg)
+    except (LabelerError, DatasetError, WeightsUnavailable, ValueError) as e:
+        fail(str(e))
+    acc = ", ".join(f"{k} {v:.3f}" for k, v in r.accuracy.items() if v is not None)
+    resumed = f" (resumed at step {r.resumed_from})" if r.resumed_from else ""
+    console.print(f"trained {'/'.join(r.classes)} for {r.step} steps{resumed} in {r.seconds:.0f} s; backbone weights: "
+                  f"{r.weights}; accuracy: {acc or '-'}", highlight=False)  # fmt: skip
+
+
+@label_app.command("run")
+def label_run_cmd(
+    data: Path = typer.Argument(..., help="Dataset folder."),
+    run: Path = typer.Argument(..., help="Run folder with a trained Labeler; masks go to RUN/masks/."),
+    splits: Optional[str] = typer.Option(None, help="Comma-separated splits to label (default train,val,test)."),
+    cam_class: Optional[str] = typer.Option(None, help="CAM/CSM of the 'top' class (thesis) or the frame's known 'label'."),
+    full_resolution_cams: Optional[bool] = typer.Option(None, "--full-resolution-cams/--training-size-cams",
+                                                        help="Run the classifier on the full image (x --cam-scale)."),
+    cam_scale: Optional[float] = typer.Option(None, help="Scale of the image for full-resolution CAMs."),
+    kinematic_prior: Optional[bool] = typer.Option(None, "--kinematic-prior/--no-kinematic-prior",
+                                                   help="Restrict seeds near the object's projected position."),
+    threads: int = typer.Option(0, help="Torch CPU threads (0: torch's default)."),
+) -> None:
+    """Write an approximate mask per image (Algorithm 1), resumable."""
+    from mfpose.data.dataset import DatasetError
+    from mfpose.labeler import label_dataset
+    from mfpose.labeler.classifier import LabelerError
+
+    if threads:
+        import torch
+
+        torch.set_num_threads(threads)
+    overrides = dict(cam_class=cam_class, full_resolution_cams=full_resolution_cams, cam_scale=cam_scale,
+                     kinematic_prior=kinematic_prior)  # fmt: skip
+    try:
+        s = label_dataset(run, data, [x.strip() for x in splits.split(",") if x.strip()] if splits else None, overrides)
+    except (LabelerError, DatasetError, ValueError) as e:
+        fail(str(e))
+    console.print(f"labelled {s['frames']} images of {', '.join(s['splits'])} into {run / 'masks'}: "
+                  f"{s['fallback_to_foreground']} fell back to the foreground model, {s['empty_masks']} empty",
+                  highlight=False)  # fmt: skip
+
+
+@label_app.command("figure")
+def label_figure_cmd(
+    run: Path = typer.Argument(..., help="Run folder with a trained Labeler."),
+    frame_id: str = typer.Argument(..., help="frame_id of the image (see frames.csv)."),
+    out: Path = typer.Option(..., "--out", help="Figure to write (PNG, PDF, JPEG)."),
+    data: Optional[Path] = typer.Option(None, help="Dataset folder (default: the one the Labeler was trained on)."),
+) -> None:
+    """Write the thesis' 12-panel Appendix A figure of Algorithm 1 for one image."""
+    from mfpose.data.dataset import Dataset, DatasetError
+    from mfpose.labeler import label_frame
+    from mfpose.labeler.classifier import LabelerError, load_model
+    from mfpose.labeler.figure import write_figure
+
+    try:
+        model, cfg, state = load_model(run)
+        ds = Dataset.load(data or state["data"])
+        frame = next((f for f in ds.frames if f.frame_id == frame_id), None)
+        if frame is None:
+            fail(f"{ds.root / 'frames.csv'}: no frame with frame_id {frame_id!r}")
+        lab = label_frame(model, cfg, ds, frame)
+        top = model.classes[lab.saliency.top]
+        write_figure(out, lab.image, lab.result, f"{frame_id}: top class {top} ({lab.saliency.probs.max():.2f})")
+    except (LabelerError, DatasetError) as e:
+        fail(str(e))
+    console.print(f"wrote {out}")
+
+
+@label_app.command("evaluate")
+def label_evaluate_cmd(
+    data: Path = typer.Argument(..., help="Dataset folder with gt_masks/ (simulated data)."),
+    run: Path = typer.Argument(..., help="Run folder with the Labeler's masks."),
+) -> None:
+    """Mean IoU of the approximate and the CAM-only masks; merges labeler_iou and cam_iou into RUN/metrics.json."""
+    from mfpose.data.dataset import DatasetError
+    from mfpose.labeler.classifier import LabelerError
+    from mfpose.labeler.evaluate import evaluate_labeler
+
+    try:
+        m = evaluate_labeler(data, run)
+    except (LabelerError, DatasetError) as e:
+        fail(str(e))
+    t = Table("split", "object", "environment", "n", "mask IoU", "CAM-only IoU", title="Labeler")
+    f = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
+    for split, s in m["labeler"]["splits"].items():
+        for obj, o in s["objects"].items():
+            for env, e in o["environments"].items():
+                t.add_row(split, obj, env, str(e["n"]), f(e["iou"]), f(e["cam_iou"]))
+    console.print(t)
+    console.print(f"labeler_iou {f(m['labeler_iou'])}, cam_iou {f(m['cam_iou'])} (train) -> {run / 'metrics.json'}")
 
 
 def main() -> None:

@@ -47,7 +47,7 @@ def test_rounds_splits_and_environments(tiny_collection):
     ds = tiny_collection
     assert {(r.object, r.round) for r in ds.rounds} == {(p.object, p.round) for p in plan_rounds(["mug", "remote"])}
     for r in ds.rounds:
-        assert r.reached + r.ik_failures == r.targets == 9
+        assert r.reached + r.ik_failures == r.targets == 12
         frames = [f for f in ds.frames if (f.object, f.round) == (r.object, r.round)]
         assert len(frames) == r.reached
     envs = {s: {f.environment for f in ds.select(s)} for s in ("train", "val", "test", "test2", "test2_bg")}
@@ -149,7 +149,7 @@ def test_killed_collection_resumes_without_duplicates_or_gaps(tmp_path):
 
 
 def test_settings_of_an_existing_collection_are_protected(tiny_collection):
-    cfg = CollectConfig(objects=["mug", "remote"], image_size=(48, 85), grid="3x3", seed=1)
+    cfg = CollectConfig(objects=["mug", "remote"], image_size=(48, 85), grid="6x2", seed=1)
     with pytest.raises(CollectionError, match="other settings \\(seed\\)"):
         collect_sim(cfg, tiny_collection.root, show_progress=False)
 

@@ -1,0 +1,403 @@
+"""The Labeler's classifier "GAP-HiRes" (SPEC §4, thesis §3.3.1, §4.3.1) and its training loop.
+
+The model is a backbone cut at a stride that keeps the maps sharp (VGG16 without pool4/pool5 at
+stride 8, or EfficientNet-Lite0 at stride 16), then the thesis' head::
+
+    fc6: 3x3 conv C -> 1024, bias, ReLU      (``head_channels[0]``)
+    fc7: 3x3 conv 1024 -> 1024, bias, ReLU   (``head_channels[1]``)
+    fc8: 1x1 conv 1024 -> classes, bias      -> the Class Activation Maps (one per class)
+    GAP over the fc8 maps                    -> logits -> softmax (in the cross-entropy loss)
+
+SOL ("single object library"): classes ``[noclass, object]``; MOL: ``[noclass, every object]``.
+Training: SGD with Nesterov momentum, exponential learning-rate decay, weight decay, random scale /
+pad-crop / mirror; class-balanced batches. A checkpoint (``RUN/labeler/checkpoint.pt``) holds the
+model, optimiser, scheduler, step, RNG state and config; an interrupted run resumes from it. All
+training randomness comes from one ``torch.Generator`` whose state is saved, so a resumed run
+continues the same sequence. Checkpoints load with ``torch.load(weights_only=True)``.
+
+This module never reads ground truth (``mfpose.data.ground_truth``); class labels are implicit in
+which object was held.
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from mfpose.backbones import load_backbone
+from mfpose.config import LabelerConfig
+from mfpose.data.dataset import NOCLASS, Dataset, Frame, read_image_checked
+from mfpose.io import atomic_write, write_json
+
+CHECKPOINT_FORMAT = "mfpose-labeler-checkpoint"
+CHECKPOINT_VERSION = 1
+
+
+class LabelerError(ValueError):
+    """Bad input to the Labeler; the message is one sentence naming the file or setting."""
+
+
+# ----------------------------------------------------------------------------------------- the model
+class GapHiRes(nn.Module):
+    """Backbone + GAP-HiRes head. ``forward(images)`` returns ``(logits (B, K), cams (B, K, h, w))``.
+
+    ``images`` are RGB in ``[0, 1]`` ``(B, 3, H, W)`` of any size (the model is fully convolutional).
+
+    >>> m = GapHiRes(["noclass", "mug"], "efficientnet_lite0", "stride16", (8, 8), pretrained=False)
+    >>> logits, cams = m(torch.rand(2, 3, 48, 85))
+    >>> tuple(logits.shape), tuple(cams.shape)
+    ((2, 2), (2, 2, 3, 6))
+    """
+
+    def __init__(self, classes: Sequence[str], backbone: str, end: str, head_channels: Sequence[int] = (1024, 1024),
+                 pretrained: bool = True, weights: str | None = None):  # fmt: skip
+        super().__init__()
+        self.classes = list(classes)
+        self.backbone = load_backbone(backbone, end, pretrained=pretrained, weights=weights)
+        c0 = self.backbone.channels
+        c1, c2 = head_channels
+        self.fc6 = nn.Conv2d(c0, c1, 3, padding=1, bias=True)
+        self.relu6 = nn.ReLU()  # the name of the VGG layer, not ReLU6
+        self.fc7 = nn.Conv2d(c1, c2, 3, padding=1, bias=True)
+        self.relu7 = nn.ReLU()
+        self.fc8 = nn.Conv2d(c2, len(self.classes), 1, bias=True)
+
+    @property
+    def weights(self) -> str:
+        """Which backbone weights were loaded (the head is always randomly initialised)."""
+        return self.backbone.weights
+
+    def head(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        cams = self.fc8(self.relu7(self.fc7(self.relu6(self.fc6(features)))))
+        return cams.mean(dim=(2, 3)), cams
+
+    def forward(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.head(self.backbone(images))
+
+
+def build_model(cfg: LabelerConfig, classes: Sequence[str]) -> GapHiRes:
+    model = GapHiRes(classes, cfg.backbone, cfg.backbone_end, cfg.head_channels, cfg.pretrained, cfg.weights)
+    if cfg.freeze_backbone:
+        model.backbone.freeze()
+    return model
+
+
+# ------------------------------------------------------------------------------------------ the data
+def labeler_classes(ds: Dataset, cfg: LabelerConfig) -> list[str]:
+    """``[noclass, object]`` (SOL) or ``[noclass, every object]`` (MOL), checked against the dataset."""
+    objects = [c for c in ds.classes if c != NOCLASS]
+    if cfg.setting == "sol":
+        if cfg.object is None:
+            if len(objects) != 1:
+                raise LabelerError(f"{ds.root}: the SOL setting needs --object, one of {', '.join(objects)}")
+            cfg.object = objects[0]
+        if cfg.object not in objects:
+            have = ", ".join(objects) or "none"
+            raise LabelerError(f"{ds.root}: object {cfg.object!r} is not in the dataset (it has {have})")
+        return [NOCLASS, cfg.object]
+    if cfg.setting == "mol":
+        if not objects:
+            raise LabelerError(f"{ds.root}: the dataset has no object classes")
+        return [NOCLASS, *objects]
+    raise LabelerError(f"setting {cfg.setting!r} must be 'sol' or 'mol'")
+
+
+def frames_for(ds: Dataset, classes: Sequence[str], splits: Sequence[str]) -> list[Frame]:
+    return [f for f in ds.select(split=list(splits)) if f.object in classes]
+
+
+def check_training_frames(ds: Dataset, classes: Sequence[str], frames: Sequence[Frame], splits: Sequence[str]) -> None:
+    """One clear sentence when a class has no training images (noclass included)."""
+    where = "/".join(splits)
+    for c in classes:
+        if not any(f.object == c for f in frames):
+            if c == NOCLASS:
+                raise LabelerError(f"{ds.root}: the dataset has no noclass images in split {where}; the Labeler's "
+                                   "classifier needs images of the empty gripper to learn what the object is")  # fmt: skip
+            raise LabelerError(f"{ds.root}: class {c!r} has no images in split {where}")
+
+
+def load_images(ds: Dataset, frames: Sequence[Frame], size: tuple[int, int] | None = None,
+                progress: Callable[[int], None] | None = None) -> torch.Tensor:  # fmt: skip
+    """``(N, 3, H, W)`` uint8 images, resized to ``size`` (H, W) when given."""
+    import cv2
+
+    out = None
+    for i, f in enumerate(frames):
+        img = read_image_checked(ds.image_path(f), ds.image_size)
+        if size is not None and img.shape[:2] != tuple(size):
+            img = cv2.resize(img, (size[1], size[0]), interpolation=cv2.INTER_AREA)
+        if out is None:
+            out = torch.empty((len(frames), 3, *img.shape[:2]), dtype=torch.uint8)
+        out[i] = torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1)))
+        if progress:
+            progress(1)
+    if out is None:
+        raise LabelerError(f"{ds.root}: no images to load")
+    return out
+
+
+def augment(images: torch.Tensor, cfg: LabelerConfig, gen: torch.Generator) -> torch.Tensor:
+    """Random scale, random pad-and-crop back to the input size, random mirror; float in [0, 1].
+
+    Padding is filled with mid-grey so it reads as "nothing" to the normalised backbone.
+    """
+    x = images.float() / 255.0
+    b, _, h, w = x.shape
+    out = torch.empty_like(x)
+    lo, hi = cfg.scale_range
+    for i in range(b):
+        s = lo + (hi - lo) * float(torch.rand((), generator=gen))
+        sh, sw = max(8, round(h * s)), max(8, round(w * s))
+        img = F.interpolate(x[i : i + 1], size=(sh, sw), mode="bilinear", align_corners=False)
+        ph, pw = round(cfg.pad_fraction * h), round(cfg.pad_fraction * w)
+        # pad so that a crop of (h, w) always fits, then crop at random
+        pad_h, pad_w = max(ph, h - sh + ph), max(pw, w - sw + pw)
+        img = F.pad(img, (pad_w, pad_w, pad_h, pad_h), value=0.5)
+        H, W = img.shape[-2:]
+        y0 = int(torch.randint(0, H - h + 1, (), generator=gen))
+        x0 = int(torch.randint(0, W - w + 1, (), generator=gen))
+        img = img[..., y0 : y0 + h, x0 : x0 + w]
+        if cfg.mirror and float(torch.rand((), generator=gen)) < 0.5:
+            img = img.flip(-1)
+        out[i] = img[0]
+    return out
+
+
+def sample_batch(labels: torch.Tensor, cfg: LabelerConfig, gen: torch.Generator, n_classes: int) -> torch.Tensor:
+    """Indices of one batch; class-balanced when ``cfg.balanced_classes`` (each class equally likely)."""
+    if not cfg.balanced_classes:
+        return torch.randint(0, len(labels), (cfg.batch_size,), generator=gen)
+    counts = torch.bincount(labels, minlength=n_classes).float()
+    weights = (1.0 / counts.clamp(min=1))[labels]
+    return torch.multinomial(weights, cfg.batch_size, replacement=True, generator=gen)
+
+
+# ------------------------------------------------------------------------------------- checkpoints
+def labeler_dir(run: Path) -> Path:
+    return Path(run) / "labeler"
+
+
+def checkpoint_path(run: Path) -> Path:
+    return labeler_dir(run) / "checkpoint.pt"
+
+
+def save_checkpoint(path: Path, model: GapHiRes, optimizer, scheduler, step: int, cfg: LabelerConfig,
+                    gen: torch.Generator, history: list, done: bool, data: str) -> None:  # fmt: skip
+    state = {
+        "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "model": model.state_dict(),
+        "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "step": int(step),
+        "config": json.dumps(cfg.to_json()), "classes": list(model.classes), "rng": gen.get_state(),
+        "history": json.dumps(history), "done": bool(done), "data": data, "weights": model.weights,
+    }  # fmt: skip
+    atomic_write(path, lambda p: torch.save(state, p))
+
+
+def load_checkpoint(path: Path) -> dict:
+    """The checkpoint's contents; a :class:`LabelerError` for a missing, corrupt or foreign file."""
+    path = Path(path)
+    if not path.is_file():
+        raise LabelerError(f"{path}: no Labeler checkpoint; run `mfpose label train` first")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001  (any unpickling failure is the same user problem)
+        raise LabelerError(f"{path}: not a readable checkpoint ({type(e).__name__}: {e})") from None
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        raise LabelerError(f"{path}: not a Labeler checkpoint (it comes from another model)")
+    if state.get("version") != CHECKPOINT_VERSION:
+        raise LabelerError(f"{path}: Labeler checkpoint version {state.get('version')} is not the supported "
+                           f"version {CHECKPOINT_VERSION}")  # fmt: skip
+    state["config"] = LabelerConfig.from_json(json.loads(state["config"]))
+    state["history"] = json.loads(state["history"])
+    return state
+
+
+def load_model(run: Path) -> tuple[GapHiRes, LabelerConfig, dict]:
+    """The trained classifier of a run (eval mode), its config and the checkpoint's metadata."""
+    state = load_checkpoint(checkpoint_path(run))
+    cfg: LabelerConfig = state["config"]
+    if not state["done"]:
+        raise LabelerError(f"{checkpoint_path(run)}: training stopped at step {state['step']} of "
+                           f"{cfg.iterations}; run `mfpose label train` again to finish it")  # fmt: skip
+    model = build_model(_no_download(cfg), state["classes"])
+    model.load_state_dict(state["model"])
+    model.eval()
+    return model, cfg, state
+
+
+def _no_download(cfg: LabelerConfig) -> LabelerConfig:
+    """A copy of ``cfg`` that builds the model with random weights: the checkpoint overwrites them all."""
+    c = LabelerConfig.from_json(cfg.to_json())
+    c.pretrained, c.weights = False, None
+    return c
+
+
+# ----------------------------------------------------------------------------------------- training
+@dataclass
+class TrainResult:
+    run: Path
+    step: int
+    classes: list[str]
+    accuracy: dict[str, float | None]
+    history: list[dict]
+    weights: str
+    resumed_from: int
+    seconds: float
+
+
+def train_labeler(data: Path | str, run: Path | str, cfg: LabelerConfig, show_progress: bool = True,
+                  stop_after: int | None = None) -> TrainResult:  # fmt: skip
+    """Train (or resume) the GAP-HiRes classifier of a run; evaluate its accuracy when done.
+
+    ``stop_after`` stops after that many steps of this call (tests use it to simulate an interruption).
+    """
+    t0 = time.time()
+    run = Path(run)
+    ds = Dataset.load(data)
+    classes = labeler_classes(ds, cfg)
+    ckpt = checkpoint_path(run)
+    state = None
+    if ckpt.is_file():
+        state = load_checkpoint(ckpt)
+        old: LabelerConfig = state["config"]
+        if old.model_key() != cfg.model_key() or state["classes"] != classes:
+            raise LabelerError(f"{ckpt}: a checkpoint of another labeler ({_describe(old)}) is in this run; "
+                               f"use another RUN folder or delete {ckpt} to train {_describe(cfg)}")  # fmt: skip
+        cfg = old  # resume with the settings the run was started with
+    train_frames = frames_for(ds, classes, cfg.train_splits)
+    check_training_frames(ds, classes, train_frames, cfg.train_splits)
+    labels = torch.tensor([classes.index(f.object) for f in train_frames])
+
+    gen = torch.Generator().manual_seed(cfg.seed)
+    torch.manual_seed(cfg.seed)
+    model = build_model(cfg, classes)
+    params = [p for p in model.parameters() if p.requires_grad]
+    optimizer = torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, nesterov=True, weight_decay=cfg.weight_decay)
+    gamma = cfg.lr_final_fraction ** (1.0 / max(1, cfg.iterations))
+    scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=gamma)
+    step, history, done = 0, [], False
+    weights = model.weights
+    if state is not None:
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+        gen.set_state(state["rng"])
+        step, history, done = state["step"], state["history"], state["done"]
+        weights = state.get("weights", weights)
+    resumed_from = step
+    labeler_dir(run).mkdir(parents=True, exist_ok=True)
+    from mfpose.config import save_config
+
+    save_config(labeler_dir(run) / "config.json", cfg)
+    data_str = str(Path(data).resolve())
+
+    if not done:
+        with _progress(show_progress) as prog:
+            task = prog.add_task("loading images", total=len(train_frames)) if prog else None
+            images = load_images(ds, train_frames, cfg.image_size, (lambda n: prog.advance(task, n)) if prog else None)
+            if prog:
+                prog.update(task, description="training GAP-HiRes", total=cfg.iterations, completed=step)
+            model.train()
+            n_this_call, running = 0, None
+            while step < cfg.iterations:
+                idx = sample_batch(labels, cfg, gen, len(classes))
+                x = augment(images[idx], cfg, gen)
+                y = labels[idx]
+                if cfg.freeze_backbone:
+                    with torch.no_grad():
+                        feats = model.backbone(x)
+                    logits, _ = model.head(feats)
+                else:
+                    logits, _ = model(x)
+                loss = F.cross_entropy(logits, y)
+                if not torch.isfinite(loss):
+                    raise LabelerError(f"training diverged at step {step} (loss {loss.item()}); "
+                                       "lower the learning rate")  # fmt: skip
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                optimizer.step()
+                scheduler.step()
+                step += 1
+                n_this_call += 1
+                acc = float((logits.argmax(1) == y).float().mean())
+                running = (loss.item(), acc) if running is None else (0.9 * running[0] + 0.1 * loss.item(),
+                                                                      0.9 * running[1] + 0.1 * acc)  # fmt: skip
+                history.append({"step": step, "loss": round(loss.item(), 5), "acc": round(acc, 4),
+                                "lr": scheduler.get_last_lr()[0]})  # fmt: skip
+                if prog:
+                    desc = f"training GAP-HiRes  loss {running[0]:.3f}  acc {running[1]:.2f}"
+                    prog.update(task, advance=1, description=desc)
+                finished = step >= cfg.iterations
+                if finished or step % cfg.checkpoint_every == 0:
+                    save_checkpoint(ckpt, model, optimizer, scheduler, step, cfg, gen, history, finished, data_str)
+                if stop_after is not None and n_this_call >= stop_after and not finished:
+                    save_checkpoint(ckpt, model, optimizer, scheduler, step, cfg, gen, history, False, data_str)
+                    return TrainResult(run, step, classes, {}, history, weights, resumed_from, time.time() - t0)
+            del images
+
+    model.eval()
+    accuracy = evaluate_accuracy(model, ds, classes, cfg)
+    write_json(labeler_dir(run) / "train_log.json", {
+        "classes": classes, "steps": step, "weights": weights, "accuracy": accuracy, "config": cfg.to_json(),
+        "data": data_str, "history": history,
+    })  # fmt: skip
+    return TrainResult(run, step, classes, accuracy, history, weights, resumed_from, time.time() - t0)
+
+
+def _describe(cfg: LabelerConfig) -> str:
+    what = cfg.setting.upper() + (f" {cfg.object}" if cfg.setting == "sol" else "")
+    return f"{what}, {cfg.backbone}/{cfg.backbone_end}, head {tuple(cfg.head_channels)}"
+
+
+@torch.no_grad()
+def evaluate_accuracy(model: GapHiRes, ds: Dataset, classes: Sequence[str], cfg: LabelerConfig,
+                      batch: int = 16) -> dict[str, float | None]:  # fmt: skip
+    """Classification accuracy per split of ``cfg.eval_splits`` (``None`` for an empty split)."""
+    out: dict[str, float | None] = {}
+    for split in cfg.eval_splits:
+        frames = frames_for(ds, classes, [split])
+        if not frames:
+            out[split] = None
+            continue
+        correct = 0
+        for i in range(0, len(frames), batch):
+            chunk = frames[i : i + batch]
+            x = load_images(ds, chunk, cfg.image_size).float() / 255.0
+            pred = model(x)[0].argmax(1)
+            correct += int(sum(int(p) == classes.index(f.object) for p, f in zip(pred, chunk)))
+        out[split] = correct / len(frames)
+    return out
+
+
+class _NoProgress:
+    def __enter__(self):
+        return None
+
+    def __exit__(self, *a):
+        return False
+
+
+def _progress(show: bool):
+    if not show:
+        return _NoProgress()
+    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
+                               TimeRemainingColumn)  # fmt: skip
+
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                    TimeRemainingColumn(), transient=False)  # fmt: skip
+
+
+def lr_at(cfg: LabelerConfig, step: int) -> float:
+    """The learning rate after ``step`` steps: ``lr * lr_final_fraction ** (step / iterations)``."""
+    return cfg.lr * cfg.lr_final_fraction ** (step / max(1, cfg.iterations))
+
+
+__all__ = ["GapHiRes", "LabelerError", "build_model", "train_labeler", "load_model", "load_checkpoint",
+           "labeler_classes", "augment", "checkpoint_path", "labeler_dir", "evaluate_accuracy", "lr_at"]  # fmt: skip

@@ -1,0 +1,139 @@
+"""VGGSibs and its variants (thesis §3.5, SPEC §6).
+
+A shared base (VGG16 to pool3, or EfficientNet-Lite0 at stride 8/16; frozen when pretrained) feeds two
+sibling branches that share no weights:
+
+- position: fewer conv/pool blocks, more fully connected layers, linear 3-D output;
+- orientation: twice the conv/pool blocks, then batch-norm -> FC(4) -> tanh -> L2 normalisation
+  (``rotation_head="quat"``, the thesis), or a 6-D (Gram-Schmidt, Zhou 2019) or 9-D (SVD, Levinson
+  2020) head whose rotation matrix is returned as a quaternion.
+
+Both use batch-norm and dropout (keep 0.75). Adaptive pooling makes the model input-size agnostic.
+Positions are predicted in the units of the training labels after standardisation; the caller keeps
+the mean and scale (see :mod:`mfpose.regressor.train`).
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+ROTATION_HEADS = ("quat", "6d", "9d")
+DROPOUT = 0.25  # keep probability 0.75
+
+
+def _conv_block(c_in: int, c_out: int, n_convs: int) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i in range(n_convs):
+        layers += [nn.Conv2d(c_in if i == 0 else c_out, c_out, 3, padding=1, bias=False), nn.BatchNorm2d(c_out), nn.ReLU(inplace=True)]
+    layers.append(nn.MaxPool2d(2, ceil_mode=True))
+    return nn.Sequential(*layers)
+
+
+class PositionSibling(nn.Module):
+    """One conv/pool block, then four FC layers to a linear ``(B, 3)`` position."""
+
+    def __init__(self, in_channels: int, width: int = 128, grid: tuple[int, int] = (4, 6), fc: int = 512):
+        super().__init__()
+        self.features = nn.Sequential(_conv_block(in_channels, width, 2), nn.AdaptiveAvgPool2d(grid), nn.Flatten())
+        n = width * grid[0] * grid[1]
+        self.head = nn.Sequential(
+            nn.Linear(n, fc), nn.BatchNorm1d(fc), nn.ReLU(inplace=True), nn.Dropout(DROPOUT),
+            nn.Linear(fc, fc // 2), nn.BatchNorm1d(fc // 2), nn.ReLU(inplace=True), nn.Dropout(DROPOUT),
+            nn.Linear(fc // 2, fc // 4), nn.ReLU(inplace=True),
+            nn.Linear(fc // 4, 3),
+        )  # fmt: skip
+
+    def forward(self, f: torch.Tensor) -> torch.Tensor:
+        return self.head(self.features(f))
+
+
+class OrientationSibling(nn.Module):
+    """Two conv/pool blocks (twice the position sibling's), then FC and the rotation head -> ``(B, 4)``."""
+
+    def __init__(self, in_channels: int, width: int = 128, grid: tuple[int, int] = (2, 3), fc: int = 256,
+                 rotation_head: str = "quat"):  # fmt: skip
+        super().__init__()
+        if rotation_head not in ROTATION_HEADS:
+            raise ValueError(f"unknown rotation head {rotation_head!r}; choose from {', '.join(ROTATION_HEADS)}")
+        self.rotation_head = rotation_head
+        self.features = nn.Sequential(
+            _conv_block(in_channels, width, 2), _conv_block(width, 2 * width, 2),
+            nn.AdaptiveAvgPool2d(grid), nn.Flatten(),
+        )  # fmt: skip
+        n = 2 * width * grid[0] * grid[1]
+        out = {"quat": 4, "6d": 6, "9d": 9}[rotation_head]
+        self.head = nn.Sequential(
+            nn.Linear(n, fc), nn.BatchNorm1d(fc), nn.ReLU(inplace=True), nn.Dropout(DROPOUT),
+            nn.BatchNorm1d(fc), nn.Linear(fc, out),
+        )  # fmt: skip
+
+    def forward(self, f: torch.Tensor) -> torch.Tensor:
+        z = self.head(self.features(f))
+        return rotation_from_head(z, self.rotation_head)
+
+
+def rotation_from_head(z: torch.Tensor, head: str) -> torch.Tensor:
+    """Unit xyzw quaternions ``(B, 4)`` from a head's raw output ``(B, 4 | 6 | 9)``."""
+    import roma
+
+    if head == "quat":
+        return F.normalize(torch.tanh(z), dim=-1, eps=1e-8)
+    if head == "6d":
+        R = roma.special_gramschmidt(z.view(-1, 3, 2))
+    else:
+        R = roma.special_procrustes(z.view(-1, 3, 3))
+    return roma.rotmat_to_unitquat(R)
+
+
+class VGGSibs(nn.Module):
+    """Shared base + position and orientation siblings.
+
+    ``forward(images)`` gives ``(position (B, 3), quaternion (B, 4))``; in training, a second,
+    spatially augmented copy of the images feeds the orientation sibling (``images_ori``); at inference
+    one pass through the base feeds both.
+
+    >>> from mfpose.backbones import load_backbone
+    >>> m = VGGSibs(load_backbone("efficientnet_lite0", "stride16", pretrained=False)).eval()
+    >>> [t.shape for t in m(torch.rand(2, 3, 64, 96))]
+    [torch.Size([2, 3]), torch.Size([2, 4])]
+    """
+
+    def __init__(self, base: nn.Module, rotation_head: str = "quat", width: int = 128):
+        super().__init__()
+        self.base = base
+        self.position = PositionSibling(base.channels, width)
+        self.orientation = OrientationSibling(base.channels, width, rotation_head=rotation_head)
+
+    def forward(self, images: torch.Tensor, images_ori: torch.Tensor | None = None):
+        f = self.base(images)
+        f_ori = f if images_ori is None else self.base(images_ori)
+        return self.forward_features(f, f_ori)
+
+    def forward_features(self, f_pos: torch.Tensor, f_ori: torch.Tensor):
+        return self.position(f_pos), self.orientation(f_ori)
+
+
+class UnifiedRegressor(nn.Module):
+    """The thesis' preliminary model (ablation): base, one conv, six FC layers to a shared 7-D output."""
+
+    def __init__(self, base: nn.Module, width: int = 128, fc: int = 512):
+        super().__init__()
+        self.base = base
+        self.features = nn.Sequential(nn.Conv2d(base.channels, width, 3, padding=1), nn.ReLU(inplace=True),
+                                      nn.AdaptiveAvgPool2d((4, 6)), nn.Flatten())  # fmt: skip
+        dims = [width * 24, fc, fc, fc // 2, fc // 2, fc // 4]
+        layers: list[nn.Module] = []
+        for a, b in zip(dims[:-1], dims[1:]):
+            layers += [nn.Linear(a, b), nn.ReLU(inplace=True), nn.Dropout(DROPOUT)]
+        self.head = nn.Sequential(*layers, nn.Linear(dims[-1], 7))
+
+    def forward(self, images: torch.Tensor, images_ori: torch.Tensor | None = None):
+        return self.forward_features(self.base(images), None)
+
+    def forward_features(self, f_pos: torch.Tensor, f_ori: torch.Tensor | None):
+        z = self.head(self.features(f_pos))
+        return z[:, :3], F.normalize(z[:, 3:], dim=-1, eps=1e-8)
+
+
+ARCHITECTURES = ("vggsibs", "unified")

@@ -1,0 +1,24 @@
+import sys
+from pathlib import Path
+
+from PIL import Image
+
+from mfpose.labeler.approximate_mask import approximate_mask
+from mfpose.labeler.figure import PANELS, labeler_figure, panels, write_figure
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_approximate_mask import _scene  # noqa: E402
+
+
+def test_twelve_panels_in_the_thesis_order(tmp_path):
+    image, cam, csm, _ = _scene()
+    r = approximate_mask(image, cam, csm)
+    p = panels(image, r)
+    assert len(p) == 12 == len(PANELS)
+    assert [t.split(" (")[0] for t, _, _ in p] == list(PANELS)
+    fig = labeler_figure(image, r, "title")
+    assert len(fig.axes) == 12
+    out = write_figure(tmp_path / "f.png", image, r, "title")
+    with Image.open(out) as im:
+        assert im.size[0] > 300 and im.size[1] > 300
+    assert not list(tmp_path.glob(".*tmp*"))  # written atomically, no leftovers

@@ -1,0 +1,47 @@
+import pytest
+import roma
+import torch
+
+from mfpose.backbones import load_backbone
+from mfpose.regressor.siblings import ROTATION_HEADS, UnifiedRegressor, VGGSibs
+
+
+@pytest.fixture(scope="module")
+def base():
+    return load_backbone("efficientnet_lite0", "stride16")  # ImageNet: a random one maps every image alike
+
+
+@pytest.mark.parametrize("head", ROTATION_HEADS)
+def test_outputs_are_unit_quaternions_for_any_input_size(base, head):
+    m = VGGSibs(base, rotation_head=head, width=16).eval()
+    for size in ((48, 85), (96, 160)):
+        p, q = m(torch.rand(3, 3, *size))
+        assert p.shape == (3, 3) and q.shape == (3, 4)
+        assert torch.allclose(q.norm(dim=1), torch.ones(3), atol=1e-5)
+        assert roma.is_rotation_matrix(roma.unitquat_to_rotmat(q), epsilon=1e-4)
+
+
+def test_siblings_share_no_weights(base):
+    m = VGGSibs(base, width=16).train()
+    pos = {id(p) for p in m.position.parameters()}
+    assert not pos & {id(p) for p in m.orientation.parameters()}
+    p, q = m(torch.rand(4, 3, 48, 85))
+    p.sum().backward()  # the position loss alone reaches no orientation weight
+    assert all(t.grad is None or not t.grad.any() for t in m.orientation.parameters())
+    assert any(t.grad is not None and t.grad.any() for t in m.position.parameters())
+
+
+def test_orientation_sibling_takes_its_own_augmented_copy(base):
+    m = VGGSibs(base, width=16).eval()
+    x, y = torch.rand(2, 3, 48, 85), torch.rand(2, 3, 48, 85)
+    p1, q1 = m(x, images_ori=y)
+    p2, q2 = m(x)
+    assert torch.allclose(p1, p2) and not torch.allclose(q1, q2)
+
+
+def test_vgg16_base_and_unified_ablation():
+    vgg = load_backbone("vgg16", "pool3", pretrained=False)
+    p, q = VGGSibs(vgg, width=16).eval()(torch.rand(2, 3, 40, 64))
+    assert p.shape == (2, 3) and q.shape == (2, 4)
+    p, q = UnifiedRegressor(vgg, width=16).eval()(torch.rand(2, 3, 40, 64))
+    assert p.shape == (2, 3) and torch.allclose(q.norm(dim=1), torch.ones(2), atol=1e-5)

@@ -1,0 +1,106 @@
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from mfpose.cli import app
+from mfpose.config import RegressorConfig
+from mfpose.data.dataset import Dataset
+from mfpose.regressor.train import RegressorError, load_checkpoint, select_frames, train_regressor
+
+runner = CliRunner()
+
+
+def tiny(**kw):
+    return RegressorConfig.for_profile("tiny", objects="mug", threads=1, **kw)
+
+
+def test_train_evaluate_and_metrics_json(tiny_collection, tmp_path):
+    run = tmp_path / "run"
+    result = runner.invoke(app, ["regress", "train", str(tiny_collection.root), str(run), "--profile", "tiny", "--threads", "1"])
+    assert result.exit_code == 0, result.output
+    m = json.loads((run / "metrics.json").read_text())
+    for split in ("train", "test", "test2", "test2_bg"):
+        s = m["splits"][split]
+        assert {"n", "position_cm_mean", "orientation_deg_mean", "position_cm_median", "orientation_deg_median",
+                "acc_5cm_5deg", "acc_10cm_10deg", "roll_deg_mean"} <= set(s)  # fmt: skip
+        assert m["mean_pose_baseline"][split]["n"] == s["n"]
+    assert {"labeler_iou", "cam_iou", "segmenter_iou"} <= set(m)
+    n = sum(s["n"] for s in m["splits"].values())
+    assert len((run / "predictions.csv").read_text().splitlines()) == n + 1
+    assert (run / "plots" / "error_histograms.png").is_file()
+    assert runner.invoke(app, ["evaluate", str(run)]).exit_code == 0
+
+
+def test_resume_gives_the_same_model_as_an_uninterrupted_run(tiny_collection, tmp_path):
+    train_regressor(tiny_collection.root, tmp_path / "a", tiny(iterations=20), show_progress=False)
+    train_regressor(tiny_collection.root, tmp_path / "b", tiny(iterations=10), show_progress=False)
+    train_regressor(tiny_collection.root, tmp_path / "b", tiny(iterations=20), show_progress=False)
+    a, b = load_checkpoint(tmp_path / "a" / "checkpoint.pt"), load_checkpoint(tmp_path / "b" / "checkpoint.pt")
+    assert a["step"] == b["step"] == 20
+    for k in a["model"]:
+        assert torch.allclose(a["model"][k].float(), b["model"][k].float(), atol=1e-6), k
+    with pytest.raises(RegressorError, match="other settings"):
+        train_regressor(tiny_collection.root, tmp_path / "b", tiny(loss="mse+mse"), show_progress=False)
+
+
+def test_positions_split_holds_out_whole_grid_positions(tiny_collection):
+    s = select_frames(Dataset.load(tiny_collection.root), tiny(split="positions"))
+    assert s["test"] and not {f.position_index for f in s["test"]} & {f.position_index for f in s["train"]}
+    thesis = select_frames(Dataset.load(tiny_collection.root), tiny())
+    assert {f.position_index for f in thesis["test"]} & {f.position_index for f in thesis["train"]}  # the leak
+
+
+def test_vgg16_sibs_train_without_the_cache(tiny_collection, tmp_path):
+    cfg = tiny(backbone="vgg16", pretrained=False, feature_cache=False, iterations=3)
+    m = train_regressor(tiny_collection.root, tmp_path / "vgg", cfg, show_progress=False)
+    assert m["splits"]["test"]["n"] > 0 and np.isfinite(m["splits"]["test"]["position_cm_mean"])
+
+
+def test_empty_split_and_foreign_checkpoint_fail_clearly(tiny_collection, tmp_path):
+    import shutil
+
+    data = tmp_path / "data"
+    shutil.copytree(tiny_collection.root, data)
+    rows = (data / "frames.csv").read_text().splitlines()
+    (data / "frames.csv").write_text("\n".join(r.replace(",test,", ",val,") for r in rows) + "\n")
+    result = runner.invoke(app, ["regress", "train", str(data), str(tmp_path / "r"), "--profile", "tiny"])
+    assert result.exit_code == 1 and "the test split of 'mug' is empty" in result.output
+    run = tmp_path / "foreign"
+    run.mkdir()
+    torch.save({"state_dict": {}}, run / "checkpoint.pt")
+    result = runner.invoke(app, ["evaluate", str(run), "--data", str(tiny_collection.root)])
+    assert result.exit_code == 1 and "not an mfpose regressor checkpoint" in result.output
+
+
+def test_ddp_with_two_cpu_processes(tiny_collection, tmp_path):
+    run = tmp_path / "ddp"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", "29533",
+           "-m", "mfpose.cli", "regress", "train", str(tiny_collection.root), str(run), "--profile", "tiny",
+           "--threads", "1", "--iterations", "4"]  # fmt: skip
+    env = {"PYTHONPATH": str(Path(__file__).parents[2] / "src"), "PATH": "/usr/bin:/bin", "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert load_checkpoint(run / "checkpoint.pt")["step"] == 4
+    assert json.loads((run / "metrics.json").read_text())["splits"]["test"]["n"] > 0
+
+
+def test_orientation_crop_is_centred_on_the_object(tiny_collection, tmp_path):
+    from mfpose.data.ground_truth import load_gt_mask
+    from mfpose.regressor.train import make_cropper
+
+    ds = Dataset.load(tiny_collection.root)
+    cropper = make_cropper(ds, tiny(orientation_crop=24))
+    frames = [f for f in ds.select("train", ["mug"]) if load_gt_mask(ds.root, f).sum() > 20]
+    boxes = cropper.boxes(np.stack([f.pose[:3] for f in frames]), [f.object for f in frames]).numpy()
+    for f, (_, x1, y1, x2, y2) in zip(frames, boxes):
+        ys, xs = np.nonzero(load_gt_mask(ds.root, f))
+        assert x1 < xs.mean() < x2 and y1 < ys.mean() < y2  # the object is inside its window
+        assert (x2 - x1) > np.ptp(xs)  # and the window holds all of it across
+    m = train_regressor(tiny_collection.root, tmp_path / "crop", tiny(orientation_crop=24), show_progress=False)
+    assert m["regressor"]["orientation_crop"] == 24 and np.isfinite(m["splits"]["test2"]["orientation_deg_mean"])
