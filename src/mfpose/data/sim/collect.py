@@ -32,7 +32,6 @@ from mfpose.data.ground_truth import gt_mask_path, write_truth
 from mfpose.geometry import pose_compose, pose_inverse, relative_object_pose
 from mfpose.io import write_image, write_json
 
-NOMINAL_EE = Rotation.from_euler("y", 90, degrees=True)  # approach axis towards the camera (+x)
 FINGER_OPENING = {"mug": 0.04, "pitcher": 0.04, "remote": 0.03, NOCLASS: 0.04}
 DWELL_S = 0.4  # continuous mode: pause at each target
 
@@ -96,6 +95,8 @@ def conical_grid(camera, n_positions: int) -> np.ndarray:
 
 def grid_targets(cfg: CollectConfig, camera) -> np.ndarray:
     """``(positions, rotations, 7)`` end-effector targets; each position gets its own seeded rotations."""
+    from mfpose.data.sim.scene import NOMINAL_EE
+
     n_pos, n_rot = cfg.grid_shape
     positions = conical_grid(camera, n_pos)
     rng = _rng(cfg.seed, "grid")

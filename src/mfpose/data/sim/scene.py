@@ -142,30 +142,33 @@ def build_object(name: str) -> int:
     raise ValueError(f"unknown object {name!r}; choose from {', '.join(OBJECTS)}")
 
 
-# Grasps: the object's pose in the gripper frame, from the part the fingers hold (a point in the object
-# frame) and the object's tilt in the hand. All grasps present the object towards the camera; their
-# orientations differ by 30-50 degrees so the rounds' object orientations overlap.
+# The robot presents objects with its gripper pointing down (the nominal target orientation; the grid
+# rotates it by up to --rotation-range per axis). Held so, with grasp rotations of 0, the object is
+# upright: that is also its pose at the origin O, so labels cluster around the identity rotation,
+# far from the w = 0 boundary where a canonical hemisphere would cut them in two.
+NOMINAL_EE = Rotation.from_euler("x", 180, degrees=True)
+_IN_HAND = NOMINAL_EE.inv()  # the object's rotation in the gripper frame, before the grasp's own
+# The origin pose O: a marked spot 0.66 m in front of the robot (thesis §4.1), the object upright.
+ORIGIN_POSE = np.array([0.66, 0.0, 0.10, 0.0, 0.0, 0.0, 1.0])
+
+# Grasps from above: the point the fingers hold (object frame, metres) and the object's extra tilt in
+# the hand (xyz Euler, degrees). Each grasp hides another part; their rotations differ by 35-45
+# degrees so the rounds' object orientations overlap.
 GRASPS: dict[str, dict[str, tuple[tuple[float, float, float], tuple[float, float, float]]]] = {
-    # name: (held point in object frame, extra rotation xyz-euler degrees)
-    "mug": {"body": ((-0.04, 0.0, 0.0), (0, 0, 0)), "rim": ((-0.03, 0.0, 0.045), (0, 35, 0)),
-            "handle": ((-0.02, 0.05, -0.01), (0, 0, -45))},
-    "pitcher": {"body": ((-0.055, 0.0, -0.02), (0, 0, 0)), "top": ((-0.045, 0.0, 0.07), (0, 35, 0)),
-                "handle": ((-0.02, 0.07, 0.0), (0, 0, -45))},
-    "remote": {"end": ((-0.09, 0.0, 0.0), (0, 0, 0)), "middle": ((0.0, 0.0, -0.012), (0, -40, 0)),
-               "side": ((-0.05, -0.0275, 0.0), (0, 0, 45))},
+    "mug": {"rim": ((-0.035, 0.0, 0.05), (0, 0, 0)), "rim_tilted": ((0.0, -0.035, 0.05), (35, 0, 0)),
+            "handle": ((0.0, 0.065, 0.03), (0, 0, -45))},
+    "pitcher": {"rim": ((-0.05, 0.0, 0.085), (0, 0, 0)), "spout": ((0.0, -0.07, 0.08), (0, 35, 0)),
+                "handle": ((0.0, 0.085, 0.03), (0, 0, 45))},
+    "remote": {"end": ((-0.09, 0.0, 0.012), (0, 0, 0)), "middle": ((0.0, 0.0, 0.012), (0, -35, 0)),
+               "side": ((0.05, -0.0275, 0.0), (0, 0, 45))},
 }  # fmt: skip
-# The object at the origin O sits upright; in the hand, its +x axis points along the approach (to the camera).
-_IN_HAND = Rotation.from_euler("y", -90, degrees=True)
-# The origin pose O: a marked spot 0.66 m in front of the robot (thesis §4.1), the object lying as it
-# would hang from a gripper pointing straight down with the first grasp, so every grasp is reachable.
-ORIGIN_POSE = np.array([0.66, 0.0, 0.10, *(Rotation.from_euler("x", 180, degrees=True) * _IN_HAND).as_quat()])
 
 
 def grasp_object_in_gripper(obj: str, grasp: str) -> np.ndarray:
     """The nominal pose ``(7,)`` of the object in the gripper (grasp-target) frame."""
     point, euler = GRASPS[obj][grasp]
     rot = _IN_HAND * Rotation.from_euler("xyz", euler, degrees=True)
-    # Place the held point 5 mm beyond the fingertips' centre, along the approach.
+    # The held point sits 5 mm beyond the fingertips' centre, along the approach.
     pos = np.array([0, 0, 0.005]) - rot.apply(point)
     return np.concatenate([pos, rot.as_quat()])
 
