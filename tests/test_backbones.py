@@ -65,9 +65,10 @@ def test_vgg16_without_weights_is_never_silently_random(tmp_path, monkeypatch):
 
 def test_frozen_backbone_keeps_its_statistics():
     bb = load_backbone("efficientnet_lite0", "stride8", pretrained=False)
-    bb.freeze()
-    bb.train()
     before = bb.body.bn0.running_mean.clone()
+    bb.freeze()
+    bb(torch.rand(2, 3, 32, 32))
+    bb.train()
     bb(torch.rand(2, 3, 32, 32))
     assert torch.equal(before, bb.body.bn0.running_mean)
     assert not any(p.requires_grad for p in bb.parameters())

@@ -47,23 +47,34 @@ class Backbone(nn.Module):
     'random (pretrained=False)'
     """
 
-    def __init__(self, name: str, end: str, body: nn.Module, mean, std, weights: str):
+    def __init__(self, name: str, end: str, body: nn.Module, mean, std, weights: str, prefixes: dict[str, int]):
         super().__init__()
         self.name, self.end, self.body, self.weights = name, end, body, weights
+        self.prefixes = prefixes  # earlier ends: how many of the body's stages reach them
         self.channels, self.stride = ENDS[name][end]
         self.register_buffer("mean", torch.tensor(mean).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(std).view(1, 3, 1, 1), persistent=False)
 
-    def forward(self, images: torch.Tensor) -> torch.Tensor:
+    def forward(self, images: torch.Tensor, end: str | None = None) -> torch.Tensor:
+        """Features at ``self.end``, or at an earlier layer ``end`` of the same network (cheaper)."""
         if images.ndim != 4 or images.shape[1] != 3:
             raise ValueError(f"images must be (B, 3, H, W), got {tuple(images.shape)}")
-        return self.body((images - self.mean) / self.std)
+        x = (images - self.mean) / self.std
+        if end is None or end == self.end:
+            return self.body(x)
+        if end not in self.prefixes:
+            raise ValueError(f"{self.name} cut at {self.end!r} has no earlier layer {end!r}; it has {', '.join(self.prefixes)}")
+        return self.body(x, self.prefixes[end])
+
+    def channels_at(self, end: str | None) -> int:
+        return self.channels if end is None else ENDS[self.name][end][0]
 
     def freeze(self) -> None:
         """Freeze weights and batch-norm statistics (the thesis' frozen pretrained base)."""
         for p in self.parameters():
             p.requires_grad_(False)
         self.frozen = True
+        self.train(False)
 
     def train(self, mode: bool = True) -> "Backbone":
         super().train(mode)
@@ -126,8 +137,17 @@ def _vgg16(end: str, pretrained: bool, weights) -> Backbone:
         source = "random (pretrained=False)"
     f = model.features
     # torchvision's indices: pool3 is features[16], pool4 features[23], pool5 features[30].
-    body = f[:17] if end == "pool3" else nn.Sequential(*f[:23], *f[24:30])
-    return Backbone("vgg16", end, body, _IMAGENET_MEAN, _IMAGENET_STD, source)
+    body = _Stages(*f[:17]) if end == "pool3" else _Stages(*f[:23], *f[24:30])
+    return Backbone("vgg16", end, body, _IMAGENET_MEAN, _IMAGENET_STD, source, {"pool3": 17} if end != "pool3" else {})
+
+
+class _Stages(nn.Sequential):
+    """A Sequential that can stop after its first ``n`` modules."""
+
+    def forward(self, x: torch.Tensor, n: int | None = None) -> torch.Tensor:
+        for module in list(self)[:n]:
+            x = module(x)
+        return x
 
 
 class _EffNetFeatures(nn.Module):
@@ -138,9 +158,9 @@ class _EffNetFeatures(nn.Module):
         self.drop_connect_rate = net._global_params.drop_connect_rate
         self.n_total = len(net._blocks)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, n_blocks: int | None = None) -> torch.Tensor:
         x = self.act(self.bn0(self.stem(x)))
-        for i, block in enumerate(self.blocks):
+        for i, block in enumerate(list(self.blocks)[:n_blocks]):
             x = block(x, drop_connect_rate=self.drop_connect_rate * i / self.n_total)
         return x
 
@@ -167,7 +187,8 @@ def _efficientnet_lite0(end: str, pretrained: bool, weights) -> Backbone:
     else:
         source = "random (pretrained=False)"
     body = _EffNetFeatures(net, _EFFNET_BLOCKS[end])
-    bb = Backbone("efficientnet_lite0", end, body, _TF_LITE_MEAN, _TF_LITE_STD, source)
+    earlier = {e: n for e, n in _EFFNET_BLOCKS.items() if n < _EFFNET_BLOCKS[end]}
+    bb = Backbone("efficientnet_lite0", end, body, _TF_LITE_MEAN, _TF_LITE_STD, source, earlier)
     bb.classifier = nn.Sequential(net._conv_head, net._bn1, net._swish, nn.AdaptiveAvgPool2d(1), nn.Flatten(), net._fc) \
         if end == "stride32" else None  # fmt: skip
     return bb

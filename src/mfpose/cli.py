@@ -258,6 +258,8 @@ def regress_train(
     feature_cache: Optional[bool] = typer.Option(None, help="Train on cached base features of augmented copies."),
     orientation_crop: int = typer.Option(0, help="Feed the orientation sibling an object-centred crop of N x N px (0: off)."),
     crop_extent: float = typer.Option(0.30, help="Width of that crop in metres at the object's depth."),
+    orientation_end: Optional[str] = typer.Option(None, help="An earlier base layer for the orientation sibling, e.g. stride8."),
+    dropout: Optional[float] = typer.Option(None, help="Dropout probability of both siblings (thesis: 0.25)."),
     seed: int = typer.Option(0, help="Seed of initialisation, sampling and augmentation."),
     threads: int = typer.Option(2, help="torch threads."),
 ) -> None:
@@ -273,7 +275,8 @@ def regress_train(
             loss=loss, backbone=backbone, base_end=base_end, split=split, architecture=architecture,
             rotation_head=rotation_head, iterations=iterations, image_scale=image_scale,
             weights=str(weights) if weights else None, pretrained=pretrained, feature_cache=feature_cache,
-            orientation_crop=orientation_crop, crop_extent=crop_extent, seed=seed, threads=threads,
+            orientation_crop=orientation_crop, crop_extent=crop_extent, orientation_end=orientation_end,
+            dropout=dropout, seed=seed, threads=threads,
         )  # fmt: skip
         metrics = train_regressor(data, run, cfg)
     except (RegressorError, DatasetError, WeightsUnavailable, ValueError) as e:

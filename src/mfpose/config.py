@@ -212,6 +212,8 @@ class RegressorConfig:
     weights: str | None = None
     architecture: str = "vggsibs"  # vggsibs | unified
     rotation_head: str = "quat"
+    orientation_end: str | None = None  # an earlier base layer for the orientation sibling (e.g. stride8)
+    dropout: float = 0.25  # the thesis' keep probability 0.75
     width: int = 128
     split: str = "thesis"  # thesis | positions
     image_scale: float = 1.0

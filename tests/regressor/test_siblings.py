@@ -45,3 +45,13 @@ def test_vgg16_base_and_unified_ablation():
     assert p.shape == (2, 3) and q.shape == (2, 4)
     p, q = UnifiedRegressor(vgg, width=16).eval()(torch.rand(2, 3, 40, 64))
     assert p.shape == (2, 3) and torch.allclose(q.norm(dim=1), torch.ones(2), atol=1e-5)
+
+
+def test_orientation_sibling_can_read_an_earlier_layer(base):
+    m = VGGSibs(base, width=16, orientation_end="stride8").eval()
+    x = torch.rand(2, 3, 64, 96)
+    assert m.orientation_features(x).shape == (2, 40, 8, 12)
+    p, q = m(x)
+    assert p.shape == (2, 3) and torch.allclose(q.norm(dim=1), torch.ones(2), atol=1e-5)
+    with pytest.raises(ValueError, match="no earlier layer 'stride32'"):
+        base(x, "stride32")

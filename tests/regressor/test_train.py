@@ -102,5 +102,5 @@ def test_orientation_crop_is_centred_on_the_object(tiny_collection, tmp_path):
         ys, xs = np.nonzero(load_gt_mask(ds.root, f))
         assert x1 < xs.mean() < x2 and y1 < ys.mean() < y2  # the object is inside its window
         assert (x2 - x1) > np.ptp(xs)  # and the window holds all of it across
-    m = train_regressor(tiny_collection.root, tmp_path / "crop", tiny(orientation_crop=24), show_progress=False)
+    m = train_regressor(tiny_collection.root, tmp_path / "crop", tiny(orientation_crop=24, orientation_end="stride8"), show_progress=False)
     assert m["regressor"]["orientation_crop"] == 24 and np.isfinite(m["splits"]["test2"]["orientation_deg_mean"])

@@ -19,7 +19,7 @@ import torch.nn.functional as F
 from torch import nn
 
 ROTATION_HEADS = ("quat", "6d", "9d")
-DROPOUT = 0.25  # keep probability 0.75
+DROPOUT = 0.25  # the thesis' keep probability 0.75
 
 
 def _conv_block(c_in: int, c_out: int, n_convs: int) -> nn.Sequential:
@@ -33,13 +33,14 @@ def _conv_block(c_in: int, c_out: int, n_convs: int) -> nn.Sequential:
 class PositionSibling(nn.Module):
     """One conv/pool block, then four FC layers to a linear ``(B, 3)`` position."""
 
-    def __init__(self, in_channels: int, width: int = 128, grid: tuple[int, int] = (4, 6), fc: int = 512):
+    def __init__(self, in_channels: int, width: int = 128, grid: tuple[int, int] = (4, 6), fc: int = 512,
+                 dropout: float = DROPOUT):  # fmt: skip
         super().__init__()
         self.features = nn.Sequential(_conv_block(in_channels, width, 2), nn.AdaptiveAvgPool2d(grid), nn.Flatten())
         n = width * grid[0] * grid[1]
         self.head = nn.Sequential(
-            nn.Linear(n, fc), nn.BatchNorm1d(fc), nn.ReLU(inplace=True), nn.Dropout(DROPOUT),
-            nn.Linear(fc, fc // 2), nn.BatchNorm1d(fc // 2), nn.ReLU(inplace=True), nn.Dropout(DROPOUT),
+            nn.Linear(n, fc), nn.BatchNorm1d(fc), nn.ReLU(inplace=True), nn.Dropout(dropout),
+            nn.Linear(fc, fc // 2), nn.BatchNorm1d(fc // 2), nn.ReLU(inplace=True), nn.Dropout(dropout),
             nn.Linear(fc // 2, fc // 4), nn.ReLU(inplace=True),
             nn.Linear(fc // 4, 3),
         )  # fmt: skip
@@ -52,7 +53,7 @@ class OrientationSibling(nn.Module):
     """Two conv/pool blocks (twice the position sibling's), then FC and the rotation head -> ``(B, 4)``."""
 
     def __init__(self, in_channels: int, width: int = 128, grid: tuple[int, int] = (2, 3), fc: int = 256,
-                 rotation_head: str = "quat"):  # fmt: skip
+                 rotation_head: str = "quat", dropout: float = DROPOUT):  # fmt: skip
         super().__init__()
         if rotation_head not in ROTATION_HEADS:
             raise ValueError(f"unknown rotation head {rotation_head!r}; choose from {', '.join(ROTATION_HEADS)}")
@@ -64,7 +65,7 @@ class OrientationSibling(nn.Module):
         n = 2 * width * grid[0] * grid[1]
         out = {"quat": 4, "6d": 6, "9d": 9}[rotation_head]
         self.head = nn.Sequential(
-            nn.Linear(n, fc), nn.BatchNorm1d(fc), nn.ReLU(inplace=True), nn.Dropout(DROPOUT),
+            nn.Linear(n, fc), nn.BatchNorm1d(fc), nn.ReLU(inplace=True), nn.Dropout(dropout),
             nn.BatchNorm1d(fc), nn.Linear(fc, out),
         )  # fmt: skip
 
@@ -99,16 +100,23 @@ class VGGSibs(nn.Module):
     [torch.Size([2, 3]), torch.Size([2, 4])]
     """
 
-    def __init__(self, base: nn.Module, rotation_head: str = "quat", width: int = 128):
+    def __init__(self, base: nn.Module, rotation_head: str = "quat", width: int = 128, dropout: float = DROPOUT,
+                 orientation_end: str | None = None):  # fmt: skip
         super().__init__()
         self.base = base
-        self.position = PositionSibling(base.channels, width)
-        self.orientation = OrientationSibling(base.channels, width, rotation_head=rotation_head)
+        self.orientation_end = orientation_end  # None: both siblings read the base's last layer
+        self.position = PositionSibling(base.channels, width, dropout=dropout)
+        self.orientation = OrientationSibling(base.channels_at(orientation_end), width, rotation_head=rotation_head,
+                                              dropout=dropout)  # fmt: skip
+
+    def orientation_features(self, images: torch.Tensor) -> torch.Tensor:
+        return self.base(images, self.orientation_end)
 
     def forward(self, images: torch.Tensor, images_ori: torch.Tensor | None = None):
         f = self.base(images)
-        f_ori = f if images_ori is None else self.base(images_ori)
-        return self.forward_features(f, f_ori)
+        if images_ori is None and self.orientation_end is None:
+            return self.forward_features(f, f)
+        return self.forward_features(f, self.orientation_features(images if images_ori is None else images_ori))
 
     def forward_features(self, f_pos: torch.Tensor, f_ori: torch.Tensor):
         return self.position(f_pos), self.orientation(f_ori)
@@ -117,16 +125,20 @@ class VGGSibs(nn.Module):
 class UnifiedRegressor(nn.Module):
     """The thesis' preliminary model (ablation): base, one conv, six FC layers to a shared 7-D output."""
 
-    def __init__(self, base: nn.Module, width: int = 128, fc: int = 512):
+    def __init__(self, base: nn.Module, width: int = 128, fc: int = 512, dropout: float = DROPOUT):
         super().__init__()
         self.base = base
+        self.orientation_end = None
         self.features = nn.Sequential(nn.Conv2d(base.channels, width, 3, padding=1), nn.ReLU(inplace=True),
                                       nn.AdaptiveAvgPool2d((4, 6)), nn.Flatten())  # fmt: skip
         dims = [width * 24, fc, fc, fc // 2, fc // 2, fc // 4]
         layers: list[nn.Module] = []
         for a, b in zip(dims[:-1], dims[1:]):
-            layers += [nn.Linear(a, b), nn.ReLU(inplace=True), nn.Dropout(DROPOUT)]
+            layers += [nn.Linear(a, b), nn.ReLU(inplace=True), nn.Dropout(dropout)]
         self.head = nn.Sequential(*layers, nn.Linear(dims[-1], 7))
+
+    def orientation_features(self, images: torch.Tensor) -> torch.Tensor:
+        return self.base(images)
 
     def forward(self, images: torch.Tensor, images_ori: torch.Tensor | None = None):
         return self.forward_features(self.base(images), None)

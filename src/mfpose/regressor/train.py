@@ -92,9 +92,10 @@ def build_model(cfg: RegressorConfig) -> nn.Module:
     if cfg.pretrained or cfg.weights:
         base.freeze()
     if cfg.architecture == "vggsibs":
-        return VGGSibs(base, rotation_head=cfg.rotation_head, width=cfg.width)
+        return VGGSibs(base, rotation_head=cfg.rotation_head, width=cfg.width, dropout=cfg.dropout,
+                       orientation_end=cfg.orientation_end)  # fmt: skip
     if cfg.architecture == "unified":
-        return UnifiedRegressor(base, width=cfg.width)
+        return UnifiedRegressor(base, width=cfg.width, dropout=cfg.dropout)
     raise RegressorError(f"unknown architecture {cfg.architecture!r}; choose vggsibs or unified")
 
 
@@ -120,9 +121,8 @@ class _Siblings(nn.Module):
 
 
 @torch.no_grad()
-def base_features(model: nn.Module, images: torch.Tensor, batch: int = 16) -> torch.Tensor:
-    model.base.eval()
-    return torch.cat([model.base(images[i : i + batch]) for i in range(0, len(images), batch)]) if len(images) else images
+def base_features(extract, images: torch.Tensor, batch: int = 16) -> torch.Tensor:
+    return torch.cat([extract(images[i : i + batch]) for i in range(0, len(images), batch)]) if len(images) else images
 
 
 def orientation_view(images: torch.Tensor, gen: torch.Generator, crop: tuple | None) -> torch.Tensor:
@@ -142,8 +142,8 @@ def augmented_feature_cache(model, images: torch.Tensor, copies: int, gen: torch
     f_pos, f_ori = [], []
     for _ in range(copies):
         coloured = colour_jitter(images, gen)
-        f_pos.append(base_features(model, coloured).half())
-        f_ori.append(base_features(model, orientation_view(coloured, gen, crop)).half())
+        f_pos.append(base_features(model.base, coloured).half())
+        f_ori.append(base_features(model.orientation_features, orientation_view(coloured, gen, crop)).half())
         if progress:
             progress()
     return torch.stack(f_pos), torch.stack(f_ori)
@@ -258,7 +258,7 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
                 f_pos, f_ori = cache[0][k, idx].float(), cache[1][k, idx].float()
             else:
                 coloured = colour_jitter(images[idx], gen)
-                f_pos, f_ori = model.base(coloured), model.base(orientation_view(coloured, gen, crop_of(idx)))
+                f_pos, f_ori = model.base(coloured), model.orientation_features(orientation_view(coloured, gen, crop_of(idx)))
             pred_p, pred_q = trainer(f_pos, f_ori)
             lp, lq = pose_loss(cfg.loss, pred_p, pred_q, targets_p[idx], targets[idx, 3:])
             opt.zero_grad(set_to_none=True)
@@ -304,14 +304,13 @@ def predict_poses(model: nn.Module, norm, images: torch.Tensor, cropper=None, ob
     out = []
     for i in range(0, len(images), batch):
         x = images[i : i + batch]
-        f = model.base(x)
         if cropper is None:
-            p, q = model.forward_features(f, f)
+            p, q = model(x)
             p = p * norm[1] + norm[0]
         else:
-            p = model.position(f) * norm[1] + norm[0]
+            p = model.position(model.base(x)) * norm[1] + norm[0]
             names = objects[i : i + batch] if objects is not None else [next(iter(cropper.origins))] * len(x)
-            q = model.orientation(model.base(cropper.crop(x, cropper.boxes(p.double().numpy(), names))))
+            q = model.orientation(model.orientation_features(cropper.crop(x, cropper.boxes(p.double().numpy(), names))))
         out.append(torch.cat([p, q], 1))
     return torch.cat(out).double().numpy() if out else np.zeros((0, 7))
 
