@@ -57,7 +57,7 @@ def test_tiny_profile_end_to_end(tiny_collection, tmp_path, monkeypatch):
     assert metrics["splits"] == {"test": {"n": 3}}  # merged, not overwritten
     assert 0 <= metrics["labeler_iou"] <= 1 and 0 <= metrics["cam_iou"] <= 1
     d = metrics["labeler"]
-    assert d["splits"]["train"]["objects"]["mug"]["environments"]["wall"]["n"] == 10
+    assert d["splits"]["train"]["objects"]["mug"]["environments"]["wall"]["n"] == len(tiny_collection.select("train", ["mug"]))
     assert set(d["classifier_accuracy"]) == {"val", "test", "test2"}
 
 

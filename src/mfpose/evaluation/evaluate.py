@@ -16,10 +16,21 @@ from mfpose.io import write_json, write_text
 METRIC_DEFAULTS = {"splits": {}, "mean_pose_baseline": {}, "labeler_iou": None, "cam_iou": None, "segmenter_iou": None}
 
 
+class MetricsFileError(ValueError):
+    """A run's metrics.json that cannot be merged into; the message names it."""
+
+
 def merge_metrics(run: Path, updates: dict) -> dict:
     """Merge ``updates`` into ``run/metrics.json`` (each stage writes only its own keys), atomically."""
     path = Path(run) / "metrics.json"
-    current = json.loads(path.read_text()) if path.is_file() else {}
+    current = {}
+    if path.is_file():
+        try:
+            current = json.loads(path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise MetricsFileError(f"{path}: not valid JSON ({e}); fix or delete it") from None
+        if not isinstance(current, dict):
+            raise MetricsFileError(f"{path}: expected a JSON object")
     merged = {**METRIC_DEFAULTS, **current, **updates}
     write_json(path, merged)
     return merged

@@ -18,7 +18,7 @@ import numpy as np
 
 from mfpose.data.dataset import NOCLASS, Dataset, DatasetError
 from mfpose.data.ground_truth import load_gt_mask
-from mfpose.io import write_json
+from mfpose.evaluation.evaluate import MetricsFileError, merge_metrics
 from mfpose.labeler import cam_mask_path, mask_path
 from mfpose.labeler.classifier import LabelerError, labeler_dir
 
@@ -100,20 +100,8 @@ def evaluate_labeler(data: Path | str, run: Path | str) -> dict:
     details["algorithm"] = log.get("algorithm")
     merged = {"labeler_iou": head["iou"] if head else None, "cam_iou": head["cam_iou"] if head else None,
               "labeler": details}  # fmt: skip
-    merge_metrics(run, merged)
+    try:
+        merge_metrics(run, merged)
+    except MetricsFileError as e:
+        raise LabelerError(str(e)) from None
     return merged
-
-
-def merge_metrics(run: Path | str, update: dict) -> Path:
-    """Merge ``update`` into ``RUN/metrics.json`` (created when missing; other keys kept), atomically."""
-    path = Path(run) / "metrics.json"
-    doc = {}
-    if path.is_file():
-        try:
-            doc = json.loads(path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise LabelerError(f"{path}: not valid JSON ({e}); fix or delete it") from None
-        if not isinstance(doc, dict):
-            raise LabelerError(f"{path}: expected a JSON object")
-    doc.update(update)
-    return write_json(path, doc)
