@@ -173,6 +173,10 @@ def import_bop_cmd(
                       f"{c['several_instances']} with several instances, {c['below_min_visible']} below "
                       f"--min-visible {min_visible:g}; rotations off orthonormal by up to "
                       f"{c.get('max_rotation_deviation', 0):.2g}", highlight=False)  # fmt: skip
+        fixed = c.get("reorthonormalised", [])
+        if fixed:
+            console.print(f"scene {scene}: {len(fixed)} rotations off orthonormal by more than 1e-3 were projected onto "
+                          f"SO(3): images {', '.join(map(str, fixed))}", highlight=False)  # fmt: skip
     if s["gt_masks"]:
         console.print(f"gt_masks: {s['gt_masks']}", highlight=False)
     _import_report(s, out)

@@ -210,3 +210,15 @@ def test_cli_import_bop(tmp_path):
         assert len(list(csv.DictReader(fh))) == len(Dataset.load(tmp_path / "duck").frames)
     res = runner.invoke(app, ["import", "bop", str(SCENE), str(tmp_path / "duck"), "--object", "9"])
     assert res.exit_code != 0 and "is not an empty folder" in " ".join(res.output.split())
+
+
+def test_slightly_scaled_real_rotations_are_named_and_projected(driller):
+    """LM-O's own matrices are up to 0.24 % off orthonormal: imported, but named by image."""
+    out, summary = driller
+    fixed = summary["skipped"]["000002"]["reorthonormalised"]
+    assert 3 in fixed and len(fixed) == len(set(fixed)) > 0
+    from mfpose.geometry import quat_to_matrix
+
+    ds = Dataset.load(out)
+    R = quat_to_matrix(ds.poses(ds.frames)[:, 3:])
+    assert np.allclose(R @ np.swapaxes(R, 1, 2), np.eye(3), atol=1e-9)

@@ -292,6 +292,9 @@ def _rotation(R: np.ndarray) -> tuple[np.ndarray, float]:
     return U @ Vt, float(np.max(np.abs(s - 1.0)))
 
 
+REPORT_DEVIATION = 1e-3  # rotations further than this from orthonormal are named in the import report
+
+
 def read_scene(scene: Path, obj_id: int, min_visible: float, rotation_tolerance: float) -> tuple[list[BopFrame], np.ndarray | None, dict]:
     """Frames of object ``obj_id`` in one BOP scene, the scene's ``K`` (3x3) and counts of frames left out.
 
@@ -350,6 +353,8 @@ def read_scene(scene: Path, obj_id: int, min_visible: float, rotation_tolerance:
             raise ImporterError(f"{where}: cam_R_m2c or cam_t_m2c is not finite")
         R_proj, dev = _rotation(R)
         worst = max(worst, dev)
+        if REPORT_DEVIATION < dev <= rotation_tolerance:
+            counts.setdefault("reorthonormalised", []).append(im_id)
         if dev > rotation_tolerance:
             bad_rot.append(f"{im_id} ({'det < 0' if dev == float('inf') else f'off by {dev:.3g}'})")
             continue
