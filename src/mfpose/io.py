@@ -30,6 +30,22 @@ def atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:
     return path
 
 
+def read_json_object(path: str | Path, error: type[Exception] = ValueError, missing: str = "missing") -> dict:
+    """The JSON object in ``path``; ``error`` with one sentence naming the file when it is missing
+    (``missing`` says what to do), not JSON, or not an object.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise error(f"{path}: {missing}")
+    try:
+        doc = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise error(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(doc, dict):
+        raise error(f"{path}: expected a JSON object")
+    return doc
+
+
 def write_text(path: str | Path, text: str) -> Path:
     """Write ``text`` to ``path`` atomically."""
     return atomic_write(path, lambda p: p.write_text(text))

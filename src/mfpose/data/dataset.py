@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,7 +27,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from mfpose.io import write_json, write_text
+from mfpose.io import read_json_object, write_json, write_text
 
 FORMAT_VERSION = 1
 NOCLASS = "noclass"
@@ -224,15 +223,7 @@ def write_frames_csv(path: Path, frames: Sequence[Frame]) -> None:
 
 
 def _read_json(path: Path) -> dict:
-    if not path.is_file():
-        raise DatasetError(f"{path}: missing")
-    try:
-        doc = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise DatasetError(f"{path}: not valid JSON ({e})") from None
-    if not isinstance(doc, dict):
-        raise DatasetError(f"{path}: expected a JSON object")
-    return doc
+    return read_json_object(path, DatasetError)
 
 
 def _parse_float(row: dict, col: str, where: str, problems: list[str]) -> float | None:

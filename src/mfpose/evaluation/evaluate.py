@@ -11,7 +11,7 @@ import numpy as np
 
 from mfpose.evaluation.metrics import mean_pose, pose_error_summary
 from mfpose.geometry import position_error_cm, rotation_error_deg
-from mfpose.io import write_json, write_text
+from mfpose.io import read_json_object, write_json, write_text
 
 METRIC_DEFAULTS = {"splits": {}, "mean_pose_baseline": {}, "labeler_iou": None, "cam_iou": None, "segmenter_iou": None}
 
@@ -23,14 +23,7 @@ class MetricsFileError(ValueError):
 def merge_metrics(run: Path, updates: dict) -> dict:
     """Merge ``updates`` into ``run/metrics.json`` (each stage writes only its own keys), atomically."""
     path = Path(run) / "metrics.json"
-    current = {}
-    if path.is_file():
-        try:
-            current = json.loads(path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise MetricsFileError(f"{path}: not valid JSON ({e}); fix or delete it") from None
-        if not isinstance(current, dict):
-            raise MetricsFileError(f"{path}: expected a JSON object")
+    current = read_json_object(path, MetricsFileError) if path.is_file() else {}
     merged = {**METRIC_DEFAULTS, **current, **updates}
     write_json(path, merged)
     return merged

@@ -42,7 +42,7 @@ from mfpose.data.importers import (
     IDENTITY_POSE, ImporterError, copy_file, format_list, image_size_of, prepare_out, random_splits,
 )  # fmt: skip
 from mfpose.geometry import matrix_to_quat, quat_rotate
-from mfpose.io import write_image, write_json, write_text
+from mfpose.io import read_json_object, write_image, write_json, write_text
 
 ROTATION_TOLERANCE = 1e-2
 MAX_MODEL_POINTS = 2000
@@ -251,15 +251,8 @@ def load_model_points(root: str | Path, obj: str) -> np.ndarray:
 
 
 def _read_json(path: Path) -> dict:
-    if not path.is_file():
-        raise ImporterError(f"{path}: missing (a BOP scene needs scene_gt.json, scene_camera.json, scene_gt_info.json)")
-    try:
-        doc = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise ImporterError(f"{path}: not valid JSON ({e})") from None
-    if not isinstance(doc, dict):
-        raise ImporterError(f"{path}: expected a JSON object keyed by image id")
-    return doc
+    return read_json_object(path, ImporterError,
+                            "missing (a BOP scene needs scene_gt.json, scene_camera.json, scene_gt_info.json)")  # fmt: skip
 
 
 def find_scenes(scene_dir: str | Path) -> list[Path]:
