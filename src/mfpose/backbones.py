@@ -95,13 +95,9 @@ def load_backbone(name: str, end: str, pretrained: bool = True, weights: str | P
 
 
 def _load_state_dict(path: str | Path) -> dict:
-    path = Path(path)
-    if not path.is_file():
-        raise WeightsUnavailable(f"{path}: weights file does not exist")
-    try:
-        sd = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # noqa: BLE001  (any unpickling failure is the same user problem)
-        raise WeightsUnavailable(f"{path}: not a PyTorch state dict ({type(e).__name__}: {e})") from None
+    from mfpose.io import load_torch_file
+
+    sd = load_torch_file(path, WeightsUnavailable, "weights file does not exist", "not a PyTorch state dict")
     if isinstance(sd, dict) and "model" in sd and isinstance(sd["model"], dict):
         sd = sd["model"]
     if not isinstance(sd, dict):

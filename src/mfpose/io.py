@@ -46,6 +46,20 @@ def read_json_object(path: str | Path, error: type[Exception] = ValueError, miss
     return doc
 
 
+def load_torch_file(path: str | Path, error: type[Exception], missing: str, unreadable: str = "not a readable checkpoint"):
+    """``torch.load(path, weights_only=True)`` on the CPU; ``error`` with one sentence naming the file
+    when it is missing (``missing`` says what to do) or cannot be unpickled (``unreadable``)."""
+    import torch
+
+    path = Path(path)
+    if not path.is_file():
+        raise error(f"{path}: {missing}")
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001  (any unpickling failure is the same user problem)
+        raise error(f"{path}: {unreadable} ({type(e).__name__}: {e})") from None
+
+
 def write_text(path: str | Path, text: str) -> Path:
     """Write ``text`` to ``path`` atomically."""
     return atomic_write(path, lambda p: p.write_text(text))

@@ -202,13 +202,9 @@ def save_checkpoint(path: Path, model: GapHiRes, optimizer, scheduler, step: int
 
 def load_checkpoint(path: Path) -> dict:
     """The checkpoint's contents; a :class:`LabelerError` for a missing, corrupt or foreign file."""
-    path = Path(path)
-    if not path.is_file():
-        raise LabelerError(f"{path}: no Labeler checkpoint; run `mfpose label train` first")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # noqa: BLE001  (any unpickling failure is the same user problem)
-        raise LabelerError(f"{path}: not a readable checkpoint ({type(e).__name__}: {e})") from None
+    from mfpose.io import load_torch_file
+
+    state = load_torch_file(path, LabelerError, "no Labeler checkpoint; run `mfpose label train` first")
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
         raise LabelerError(f"{path}: not a Labeler checkpoint (it comes from another model)")
     if state.get("version") != CHECKPOINT_VERSION:

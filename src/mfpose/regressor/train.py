@@ -174,12 +174,9 @@ def _save_checkpoint(path: Path, model, opt, step, gen, cfg, norm, cropper) -> N
 
 def load_checkpoint(path: Path) -> dict:
     """A regressor checkpoint, or one clear :class:`RegressorError` (missing, corrupt, another model)."""
-    if not Path(path).is_file():
-        raise RegressorError(f"{path}: no checkpoint")
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # noqa: BLE001
-        raise RegressorError(f"{path}: not a readable checkpoint ({type(e).__name__})") from None
+    from mfpose.io import load_torch_file
+
+    ck = load_torch_file(path, RegressorError, "no checkpoint")
     if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
         raise RegressorError(f"{path}: not an mfpose regressor checkpoint (format {ck.get('format') if isinstance(ck, dict) else None!r})")
     return ck
