@@ -1,6 +1,7 @@
 """The BOP importer on 40 real LM-O frames (shared/data/lmo-sample, scene test/000002, objects 8 and 9)."""
 import csv
 import json
+import re
 import shutil
 import struct
 from pathlib import Path
@@ -134,7 +135,8 @@ def test_non_orthonormal_rotation_is_reported_by_frame(tmp_path):
     (scene / "scene_gt.json").write_text(json.dumps(gt))
     with pytest.raises(ImporterError, match=r"scene_gt\.json: cam_R_m2c of object 8 is not a rotation.* 61 .*417") as e:
         import_bop(scene, tmp_path / "out", 8)
-    assert "38" not in str(e.value)
+    # only the two corrupted frames are named (the message's path may hold any digits)
+    assert re.search(r"in images 61 \(off by [\d.]+\), 417 \(off by [\d.]+\)$", str(e.value))
     assert not (tmp_path / "out").exists()  # nothing written
 
 
