@@ -72,3 +72,13 @@ def test_frozen_backbone_keeps_its_statistics():
     bb(torch.rand(2, 3, 32, 32))
     assert torch.equal(before, bb.body.bn0.running_mean)
     assert not any(p.requires_grad for p in bb.parameters())
+
+
+def test_several_layers_from_one_pass_equal_separate_passes():
+    bb = load_backbone("efficientnet_lite0", "stride32", pretrained=False).eval()
+    x = torch.rand(1, 3, 40, 64)
+    with torch.no_grad():
+        low, high = bb.features(x, ["stride8", None])
+        assert torch.equal(low, bb(x, end="stride8")) and torch.equal(high, bb(x))
+    with pytest.raises(ValueError, match="no earlier layer"):
+        bb.features(x, ["pool3"])

@@ -138,3 +138,23 @@ def test_quat_average_is_sign_invariant():
 def test_projection_of_a_point_on_the_axis_is_the_principal_point():
     K = np.array([[300.0, 0, 213.5], [0, 300.0, 120.0], [0, 0, 1]])
     assert np.allclose(g.project_points(np.array([[0.0, 0.0, 1.5], [0.1, 0.0, 1.0]]), K), [[213.5, 120.0], [243.5, 120.0]])
+
+
+def test_rotvec_round_trips_and_agrees_with_scipy():
+    q = g.random_quaternions(200, RNG)
+    v = g.quat_to_rotvec(q)
+    assert np.allclose(v, Rotation.from_quat(q).as_rotvec(), atol=1e-9)
+    assert np.allclose(g.quat_to_rotvec(-q), v, atol=1e-9)  # sign-invariant
+    assert np.allclose(g.rotation_error_deg(g.rotvec_to_quat(v), q), 0, atol=1e-6)
+    assert np.allclose(g.rotvec_to_quat(np.zeros(3)), [0, 0, 0, 1]) and np.allclose(g.quat_to_rotvec([0, 0, 0, 1.0]), 0)
+
+
+def test_slerp_agrees_with_scipy_and_takes_the_short_arc():
+    from scipy.spatial.transform import Slerp
+
+    a, b = g.random_quaternions(2, RNG)
+    t = np.linspace(0, 1, 7)
+    ours = g.quat_slerp(np.broadcast_to(a, (7, 4)), np.broadcast_to(-b, (7, 4)), t)
+    theirs = Slerp([0, 1], Rotation.from_quat([a, b]))(t).as_quat()
+    assert np.allclose(g.rotation_error_deg(ours, theirs), 0, atol=1e-6)
+    assert np.allclose(ours[0], a) and np.allclose(g.rotation_error_deg(ours[-1], b), 0, atol=1e-6)

@@ -115,14 +115,20 @@ def data_show(
 
 @app.command("demo")
 def demo(
-    out: Path = typer.Option(Path("demo_run"), help="Folder for the demo's dataset and pictures."),
-    seed: int = typer.Option(0, help="Seed of the simulated collection."),
+    out: Path = typer.Option(Path("demo_run"), help="Folder for the demo's dataset, runs and report."),
+    seed: int = typer.Option(0, help="Seed of the simulated collection and of training."),
+    profile: str = typer.Option("demo", help="Size profile of the pipeline (demo: minutes on 2 CPU cores)."),
+    object_name: str = typer.Option("mug", "--object", help="The object to learn (SOL)."),
+    loss: str = typer.Option("mse+quatdif", help="mse+mse or mse+quatdif."),
 ) -> None:
-    """Collect a small simulated dataset, validate it and write its contact sheet."""
-    from mfpose.config import CollectConfig
+    """Collect a small simulated dataset, run the pipeline as Baseline and Segmented, write the report."""
+    from mfpose.config import CollectConfig, PipelineConfig
     from mfpose.data.contact_sheet import write_contact_sheet
     from mfpose.data.dataset import validate_dataset
     from mfpose.data.sim.collect import CollectionError, collect_sim, collection_summary
+    from mfpose.evaluation.report import write_report
+    from mfpose.experiments import Experiment, run_experiments
+    from mfpose.pipeline import stage_errors
 
     data = out / "data"
     try:
@@ -135,6 +141,34 @@ def demo(
     _print_summary(collection_summary(ds))
     sheet = write_contact_sheet(ds, out / "contact_sheet.png", n=42, columns=7)
     console.print(f"dataset: {data} ({len(ds.frames)} frames, valid)\ncontact sheet: {sheet}")
+    grid = [Experiment("sol", object_name, inp, loss) for inp in ("baseline", "segmented")]
+    try:
+        summary = run_experiments(data, out, grid, PipelineConfig(profile=profile, seed=seed), grid="demo", log=_log)
+        report = write_report(out)
+    except stage_errors() as e:
+        fail(str(e))
+    _print_headline(summary)
+    console.print(f"report: {report['html']} (and {report['markdown']})")
+
+
+def _log(line: str) -> None:
+    console.print(line, highlight=False)
+
+
+def _print_headline(summary: dict) -> None:
+    """Test and test2 errors of each finished experiment, and of the mean-pose baseline."""
+    from mfpose.evaluation.tables import name
+
+    splits = ("test", "test2")
+    t = Table("experiment", *(f"{s} {u}" for s in splits for u in ("cm", "deg")),
+              title="Mean errors next to the mean-pose baseline (predict the training mean pose)")  # fmt: skip
+    done = [r for r in summary["experiments"] if r["status"] == "done"]
+    cells = lambda d: [f"{d[s][k]:.2f}" if s in d else "-" for s in splits for k in ("position_cm_mean", "orientation_deg_mean")]  # noqa: E731
+    for r in done:
+        t.add_row(f"{name(r['input'])} ({name(r['setting'])} {r['object']}, {name(r['loss'])})", *cells(r["splits"]))
+    for obj in dict.fromkeys(r["object"] for r in done):
+        t.add_row(f"mean-pose baseline ({obj})", *cells(next(r for r in done if r["object"] == obj)["mean_pose_baseline"]))
+    console.print(t)
 
 
 # ----------------------------------------------------------------------------- import (issue 8)
@@ -247,6 +281,8 @@ def regress_train(
     run: Path = typer.Argument(..., help="Run folder (created; an existing one is resumed)."),
     input: str = typer.Option("raw", help="raw images (the thesis' Baseline) or segmented ones."),
     segmented_dir: Optional[Path] = typer.Option(None, help="With --input segmented: the folder of segmented images."),
+    paste_backgrounds: Optional[Path] = typer.Option(None, help="Train on the segmented images pasted on random crops of these photos; run on raw ones."),
+    paste_masks: Optional[Path] = typer.Option(None, help="With --paste-backgrounds: masks <image path>.png cutting the objects out (default: non-black pixels)."),
     loss: str = typer.Option("mse+quatdif", help="mse+mse or mse+quatdif."),
     object_name: str = typer.Option("mug", "--object", help="An object of the dataset, or 'all'."),
     backbone: str = typer.Option("efficientnet_lite0", help="efficientnet_lite0 or vgg16."),
@@ -276,6 +312,8 @@ def regress_train(
     try:
         cfg = RegressorConfig.for_profile(
             profile, objects=object_name, input=input, segmented_dir=str(segmented_dir) if segmented_dir else None,
+            paste_backgrounds=str(paste_backgrounds) if paste_backgrounds else None,
+            paste_masks=str(paste_masks) if paste_masks else None,
             loss=loss, backbone=backbone, base_end=base_end, split=split, architecture=architecture,
             rotation_head=rotation_head, iterations=iterations, image_scale=image_scale,
             weights=str(weights) if weights else None, pretrained=pretrained, feature_cache=feature_cache,
@@ -375,6 +413,7 @@ def label_run_cmd(
     full_resolution_cams: Optional[bool] = typer.Option(None, "--full-resolution-cams/--training-size-cams",
                                                         help="Run the classifier on the full image (x --cam-scale)."),
     cam_scale: Optional[float] = typer.Option(None, help="Scale of the image for full-resolution CAMs."),
+    cam_threshold: Optional[float] = typer.Option(None, help="Share of the CAM's peak that bounds the spotlight (thesis 0.35)."),
     kinematic_prior: Optional[bool] = typer.Option(None, "--kinematic-prior/--no-kinematic-prior",
                                                    help="Restrict seeds near the object's projected position."),
     threads: int = typer.Option(0, help="Torch CPU threads (0: torch's default)."),
@@ -389,7 +428,7 @@ def label_run_cmd(
 
         torch.set_num_threads(threads)
     overrides = dict(cam_class=cam_class, full_resolution_cams=full_resolution_cams, cam_scale=cam_scale,
-                     kinematic_prior=kinematic_prior)  # fmt: skip
+                     cam_threshold=cam_threshold, kinematic_prior=kinematic_prior)  # fmt: skip
     try:
         s = label_dataset(run, data, [x.strip() for x in splits.split(",") if x.strip()] if splits else None, overrides)
     except (LabelerError, DatasetError, ValueError) as e:
@@ -448,6 +487,345 @@ def label_evaluate_cmd(
                 t.add_row(split, obj, env, str(e["n"]), f(e["iou"]), f(e["cam_iou"]))
     console.print(t)
     console.print(f"labeler_iou {f(m['labeler_iou'])}, cam_iou {f(m['cam_iou'])} (train) -> {run / 'metrics.json'}")
+
+
+# ----------------------------------------------------------------------------- segment (issue 4)
+segment_app = typer.Typer(help="The Segmenter: learns from the Labeler's masks, segments any image fast.",
+                          no_args_is_help=True)  # fmt: skip
+app.add_typer(segment_app, name="segment")
+
+
+def _set_threads(threads: int) -> None:
+    if threads:
+        import torch
+
+        torch.set_num_threads(threads)
+
+
+@segment_app.command("train")
+def segment_train_cmd(
+    data: Path = typer.Argument(..., help="Dataset folder."),
+    run: Path = typer.Argument(..., help="Run folder with the Labeler's masks (RUN/masks/); the Segmenter goes to RUN/segmenter/."),
+    model: Optional[str] = typer.Option(None, help="fast (EfficientNet-Lite0 + LR-ASPP) or faithful (DeepLabV3-ResNet101); default: the profile's."),
+    setting: Optional[str] = typer.Option(None, help="sol (the object vs background) or mol (every object); default: the run's Labeler's."),
+    object_name: Optional[str] = typer.Option(None, "--object", help="The object of the SOL setting (default: the run's Labeler's)."),
+    profile: str = typer.Option("cpu", help="Size profile: tiny (tests), cpu (this machine), thesis (the paper)."),
+    weights: Optional[Path] = typer.Option(None, help="Local weights: faithful, a torchvision deeplabv3_resnet101 state dict (COCO_WITH_VOC_LABELS_V1); fast, an efficientnet-lite0 one."),
+    pretrained: bool = typer.Option(True, help="Start from pretrained weights (--no-pretrained: random ones, for timing)."),
+    iterations: Optional[int] = typer.Option(None, help="Training steps (default: the profile's)."),
+    image_size: Optional[str] = typer.Option(None, help="HEIGHTxWIDTH the network runs at (default: the profile's)."),
+    seed: Optional[int] = typer.Option(None, help="Seed of initialisation, sampling and augmentation."),
+    threads: int = typer.Option(0, help="Torch CPU threads (0: torch's default)."),
+) -> None:
+    """Train the Segmenter on the Labeler's masks (resumes an interrupted run)."""
+    from mfpose.backbones import WeightsUnavailable
+    from mfpose.config import SegmenterConfig, parse_image_size
+    from mfpose.data.dataset import DatasetError
+    from mfpose.segmenter import SegmenterError, train_segmenter
+
+    _set_threads(threads)
+    try:
+        cfg = SegmenterConfig.for_profile(
+            profile, model=model, setting=setting.lower() if setting else None, object=object_name,
+            weights=str(weights) if weights else None, pretrained=pretrained, iterations=iterations, seed=seed,
+            image_size=parse_image_size(image_size) if image_size else None,
+        )  # fmt: skip
+        r = train_segmenter(data, run, cfg)
+    except (SegmenterError, DatasetError, WeightsUnavailable, ValueError) as e:
+        fail(str(e))
+    fr = r.frames
+    resumed = f" (resumed at step {r.resumed_from})" if r.resumed_from else ""
+    loss = f"; final loss {r.history[-1]['loss']:.4f}" if r.history else ""
+    console.print(f"trained the Segmenter ({'/'.join(r.classes)}) for {r.step} steps{resumed} in {r.seconds:.0f} s on "
+                  f"{fr.get('images', 0)} images ({fr.get('noclass', 0)} noclass; {len(fr.get('empty_masks_left_out', []))} "
+                  f"with an empty Labeler mask left out){loss}; weights: {r.weights}", highlight=False)  # fmt: skip
+
+
+@segment_app.command("run")
+def segment_run_cmd(
+    data: Path = typer.Argument(..., help="Dataset folder."),
+    run: Path = typer.Argument(..., help="Run folder with a trained Segmenter; images go to RUN/segmented/."),
+    splits: Optional[str] = typer.Option(None, help="Comma-separated splits to segment (default: all)."),
+    threads: int = typer.Option(0, help="Torch CPU threads (0: torch's default)."),
+) -> None:
+    """Write every image of the Segmenter's objects (and noclass) with its background black to
+    RUN/segmented/<image path>; resumable. An unreadable image or one of the wrong size is skipped and
+    named; all others are written, then the command exits 1 (fix them and run again: only they are redone)."""
+    from mfpose.data.dataset import DatasetError
+    from mfpose.segmenter import SegmenterError, segment_dataset
+
+    _set_threads(threads)
+    try:
+        s = segment_dataset(run, data, [x.strip() for x in splits.split(",") if x.strip()] if splits else None)
+    except (SegmenterError, DatasetError, ValueError) as e:
+        fail(str(e))
+    console.print(f"segmented {s['written']} images of {', '.join(s['splits'])} into {s['output']} "
+                  f"({s['kept']} already there)", highlight=False)  # fmt: skip
+    if s["skipped"]:
+        for frame_id, problem in s["skipped"].items():
+            err.print(f"- skipped {frame_id}: {problem}", highlight=False)
+        fail(f"{len(s['skipped'])} image{'s' if len(s['skipped']) > 1 else ''} could not be segmented and "
+             f"{'were' if len(s['skipped']) > 1 else 'was'} skipped (listed above); fix and run again")  # fmt: skip
+
+
+@segment_app.command("evaluate")
+def segment_evaluate_cmd(
+    data: Path = typer.Argument(..., help="Dataset folder with gt_masks/ (simulated data)."),
+    run: Path = typer.Argument(..., help="Run folder with a trained Segmenter."),
+    overlays: int = typer.Option(0, help="Write this many overlay pictures of test and test2 frames each to RUN/segmenter/overlays/."),
+    threads: int = typer.Option(0, help="Torch CPU threads (0: torch's default); also those of the latency."),
+) -> None:
+    """IoU per split against gt_masks/ beside the Labeler's on the same frames, and the latency;
+    merges segmenter_iou into RUN/metrics.json."""
+    from mfpose.data.dataset import DatasetError
+    from mfpose.segmenter import SegmenterError, evaluate_segmenter
+
+    _set_threads(threads)
+    try:
+        m = evaluate_segmenter(data, run, overlays=overlays)
+    except (SegmenterError, DatasetError, ValueError) as e:
+        fail(str(e))
+    d = m["segmenter"]
+    f = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
+    t = Table("split", "object", "n", "Segmenter IoU", "Labeler IoU (same frames)", "Segmenter IoU (same frames)",
+              title=f"Segmenter ({d['model']}; {d['weights']})")  # fmt: skip
+    for split, s in d["splits"].items():
+        if len(s["objects"]) > 1:  # MOL: each object, then all of them
+            for obj, o in s["objects"].items():
+                t.add_row(split, obj, str(o["n"]), f(o["iou"]), "", "")
+        vs = s.get("vs_labeler", {})
+        t.add_row(split, "/".join(s["objects"]) if len(s["objects"]) == 1 else "all", str(s["n"]), f(s["iou"]),
+                  f(vs.get("labeler_iou")), f(vs.get("segmenter_iou")))  # fmt: skip
+    console.print(t)
+    size = "x".join(map(str, d["latency_size"]))
+    console.print(f"latency {d['latency_ms']:.1f} ms per {size} frame (batch 1, {d['latency_threads']} threads); "
+                  f"{len(d['overlays'])} overlays -> {run / 'segmenter' / 'overlays'}; metrics -> {run / 'metrics.json'}",
+                  highlight=False)  # fmt: skip
+
+
+# ----------------------------------------------------------------------------- pipeline, experiments, report (issue 6)
+pipeline_app = typer.Typer(help="The whole pipeline for one experiment: label, segment, regress, evaluate.",
+                           no_args_is_help=True)  # fmt: skip
+experiments_app = typer.Typer(help="Grids of pipeline runs (the thesis' 28 experiments).", no_args_is_help=True)
+app.add_typer(pipeline_app, name="pipeline")
+app.add_typer(experiments_app, name="experiments")
+
+
+@pipeline_app.command("run")
+def pipeline_run_cmd(
+    data: Path = typer.Argument(..., help="Dataset folder."),
+    run: Path = typer.Argument(..., help="Run folder (created; finished stages are skipped, interrupted ones resumed)."),
+    profile: Optional[str] = typer.Option(None, help="Size profile: tiny, cpu, thesis or demo (default cpu)."),
+    object_name: Optional[str] = typer.Option(None, "--object", help="The Regressor's object, or 'all' (MOL)."),
+    setting: Optional[str] = typer.Option(None, help="sol (one object vs noclass) or mol (every object): the Labeler and Segmenter's classes."),
+    segmented: Optional[bool] = typer.Option(None, "--segmented/--baseline", help="Regress on segmented images (default) or raw ones."),
+    loss: Optional[str] = typer.Option(None, help="mse+mse or mse+quatdif (default)."),
+    paste_backgrounds: Optional[Path] = typer.Option(None, help="Segment-and-paste: train on segmented objects pasted on these photos, run on raw images."),
+    config: Optional[Path] = typer.Option(None, help="TOML / YAML / JSON file of settings (a RUN/config.json too); flags override it."),
+    shared: Optional[Path] = typer.Option(None, help="Folder of the shareable Labeler / Segmenter stages (default RUN/shared)."),
+    seed: Optional[int] = typer.Option(None, help="Seed of every stage (default 0)."),
+) -> None:
+    """Train the Labeler, Segmenter and Regressor as needed and evaluate (SPEC §12)."""
+    from mfpose.pipeline import load_pipeline_config, run_pipeline, stage_errors
+
+    if paste_backgrounds and segmented is False:
+        fail("--paste-backgrounds trains on segmented objects (the Labeler and Segmenter run); it cannot go with --baseline")
+    inp = "pasted" if paste_backgrounds else None if segmented is None else "segmented" if segmented else "baseline"
+    try:
+        cfg = load_pipeline_config(config, profile=profile, object=object_name, setting=setting, input=inp, loss=loss,
+                                   paste_backgrounds=str(paste_backgrounds) if paste_backgrounds else None, seed=seed)  # fmt: skip
+        result = run_pipeline(data, run, cfg, shared=shared, log=_log)
+    except stage_errors() as e:
+        fail(str(e))
+    _print_pose_metrics(result.metrics)
+    m = result.metrics
+    iou = [f"{k} {m[k]:.3f}" for k in ("labeler_iou", "cam_iou") if isinstance(m.get(k), float)]
+    iou += [f"segmenter_iou {k} {v:.3f}" for k, v in (m.get("segmenter_iou") or {}).items() if isinstance(v, float)]
+    if iou:
+        console.print(", ".join(iou), highlight=False)
+    console.print(f"ran: {', '.join(result.ran()) or 'nothing (every stage was up to date)'}; metrics: {run / 'metrics.json'}; "
+                  f"config: {run / 'config.json'}; report: mfpose report {run}", highlight=False)  # fmt: skip
+
+
+@experiments_app.command("thesis28")
+def experiments_thesis28_cmd(
+    data: Path = typer.Argument(..., help="Dataset folder (with mug, pitcher and remote)."),
+    out: Path = typer.Argument(..., help="Folder of the grid: runs/, shared/, experiments.json (resumable)."),
+    profile: str = typer.Option("cpu", help="Size profile: tiny, cpu, thesis or demo."),
+    shard: Optional[str] = typer.Option(None, help="Run only shard i of n (1-based, e.g. 2/4; a SLURM array: $SLURM_ARRAY_TASK_ID/N)."),
+    objects: str = typer.Option("mug,pitcher,remote", help="Comma-separated objects of the grid."),
+    paste_backgrounds: Optional[Path] = typer.Option(None, help="Also run every Segmented experiment as Pasted (segment-and-paste on these photos)."),
+    config: Optional[Path] = typer.Option(None, help="TOML / YAML / JSON file of stage settings applied to every experiment."),
+    seed: Optional[int] = typer.Option(None, help="Seed of every stage (default 0)."),
+) -> None:
+    """The thesis' 28 experiments: {Baseline, Segmented} x {MSE+MSE, MSE+QuatDif} x {MOL: 3 objects + all; SOL: 3 objects}."""
+    from mfpose.experiments import parse_shard, run_experiments, thesis_grid
+    from mfpose.pipeline import load_pipeline_config, stage_errors
+
+    try:
+        base = load_pipeline_config(config, profile=profile, seed=seed,
+                                    input="pasted" if paste_backgrounds else None,
+                                    paste_backgrounds=str(paste_backgrounds) if paste_backgrounds else None)  # fmt: skip
+        inputs = ("baseline", "segmented", "pasted") if paste_backgrounds else ("baseline", "segmented")
+        grid = thesis_grid([o.strip() for o in objects.split(",") if o.strip()], inputs)
+        summary = run_experiments(data, out, grid, base, parse_shard(shard), grid="thesis28", log=_log)
+    except stage_errors() as e:
+        fail(str(e))
+    console.print(f"{summary['done']} of {summary['total']} experiments finished; summary: {out / 'experiments.json'}; "
+                  f"tables: mfpose report {out}", highlight=False)  # fmt: skip
+
+
+@app.command("report")
+def report_cmd(target: Path = typer.Argument(..., help="A pipeline RUN folder, or a grid's OUT folder.")) -> None:
+    """Write report.md and a self-contained report.html: result tables, plots, Labeler and Segmenter figures."""
+    from mfpose.evaluation.report import ReportError, write_report
+
+    try:
+        r = write_report(target)
+    except ReportError as e:
+        fail(str(e))
+    console.print(f"wrote {r['html']} and {r['markdown']} ({len(r['tables'])} tables)", highlight=False)
+
+
+# ----------------------------------------------------------------------------- track, export, bench (issue 7)
+def _load_tracker(run: Path, filter_name: str, segment: Optional[bool], lost_threshold: float, data: Optional[Path],
+                  gate: Optional[str] = None):  # fmt: skip
+    from mfpose.tracker import Tracker, make_filter
+
+    g = tuple(float(v) for v in gate.split(",")) if gate else None
+    if g is not None and len(g) != 2:
+        fail(f"--gate {gate!r} must be CM,DEG")
+    return Tracker.load(run, filter=make_filter(filter_name, gate=g), segment=segment, lost_threshold=lost_threshold, data=data)
+
+
+@app.command("track")
+def track_cmd(
+    run: Path = typer.Argument(..., help="Run folder (Regressor at RUN/ or RUN/regressor/; RUN/segmenter/, RUN/labeler/ when present)."),
+    source: str = typer.Argument(..., help="Folder of images, video file, camera index, dataset folder (or DATA:SPLIT), or a split with --data."),
+    out: Path = typer.Option(..., "--out", help="Per-frame CSV to write; the summary goes beside it (.summary.json)."),
+    overlay: Optional[Path] = typer.Option(None, help="Overlays: a folder of images, or a video file (.mp4)."),
+    filter_name: str = typer.Option("none", "--filter", help="Temporal filter: none, slerp or cv (constant velocity)."),
+    gate: Optional[str] = typer.Option(None, help="CM,DEG: a measurement this far from the filter's prediction restarts it."),
+    data: Optional[Path] = typer.Option(None, help="Dataset for the camera model (and SOURCE may be one of its splits)."),
+    split: Optional[str] = typer.Option(None, help="With a dataset SOURCE: its split (default test2)."),
+    objects: Optional[str] = typer.Option(None, help="With a dataset SOURCE: objects whose frames to track (default: the tracked one + noclass)."),
+    segment: Optional[bool] = typer.Option(None, "--segment/--no-segment", help="Run the Segmenter (default: when the Regressor needs it)."),
+    runtime: str = typer.Option("torch", help="torch, or onnx / torchscript (exported now, beside --out)."),
+    image_size: Optional[str] = typer.Option(None, help="HxW of the frames, for an exported runtime (default: the dataset's)."),
+    lost_threshold: float = typer.Option(0.5, help="Frames with a lower confidence are flagged lost."),
+    max_frames: Optional[int] = typer.Option(None, help="Stop after this many frames (a camera runs until Ctrl-C)."),
+    threads: int = typer.Option(2, help="torch threads."),
+) -> None:
+    """Track the object through a stream: a pose, confidence, lost flag and stage latencies per frame."""
+    import torch
+
+    from mfpose.config import parse_image_size
+    from mfpose.data.dataset import NOCLASS, SPLITS
+    from mfpose.tracker import TrackerError
+    from mfpose.tracker.sources import SourceError, open_source
+    from mfpose.tracker.track import summary_path, track
+
+    torch.set_num_threads(threads)
+    if data is not None and source in SPLITS:
+        source = f"{data}:{source}"
+    try:
+        tracker = _load_tracker(run, filter_name, segment, lost_threshold, data, gate)
+        chosen = [o.strip() for o in objects.split(",")] if objects else ([tracker.object_name, NOCLASS] if tracker.object_name else None)
+        src = open_source(source, split, chosen)
+        if runtime != "torch":
+            from mfpose.tracker.export import exported_tracker
+
+            known = src.dataset or tracker.camera
+            size = parse_image_size(image_size) if image_size else (known.image_size if known is not None else None)
+            if size is None:
+                fail("an exported runtime is traced at one image size: give --image-size HxW")
+            tracker = exported_tracker(tracker, out.parent / f"{out.stem}_{runtime}", size, runtime)
+        s = track(tracker, src, out, overlay, max_frames=max_frames, report=lambda m: err.print(f"warning: {m}", highlight=False))
+    except (TrackerError, SourceError, ValueError, OSError) as e:
+        fail(str(e))
+    _print_track_summary(s)
+    console.print(f"poses: {out}; summary: {summary_path(out)}" + (f"; overlay: {overlay}" if overlay else ""), highlight=False)
+
+
+def _print_track_summary(s: dict) -> None:
+    stages = ", ".join(f"{k} {v:.1f}" for k, v in s.get("latency_ms", {}).items())
+    console.print(f"{s['frames']} frames tracked ({len(s['skipped'])} skipped, {s['lost']} lost) at {s.get('fps', 0):.1f} fps "
+                  f"({s['runtime']}; presence: {s['presence_signal']}; filter: {s['filter']}); mean ms: {stages}", highlight=False)  # fmt: skip
+    if "noclass_frames" in s:
+        console.print(f"noclass frames flagged lost: {s['noclass_flagged_lost']:.0%} of {s['noclass_frames']}; "
+                      f"object frames flagged lost: {s.get('object_frames_lost', 0):.0%}", highlight=False)  # fmt: skip
+    if "accuracy" in s:
+        t = Table("poses", "n", "cm mean", "deg mean", "5cm/5°", "jitter cm", "jitter deg", "error jitter cm", "error jitter deg",
+                  title="Accuracy vs the labels (jitter: frame-to-frame change; error jitter: of the error)")  # fmt: skip
+        nan = float("nan")
+        for key, a in s["accuracy"].items():
+            j = s["jitter"][key]
+            t.add_row(key, str(a["n"]), f"{a['position_cm_mean']:.2f}", f"{a['orientation_deg_mean']:.2f}", f"{a['acc_5cm_5deg']:.2f}",
+                      f"{j.get('jitter_cm', nan):.2f}", f"{j.get('jitter_deg', nan):.2f}",
+                      f"{a.get('error_jitter_cm', nan):.2f}", f"{a.get('error_jitter_deg', nan):.2f}")  # fmt: skip
+        console.print(t)
+
+
+@app.command("export")
+def export_cmd(
+    run: Path = typer.Argument(..., help="Run folder with a trained Regressor."),
+    out_dir: Path = typer.Argument(..., help="Folder for the exported networks (posenet.*, segmenter.*)."),
+    format: str = typer.Option("onnx", help="onnx (onnxruntime) or torchscript."),
+    image_size: Optional[str] = typer.Option(None, help="HxW of the camera's frames (default: the run dataset's)."),
+    segment: Optional[bool] = typer.Option(None, "--segment/--no-segment", help="Export the Segmenter too (default: when the Regressor needs it)."),
+) -> None:
+    """Export a run's runtime networks (Regressor + presence head, Segmenter) for onnxruntime or TorchScript."""
+    from mfpose.config import parse_image_size
+    from mfpose.tracker import Tracker, TrackerError
+    from mfpose.tracker.export import export_tracker
+
+    try:
+        tracker = Tracker.load(run, segment=segment)
+        size = parse_image_size(image_size) if image_size else (tracker.camera.image_size if tracker.camera else None)
+        if size is None:
+            fail("the run's dataset is not here to say the image size: give --image-size HxW")
+        paths = export_tracker(tracker, out_dir, size, format)
+    except (TrackerError, ValueError, OSError) as e:
+        fail(str(e))
+    console.print(f"exported for {size[0]}x{size[1]} images: " + ", ".join(str(p) for p in paths.values()), highlight=False)
+
+
+@app.command("bench")
+def bench_cmd(
+    image_size: str = typer.Option("240x427", help="HxW of the frames."),
+    configs: str = typer.Option("thesis,fast,paste", help="Configurations: thesis, fast, paste (random weights)."),
+    run: Optional[Path] = typer.Option(None, help="Time the trained networks of this run instead."),
+    threads: int = typer.Option(2, help="torch / onnxruntime threads."),
+    warmup: int = typer.Option(3, help="Untimed frames first."),
+    repeats: int = typer.Option(20, help="Timed frames (the median is reported)."),
+    export: bool = typer.Option(True, "--export/--no-export", help="Also time each configuration exported to ONNX on onnxruntime."),
+    matmul_size: int = typer.Option(2048, help="N of the N x N float32 matmul that measures the GFLOP/s ceiling."),
+    out: Optional[Path] = typer.Option(None, "--out", help="JSON file to write."),
+) -> None:
+    """Frames per second, per-stage latency and GFLOP/s (vs a matmul ceiling) of the runtime configurations."""
+    from mfpose.config import parse_image_size
+    from mfpose.io import write_json
+    from mfpose.tracker import TrackerError
+    from mfpose.tracker.bench import bench
+
+    try:
+        r = bench(parse_image_size(image_size), [c.strip() for c in configs.split(",") if c.strip()], run, threads, warmup,
+                  repeats, export, matmul_size, report=lambda m: err.print(m, highlight=False))  # fmt: skip
+    except (TrackerError, ValueError, OSError) as e:
+        fail(str(e))
+    stages = ["preprocess", "segment", "regress", "filter"]
+    weights = next(iter(r["configs"].values()))["weights"]
+    t = Table("config", "runtime", "fps", *(f"{s} ms" for s in stages), "total ms", "GFLOPs", "GFLOP/s", "of ceiling",
+              title=f"{image_size}, batch 1, {threads} threads, {weights} weights; matmul ceiling "
+                    f"{r['matmul_gflops_ceiling']:.1f} GFLOP/s")  # fmt: skip
+    for name, c in r["configs"].items():
+        ms = c["latency_ms"]
+        t.add_row(name, c["runtime"], f"{c['fps']:.1f}", *(f"{ms[s]:.1f}" if s in ms else "-" for s in stages), f"{ms['total']:.1f}",
+                  f"{c['gflops']:.2f}", f"{c['achieved_gflops_per_s']:.1f}", f"{c['fraction_of_ceiling']:.0%}")  # fmt: skip
+    console.print(t)
+    if out:
+        write_json(out, r)
+        console.print(f"wrote {out}")
 
 
 def main() -> None:

@@ -149,7 +149,9 @@ class LabelerConfig:
         profiles = {
             "tiny": dict(head_channels=(32, 32), iterations=30, batch_size=8, lr=2e-2, checkpoint_every=10,
                          min_mask_pixels=8),
-            "cpu": dict(),
+            # efficientnet's stride-16 CAM spreads wider than the thesis' VGG hi-res one: at 0.35 its spotlight
+            # takes in the floor around the object (mug IoU 0.51); 0.75 keeps it on the object (0.84 on 40 mug frames)
+            "cpu": dict(cam_threshold=0.75),
             "thesis": dict(backbone="vgg16", backbone_end="conv5_3_hires", freeze_backbone=False,
                            head_channels=(1024, 1024), image_size=(240, 427), iterations=4000, batch_size=32,
                            lr=5e-5, checkpoint_every=250),
@@ -198,13 +200,18 @@ class RegressorConfig:
     ``cpu`` profile; the same augmentations, a finite sample of them). Off: two passes through the
     base every step, as in the thesis. ``split``: ``thesis`` keeps the dataset's random split;
     ``positions`` re-splits the training rounds by whole grid positions, so no test pose sits on a
-    training grid position.
+    training grid position. ``paste_backgrounds`` (segment-and-paste, thesis §5.3.5): train on the
+    segmented images of ``segmented_dir`` pasted on random crops of the photos in that folder, cut out
+    by the masks of ``paste_masks`` (``<image path>.png``, object = 255; default: the non-black
+    pixels), and evaluate / run on raw images (``input`` raw), so no Segmenter is needed at runtime.
     """
 
     profile: str = "cpu"
     objects: str = "mug"  # one object name, or "all"
     input: str = "raw"  # raw | segmented
     segmented_dir: str | None = None
+    paste_backgrounds: str | None = None
+    paste_masks: str | None = None
     loss: str = "mse+quatdif"
     backbone: str = "efficientnet_lite0"
     base_end: str | None = None  # default per backbone: vgg16 pool3, efficientnet_lite0 stride16
@@ -251,3 +258,182 @@ class RegressorConfig:
     @classmethod
     def from_json(cls, d: dict) -> "RegressorConfig":
         return cls(**{k: v for k, v in d.items() if k in {f.name for f in fields(cls)}})
+
+
+PIPELINE_INPUTS = ("baseline", "segmented", "pasted")
+PIPELINE_PRESETS = {  # pipeline profiles beyond PROFILES: (stage profile, stage overrides)
+    "demo": ("cpu", {"labeler": dict(iterations=100, image_size=(120, 213), checkpoint_every=25),
+                     "segmenter": dict(iterations=300, checkpoint_every=100),
+                     "regressor": dict(iterations=600, augment_copies=2, image_scale=0.5)}),
+}  # fmt: skip
+
+
+@dataclass
+class PipelineConfig:
+    """One experiment of ``mfpose pipeline run`` (SPEC §7, §12): which stages run, with what.
+
+    ``input``: ``baseline`` (the Regressor on raw images; no Labeler or Segmenter), ``segmented``
+    (it trains and runs on the Segmenter's output), or ``pasted`` (it trains on segmented objects
+    pasted on random crops of the photos in ``paste_backgrounds`` and runs on raw images, thesis
+    §5.3.5). ``setting``: the Labeler and Segmenter's classes (``sol``: ``object`` vs noclass;
+    ``mol``: every object); ``object``: the Regressor's object, or ``all`` (MOL only; default: the
+    dataset's only object, or ``all`` for MOL). ``labeler`` / ``segmenter`` / ``regressor``: overrides
+    of any field of that stage's config. ``profile``: a stage profile (``tiny``, ``cpu``, ``thesis``)
+    or ``demo`` (``cpu`` cut down so that ``mfpose demo`` finishes in minutes).
+    """
+
+    profile: str = "cpu"
+    setting: str = "sol"
+    object: str | None = None
+    input: str = "segmented"
+    loss: str = "mse+quatdif"
+    paste_backgrounds: str | None = None
+    seed: int = 0
+    labeler: dict = field(default_factory=dict)
+    segmenter: dict = field(default_factory=dict)
+    regressor: dict = field(default_factory=dict)
+
+    STAGES = ("labeler", "segmenter", "regressor")
+
+    def __post_init__(self):
+        if self.profile not in (*PROFILES, *PIPELINE_PRESETS):
+            raise ValueError(f"unknown profile {self.profile!r}; choose from {', '.join((*PROFILES, *PIPELINE_PRESETS))}")
+        if self.setting not in ("sol", "mol"):
+            raise ValueError(f"setting {self.setting!r} must be sol or mol")
+        if self.input not in PIPELINE_INPUTS:
+            raise ValueError(f"input {self.input!r} must be one of {', '.join(PIPELINE_INPUTS)}")
+        if (self.input == "pasted") != bool(self.paste_backgrounds):
+            raise ValueError("input 'pasted' and --paste-backgrounds DIR go together")
+        if self.setting == "sol" and self.object == "all" and self.input != "baseline":
+            raise ValueError("the SOL setting trains one object's Labeler and Segmenter; use --setting mol for --object all")
+
+    @property
+    def stage_profile(self) -> str:
+        """The profile of the stage configs (``demo`` runs ``cpu`` with smaller sizes)."""
+        return PIPELINE_PRESETS[self.profile][0] if self.profile in PIPELINE_PRESETS else self.profile
+
+    def overrides(self, stage: str) -> dict:
+        """The profile preset's then this config's overrides of ``stage`` (labeler, segmenter, regressor)."""
+        preset = PIPELINE_PRESETS[self.profile][1].get(stage, {}) if self.profile in PIPELINE_PRESETS else {}
+        return {**preset, **getattr(self, stage)}
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, d: dict, where: str = "the pipeline config") -> "PipelineConfig":
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"{where}: unknown setting {unknown[0]!r}; the settings are {', '.join(sorted(names))}")
+        for stage in cls.STAGES:
+            if not isinstance(d.get(stage, {}), dict):
+                raise ValueError(f"{where}: {stage!r} must be a table of {stage} settings")
+        return cls(**d)
+
+
+def read_config_file(path: Path | str) -> dict:
+    """The settings in a TOML (``.toml``), YAML (``.yaml``, ``.yml``) or JSON file, as a dict; a saved
+    ``RUN/config.json`` gives its ``pipeline`` block. A ``ValueError`` names the file and the problem."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: config file not found")
+    suffix = path.suffix.lower()
+    if suffix not in (".toml", ".yaml", ".yml", ".json"):
+        raise ValueError(f"{path}: a config file must be .toml, .yaml, .yml or .json")
+    try:
+        if suffix == ".toml":
+            import tomllib
+
+            d = tomllib.loads(path.read_text())
+        elif suffix == ".json":
+            d = json.loads(path.read_text())
+        else:
+            import yaml
+
+            d = yaml.safe_load(path.read_text()) or {}
+    except Exception as e:  # noqa: BLE001  (each parser has its own error classes)
+        raise ValueError(f"{path}: cannot be parsed ({type(e).__name__}: {str(e).splitlines()[0]})") from None
+    if not isinstance(d, dict):
+        raise ValueError(f"{path}: expected a table of settings at the top")
+    return d.get("pipeline", d) if isinstance(d.get("pipeline"), dict) else d
+
+
+@dataclass
+class SegmenterConfig:
+    """Settings of the Segmenter (SPEC §5, thesis §3.4, §4.3.2); ``for_profile`` fills the sizes.
+
+    ``model``: ``fast`` (EfficientNet-Lite0 + LR-ASPP head on the ``low_end`` and ``high_end`` maps,
+    ``head_channels`` wide) or ``faithful`` (torchvision DeepLabV3-ResNet101). ``finetune`` also
+    trains the backbone's last stage (fast: the stride-32 blocks; faithful: ``layer4`` and the ASPP)
+    at ``lr_finetune``; the new layers learn at ``lr_new`` (Adam; the thesis: 1e-3 / 1e-4, constant),
+    both decayed exponentially to ``lr_final_fraction`` of themselves. ``image_size`` is the network's
+    input in training and prediction (``None``: the dataset's); predictions are upsampled to the
+    input image. Augmentation, on image and mask together: random scale in ``scale_range``,
+    pad by ``pad_fraction`` and crop back, mirror; then colour jitter of strength ``colour_jitter``.
+    Labels are the Labeler's masks only (``RUN/masks/``) of the frames of ``train_splits``; without
+    ``setting`` / ``object`` the Segmenter learns the classes of the run's Labeler.
+
+    Profiles: ``tiny`` (tests, seconds), ``cpu`` (one SOL object in minutes on 2 cores: half
+    resolution, stride-4 detail), ``thesis`` (the paper: faithful, 240x427, batch 8, 15k steps).
+    """
+
+    profile: str = "cpu"
+    model: str = "fast"  # fast | faithful
+    setting: str | None = None  # sol: the object vs background; mol: every object; None: the run's Labeler's
+    object: str | None = None  # the SOL object; None: the run's Labeler's, or the dataset's only object
+    pretrained: bool = True
+    weights: str | None = None
+    low_end: str = "stride4"
+    high_end: str = "stride32"
+    head_channels: int = 128
+    finetune: bool = True
+    image_size: tuple[int, int] | None = (120, 213)
+    train_splits: tuple[str, ...] = ("train",)
+    iterations: int = 1000
+    batch_size: int = 8
+    lr_new: float = 1e-3
+    lr_finetune: float = 1e-4
+    lr_final_fraction: float = 0.1
+    scale_range: tuple[float, float] = (0.75, 1.25)
+    pad_fraction: float = 0.1
+    mirror: bool = True
+    colour_jitter: float = 0.25
+    seed: int = 0
+    checkpoint_every: int = 100
+
+    # fields that define the trained network: a checkpoint must agree on them to be resumed or used
+    MODEL_FIELDS = ("model", "setting", "object", "low_end", "high_end", "head_channels", "finetune", "image_size")
+
+    @classmethod
+    def for_profile(cls, name: str, **overrides) -> "SegmenterConfig":
+        """The named size profile (``tiny``, ``cpu``, ``thesis``) with ``overrides`` (``None`` ignored)."""
+        profiles = {
+            "tiny": dict(image_size=None, low_end="stride8", head_channels=16, iterations=12, batch_size=4,
+                         checkpoint_every=4),
+            "cpu": dict(),
+            "thesis": dict(model="faithful", image_size=(240, 427), iterations=15000, batch_size=8,
+                           lr_final_fraction=1.0, scale_range=(0.5, 1.5), checkpoint_every=500),
+        }  # fmt: skip
+        if name not in profiles:
+            raise ValueError(f"unknown segmenter profile {name!r}; choose from {', '.join(profiles)}")
+        names = {f.name for f in fields(cls)}
+        unknown = [k for k in overrides if k not in names]
+        if unknown:
+            raise ValueError(f"SegmenterConfig has no setting {unknown[0]!r}")
+        return cls(profile=name, **{**profiles[name], **{k: v for k, v in overrides.items() if v is not None}})
+
+    def model_key(self) -> dict:
+        d = self.to_json()
+        return {k: d[k] for k in self.MODEL_FIELDS}
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, d: dict) -> "SegmenterConfig":
+        cfg = cls(**{k: v for k, v in d.items() if k in {f.name for f in fields(cls)}})
+        cfg.train_splits, cfg.scale_range = tuple(cfg.train_splits), tuple(cfg.scale_range)
+        if cfg.image_size is not None:
+            cfg.image_size = tuple(cfg.image_size)  # type: ignore[assignment]
+        return cfg

@@ -349,6 +349,45 @@ def quat_average(q: Array) -> np.ndarray:
     return quat_canonical(vecs[:, -1])
 
 
+def rotvec_to_quat(v: Array) -> np.ndarray:
+    """Unit xyzw quaternions ``(..., 4)`` of rotation vectors ``(..., 3)`` (axis x angle in radians); numpy.
+
+    >>> np.round(rotvec_to_quat(np.array([0, 0, math.pi])), 6)
+    array([0., 0., 1., 0.])
+    """
+    v = np.asarray(v, dtype=np.float64)
+    _check_last(v, 3, "v")
+    angle = np.linalg.norm(v, axis=-1, keepdims=True)
+    # sin(a/2)/a without 0/0: numpy's sinc is sin(pi x)/(pi x)
+    return np.concatenate([0.5 * np.sinc(angle / (2 * np.pi)) * v, np.cos(angle / 2)], -1)
+
+
+def quat_to_rotvec(q: Array) -> np.ndarray:
+    """Rotation vectors ``(..., 3)`` (angle in ``[0, pi]``) of quaternions ``(..., 4)``; sign-invariant; numpy.
+
+    >>> np.round(quat_to_rotvec(np.array([0, 0, -1.0, 0])), 6) + 0.0
+    array([0.      , 0.      , 3.141593])
+    """
+    q = quat_canonical(quat_normalize(np.asarray(q, dtype=np.float64)))
+    s = np.linalg.norm(q[..., :3], axis=-1, keepdims=True)
+    angle = 2.0 * np.arctan2(s, q[..., 3:])
+    small = s < 1e-12
+    return q[..., :3] * np.where(small, 2.0 / np.where(small, q[..., 3:], 1.0), angle / np.where(small, 1.0, s))
+
+
+def quat_slerp(a: Array, b: Array, t: Array) -> np.ndarray:
+    """Spherical interpolation from ``a`` (``t = 0``) to ``b`` (``t = 1``), quaternions ``(..., 4)``; numpy.
+
+    Always along the shorter arc, so ``b`` and ``-b`` give the same rotations; the result has ``a``'s sign.
+
+    >>> np.round(quat_slerp(np.array([0, 0, 0, 1.0]), np.array([0, 0, -1.0, 0]), 0.5), 6)
+    array([0.      , 0.      , 0.707107, 0.707107])
+    """
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64)[..., None]
+    return quat_multiply(a, rotvec_to_quat(t * quat_to_rotvec(quat_multiply(quat_inverse(a), b))))
+
+
 def random_quaternions(n: int, rng: np.random.Generator) -> np.ndarray:
     """``n`` uniformly random unit quaternions ``(n, 4)`` (normalised Gaussians).
 
@@ -376,5 +415,8 @@ __all__ = [
     "position_error_cm",
     "project_points",
     "quat_average",
+    "rotvec_to_quat",
+    "quat_to_rotvec",
+    "quat_slerp",
     "random_quaternions",
 ]

@@ -114,3 +114,16 @@ def test_kinematic_prior_from_the_robot_pose_covers_the_object(tiny_collection):
         if gt.any():
             covered.append((gt & (p.distance(gt.shape) <= p.radius)).sum() / gt.sum())
     assert np.mean(covered) > 0.9
+
+
+def test_the_same_frame_gives_the_same_mask_whatever_opencvs_rng_did_before():
+    # a textured object on texture: GrabCut's k-means start (OpenCV's global RNG) changes the result
+    rng = np.random.default_rng(3)
+    image, cam, csm, truth = _scene(seed=3)
+    image[truth] = rng.integers(60, 255, (int(truth.sum()), 3)).astype(np.uint8)
+    masks = []
+    for seed in (1, 2, 3):
+        cv2.setRNGSeed(seed)
+        cv2.randu(np.zeros((seed, 7)), 0, 1)
+        masks.append(approximate_mask(image, cam, csm, LabelerConfig()).mask)
+    assert all((m == masks[0]).all() for m in masks[1:])

@@ -104,3 +104,34 @@ def test_orientation_crop_is_centred_on_the_object(tiny_collection, tmp_path):
         assert (x2 - x1) > np.ptp(xs)  # and the window holds all of it across
     m = train_regressor(tiny_collection.root, tmp_path / "crop", tiny(orientation_crop=24, orientation_end="stride8"), show_progress=False)
     assert m["regressor"]["orientation_crop"] == 24 and np.isfinite(m["splits"]["test2"]["orientation_deg_mean"])
+
+
+def test_paste_on_backgrounds_keeps_the_object_and_replaces_the_rest(tiny_collection, tmp_path):
+    from mfpose.regressor.train import image_paths, load_backgrounds, object_masks, paste_on_backgrounds
+
+    photo = np.zeros((30, 40, 3), np.uint8)
+    photo[..., 1] = 200  # a green photo
+    import cv2
+
+    cv2.imwrite(str(tmp_path / "green.png"), photo)
+    backgrounds = load_backgrounds(tmp_path, (48, 85))
+    assert backgrounds[0].shape[1] >= 96 and backgrounds[0].shape[2] == 170  # covers twice the image, aspect kept
+    images = torch.zeros(2, 3, 48, 85)
+    images[:, 0, 10:20, 30:50] = 0.8  # a red object on black (a segmented image)
+    masks = object_masks([], images, tiny(paste_backgrounds=str(tmp_path)))
+    pasted = paste_on_backgrounds(images, masks, backgrounds, torch.Generator().manual_seed(0))
+    assert torch.equal(pasted[:, :, 10:20, 30:50], images[:, :, 10:20, 30:50])
+    outside = masks.expand_as(images) == 0
+    assert torch.allclose(pasted[:, 1][outside[:, 1]], torch.tensor(200 / 255)) and (pasted[:, 0][outside[:, 0]] == 0).all()
+    again = paste_on_backgrounds(images, masks, backgrounds, torch.Generator().manual_seed(0))
+    assert torch.equal(pasted, again)  # seeded
+
+    ds = Dataset.load(tiny_collection.root)
+    frames = ds.select(split="train", objects=["mug"])[:2]
+    cfg = tiny(paste_backgrounds=str(tmp_path), segmented_dir=str(tmp_path / "seg"))
+    assert image_paths(ds, frames, cfg, training=True) == [tmp_path / "seg" / f.image for f in frames]
+    assert image_paths(ds, frames, cfg) == [ds.image_path(f) for f in frames]  # evaluated and run on raw images
+    with pytest.raises(RegressorError, match="--paste-masks"):
+        object_masks(frames, images, tiny(paste_masks=str(tmp_path / "none")))
+    with pytest.raises(RegressorError, match="no photos"):
+        load_backgrounds(tmp_path / "seg", (48, 85))

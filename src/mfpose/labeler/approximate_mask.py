@@ -195,6 +195,7 @@ def approximate_mask(image: np.ndarray, cam: np.ndarray, csm: np.ndarray, cfg: L
         y0, y1, x0, x1 = _grabcut_box(seeds != cv2.GC_BGD, cfg.grabcut_margin)
         box = seeds[y0:y1, x0:x1].copy()
         bgr = np.ascontiguousarray(image[y0:y1, x0:x1, ::-1])
+        cv2.setRNGSeed(0)  # GrabCut's k-means draws from OpenCV's global RNG: the same frame, the same mask
         try:
             cv2.grabCut(bgr, box, None, bgd, fgd, int(cfg.grabcut_iterations), cv2.GC_INIT_WITH_MASK)
             mask = np.zeros(shape, bool)

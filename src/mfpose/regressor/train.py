@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from mfpose.config import RegressorConfig
@@ -65,15 +66,75 @@ def _resplit_by_position(frames: list[Frame], seed: int) -> list[Frame]:
     return [replace(f, split=role.get(f.position_index, "train")) if f.split in TRAINING_SPLITS else f for f in frames]
 
 
-def image_paths(ds: Dataset, frames: list[Frame], cfg: RegressorConfig) -> list[Path]:
-    """Raw images, or the Segmenter's segmented copies (same relative paths under ``segmented_dir``)."""
-    if cfg.input == "raw":
+def image_paths(ds: Dataset, frames: list[Frame], cfg: RegressorConfig, training: bool = False) -> list[Path]:
+    """Raw images, or the Segmenter's segmented copies (same relative paths under ``segmented_dir``);
+    with ``paste_backgrounds`` the training images are the segmented copies, everything else is raw."""
+    if cfg.input not in ("raw", "segmented"):
+        raise RegressorError(f"unknown input {cfg.input!r}; choose raw or segmented")
+    if cfg.paste_backgrounds and cfg.input != "raw":
+        raise RegressorError("--paste-backgrounds trains on pasted segmented images to run on raw ones; use it with --input raw")
+    if cfg.input == "raw" and not (training and cfg.paste_backgrounds):
         return [ds.image_path(f) for f in frames]
-    if cfg.input == "segmented":
-        if not cfg.segmented_dir:
-            raise RegressorError("--input segmented needs --segmented-dir (the folder `mfpose segment run` wrote)")
-        return [Path(cfg.segmented_dir) / f.image for f in frames]
-    raise RegressorError(f"unknown input {cfg.input!r}; choose raw or segmented")
+    if not cfg.segmented_dir:
+        what = "--paste-backgrounds" if cfg.paste_backgrounds else "--input segmented"
+        raise RegressorError(f"{what} needs --segmented-dir (the folder `mfpose segment run` wrote)")
+    return [Path(cfg.segmented_dir) / f.image for f in frames]
+
+
+def load_backgrounds(folder: Path | str, size: tuple[int, int]) -> list[torch.Tensor]:
+    """The photos of ``folder`` as ``(3, h, w)`` floats in ``[0, 1]``, each resized to cover twice ``size``."""
+    import cv2
+
+    paths = sorted(p for p in Path(folder).glob("*") if p.suffix.lower() in (".jpg", ".jpeg", ".png", ".bmp"))
+    if not paths:
+        raise RegressorError(f"{folder}: no photos (.jpg, .png) to paste the objects on")
+    out = []
+    for p in paths:
+        img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+        if img is None:
+            raise RegressorError(f"{p}: not a readable image")
+        s = max(2 * size[0] / img.shape[0], 2 * size[1] / img.shape[1])
+        img = cv2.resize(img, (max(1, round(img.shape[1] * s)), max(1, round(img.shape[0] * s))), interpolation=cv2.INTER_AREA)
+        out.append(torch.from_numpy(np.ascontiguousarray(img[..., ::-1].transpose(2, 0, 1))).float().div_(255))
+    return out
+
+
+def object_masks(frames: list[Frame], images: torch.Tensor, cfg: RegressorConfig) -> torch.Tensor:
+    """``(N, 1, H, W)`` object masks in ``[0, 1]`` of the segmented training ``images``: the ``paste_masks``
+    files (``<image path>.png``), or the non-black pixels when there are none."""
+    import cv2
+
+    if not cfg.paste_masks:
+        return (images.amax(1, keepdim=True) > 8 / 255).float()
+    h, w = images.shape[-2:]
+    out = torch.empty(len(frames), 1, h, w)
+    for i, f in enumerate(frames):
+        path = Path(cfg.paste_masks) / Path(f.image).with_suffix(".png")
+        m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.is_file() else None
+        if m is None:
+            raise RegressorError(f"{path}: mask is missing or unreadable (--paste-masks needs one per training image)")
+        out[i, 0] = torch.from_numpy(cv2.resize(m, (w, h), interpolation=cv2.INTER_AREA)).float() / 255
+    return out
+
+
+def paste_on_backgrounds(images: torch.Tensor, masks: torch.Tensor, backgrounds: list[torch.Tensor],
+                         gen: torch.Generator) -> torch.Tensor:  # fmt: skip
+    """Objects pasted on photos: ``images * masks + crop * (1 - masks)``, ``(B, 3, H, W)``.
+
+    Each crop is a random window of a random photo (``load_backgrounds``), 1 to 2 times the image
+    size (a random zoom), resized to it and mirrored at random.
+    """
+    b, _, h, w = images.shape
+    crops = torch.empty_like(images)
+    for i in range(b):
+        photo = backgrounds[int(torch.randint(0, len(backgrounds), (1,), generator=gen))]
+        z = 1 + torch.rand(1, generator=gen).item()
+        ch, cw = min(photo.shape[1], round(h * z)), min(photo.shape[2], round(w * z))
+        y0 = int(torch.randint(0, photo.shape[1] - ch + 1, (1,), generator=gen))
+        x0 = int(torch.randint(0, photo.shape[2] - cw + 1, (1,), generator=gen))
+        crop = F.interpolate(photo[None, :, y0 : y0 + ch, x0 : x0 + cw], size=(h, w), mode="bilinear", align_corners=False)[0]
+        crops[i] = crop.flip(-1) if torch.rand(1, generator=gen).item() < 0.5 else crop
+    return images * masks + crops * (1 - masks)
 
 
 def input_size(ds: Dataset, cfg: RegressorConfig) -> tuple[int, int]:
@@ -134,14 +195,16 @@ def orientation_view(images: torch.Tensor, gen: torch.Generator, crop: tuple | N
     return cropper.crop(images, cropper.boxes(positions, objects, jitter=cropper.jitter, gen=gen))
 
 
-def augmented_feature_cache(model, images: torch.Tensor, copies: int, gen: torch.Generator, crop=None, progress=None):
+def augmented_feature_cache(model, images: torch.Tensor, copies: int, gen: torch.Generator, crop=None, progress=None,
+                            paste=None):  # fmt: skip
     """Base features of ``copies`` augmented versions of each image: ``(copies, N, C, h, w)`` twice.
 
-    Copy k of image i: colour jitter for both siblings, then :func:`orientation_view` for the orientation one.
+    Copy k of image i: pasted on a photo when ``paste = (masks, backgrounds)`` (:func:`paste_on_backgrounds`),
+    colour jitter for both siblings, then :func:`orientation_view` for the orientation one.
     """
     f_pos, f_ori = [], []
     for _ in range(copies):
-        coloured = colour_jitter(images, gen)
+        coloured = colour_jitter(images if paste is None else paste_on_backgrounds(images, *paste, gen), gen)
         f_pos.append(base_features(model.base, coloured).half())
         f_ori.append(base_features(model.orientation_features, orientation_view(coloured, gen, crop)).half())
         if progress:
@@ -228,7 +291,10 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
 
     shard = list(range(rank, len(train), world))
     size = input_size(ds, cfg)
-    images = load_images(image_paths(ds, [train[i] for i in shard], cfg), ds.image_size, size)
+    images = load_images(image_paths(ds, [train[i] for i in shard], cfg, training=True), ds.image_size, size)
+    paste = None
+    if cfg.paste_backgrounds and step < cfg.iterations:
+        paste = (object_masks([train[i] for i in shard], images, cfg), load_backgrounds(cfg.paste_backgrounds, size))
     targets = poses[shard]
     targets_p = (targets[:, :3] - norm[0]) / norm[1]
     cropper = make_cropper(ds, cfg)
@@ -245,7 +311,7 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
             task = bar.add_task("caching base features", total=cfg.augment_copies)
             cache_gen = torch.Generator().manual_seed(cfg.seed + 2)  # the same cache on every resume
             cache = augmented_feature_cache(model, images, cfg.augment_copies, cache_gen, crop_of(torch.arange(len(shard))),
-                                            lambda: bar.advance(task))  # fmt: skip
+                                            lambda: bar.advance(task), paste)  # fmt: skip
         task = bar.add_task("training regressor", total=cfg.iterations, completed=step)
         model.train()
         while step < cfg.iterations:
@@ -254,7 +320,8 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
                 k = torch.randint(0, cfg.augment_copies, (len(idx),), generator=gen)
                 f_pos, f_ori = cache[0][k, idx].float(), cache[1][k, idx].float()
             else:
-                coloured = colour_jitter(images[idx], gen)
+                x = images[idx] if paste is None else paste_on_backgrounds(images[idx], paste[0][idx], paste[1], gen)
+                coloured = colour_jitter(x, gen)
                 f_pos, f_ori = model.base(coloured), model.orientation_features(orientation_view(coloured, gen, crop_of(idx)))
             pred_p, pred_q = trainer(f_pos, f_ori)
             lp, lq = pose_loss(cfg.loss, pred_p, pred_q, targets_p[idx], targets[idx, 3:])

@@ -1,0 +1,404 @@
+"""The stage graph of one experiment (SPEC §1, §7, §12): label → segment → regress → evaluate.
+
+``run_pipeline(data, run, cfg)`` runs the stages a :class:`~mfpose.config.PipelineConfig` needs
+(the Baseline only ``regress`` and ``evaluate``). The Labeler and the Segmenter depend on the
+setting and object, not on the Regressor's loss or object, so they live in a shared folder that
+experiments reuse (one per SOL object, one for MOL)::
+
+    SHARED/sol-mug/ or SHARED/mol/   label:   labeler/, masks/, figures/labeler_*.png
+                                     segment: segmenter/, segmented/, figures/segmenter_*.png
+                                     metrics.json (labeler_iou, cam_iou, segmenter_iou)
+    RUN/regressor/                   regress: the Regressor's run (checkpoint, predictions, plots, metrics)
+    RUN/metrics.json                 evaluate: the Regressor's metrics with the shared stages' merged in
+    RUN/config.json                  ``pipeline``: the PipelineConfig (``--config`` reads it back) and
+                                     ``resolved``: every stage's full config, so the run can be repeated
+    RUN/pipeline.json                per stage: folder, stamp, what happened, seconds
+    <folder>/stages/<stage>.json     the stage's stamp and whether it finished
+
+``SHARED`` is ``RUN/shared`` unless given. A stage's stamp hashes its resolved config, the stamps of
+the stages it reads and the dataset's manifests: a stage is skipped when its stamp is unchanged and
+it finished; changing a stage's settings re-runs it and the stages after it, nothing before. A stage
+interrupted part-way keeps its stamp marked unfinished and the next run resumes it (the trainers go
+on from their checkpoints); a stage whose stamp changed starts over in emptied folders. Shared stages
+run under a lock file, so that concurrent experiments (shards of a grid) never train one twice.
+"""
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import shutil
+import time
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Callable
+
+from mfpose.config import LabelerConfig, PipelineConfig, RegressorConfig
+from mfpose.data.dataset import NOCLASS, Dataset
+from mfpose.io import read_json_object, write_json
+
+STAGE_VERSION = 1  # bump when a stage's outputs change meaning, so old stamps no longer match
+OVERLAYS = 4  # Segmenter overlays (thesis Appendix B) of test and test2 frames, for the report
+GROUP_METRICS = ("labeler_iou", "cam_iou", "segmenter_iou", "labeler", "segmenter")
+PIPELINE_OWNED = {  # stage fields the pipeline sets from its own settings
+    "labeler": ("setting", "object"),
+    "segmenter": ("setting", "object"),  # the Segmenter learns its Labeler's classes
+    "regressor": ("objects", "input", "segmented_dir", "paste_backgrounds", "paste_masks", "loss"),
+}
+NOT_STAMPED = {"regress": ("segmented_dir", "paste_masks", "paste_backgrounds", "threads")}  # paths (stamped by
+# their stage, or by what the folder holds) and speed
+
+
+class PipelineError(ValueError):
+    """A pipeline that cannot run as configured; the message says why in one sentence."""
+
+
+@dataclass
+class Stage:
+    """One cached step: ``run()`` writes ``outputs`` (globs under ``folder``); ``inputs`` name upstream
+    stages; ``config`` is its resolved config, ``stamped`` what else its stamp hashes."""
+
+    name: str
+    folder: Path
+    config: dict
+    inputs: tuple[str, ...]
+    outputs: tuple[str, ...]
+    metrics: tuple[str, ...]  # keys it merges into folder/metrics.json
+    run: Callable[[], None]
+    stamped: dict = field(default_factory=dict)
+
+
+@dataclass
+class PipelineResult:
+    run: Path
+    stages: list[dict]
+    metrics: dict
+    config: PipelineConfig
+    resolved: dict = field(default_factory=dict)
+
+    def ran(self) -> list[str]:
+        return [s["name"] for s in self.stages if s["status"] != "skipped"]
+
+
+# ----------------------------------------------------------------------------- resolving the config
+
+
+def resolve(ds: Dataset, cfg: PipelineConfig) -> PipelineConfig:
+    """A copy of ``cfg`` with ``object`` filled in and checked against the dataset."""
+    objects = [c for c in ds.classes if c != NOCLASS]
+    obj = cfg.object
+    if obj is None:
+        if cfg.setting == "mol":
+            obj = "all"
+        elif len(objects) == 1:
+            obj = objects[0]
+        else:
+            raise PipelineError(f"{ds.root}: the dataset has {', '.join(objects)}; choose one with --object")
+    if obj != "all" and obj not in objects:
+        raise PipelineError(f"{ds.root}: no object {obj!r}; it has {', '.join(objects) or 'none'}")
+    return PipelineConfig.from_json({**cfg.to_json(), "object": obj})
+
+
+def group_name(setting: str, obj: str) -> str:
+    """The shared folder of the Labeler and Segmenter: ``sol-<object>`` or ``mol``."""
+    return "mol" if setting == "mol" else f"sol-{obj}"
+
+
+def _stage_config(cls, stage: str, profile: str, defaults: dict, overrides: dict, owned: dict):
+    names = {f.name for f in fields(cls)}
+    for k in overrides:
+        if k not in names:
+            raise PipelineError(f"{stage} has no setting {k!r}")
+        if k in PIPELINE_OWNED[stage]:
+            raise PipelineError(f"{stage}.{k} is set by the pipeline; set it at the top level of the config")
+    values = {k: v for k, v in {**defaults, **overrides, **owned}.items() if k in names}
+    try:
+        return cls.for_profile(profile, **values)
+    except (TypeError, ValueError) as e:
+        raise PipelineError(f"{stage}: {e}") from None
+
+
+def labeler_config(cfg: PipelineConfig) -> LabelerConfig:
+    owned = {"setting": cfg.setting, "object": cfg.object if cfg.setting == "sol" else None}
+    return _stage_config(LabelerConfig, "labeler", cfg.stage_profile, {"seed": cfg.seed}, cfg.overrides("labeler"), owned)
+
+
+def segmenter_config(cfg: PipelineConfig):
+    seg = _segmenter()
+    return _stage_config(seg.SegmenterConfig, "segmenter", cfg.stage_profile, {"seed": cfg.seed},
+                         cfg.overrides("segmenter"), {})  # fmt: skip
+
+
+def regressor_config(cfg: PipelineConfig, group: Path | None) -> RegressorConfig:
+    owned = {"objects": cfg.object, "loss": cfg.loss, "input": "segmented" if cfg.input == "segmented" else "raw",
+             "segmented_dir": str(group / "segmented") if group is not None else None,
+             "paste_backgrounds": cfg.paste_backgrounds,
+             "paste_masks": str(group / "masks") if cfg.input == "pasted" else None}  # fmt: skip
+    return _stage_config(RegressorConfig, "regressor", cfg.stage_profile, {"seed": cfg.seed}, cfg.overrides("regressor"), owned)
+
+
+def _segmenter():
+    """:mod:`mfpose.segmenter`, imported when a stage needs it (the Baseline runs without it)."""
+    try:
+        import mfpose.segmenter as seg
+    except ImportError as e:
+        raise PipelineError(f"the Segmenter cannot be imported ({e}); the Baseline (--baseline) runs without it") from None
+    missing = [n for n in ("SegmenterConfig", "train_segmenter", "segment_dataset", "evaluate_segmenter") if not hasattr(seg, n)]
+    if missing:
+        raise PipelineError(f"mfpose.segmenter has no {missing[0]}; the Baseline (--baseline) runs without it")
+    return seg
+
+
+def stage_errors() -> tuple[type[Exception], ...]:
+    """The error classes whose message is one clear sentence for the user (the CLI prints them)."""
+    from mfpose.backbones import WeightsUnavailable
+    from mfpose.data.dataset import DatasetError
+    from mfpose.evaluation.evaluate import MetricsFileError
+    from mfpose.labeler.classifier import LabelerError
+    from mfpose.regressor.train import RegressorError
+
+    errors = [PipelineError, DatasetError, LabelerError, RegressorError, WeightsUnavailable, MetricsFileError]
+    with contextlib.suppress(PipelineError, AttributeError):
+        errors.append(_segmenter().SegmenterError)
+    return tuple(errors)
+
+
+# ----------------------------------------------------------------------------- the stages
+
+
+def _label(data: Path, folder: Path, lcfg: LabelerConfig, show_progress: bool) -> None:
+    import cv2
+
+    from mfpose.labeler import label_dataset
+    from mfpose.labeler.classifier import train_labeler
+
+    cv2.setRNGSeed(lcfg.seed)  # GrabCut's colour models start from OpenCV's global RNG
+    train_labeler(data, folder, lcfg, show_progress=show_progress)
+    label_dataset(folder, data, show_progress=show_progress)
+    if (Path(data) / "gt_masks").is_dir():
+        from mfpose.labeler.evaluate import evaluate_labeler  # evaluation only: reads the simulator's masks
+
+        evaluate_labeler(data, folder)
+    _labeler_figures(data, folder)
+
+
+def _figure_frames(ds: Dataset, objects: list[str], splits: tuple[str, ...]) -> list:
+    """The first frame of each object in each of ``splits`` (those present)."""
+    out = []
+    for obj in objects:
+        for split in splits:
+            frames = ds.select(split=split, objects=[obj])
+            if frames:
+                out.append(frames[0])
+    return out
+
+
+def _labeler_figures(data: Path, folder: Path) -> None:
+    """The 12-panel figure (thesis Appendix A) of one test image per object."""
+    from mfpose.labeler import label_frame
+    from mfpose.labeler.classifier import load_model
+    from mfpose.labeler.figure import write_figure
+
+    model, cfg, _ = load_model(folder)
+    ds = Dataset.load(data)
+    for f in _figure_frames(ds, [c for c in model.classes if c != NOCLASS], ("test",)):
+        lab = label_frame(model, cfg, ds, f)
+        title = f"{f.frame_id}: top class {model.classes[lab.saliency.top]} ({lab.saliency.probs.max():.2f})"
+        write_figure(folder / "figures" / f"labeler_{f.frame_id}.png", lab.image, lab.result, title)
+
+
+def _segment(data: Path, folder: Path, scfg, show_progress: bool) -> None:
+    seg = _segmenter()
+    seg.train_segmenter(data, folder, scfg, show_progress=show_progress)
+    seg.segment_dataset(folder, data, show_progress=show_progress)
+    if (Path(data) / "gt_masks").is_dir():
+        seg.evaluate_segmenter(data, folder, overlays=OVERLAYS, show_progress=show_progress)
+    _segmented_figure(data, folder)
+
+
+def _segmented_figure(data: Path, folder: Path) -> None:
+    """Raw | segmented side by side for the first test, test2 and test2_bg image of each object."""
+    import numpy as np
+
+    from mfpose.data.dataset import read_image_checked
+    from mfpose.io import write_image
+
+    ds = Dataset.load(data)
+    rows = []
+    for f in _figure_frames(ds, [c for c in ds.classes if c != NOCLASS], ("test", "test2", "test2_bg")):
+        seg_path = folder / "segmented" / f.image  # the Segmenter's contract: RUN/segmented/<image path>
+        if seg_path.is_file():
+            raw, seg = read_image_checked(ds.image_path(f)), read_image_checked(seg_path, ds.image_size)
+            rows.append(np.concatenate([raw, np.full((raw.shape[0], 4, 3), 255, np.uint8), seg], 1))
+    if rows:
+        gap = np.full((4, rows[0].shape[1], 3), 255, np.uint8)
+        write_image(folder / "figures" / "segmenter_test_test2.png", np.concatenate([r for row in rows for r in (row, gap)][:-1]))
+
+
+def _regress(data: Path, folder: Path, rcfg: RegressorConfig, show_progress: bool) -> None:
+    from mfpose.regressor.train import train_regressor
+
+    train_regressor(data, folder, rcfg, show_progress=show_progress)
+
+
+def _evaluate(run: Path, regressor: Path, group: Path | None, cfg: PipelineConfig) -> None:
+    """RUN/metrics.json: the Regressor's metrics (it evaluates itself) and the shared stages' IoUs."""
+    from mfpose.evaluation.evaluate import merge_metrics
+
+    m = read_json_object(regressor / "metrics.json", PipelineError, "missing; the regress stage did not finish")
+    updates = {k: m[k] for k in ("splits", "mean_pose_baseline", "regressor") if k in m}
+    if group is not None and (group / "metrics.json").is_file():
+        g = read_json_object(group / "metrics.json", PipelineError)
+        updates |= {k: g[k] for k in GROUP_METRICS if k in g}
+    updates["experiment"] = {k: v for k, v in cfg.to_json().items() if k not in PipelineConfig.STAGES}
+    merge_metrics(run, updates)
+
+
+def plan(data: Path, run: Path, cfg: PipelineConfig, shared: Path, show_progress: bool = True) -> list[Stage]:
+    """The stages ``cfg`` needs, in order, with their resolved configs."""
+    group = None if cfg.input == "baseline" else shared / group_name(cfg.setting, cfg.object)
+    stages = []
+    if group is not None:
+        lcfg, scfg = labeler_config(cfg), segmenter_config(cfg)
+        stages += [
+            Stage("label", group, lcfg.to_json(), (), ("labeler", "masks", "figures/labeler_*"),
+                  ("labeler_iou", "cam_iou", "labeler"), lambda: _label(data, group, lcfg, show_progress)),
+            Stage("segment", group, scfg.to_json(), ("label",), ("segmenter", "segmented", "figures/segmenter_*"),
+                  ("segmenter_iou", "segmenter"), lambda: _segment(data, group, scfg, show_progress)),
+        ]  # fmt: skip
+    rcfg = regressor_config(cfg, group)
+    photos = {"paste_photos": _folder_listing(Path(cfg.paste_backgrounds))} if cfg.paste_backgrounds else {}
+    upstream = ("segment",) if group is not None else ()
+    stages += [
+        Stage("regress", run, rcfg.to_json(), upstream, ("regressor",), (),
+              lambda: _regress(data, run / "regressor", rcfg, show_progress), photos),
+        Stage("evaluate", run, {}, ("regress", *upstream), ("metrics.json",), (),
+              lambda: _evaluate(run, run / "regressor", group, cfg)),
+    ]  # fmt: skip
+    return stages
+
+
+def _folder_listing(folder: Path) -> list:
+    if not folder.is_dir():
+        raise PipelineError(f"{folder}: no such folder of background photos")
+    return sorted([p.name, p.stat().st_size] for p in folder.iterdir() if p.is_file())
+
+
+# ----------------------------------------------------------------------------- caching
+
+
+def dataset_stamp(root: Path) -> str:
+    """A hash of the dataset's manifests (its identity: frames, labels, splits, camera)."""
+    h = hashlib.sha1()
+    for name in ("dataset.json", "rounds.json", "frames.csv"):
+        p = Path(root) / name
+        h.update(name.encode())
+        h.update(p.read_bytes() if p.is_file() else b"")
+    return h.hexdigest()[:16]
+
+
+def stage_stamp(stage: Stage, upstream: list[str], data_stamp: str) -> str:
+    """A hash of the stage's config (less ``NOT_STAMPED``), ``stamped``, its inputs' stamps and the dataset's."""
+    config = {k: v for k, v in stage.config.items() if k not in NOT_STAMPED.get(stage.name, ())}
+    doc = {"stage": stage.name, "version": STAGE_VERSION, "config": config, "stamped": stage.stamped, "inputs": upstream,
+           "data": data_stamp}  # fmt: skip
+    return hashlib.sha1(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _record_path(stage: Stage) -> Path:
+    return stage.folder / "stages" / f"{stage.name}.json"
+
+
+@contextlib.contextmanager
+def _lock(path: Path):
+    """An exclusive ``flock`` on ``path`` (waits for the holder); a no-op where there is none."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        import fcntl
+    except ImportError:  # not POSIX
+        yield
+        return
+    with open(path, "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def _clear(stage: Stage) -> None:
+    """Remove a stage's outputs and its keys of ``folder/metrics.json`` (its stamp changed)."""
+    for pattern in stage.outputs:
+        for p in stage.folder.glob(pattern):
+            shutil.rmtree(p) if p.is_dir() else p.unlink()
+    metrics = stage.folder / "metrics.json"
+    if stage.metrics and metrics.is_file():
+        m = read_json_object(metrics, PipelineError)
+        write_json(metrics, {k: v for k, v in m.items() if k not in stage.metrics})
+
+
+def run_stage(stage: Stage, stamp: str) -> tuple[str, float]:
+    """Run, resume or skip one stage; returns ``(ran | resumed | skipped, seconds)``."""
+    record_path = _record_path(stage)
+    with _lock(record_path.with_suffix(".lock")):
+        record = read_json_object(record_path, PipelineError) if record_path.is_file() else None
+        if record and record.get("stamp") == stamp and record.get("done"):
+            return "skipped", 0.0
+        resumed = bool(record and record.get("stamp") == stamp)
+        if not resumed:
+            _clear(stage)
+        write_json(record_path, {"stage": stage.name, "stamp": stamp, "done": False, "config": stage.config})
+        t0 = time.time()
+        stage.run()
+        seconds = time.time() - t0
+        write_json(record_path, {"stage": stage.name, "stamp": stamp, "done": True, "seconds": round(seconds, 2),
+                                 "config": stage.config})  # fmt: skip
+    return ("resumed" if resumed else "ran"), seconds
+
+
+def run_pipeline(data: Path | str, run: Path | str, cfg: PipelineConfig, shared: Path | str | None = None,
+                 show_progress: bool = True, log: Callable[[str], None] | None = None) -> PipelineResult:  # fmt: skip
+    """Run the stages of one experiment, skipping those already done; returns what happened and the metrics.
+
+    ``log`` receives one line per stage as it starts and ends.
+    """
+    data, run = Path(data), Path(run)
+    shared = Path(shared) if shared is not None else run / "shared"
+    ds = Dataset.load(data)
+    cfg = resolve(ds, cfg)
+    stages = plan(data, run, cfg, shared, show_progress)
+    resolved = {s.name: s.config for s in stages if s.config}
+    write_json(run / "config.json", {"pipeline": cfg.to_json(), "data": str(data.resolve()), "shared": str(shared.resolve()),
+                                     "resolved": resolved})  # fmt: skip
+    data_stamp, stamps, report = dataset_stamp(data), {}, []
+    for st in stages:
+        stamps[st.name] = stamp = stage_stamp(st, [stamps[i] for i in st.inputs], data_stamp)
+        if log:
+            log(f"{st.name}: {st.folder}")
+        status, seconds = run_stage(st, stamp)
+        report.append({"name": st.name, "status": status, "seconds": round(seconds, 2), "folder": str(st.folder.resolve()),
+                       "stamp": stamp})  # fmt: skip
+        if log:
+            log(f"{st.name}: {status}" + (f" in {seconds:.0f} s" if status != "skipped" else " (unchanged)"))
+        write_json(run / "pipeline.json", {"data": str(data.resolve()), "config": cfg.to_json(), "stages": report})
+    metrics = read_json_object(run / "metrics.json", PipelineError)
+    return PipelineResult(run, report, metrics, cfg, resolved)
+
+
+def load_pipeline_config(config_file: Path | str | None = None, **overrides) -> PipelineConfig:
+    """A :class:`PipelineConfig` from a TOML / YAML / JSON file (optional), then ``overrides`` (``None``
+    values are ignored: a flag that was not given does not override the file)."""
+    from mfpose.config import read_config_file
+
+    d = read_config_file(config_file) if config_file is not None else {}
+    if overrides.get("input") in ("baseline", "segmented"):  # a flag's input replaces the file's Pasted one
+        d.pop("paste_backgrounds", None)
+    d = {**d, **{k: v for k, v in overrides.items() if v is not None}}
+    try:
+        return PipelineConfig.from_json(d, str(config_file) if config_file else "the pipeline config")
+    except (TypeError, ValueError) as e:
+        raise PipelineError(str(e)) from None
+
+
+__all__ = ["run_pipeline", "load_pipeline_config", "PipelineError", "PipelineResult", "plan", "group_name",
+           "dataset_stamp", "stage_errors"]  # fmt: skip

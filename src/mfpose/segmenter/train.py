@@ -1,0 +1,321 @@
+"""Training the Segmenter on the Labeler's masks (SPEC §5, thesis §3.4.1, §4.3.2).
+
+The labels are only the approximate masks the Labeler wrote, ``RUN/masks/<image path>.png``
+(object = 255): SOL, a binary mask (class 1 = the object); MOL, the mask takes the frame's object
+class; noclass frames (empty gripper) are all background (class 0). An object frame whose Labeler
+mask is empty (a Labeler failure) is left out and counted. Images and masks are resized to the
+network's input size once, then every step draws a batch, applies random scale / pad-crop / mirror
+to image and mask together and colour jitter to the image, and minimises the per-pixel
+cross-entropy with Adam (new layers and fine-tuned layers at their own rates).
+
+``RUN/segmenter/`` holds ``checkpoint.pt`` (model, optimiser, scheduler, step, RNG state, config;
+written atomically every ``checkpoint_every`` steps, loaded with ``weights_only=True``; an
+interrupted run resumes from it and continues the same random sequence), ``config.json`` and
+``train_log.json`` (loss history, frames used, which weights were loaded).
+
+This module never reads ground truth (``mfpose.data.ground_truth``): a test checks it.
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from mfpose.config import LabelerConfig, SegmenterConfig, load_config, save_config
+from mfpose.data.dataset import NOCLASS, Dataset, Frame
+from mfpose.data.transforms import colour_jitter
+from mfpose.io import atomic_write, write_json
+from mfpose.labeler import mask_path
+from mfpose.labeler.classifier import LabelerError, _progress, labeler_classes, load_images
+from mfpose.segmenter.models import BACKGROUND, build_model
+
+CHECKPOINT_FORMAT = "mfpose-segmenter-checkpoint"
+CHECKPOINT_VERSION = 1
+
+
+class SegmenterError(ValueError):
+    """Bad input to the Segmenter; the message is one sentence naming the file or setting."""
+
+
+def segmenter_dir(run: Path | str) -> Path:
+    return Path(run) / "segmenter"
+
+
+def checkpoint_path(run: Path | str) -> Path:
+    return segmenter_dir(run) / "checkpoint.pt"
+
+
+# ------------------------------------------------------------------------------------------ the data
+def segmenter_classes(ds: Dataset, run: Path | str, cfg: SegmenterConfig) -> list[str]:
+    """``[background, object]`` (SOL) or ``[background, every object]`` (MOL).
+
+    An unset ``cfg.setting`` (and ``cfg.object``) is taken from the run's Labeler, whose masks are
+    the labels; both are filled in ``cfg``.
+    """
+    labeler_cfg = Path(run) / "labeler" / "config.json"
+    if cfg.setting is None:
+        lab = load_config(labeler_cfg, LabelerConfig) if labeler_cfg.is_file() else None
+        cfg.setting = lab.setting if lab else "sol"
+        if lab and lab.setting == "sol" and cfg.object is None:
+            cfg.object = lab.object
+    try:
+        classes = labeler_classes(ds, cfg)  # the same rules (and sentences) as the Labeler's
+    except LabelerError as e:
+        raise SegmenterError(str(e)) from None
+    return [BACKGROUND, *classes[1:]]
+
+
+def training_frames(ds: Dataset, classes: Sequence[str], splits: Sequence[str]) -> list[Frame]:
+    """The frames of ``splits`` showing one of the objects of ``classes``, and the noclass frames."""
+    frames = [f for f in ds.select(split=list(splits)) if f.object in classes[1:] or f.object == NOCLASS]
+    for c in classes[1:]:
+        if not any(f.object == c for f in frames):
+            raise SegmenterError(f"{ds.root}: no images of {c!r} in split {'/'.join(splits)} to train the Segmenter on")
+    return frames
+
+
+def read_label(run: Path | str, frame: Frame, classes: Sequence[str], size: tuple[int, int]) -> np.ndarray:
+    """The Labeler's mask of ``frame`` as class indices ``(H, W)`` uint8 at the dataset's ``size``:
+    the frame's class where the mask is set, 0 elsewhere; all 0 for a noclass frame."""
+    import cv2
+
+    if frame.object == NOCLASS:
+        return np.zeros(size, np.uint8)
+    path = mask_path(run, frame)
+    mask = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.is_file() else None
+    if mask is None:
+        raise SegmenterError(f"{path}: the Labeler's mask of frame {frame.frame_id!r} is missing or unreadable; "
+                             f"run `mfpose label run` on split {frame.split}")  # fmt: skip
+    if mask.shape != tuple(size):
+        raise SegmenterError(f"{path}: mask is {mask.shape[0]}x{mask.shape[1]}, the dataset's images are "
+                             f"{size[0]}x{size[1]}")  # fmt: skip
+    return ((mask > 127) * classes.index(frame.object)).astype(np.uint8)
+
+
+def read_labels(run: Path, ds: Dataset, frames: Sequence[Frame], classes: Sequence[str],
+                size: tuple[int, int]) -> tuple[torch.Tensor, list[Frame], list[str]]:  # fmt: skip
+    """``(labels (N, h, w) uint8 at the network's input size, frames used, ids of empty masks left out)``."""
+    import cv2
+
+    if not (Path(run) / "masks").is_dir():
+        raise SegmenterError(f"{run}: no Labeler masks ({Path(run) / 'masks'} is missing); run `mfpose label train` "
+                             "and `mfpose label run` first")  # fmt: skip
+    labels, used, empty = [], [], []
+    for f in frames:
+        lab = read_label(run, f, classes, ds.image_size)
+        if f.object != NOCLASS and not lab.any():
+            empty.append(f.frame_id)
+            continue
+        if lab.shape != tuple(size):
+            lab = cv2.resize(lab, (size[1], size[0]), interpolation=cv2.INTER_NEAREST)
+        labels.append(lab)
+        used.append(f)
+    if not any(f.object != NOCLASS for f in used):
+        raise SegmenterError(f"{run / 'masks'}: every Labeler mask of the training frames is empty; nothing to learn from")
+    return torch.from_numpy(np.stack(labels)), used, empty
+
+
+def augment(images: torch.Tensor, labels: torch.Tensor, cfg: SegmenterConfig,
+            gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
+    """Random scale, pad-and-crop back to the input size and mirror, applied to each image and its
+    mask together (torchvision ``tv_tensors``: masks are resized nearest and padded with background),
+    then colour jitter on the images. ``(B, 3, H, W)`` uint8 and ``(B, H, W)`` -> float in [0, 1] and long.
+
+    The padding is mid-grey, which reads as "nothing" to the normalised backbones.
+    """
+    from torchvision import tv_tensors
+    from torchvision.transforms.v2 import functional as TF
+
+    _, _, h, w = images.shape
+    lo, hi = cfg.scale_range
+    xs, ys = [], []
+    for img, lab in zip(images, labels):
+        img, mask = tv_tensors.Image(img.float() / 255.0), tv_tensors.Mask(lab[None].long())
+        s = lo + (hi - lo) * float(torch.rand((), generator=gen))
+        sh, sw = max(8, round(h * s)), max(8, round(w * s))
+        img, mask = TF.resize(img, [sh, sw], antialias=True), TF.resize(mask, [sh, sw])
+        # pad so that a crop of (h, w) always fits, then crop at random
+        pad_h = max(round(cfg.pad_fraction * h), h - sh + round(cfg.pad_fraction * h))
+        pad_w = max(round(cfg.pad_fraction * w), w - sw + round(cfg.pad_fraction * w))
+        img, mask = TF.pad(img, [pad_w, pad_h], fill=0.5), TF.pad(mask, [pad_w, pad_h], fill=0)
+        y0 = int(torch.randint(0, img.shape[-2] - h + 1, (), generator=gen))
+        x0 = int(torch.randint(0, img.shape[-1] - w + 1, (), generator=gen))
+        img, mask = TF.crop(img, y0, x0, h, w), TF.crop(mask, y0, x0, h, w)
+        if cfg.mirror and float(torch.rand((), generator=gen)) < 0.5:
+            img, mask = TF.horizontal_flip(img), TF.horizontal_flip(mask)
+        xs.append(img.as_subclass(torch.Tensor))
+        ys.append(mask.as_subclass(torch.Tensor)[0])
+    x = torch.stack(xs)
+    if cfg.colour_jitter > 0:
+        j = cfg.colour_jitter
+        x = colour_jitter(x, gen, brightness=j, contrast=j, saturation=j)
+    return x, torch.stack(ys)
+
+
+# ------------------------------------------------------------------------------------- checkpoints
+def save_checkpoint(path: Path, model, optimizer, scheduler, step: int, cfg: SegmenterConfig, classes: Sequence[str],
+                    gen: torch.Generator, history: list, done: bool, data: str, weights: str, frames: dict) -> None:  # fmt: skip
+    state = {
+        "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "model": model.state_dict(),
+        "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "step": int(step),
+        "config": json.dumps(cfg.to_json()), "classes": list(classes), "rng": gen.get_state(),
+        "torch_rng": torch.get_rng_state(),  # dropout (the faithful model's ASPP) draws from it
+        "history": json.dumps(history), "done": bool(done), "data": data, "weights": weights,
+        "frames": json.dumps(frames),
+    }  # fmt: skip
+    atomic_write(path, lambda p: torch.save(state, p))
+
+
+def load_checkpoint(path: Path) -> dict:
+    """The checkpoint's contents; a :class:`SegmenterError` for a missing, corrupt or foreign file."""
+    from mfpose.io import load_torch_file
+
+    state = load_torch_file(path, SegmenterError, "no Segmenter checkpoint; run `mfpose segment train` first")
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        raise SegmenterError(f"{path}: not a Segmenter checkpoint (it comes from another model)")
+    if state.get("version") != CHECKPOINT_VERSION:
+        raise SegmenterError(f"{path}: Segmenter checkpoint version {state.get('version')} is not the supported "
+                             f"version {CHECKPOINT_VERSION}")  # fmt: skip
+    state["config"] = SegmenterConfig.from_json(json.loads(state["config"]))
+    for k in ("history", "frames"):
+        state[k] = json.loads(state[k])
+    return state
+
+
+def load_model(run: Path | str) -> tuple[torch.nn.Module, SegmenterConfig, dict]:
+    """The trained network of a run (eval mode), its config and the checkpoint's metadata."""
+    path = checkpoint_path(run)
+    state = load_checkpoint(path)
+    cfg: SegmenterConfig = state["config"]
+    if not state["done"]:
+        raise SegmenterError(f"{path}: training stopped at step {state['step']} of {cfg.iterations}; run "
+                             "`mfpose segment train` again to finish it")  # fmt: skip
+    # no download and no weights file: the checkpoint holds every weight
+    blank = SegmenterConfig.from_json({**cfg.to_json(), "pretrained": False, "weights": None})
+    model = build_model(blank, len(state["classes"]))
+    try:
+        model.load_state_dict(state["model"])
+    except RuntimeError as e:
+        raise SegmenterError(f"{path}: does not fit a {cfg.model} Segmenter ({str(e).splitlines()[0]})") from None
+    return model.eval(), cfg, state
+
+
+# ----------------------------------------------------------------------------------------- training
+@dataclass
+class TrainResult:
+    run: Path
+    step: int
+    classes: list[str]
+    history: list[dict]
+    weights: str
+    frames: dict
+    resumed_from: int
+    seconds: float
+
+
+def _describe(cfg: SegmenterConfig) -> str:
+    what = (cfg.setting or "sol").upper() + (f" {cfg.object}" if cfg.setting == "sol" else "")
+    size = "x".join(map(str, cfg.image_size)) if cfg.image_size else "dataset size"
+    return f"{what}, {cfg.model} model at {size}"
+
+
+def make_optimizer(model, cfg: SegmenterConfig):
+    """Adam with the new layers at ``lr_new`` and the fine-tuned ones at ``lr_finetune``, both decayed
+    exponentially to ``lr_final_fraction`` of themselves over ``iterations``."""
+    groups = [{"params": list(model.new_parameters()), "lr": cfg.lr_new},
+              {"params": list(model.finetuned_parameters()), "lr": cfg.lr_finetune}]  # fmt: skip
+    optimizer = torch.optim.Adam([g for g in groups if g["params"]])
+    gamma = cfg.lr_final_fraction ** (1.0 / max(1, cfg.iterations))
+    return optimizer, torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=gamma)
+
+
+def train_segmenter(data: Path | str, run: Path | str, cfg: SegmenterConfig, show_progress: bool = True,
+                    stop_after: int | None = None) -> TrainResult:  # fmt: skip
+    """Train (or resume) the Segmenter of a run on the run's Labeler masks.
+
+    ``stop_after`` stops after that many steps of this call (tests use it to simulate an interruption).
+    """
+    t0 = time.time()
+    run = Path(run)
+    ds = Dataset.load(data)
+    cfg = SegmenterConfig.from_json(cfg.to_json())  # the caller's config is not changed
+    classes = segmenter_classes(ds, run, cfg)
+    ckpt = checkpoint_path(run)
+    state = load_checkpoint(ckpt) if ckpt.is_file() else None
+    if state is not None:
+        old: SegmenterConfig = state["config"]
+        if old.model_key() != cfg.model_key() or state["classes"] != classes:
+            raise SegmenterError(f"{ckpt}: a checkpoint of another Segmenter ({_describe(old)}) is in this run; use "
+                                 f"another RUN folder or delete {ckpt} to train {_describe(cfg)}")  # fmt: skip
+        cfg = old  # resume with the settings the run was started with
+    size = tuple(cfg.image_size) if cfg.image_size else ds.image_size
+    if state is None or not state["done"]:  # the labels first: a missing mask fails before any network is built
+        labels, used, empty = read_labels(run, ds, training_frames(ds, classes, cfg.train_splits), classes, size)
+
+    gen = torch.Generator().manual_seed(cfg.seed)
+    torch.manual_seed(cfg.seed)
+    model = build_model(cfg, len(classes))
+    optimizer, scheduler = make_optimizer(model, cfg)
+    step, history, done, weights, frames_info = 0, [], False, model.weights, {}
+    if state is not None:
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+        gen.set_state(state["rng"])
+        torch.set_rng_state(state["torch_rng"])
+        step, history, done = state["step"], state["history"], state["done"]
+        weights, frames_info = state["weights"], state["frames"]
+    resumed_from = step
+    segmenter_dir(run).mkdir(parents=True, exist_ok=True)
+    save_config(segmenter_dir(run) / "config.json", cfg)
+    data_str = str(Path(data).resolve())
+
+    if not done:
+        with _progress(show_progress) as prog:
+            task = prog.add_task("loading images", total=len(used)) if prog else None
+            images = load_images(ds, used, size, (lambda n: prog.advance(task, n)) if prog else None)
+            frames_info = {"splits": list(cfg.train_splits), "images": len(used),
+                           "noclass": sum(f.object == NOCLASS for f in used), "empty_masks_left_out": empty}  # fmt: skip
+            if prog:
+                prog.update(task, description="training the Segmenter", total=cfg.iterations, completed=step)
+            model.train()
+            n_this_call, running = 0, None
+            while step < cfg.iterations:
+                idx = torch.randint(0, len(used), (cfg.batch_size,), generator=gen)
+                x, y = augment(images[idx], labels[idx], cfg, gen)
+                loss = F.cross_entropy(model(x), y)
+                if not torch.isfinite(loss):
+                    raise SegmenterError(f"training diverged at step {step} (loss {loss.item()}); lower the learning rates")
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                optimizer.step()
+                scheduler.step()
+                step += 1
+                n_this_call += 1
+                running = loss.item() if running is None else 0.9 * running + 0.1 * loss.item()
+                history.append({"step": step, "loss": round(loss.item(), 5), "lr": scheduler.get_last_lr()[0]})
+                if prog:
+                    prog.update(task, advance=1, description=f"training the Segmenter  loss {running:.4f}")
+                finished = step >= cfg.iterations
+                interrupted = stop_after is not None and n_this_call >= stop_after and not finished
+                if finished or interrupted or step % cfg.checkpoint_every == 0:
+                    save_checkpoint(ckpt, model, optimizer, scheduler, step, cfg, classes, gen, history, finished,
+                                    data_str, weights, frames_info)  # fmt: skip
+                if interrupted:
+                    return TrainResult(run, step, classes, history, weights, frames_info, resumed_from, time.time() - t0)
+
+    write_json(segmenter_dir(run) / "train_log.json", {
+        "classes": classes, "steps": step, "weights": weights, "frames": frames_info, "config": cfg.to_json(),
+        "data": data_str, "history": history,
+    })  # fmt: skip
+    return TrainResult(run, step, classes, history, weights, frames_info, resumed_from, time.time() - t0)
+
+
+__all__ = ["SegmenterError", "train_segmenter", "load_model", "load_checkpoint", "checkpoint_path", "segmenter_dir",
+           "segmenter_classes", "augment", "read_label", "read_labels", "training_frames"]  # fmt: skip

@@ -1,0 +1,108 @@
+"""Overlays of tracked frames: the mask tinted, the pose's axes drawn through the dataset's camera model,
+the confidence (or LOST) written in the corner; saved as images in a folder or as an mp4 video."""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mfpose.data.contact_sheet import draw_axes
+from mfpose.geometry import pose_compose, pose_inverse
+from mfpose.io import write_image
+
+VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv")
+MASK_TINT = (255, 0, 200)
+
+
+@dataclass
+class CameraModel:
+    """``K`` (3x3) for images of ``image_size`` (H, W), ``camera_to_robot`` (7,) and each object's origin O (7,)."""
+
+    K: np.ndarray
+    image_size: tuple[int, int]
+    camera_to_robot: np.ndarray
+    origins: dict[str, np.ndarray]
+
+    @classmethod
+    def from_dataset(cls, ds) -> "CameraModel | None":
+        """The camera model in ``dataset.json``; ``None`` when it lacks ``K``, ``camera_to_robot`` or every origin."""
+        origins = {c: ds.origin_pose(c) for c in ds.classes}
+        origins = {c: o for c, o in origins.items() if o is not None}
+        if ds.K is None or ds.camera_to_robot is None or not origins:
+            return None
+        return cls(ds.K, ds.image_size, ds.camera_to_robot, origins)
+
+    def in_camera(self, pose: np.ndarray, object_name: str | None = None) -> np.ndarray | None:
+        """A label pose ``(7,)`` as the object's pose in the OpenCV camera frame: ``inverse(camera_to_robot) ∘ O ∘ pose``."""
+        O = self.origins.get(object_name) if object_name else next(iter(self.origins.values()))
+        return None if O is None else pose_compose(pose_compose(pose_inverse(self.camera_to_robot), O), pose)
+
+    def K_for(self, h: int, w: int) -> np.ndarray:
+        """The intrinsics for the same camera at ``h`` x ``w`` pixels."""
+        return np.diag([w / self.image_size[1], h / self.image_size[0], 1.0]) @ self.K
+
+
+def draw_estimate(image: np.ndarray, estimate, camera: CameraModel | None = None, object_name: str | None = None,
+                  caption: str = "") -> np.ndarray:  # fmt: skip
+    """RGB ``(H, W, 3)``: ``image`` with the estimate's mask tinted, its pose axes (not when lost) and a caption."""
+    import cv2
+
+    out = image.copy()
+    if estimate.mask is not None and estimate.mask.any():
+        out[estimate.mask] = (0.5 * out[estimate.mask] + 0.5 * np.array(MASK_TINT)).astype(np.uint8)
+    h, w = out.shape[:2]
+    if camera is not None and not estimate.lost:
+        pose_cam = camera.in_camera(estimate.pose, object_name)
+        if pose_cam is not None:
+            out = draw_axes(out, pose_cam, camera.K_for(h, w), thickness=max(1, w // 200))
+    text = ("LOST" if estimate.lost else f"conf {estimate.confidence:.2f}") + (f"  {caption}" if caption else "")
+    scale = max(0.25, w / 900)
+    cv2.putText(out, text, (4, int(14 * scale / 0.4)), cv2.FONT_HERSHEY_SIMPLEX, scale,
+                (255, 60, 60) if estimate.lost else (255, 255, 255), 1, cv2.LINE_AA)  # fmt: skip
+    return out
+
+
+class OverlayWriter:
+    """Writes overlays to a video (``.mp4`` etc., OpenCV's ``mp4v``) or as ``NAME.jpg`` into a folder.
+
+    The video is written beside its target and moved onto it on ``close()``: no half-written file.
+    """
+
+    def __init__(self, target: Path | str, fps: float = 10.0):
+        self.target, self.fps = Path(target), fps
+        self.video = self.target.suffix.lower() in VIDEO_SUFFIXES
+        self._writer, self._tmp, self.count = None, None, 0
+        if not self.video:
+            self.target.mkdir(parents=True, exist_ok=True)
+
+    def write(self, name: str, image: np.ndarray) -> None:
+        if not self.video:
+            write_image(self.target / f"{Path(name).stem}.jpg", image)
+        else:
+            import cv2
+
+            if self._writer is None:
+                self.target.parent.mkdir(parents=True, exist_ok=True)
+                self._tmp = self.target.with_name(f".{self.target.name}.tmp{self.target.suffix}")
+                self._size = (image.shape[1], image.shape[0])
+                self._writer = cv2.VideoWriter(str(self._tmp), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, self._size)
+                if not self._writer.isOpened():
+                    raise OSError(f"{self.target}: OpenCV cannot write this video (codec mp4v)")
+            if (image.shape[1], image.shape[0]) != self._size:
+                image = cv2.resize(image, self._size)
+            self._writer.write(np.ascontiguousarray(image[..., ::-1]))
+        self.count += 1
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.release()
+            os.replace(self._tmp, self.target)
+            self._writer = None
+
+    def __enter__(self) -> "OverlayWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

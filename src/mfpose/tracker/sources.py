@@ -1,0 +1,145 @@
+"""Image streams for the tracker: a folder of images, a video file, a camera, or a dataset split.
+
+``open_source(spec)`` reads ``spec`` as
+
+- a camera index (``0``),
+- a dataset folder (it has ``dataset.json``): its ``split`` (default ``test2``), or ``DATASET:SPLIT``;
+  its frames carry their labels, so the tracker can report its accuracy,
+- a folder of images, in natural name order (``frame2`` before ``frame10``),
+- a video file (anything OpenCV's ``VideoCapture`` reads).
+
+Each yields :class:`SourceFrame` s with RGB ``(H, W, 3)`` uint8 images. A frame that cannot be read
+(missing, corrupt) comes with ``image=None`` and ``error`` naming it, so the caller reports and skips it.
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator, Sequence
+
+import numpy as np
+
+from mfpose.data.dataset import NOCLASS, SPLITS, Dataset, DatasetError, read_image_checked
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
+
+
+class SourceError(ValueError):
+    """A source that cannot be opened; the message names it."""
+
+
+@dataclass
+class SourceFrame:
+    """One frame of a stream; ``truth`` (the label ``(7,)``) and ``object`` only from a dataset split."""
+
+    index: int
+    name: str
+    image: np.ndarray | None
+    error: str | None = None
+    truth: np.ndarray | None = None
+    object: str | None = None
+
+
+class FolderSource:
+    def __init__(self, folder: Path):
+        self.folder = Path(folder)
+        # broken links are listed too: they are frames that went missing, reported when read
+        self.paths = sorted((p for p in self.folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES), key=_natural)
+        if not self.paths:
+            raise SourceError(f"{self.folder}: no images ({', '.join(IMAGE_SUFFIXES)}) in the folder")
+        self.fps, self.dataset = None, None
+
+    def __len__(self) -> int:
+        return len(self.paths)
+
+    def __iter__(self) -> Iterator[SourceFrame]:
+        for i, p in enumerate(self.paths):
+            try:
+                yield SourceFrame(i, p.name, read_image_checked(p))
+            except DatasetError as e:
+                yield SourceFrame(i, p.name, None, str(e))
+
+
+class VideoSource:
+    """A video file or a camera (``int``), read with OpenCV until it ends."""
+
+    def __init__(self, what: Path | int):
+        import cv2
+
+        self.what = what
+        self.capture = cv2.VideoCapture(what if isinstance(what, int) else str(what))
+        if not self.capture.isOpened():
+            kind = f"camera {what}" if isinstance(what, int) else f"{what}: video"
+            raise SourceError(f"{kind} cannot be opened by OpenCV")
+        fps = self.capture.get(cv2.CAP_PROP_FPS)
+        self.fps = fps if fps and fps > 0 else None
+        n = int(self.capture.get(cv2.CAP_PROP_FRAME_COUNT)) if not isinstance(what, int) else 0
+        self.n, self.dataset = (n if n > 0 else None), None
+
+    def __len__(self) -> int:
+        return self.n or 0
+
+    def __iter__(self) -> Iterator[SourceFrame]:
+        import cv2
+
+        i = 0
+        try:
+            while True:
+                ok, bgr = self.capture.read()
+                if not ok:
+                    return
+                yield SourceFrame(i, f"frame_{i:06d}", cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+                i += 1
+        finally:
+            self.capture.release()
+
+
+class DatasetSource:
+    """The frames of one split of a dataset, in file order, with labels; ``objects`` selects (default all)."""
+
+    def __init__(self, dataset: Dataset, split: str, objects: Sequence[str] | None = None):
+        if split not in SPLITS:
+            raise SourceError(f"{dataset.root}: split {split!r} is not one of {', '.join(SPLITS)}")
+        self.dataset, self.split, self.fps = dataset, split, None
+        self.frames = dataset.select(split=split, objects=objects)
+        if not self.frames:
+            which = "" if objects is None else f" of {', '.join(objects)}"
+            raise SourceError(f"{dataset.root}: the {split} split has no frames{which}")
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __iter__(self) -> Iterator[SourceFrame]:
+        for i, f in enumerate(self.frames):
+            truth = None if f.object == NOCLASS else f.pose
+            try:
+                image, error = read_image_checked(self.dataset.image_path(f), self.dataset.image_size), None
+            except DatasetError as e:
+                image, error = None, str(e)
+            yield SourceFrame(i, f.frame_id, image, error, truth, f.object)
+
+
+def open_source(spec: str | Path, split: str | None = None, objects: Sequence[str] | None = None):
+    """The stream named by ``spec`` (see the module docstring); a :class:`SourceError` if there is none."""
+    text = str(spec)
+    if text.isdigit():
+        return VideoSource(int(text))
+    path = Path(text)
+    head, _, tail = text.rpartition(":")
+    if not path.exists() and head and (Path(head) / "dataset.json").is_file():
+        path, split = Path(head), tail
+    if (path / "dataset.json").is_file():
+        try:
+            return DatasetSource(Dataset.load(path), split or "test2", objects)
+        except DatasetError as e:
+            raise SourceError(str(e)) from None
+    if path.is_dir():
+        return FolderSource(path)
+    if path.is_file():
+        return VideoSource(path)
+    raise SourceError(f"{text}: no such folder, video file, dataset or camera index")
+
+
+def _natural(path: Path) -> list:
+    return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", path.name)]

@@ -1,0 +1,284 @@
+"""The runtime tracker (SPEC §8): image in, pose + confidence + lost flag out, with per-stage latency.
+
+Per frame::
+
+    preprocess  uint8 RGB (H, W, 3) -> float (1, 3, H, W) in [0, 1]
+    segment     optional: the Segmenter's mask; the object pasted on black (the Regressor's segmented input)
+    regress     PoseNet: resize -> Regressor (one pass through the shared base) [+ the Labeler's GAP head]
+    filter      temporal filter on SE(3) (:mod:`mfpose.tracker.filters`), reset when the object is lost
+
+Confidence in [0, 1] comes from a cheap presence signal: with a Segmenter, the mask's area (1 from
+``mask_reference`` of the image up); without one, the Labeler classifier's probability of the object
+(its noclass probability is the "absent" signal). When both frozen bases are the same pretrained
+network at the same input size, the classifier's head reads the Regressor's base features: no second
+pass. ``lost`` is ``confidence < lost_threshold``; a lost frame keeps its raw pose but restarts the
+filter, so re-detection starts from a fresh measurement. Without any presence signal the confidence
+is 1 and nothing is ever lost (``presence_signal == "none"``).
+
+Poses are the Regressor's: the object's pose relative to its origin pose O (the dataset's labels,
+``[x, y, z, qx, qy, qz, qw]``, metres, xyzw).
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from mfpose.tracker.filters import PoseFilter, make_filter
+
+STAGES = ("preprocess", "segment", "regress", "filter")
+
+
+class TrackerError(ValueError):
+    """A run or setting the tracker cannot use; the message says why in one sentence."""
+
+
+@dataclass
+class PoseEstimate:
+    """One frame's result. ``pose`` ``(7,)`` is filtered, ``raw_pose`` the Regressor's own;
+    ``latency_ms`` maps each stage (and ``total``) to milliseconds; ``mask`` ``(H, W)`` bool when segmented."""
+
+    pose: np.ndarray
+    confidence: float
+    lost: bool
+    latency_ms: dict[str, float]
+    raw_pose: np.ndarray
+    mask: np.ndarray | None = None
+    signals: dict[str, float] = field(default_factory=dict)
+
+
+class PoseNet(nn.Module):
+    """Regressor (+ presence head) as one module: images ``(B, 3, H, W)`` in [0, 1] at the camera's size
+    -> ``(poses (B, 7), presence (B,))``; presence is 1 without a classifier.
+
+    ``image_scale`` resizes to the Regressor's training scale (area interpolation, as in training);
+    the classifier sees ``classifier_size`` (``None``: the input's size) and shares the Regressor's
+    base features when ``share_base`` and both sizes agree.
+    """
+
+    def __init__(self, regressor: nn.Module, norm, image_scale: float = 1.0, classifier: nn.Module | None = None,
+                 classifier_size: tuple[int, int] | None = None, presence_index: int | None = None,
+                 share_base: bool = False, cropper=None, object_name: str | None = None):  # fmt: skip
+        super().__init__()
+        self.regressor, self.image_scale, self.cropper, self.object_name = regressor, image_scale, cropper, object_name
+        self.register_buffer("position_mean", torch.as_tensor(norm[0], dtype=torch.float32).reshape(1, 3))
+        self.register_buffer("position_std", torch.as_tensor(norm[1], dtype=torch.float32).reshape(1, 3))
+        self.classifier, self.classifier_size, self.presence_index = classifier, classifier_size, presence_index
+        self.share_base = share_base
+        if share_base and classifier is not None:
+            classifier.backbone = None  # its weights are the Regressor's base: do not hold them twice
+
+    def regressor_size(self, h: int, w: int) -> tuple[int, int]:
+        """The Regressor's input size for an image of ``h`` x ``w`` (as ``mfpose.regressor.train.input_size``)."""
+        return max(16, round(h * self.image_scale)), max(16, round(w * self.image_scale))
+
+    def shares(self, h: int, w: int) -> bool:
+        """Whether the classifier reads the Regressor's base features for images of ``h`` x ``w``."""
+        return self.classifier is not None and self.share_base and (self.classifier_size or (h, w)) == self.regressor_size(h, w)
+
+    def forward(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        h, w = int(images.shape[-2]), int(images.shape[-1])  # plain ints, also while TorchScript traces
+        size = self.regressor_size(h, w)
+        x = images if size == (h, w) else F.interpolate(images, size=size, mode="area")
+        model = self.regressor
+        f = model.base(x)
+        if self.cropper is None:
+            p, q = model.forward_features(f, f if model.orientation_end is None else model.orientation_features(x))
+            p = p * self.position_std + self.position_mean
+        else:  # as predict_poses: the orientation sibling sees a crop around the predicted position (eager only)
+            p = model.position(f) * self.position_std + self.position_mean
+            boxes = self.cropper.boxes(p.detach().double().cpu().numpy(), [self.object_name] * len(x))
+            q = model.orientation(model.orientation_features(self.cropper.crop(x, boxes)))
+        presence = torch.ones(len(x), dtype=p.dtype, device=p.device)
+        if self.classifier is not None:
+            if self.shares(h, w):
+                features = f
+            else:
+                cls_size = self.classifier_size or (h, w)
+                xc = images if cls_size == (h, w) else F.interpolate(images, size=cls_size, mode="area")
+                features = self.classifier.backbone(xc)
+            probs = self.classifier.head(features)[0].softmax(1)
+            # without the tracked object among its classes: anything but noclass (class 0 of every Labeler)
+            presence = probs[:, self.presence_index] if self.presence_index is not None else 1 - probs[:, 0]
+        return torch.cat([p, q], 1), presence
+
+
+class SegmenterNet(nn.Module):
+    """A Segmenter (``.logits``, ``.model``) as a module: images ``(B, 3, H, W)`` in [0, 1] -> class map ``(B, H, W)``."""
+
+    def __init__(self, segmenter):
+        super().__init__()
+        self.model = segmenter.model  # registered, so its weights travel with exports
+        self._segmenter = segmenter
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return self._segmenter.logits(images).argmax(1)
+
+
+class Tracker:
+    """``Tracker.load(RUN)`` then ``tracker.update(image) -> PoseEstimate`` per frame (RGB uint8 ``(H, W, 3)``).
+
+    ``net`` maps float images ``(1, 3, H, W)`` to ``(pose (1, 7), presence (1,))``; ``segment_net``
+    (optional) maps them to a class map ``(1, H, W)``: :class:`PoseNet` / :class:`SegmenterNet`, or
+    their exported versions (:mod:`mfpose.tracker.export`).
+    """
+
+    def __init__(self, net, segment_net=None, segmenter_classes: list[str] | None = None, object_name: str | None = None,
+                 filter: PoseFilter | str = "none", lost_threshold: float = 0.5, mask_reference: float = 0.005,
+                 has_presence: bool = False, segment_input: bool = True, camera=None, runtime: str = "torch"):  # fmt: skip
+        self.net, self.segment_net, self.object_name = net, segment_net, object_name
+        self.filter = make_filter(filter) if isinstance(filter, str) else filter
+        self.lost_threshold, self.mask_reference = lost_threshold, mask_reference
+        self.has_presence, self.segment_input, self.camera, self.runtime = has_presence, segment_input, camera, runtime
+        classes = segmenter_classes or []
+        self.mask_class = classes.index(object_name) if object_name in classes else None  # None: any non-background class
+        self.segmenter_classes = classes
+
+    @property
+    def presence_signal(self) -> str:
+        return "mask" if self.segment_net is not None else "classifier" if self.has_presence else "none"
+
+    @classmethod
+    def load(cls, run: Path | str, filter: PoseFilter | str = "none", segment: bool | None = None,
+             presence: bool = True, lost_threshold: float = 0.5, mask_reference: float = 0.005,
+             data: Path | str | None = None) -> "Tracker":  # fmt: skip
+        """The tracker of a run folder: the Regressor at ``RUN/regressor/`` (a pipeline run) or ``RUN/``,
+        the Segmenter at ``RUN/segmenter/``, the Labeler's classifier at ``RUN/labeler/``.
+
+        ``segment``: ``None`` segments exactly when the Regressor was trained on segmented images;
+        ``True`` also segments for a raw-image Regressor (the mask then only gives the confidence).
+        ``presence``: use the Labeler's classifier as the presence signal when not segmenting.
+        ``data``: a dataset whose camera model the overlays use (default: the Regressor's own).
+        """
+        from mfpose.regressor.train import RegressorError, load_regressor
+
+        run = Path(run)
+        reg_dir = run / "regressor" if (run / "regressor" / "checkpoint.pt").is_file() else run
+        try:
+            model, cfg, norm, cropper = load_regressor(reg_dir)
+        except RegressorError as e:
+            raise TrackerError(str(e)) from None
+        object_name = None if cfg.objects == "all" else cfg.objects
+        if cropper is not None and object_name is None:
+            object_name = next(iter(cropper.origins))
+        camera = _camera(data, reg_dir)
+        if segment is None:
+            segment = cfg.input == "segmented"
+        if cfg.input == "segmented" and not segment:
+            raise TrackerError(f"{reg_dir}: this Regressor was trained on segmented images; it needs the Segmenter")
+        segmenter = _load_segmenter(run) if segment else None
+        classifier, classifier_size, index, share = None, None, None, False
+        if presence and segmenter is None and (run / "labeler" / "checkpoint.pt").is_file():
+            from mfpose.labeler.classifier import LabelerError, load_model
+
+            try:
+                classifier, lab_cfg, _ = load_model(run)
+            except LabelerError as e:
+                raise TrackerError(str(e)) from None
+            classifier_size = tuple(lab_cfg.image_size) if lab_cfg.image_size else None
+            index = classifier.classes.index(object_name) if object_name in classifier.classes else None
+            share = _same_base(classifier.backbone, model.base)
+        net = PoseNet(model, norm, cfg.image_scale, classifier, classifier_size, index, share, cropper, object_name).eval()
+        seg_net, seg_classes = (None, None) if segmenter is None else (SegmenterNet(segmenter).eval(), list(segmenter.classes))
+        return cls(net, seg_net, seg_classes,
+                   object_name, filter, lost_threshold, mask_reference, has_presence=classifier is not None,
+                   segment_input=cfg.input == "segmented", camera=camera)  # fmt: skip
+
+    def reset(self) -> None:
+        """Forget the temporal state (a new sequence)."""
+        self.filter.reset()
+
+    @torch.no_grad()
+    def update(self, image: np.ndarray, dt: float = 1.0) -> PoseEstimate:
+        """Track one RGB uint8 image ``(H, W, 3)``; ``dt``: frames since the previous call."""
+        if not (isinstance(image, np.ndarray) and image.ndim == 3 and image.shape[2] == 3 and image.dtype == np.uint8):
+            raise TrackerError(f"an image must be RGB uint8 (H, W, 3), got {getattr(image, 'dtype', type(image))} "
+                               f"{getattr(image, 'shape', '')}")  # fmt: skip
+        ms: dict[str, float] = {}
+        t0 = t = time.perf_counter()
+        x = torch.tensor(image).permute(2, 0, 1)[None].float().div_(255)  # a copy: camera buffers may be read-only
+        t = _lap(ms, "preprocess", t)
+        mask, signals = None, {}
+        if self.segment_net is not None:
+            labels = self.segment_net(x)[0]
+            mask_t = labels == self.mask_class if self.mask_class is not None else labels > 0
+            signals["mask"] = min(1.0, float(mask_t.float().mean()) / self.mask_reference)
+            if self.segment_input:  # every class on black, as the offline pass (segment_dataset) wrote them
+                x = x * (labels > 0).to(x.dtype)
+            mask = mask_t.numpy()
+            t = _lap(ms, "segment", t)
+        pose_t, presence = self.net(x)
+        raw = pose_t[0].double().numpy()
+        if self.has_presence:
+            signals["classifier"] = float(presence[0])
+        t = _lap(ms, "regress", t)
+        confidence = min(signals.values()) if signals else 1.0
+        lost = confidence < self.lost_threshold
+        if lost:
+            self.filter.reset()  # re-detection starts afresh
+            pose = raw.copy()
+        else:
+            pose = self.filter(raw, dt)
+        t = _lap(ms, "filter", t)
+        ms["total"] = 1000 * (t - t0)
+        return PoseEstimate(pose, confidence, lost, ms, raw, mask, signals)
+
+    def stages(self) -> list[str]:
+        """The stages this tracker runs, in order (the keys of ``latency_ms`` besides ``total``)."""
+        return [s for s in STAGES if s != "segment" or self.segment_net is not None]
+
+
+def _lap(ms: dict, stage: str, t: float) -> float:
+    now = time.perf_counter()
+    ms[stage] = 1000 * (now - t)
+    return now
+
+
+def _load_segmenter(run: Path):
+    if not (run / "segmenter" / "checkpoint.pt").is_file():
+        raise TrackerError(f"{run}: no Segmenter (segmenter/checkpoint.pt); train it or track without --segment")
+    try:
+        from mfpose.segmenter import Segmenter
+    except ImportError:
+        raise TrackerError("this installation of mfpose has no mfpose.segmenter module to load the Segmenter with") from None
+    try:
+        segmenter = Segmenter.load(run)
+    except (ValueError, RuntimeError, OSError) as e:  # the Segmenter's own one-sentence errors
+        raise TrackerError(str(e)) from None
+    segmenter.model.eval()
+    return segmenter
+
+
+def _same_base(a: nn.Module, b: nn.Module) -> bool:
+    """Whether two backbones are one network: same cut, same weights and batch-norm statistics."""
+    if (getattr(a, "name", None), getattr(a, "end", None)) != (getattr(b, "name", None), getattr(b, "end", None)):
+        return False
+    sa, sb = a.state_dict(), b.state_dict()
+    return sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
+
+
+def _camera(data, reg_dir: Path):
+    """The camera model of ``data``, else of the Regressor's training dataset if it is still there, else None."""
+    from mfpose.data.dataset import Dataset, DatasetError
+    from mfpose.tracker.overlay import CameraModel
+
+    if data is None:
+        try:
+            data = json.loads((reg_dir / "config.json").read_text()).get("data")
+        except (OSError, ValueError):
+            return None
+        if data is None or not Path(data).is_dir():
+            return None
+    try:
+        return CameraModel.from_dataset(Dataset.load(data))
+    except DatasetError as e:
+        raise TrackerError(str(e)) from None
+
+
+__all__ = ["Tracker", "PoseEstimate", "PoseNet", "SegmenterNet", "TrackerError", "STAGES"]

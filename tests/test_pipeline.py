@@ -1,0 +1,122 @@
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+import torch
+from typer.testing import CliRunner
+
+import mfpose
+import mfpose.regressor.train
+from mfpose.cli import app
+from mfpose.config import PipelineConfig
+from mfpose.pipeline import PipelineError, load_pipeline_config, run_pipeline
+
+torch.set_num_threads(1)
+runner = CliRunner()
+STAGES = ["label", "segment", "regress", "evaluate"]
+
+
+def tiny(**kw) -> PipelineConfig:
+    return PipelineConfig(**{"profile": "tiny", "object": "mug", "regressor": {"threads": 1}, **kw})
+
+
+def statuses(result) -> dict:
+    return {s["name"]: s["status"] for s in result.stages}
+
+
+@pytest.fixture(scope="module")
+def first_run(tiny_collection, tmp_path_factory):
+    run = tmp_path_factory.mktemp("pipeline") / "run"
+    return run, run_pipeline(tiny_collection.root, run, tiny(), show_progress=False)
+
+
+def test_a_second_run_skips_every_stage(tiny_collection, first_run):
+    run, first = first_run
+    assert statuses(first) == dict.fromkeys(STAGES, "ran")
+    m = json.loads((run / "metrics.json").read_text())
+    assert {"test", "test2"} <= set(m["splits"]) and m["mean_pose_baseline"]["test"]["n"] == m["splits"]["test"]["n"]
+    assert m["segmenter_iou"] is not None and 0 <= m["labeler_iou"] <= 1
+    assert m["experiment"]["input"] == "segmented"
+    saved = json.loads((run / "config.json").read_text())
+    assert saved["pipeline"]["object"] == "mug" and {"label", "segment", "regress"} <= set(saved["resolved"])
+    assert saved["resolved"]["regress"]["input"] == "segmented"
+    assert (run / "shared" / "sol-mug" / "masks").is_dir() and (run / "shared" / "sol-mug" / "segmented").is_dir()
+
+    # again, from the saved config through the command line: nothing to do, the same numbers
+    r = runner.invoke(app, ["pipeline", "run", str(tiny_collection.root), str(run), "--config", str(run / "config.json")])
+    assert r.exit_code == 0, r.output
+    assert all(f"{s}: skipped" in r.output for s in STAGES), r.output
+    assert json.loads((run / "metrics.json").read_text())["splits"] == m["splits"]
+
+
+def test_an_interrupted_run_resumes_to_the_same_metrics(tiny_collection, first_run, tmp_path, monkeypatch):
+    run, first = first_run
+    save = mfpose.regressor.train._save_checkpoint
+
+    def save_then_stop(path, model, opt, step, *a):
+        save(path, model, opt, step, *a)
+        if step == 10:
+            raise KeyboardInterrupt  # as if killed after the first checkpoint of the regress stage
+
+    other = tmp_path / "interrupted"
+    with monkeypatch.context() as m:
+        m.setattr(mfpose.regressor.train, "_save_checkpoint", save_then_stop)
+        with pytest.raises(KeyboardInterrupt):
+            run_pipeline(tiny_collection.root, other, tiny(), show_progress=False)
+    assert (other / "regressor" / "checkpoint.pt").is_file() and not (other / "metrics.json").exists()
+    resumed = run_pipeline(tiny_collection.root, other, tiny(), show_progress=False)
+    assert statuses(resumed) == {"label": "skipped", "segment": "skipped", "regress": "resumed", "evaluate": "ran"}
+    a, b = first.metrics["splits"], resumed.metrics["splits"]
+    for split in a:
+        for k in ("position_cm_mean", "orientation_deg_mean"):
+            assert b[split][k] == pytest.approx(a[split][k], rel=1e-4, abs=1e-4), (split, k)
+
+
+def test_a_changed_stage_reruns_it_and_the_stages_after_it(tiny_collection, first_run, tmp_path):
+    run, _ = first_run
+    copy = tmp_path / "copy"
+    shutil.copytree(run, copy)  # stamps hold no paths: a moved run is still up to date
+    assert statuses(run_pipeline(tiny_collection.root, copy, tiny(), show_progress=False)) == dict.fromkeys(STAGES, "skipped")
+    r = run_pipeline(tiny_collection.root, copy, tiny(regressor={"threads": 1, "iterations": 12}), show_progress=False)
+    assert statuses(r) == {"label": "skipped", "segment": "skipped", "regress": "ran", "evaluate": "ran"}
+    r = run_pipeline(tiny_collection.root, copy, tiny(regressor={"threads": 1, "iterations": 12}, segmenter={"seed": 1}),
+                     show_progress=False)  # fmt: skip
+    assert statuses(r) == {"label": "skipped", "segment": "ran", "regress": "ran", "evaluate": "ran"}
+
+
+def test_config_file_and_flags(tiny_collection, tmp_path):
+    toml = tmp_path / "exp.toml"
+    toml.write_text('profile = "tiny"\nobject = "remote"\ninput = "baseline"\nloss = "mse+quatdif"\n\n'
+                    "[regressor]\niterations = 4\nthreads = 1\n")  # fmt: skip
+    run = tmp_path / "run"
+    r = runner.invoke(app, ["pipeline", "run", str(tiny_collection.root), str(run), "--config", str(toml), "--loss", "mse+mse"])
+    assert r.exit_code == 0, r.output
+    assert "regress: ran" in r.output and "label" not in r.output  # the Baseline has no Labeler or Segmenter
+    saved = json.loads((run / "config.json").read_text())
+    assert saved["pipeline"]["loss"] == "mse+mse" and saved["resolved"]["regress"]["iterations"] == 4
+    assert saved["resolved"]["regress"]["objects"] == "remote"
+
+    yaml = tmp_path / "bad.yaml"
+    yaml.write_text("profile: tiny\nobject: mug\nregressor:\n  iteration: 4\n")
+    r = runner.invoke(app, ["pipeline", "run", str(tiny_collection.root), str(tmp_path / "r2"), "--config", str(yaml)])
+    assert r.exit_code == 1 and "regressor has no setting 'iteration'" in r.output
+    toml.write_text('profil = "tiny"\n')
+    with pytest.raises(PipelineError, match="unknown setting 'profil'"):
+        load_pipeline_config(toml)
+    with pytest.raises(PipelineError, match="--object"):
+        run_pipeline(tiny_collection.root, tmp_path / "r3", PipelineConfig(profile="tiny"), show_progress=False)
+
+
+def test_paste_backgrounds_trains_on_pasted_objects_and_runs_on_raw_images(tiny_collection, first_run, tmp_path):
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    for name in ("opencv_fruits.jpg", "skimage_grass.jpg"):
+        shutil.copy(Path(mfpose.__file__).parent / "data/sim/assets/backgrounds/room" / name, photos)
+    run = tmp_path / "run"
+    r = run_pipeline(tiny_collection.root, run, tiny(input="pasted", paste_backgrounds=str(photos)),
+                     shared=first_run[0] / "shared", show_progress=False)  # fmt: skip
+    assert statuses(r) == {"label": "skipped", "segment": "skipped", "regress": "ran", "evaluate": "ran"}  # shared
+    cfg = json.loads((run / "regressor" / "config.json").read_text())
+    assert cfg["input"] == "raw" and cfg["paste_backgrounds"] == str(photos) and cfg["paste_masks"].endswith("sol-mug/masks")
+    assert json.loads((run / "metrics.json").read_text())["experiment"]["input"] == "pasted"

@@ -1,0 +1,62 @@
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from mfpose.backbones import load_backbone
+from mfpose.regressor.siblings import VGGSibs
+from mfpose.tracker.tracker import PoseNet
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tiny_collection, tmp_path_factory):
+    """A run of the tiny collection: a tiny mug Regressor (RUN/) and a SOL mug Labeler (RUN/labeler/),
+    trained just long enough for the classifier to tell the mug from the empty gripper."""
+    from mfpose.config import LabelerConfig, RegressorConfig
+    from mfpose.labeler.classifier import train_labeler
+    from mfpose.regressor.train import train_regressor
+
+    torch.set_num_threads(1)
+    run = tmp_path_factory.mktemp("tracker") / "run"
+    train_regressor(tiny_collection.root, run, RegressorConfig.for_profile("tiny", objects="mug", threads=1), show_progress=False)
+    train_labeler(tiny_collection.root, run, LabelerConfig.for_profile("tiny", object="mug", iterations=60, lr=5e-2),
+                  show_progress=False)  # fmt: skip
+    return run
+
+
+class StandInSegmenter:
+    """The Segmenter contract (``model``, ``classes``, ``logits``, ``predict``): a 1x1 conv that calls
+    pixels brighter than ``threshold`` in the red channel the object."""
+
+    def __init__(self, threshold: float = 0.5, classes=("background", "mug")):
+        self.classes = list(classes)
+        self.model = nn.Conv2d(3, 2, 1).eval()
+        with torch.no_grad():
+            self.model.weight.zero_()
+            self.model.weight[1, 0] = 10.0
+            self.model.bias.copy_(torch.tensor([0.0, -10.0 * threshold]))
+
+    def logits(self, x: torch.Tensor) -> torch.Tensor:
+        return self.model(x)
+
+    def predict(self, images: np.ndarray) -> np.ndarray:
+        x = torch.from_numpy(images).permute(0, 3, 1, 2).float() / 255
+        return self.logits(x).argmax(1).to(torch.uint8).numpy()
+
+
+@pytest.fixture
+def stand_in_segmenter():
+    return StandInSegmenter()
+
+
+@pytest.fixture
+def random_posenet() -> PoseNet:
+    """A randomly initialised PoseNet (tiny VGGSibs on EfficientNet-Lite0), positions around 0.5 m."""
+    torch.manual_seed(0)
+    model = VGGSibs(load_backbone("efficientnet_lite0", "stride16", pretrained=False), width=16)
+    return PoseNet(model, (torch.tensor([0.0, 0.0, 0.5]), torch.full((3,), 0.1))).eval()

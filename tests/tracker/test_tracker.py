@@ -1,0 +1,98 @@
+import numpy as np
+import pytest
+import torch
+
+from mfpose.data.dataset import NOCLASS, Dataset, read_image_checked
+from mfpose.data.transforms import load_images
+from mfpose.regressor.train import load_regressor, predict_poses
+from mfpose.tracker import Tracker, TrackerError
+from mfpose.tracker.sources import DatasetSource
+from mfpose.tracker.track import summarise
+from mfpose.tracker.tracker import SegmenterNet
+
+
+def test_tracker_gives_the_regressors_poses_with_one_shared_base(tiny_run, tiny_collection):
+    tracker = Tracker.load(tiny_run, filter="cv")
+    assert tracker.presence_signal == "classifier" and tracker.object_name == "mug"
+    assert tracker.net.share_base and tracker.net.classifier.backbone is None  # the head reads the Regressor's base
+    assert tracker.camera is not None and tracker.stages() == ["preprocess", "regress", "filter"]
+    ds = Dataset.load(tiny_collection.root)
+    frames = ds.select("test", ["mug"])[:3]
+    model, _, norm, cropper = load_regressor(tiny_run)
+    expected = predict_poses(model, norm, load_images([ds.image_path(f) for f in frames], ds.image_size), cropper)
+    for f, want in zip(frames, expected):
+        est = tracker.update(read_image_checked(ds.image_path(f)))
+        assert np.allclose(est.raw_pose, want, atol=1e-5)
+        assert set(est.latency_ms) == {"preprocess", "regress", "filter", "total"} and 0 <= est.confidence <= 1
+        assert abs(np.linalg.norm(est.pose[3:]) - 1) < 1e-6
+
+
+def test_noclass_frames_are_flagged_lost(tiny_run, tiny_collection):
+    tracker = Tracker.load(tiny_run, filter="slerp")
+    records = [(f, tracker.update(f.image)) for f in DatasetSource(Dataset.load(tiny_collection.root), "test2", ["mug", NOCLASS])]
+    s = summarise(records, tracker.stages(), 1.0)
+    assert s["noclass_frames"] >= 5 and s["noclass_flagged_lost"] >= 0.8  # absent object: lost, not a confident pose
+    assert s["object_frames_lost"] <= 0.2
+    assert {"filtered", "raw"} == set(s["accuracy"]) and s["accuracy"]["raw"]["n"] == sum(f.object == "mug" for f, _ in records)
+
+
+def test_segment_stage_gives_the_mask_confidence_and_the_pasted_input(random_posenet, stand_in_segmenter):
+    tracker = Tracker(random_posenet, SegmenterNet(stand_in_segmenter), stand_in_segmenter.classes, "mug", "slerp",
+                      mask_reference=0.05)  # fmt: skip
+    assert tracker.presence_signal == "mask" and tracker.stages() == ["preprocess", "segment", "regress", "filter"]
+    image = np.zeros((48, 85, 3), np.uint8)
+    image[10:30, 20:50] = (255, 40, 40)  # the "object": 600 px, 15 % of the image
+    image[35:, :, 1] = 200  # green clutter, not the object
+    est = tracker.update(image)
+    assert est.mask.sum() == 600 and est.confidence == 1.0 and not est.lost
+    pasted = torch.tensor(image * est.mask[..., None]).permute(2, 0, 1)[None].float() / 255
+    assert np.allclose(est.raw_pose, random_posenet(pasted)[0][0].detach().numpy(), atol=1e-6)  # the Regressor saw the object on black
+    empty = tracker.update(np.full((48, 85, 3), 30, np.uint8))
+    assert empty.lost and empty.confidence == 0.0 and tracker.filter.state is None
+
+
+def test_the_filter_restarts_after_a_loss():
+    a, b = np.array([0, 0, 0.5, 0, 0, 0, 1.0]), np.array([0.2, 0, 0.5, 0, 0, 0.6, 0.8])
+    outputs = iter([(a, 0.9), (a, 0.9), (b, 0.9), (b, 0.1), (b, 0.9)])
+    stub = lambda x: (lambda p, c: (torch.tensor(p)[None], torch.tensor([c])))(*next(outputs))  # noqa: E731
+    tracker = Tracker(stub, filter="slerp", has_presence=True)
+    image = np.zeros((8, 8, 3), np.uint8)
+    poses = [tracker.update(image) for _ in range(5)]
+    assert [p.lost for p in poses] == [False, False, False, True, False]
+    assert 0 < poses[2].pose[0] < 0.2  # smoothed towards b
+    assert np.allclose(poses[4].pose, b)  # re-detected: starts afresh from the measurement
+
+
+def test_load_and_update_fail_with_one_sentence(tiny_run, tmp_path):
+    with pytest.raises(TrackerError, match="no checkpoint"):
+        Tracker.load(tmp_path)
+    with pytest.raises(TrackerError, match="no Segmenter"):
+        Tracker.load(tiny_run, segment=True)
+    tracker = Tracker.load(tiny_run, presence=False)
+    assert tracker.presence_signal == "none" and tracker.update(np.zeros((48, 85, 3), np.uint8)).confidence == 1.0
+    with pytest.raises(TrackerError, match="RGB uint8"):
+        tracker.update(np.zeros((48, 85), np.float32))
+
+
+def test_load_runs_the_runs_segmenter(tiny_run, tiny_collection, tmp_path):
+    import shutil
+
+    import cv2
+
+    from mfpose.config import SegmenterConfig
+    from mfpose.data.ground_truth import load_gt_mask
+    from mfpose.io import write_image
+    from mfpose.labeler import mask_path
+    from mfpose.segmenter import train_segmenter
+
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run)
+    for f in tiny_collection.select(["train"], ["mug"]):  # stand-ins for the Labeler's masks
+        write_image(mask_path(run, f), cv2.erode(load_gt_mask(tiny_collection.root, f).astype(np.uint8), np.ones((3, 3))) * 255)
+    train_segmenter(tiny_collection.root, run, SegmenterConfig.for_profile("tiny", setting="sol", object="mug"), show_progress=False)
+    tracker = Tracker.load(run, segment=True)
+    assert tracker.presence_signal == "mask" and tracker.mask_class == 1 and tracker.net.classifier is None
+    frame = tiny_collection.select("test", ["mug"])[0]
+    est = tracker.update(read_image_checked(tiny_collection.image_path(frame)))
+    assert est.mask.shape == (48, 85) and est.latency_ms["segment"] > 0
+    assert est.confidence == pytest.approx(min(1.0, est.mask.mean() / tracker.mask_reference))
