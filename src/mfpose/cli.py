@@ -300,6 +300,8 @@ def regress_train(
     crop_extent: float = typer.Option(0.30, help="Width of that crop in metres at the object's depth."),
     orientation_end: Optional[str] = typer.Option(None, help="An earlier base layer for the orientation sibling, e.g. stride8."),
     dropout: Optional[float] = typer.Option(None, help="Dropout probability of both siblings (thesis: 0.25)."),
+    orientation_init: Optional[str] = typer.Option(None, help="mean: the rotation head starts at the training mean "
+                                                   "rotation (default); random: the thesis' start."),
     seed: int = typer.Option(0, help="Seed of initialisation, sampling and augmentation."),
     threads: int = typer.Option(2, help="torch threads."),
 ) -> None:
@@ -318,7 +320,7 @@ def regress_train(
             rotation_head=rotation_head, iterations=iterations, image_scale=image_scale,
             weights=str(weights) if weights else None, pretrained=pretrained, feature_cache=feature_cache,
             orientation_crop=orientation_crop, crop_extent=crop_extent, orientation_end=orientation_end,
-            dropout=dropout, seed=seed, threads=threads,
+            dropout=dropout, orientation_init=orientation_init, seed=seed, threads=threads,
         )  # fmt: skip
         metrics = train_regressor(data, run, cfg)
     except (RegressorError, DatasetError, WeightsUnavailable, ValueError) as e:
@@ -375,6 +377,7 @@ def label_train_cmd(
     weights: Optional[Path] = typer.Option(None, help="Local backbone weights file (a torchvision state dict)."),
     profile: str = typer.Option("cpu", help="Size profile: tiny (tests), cpu (this machine), thesis (the paper)."),
     iterations: Optional[int] = typer.Option(None, help="Training steps (default: the profile's)."),
+    lr: Optional[float] = typer.Option(None, help="Initial SGD learning rate (default: the profile's)."),
     image_size: Optional[str] = typer.Option(None, help="HEIGHTxWIDTH of the classifier's input (default: the profile's)."),
     seed: int = typer.Option(0, help="Seed of sampling and augmentation."),
     threads: int = typer.Option(0, help="Torch CPU threads (0: torch's default)."),
@@ -392,7 +395,7 @@ def label_train_cmd(
     try:
         cfg = LabelerConfig.for_profile(
             profile, setting=setting.lower(), object=object_name, backbone=backbone, backbone_end=backbone_end,
-            weights=str(weights) if weights else None, iterations=iterations, seed=seed,
+            weights=str(weights) if weights else None, iterations=iterations, lr=lr, seed=seed,
             image_size=parse_image_size(image_size) if image_size else None,
         )  # fmt: skip
         r = train_labeler(data, run, cfg)
@@ -414,6 +417,7 @@ def label_run_cmd(
                                                         help="Run the classifier on the full image (x --cam-scale)."),
     cam_scale: Optional[float] = typer.Option(None, help="Scale of the image for full-resolution CAMs."),
     cam_threshold: Optional[float] = typer.Option(None, help="Share of the CAM's peak that bounds the spotlight (thesis 0.35)."),
+    prior_radius_m: Optional[float] = typer.Option(None, "--prior-radius", help="Kinematic prior: foreground seeds within this many metres of the object's projected origin."),
     kinematic_prior: Optional[bool] = typer.Option(None, "--kinematic-prior/--no-kinematic-prior",
                                                    help="Restrict seeds near the object's projected position."),
     threads: int = typer.Option(0, help="Torch CPU threads (0: torch's default)."),
@@ -428,7 +432,7 @@ def label_run_cmd(
 
         torch.set_num_threads(threads)
     overrides = dict(cam_class=cam_class, full_resolution_cams=full_resolution_cams, cam_scale=cam_scale,
-                     cam_threshold=cam_threshold, kinematic_prior=kinematic_prior)  # fmt: skip
+                     cam_threshold=cam_threshold, kinematic_prior=kinematic_prior, prior_radius_m=prior_radius_m)  # fmt: skip
     try:
         s = label_dataset(run, data, [x.strip() for x in splits.split(",") if x.strip()] if splits else None, overrides)
     except (LabelerError, DatasetError, ValueError) as e:

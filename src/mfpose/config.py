@@ -221,6 +221,7 @@ class RegressorConfig:
     rotation_head: str = "quat"
     orientation_end: str | None = None  # an earlier base layer for the orientation sibling (e.g. stride8)
     dropout: float = 0.25  # the thesis' keep probability 0.75
+    orientation_init: str = "mean"  # mean: the rotation head starts at the training mean rotation; random: the thesis
     width: int = 128
     split: str = "thesis"  # thesis | positions
     image_scale: float = 1.0

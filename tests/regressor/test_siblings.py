@@ -55,3 +55,18 @@ def test_orientation_sibling_can_read_an_earlier_layer(base):
     assert p.shape == (2, 3) and torch.allclose(q.norm(dim=1), torch.ones(2), atol=1e-5)
     with pytest.raises(ValueError, match="no earlier layer 'stride32'"):
         base(x, "stride32")
+
+
+@pytest.mark.parametrize("head", ROTATION_HEADS)
+def test_rotation_head_can_start_at_a_given_rotation(base, head):
+    q = roma.random_unitquat(1, generator=torch.Generator().manual_seed(0))[0]
+    m = VGGSibs(base, rotation_head=head, width=16).eval()
+    m.orientation.start_at(-q, weight_scale=0.0)  # the sign of q does not matter
+    _, out = m(torch.rand(2, 3, 48, 85))
+    assert torch.allclose(roma.rotmat_geodesic_distance(roma.unitquat_to_rotmat(out), roma.unitquat_to_rotmat(q)),
+                          torch.zeros(2), atol=1e-3)  # fmt: skip
+    m2 = VGGSibs(base, rotation_head=head, width=16).eval()
+    m2.orientation.start_at(q)  # the default keeps a tenth of the random weights: outputs near q, not equal
+    _, out2 = m2(torch.rand(2, 3, 48, 85))
+    err = roma.rotmat_geodesic_distance(roma.unitquat_to_rotmat(out2), roma.unitquat_to_rotmat(q))
+    assert (err < 0.5).all()

@@ -73,6 +73,27 @@ class OrientationSibling(nn.Module):
         z = self.head(self.features(f))
         return rotation_from_head(z, self.rotation_head)
 
+    @torch.no_grad()
+    def start_at(self, q: torch.Tensor, weight_scale: float = 0.1) -> None:
+        """Make the head's initial output the rotation ``q`` (4,) xyzw, e.g. the training mean.
+
+        From a random start the geodesic (QuatDif) loss fits poorly: predictions scattered over the
+        sphere meet the ``|w|`` fold of the sign-invariant angle and get stuck (mug, cpu profile: train
+        20.9° vs 4.1° started at the mean). The last layer's bias encodes ``q`` and its weights shrink,
+        so training begins at the mean-pose baseline and learns the deviations from it.
+        """
+        import roma
+
+        q = F.normalize(q.detach().float().reshape(4), dim=0)
+        if self.rotation_head == "quat":
+            bias = torch.atanh(0.9 * q)  # tanh(bias) ∝ q, away from tanh's flat ends
+        else:
+            R = roma.unitquat_to_rotmat(q)
+            bias = R[:, :2].reshape(6) if self.rotation_head == "6d" else R.reshape(9)
+        last = self.head[-1]
+        last.weight.mul_(weight_scale)
+        last.bias.copy_(bias)
+
 
 def rotation_from_head(z: torch.Tensor, head: str) -> torch.Tensor:
     """Unit xyzw quaternions ``(B, 4)`` from a head's raw output ``(B, 4 | 6 | 9)``."""

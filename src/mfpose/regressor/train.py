@@ -160,6 +160,18 @@ def build_model(cfg: RegressorConfig) -> nn.Module:
     raise RegressorError(f"unknown architecture {cfg.architecture!r}; choose vggsibs or unified")
 
 
+def start_rotation(model: nn.Module, train_q: torch.Tensor, cfg: RegressorConfig) -> None:
+    """``orientation_init='mean'``: start the rotation head at the mean of the training rotations ``(N, 4)``."""
+    from mfpose.geometry import quat_average
+
+    if cfg.orientation_init == "random":
+        return
+    if cfg.orientation_init != "mean":
+        raise RegressorError(f"unknown orientation_init {cfg.orientation_init!r}; choose mean or random")
+    if hasattr(model, "orientation"):  # VGGSibs; the unified ablation keeps the thesis' start
+        model.orientation.start_at(torch.from_numpy(quat_average(train_q.double().numpy())))
+
+
 def optimizer_for(model: nn.Module, cfg: RegressorConfig) -> torch.optim.Optimizer:
     """Adam, constant rates: 1e-3 for the position sibling, 5e-4 for the orientation sibling and the rest."""
     pos = [p for n, p in model.named_parameters() if p.requires_grad and n.startswith("position.")]
@@ -279,6 +291,7 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
     train = splits["train"]
     poses = torch.tensor(Dataset.poses(train), dtype=torch.float32)
     norm = (poses[:, :3].mean(0), poses[:, :3].std(0).clamp_min(1e-6))
+    start_rotation(model, poses[:, 3:], cfg)
     step = 0
     ck_path = run / "checkpoint.pt"
     if ck_path.is_file():
