@@ -60,6 +60,19 @@ def load_torch_file(path: str | Path, error: type[Exception], missing: str, unre
         raise error(f"{path}: {unreadable} ({type(e).__name__}: {e})") from None
 
 
+def load_stage_checkpoint(path: str | Path, error: type[Exception], stage: str, command: str, format: str,
+                          version: int) -> dict:  # fmt: skip
+    """A stage's checkpoint dict via :func:`load_torch_file`, checked to be ``format`` at ``version``;
+    otherwise ``error`` with one sentence naming the file (``stage``: e.g. "Labeler"; ``command``: how
+    to make one)."""
+    state = load_torch_file(path, error, f"no {stage} checkpoint; run `{command}` first")
+    if not isinstance(state, dict) or state.get("format") != format:
+        raise error(f"{path}: not a {stage} checkpoint (it comes from another model)")
+    if state.get("version") != version:
+        raise error(f"{path}: {stage} checkpoint version {state.get('version')} is not the supported version {version}")
+    return state
+
+
 def write_text(path: str | Path, text: str) -> Path:
     """Write ``text`` to ``path`` atomically."""
     return atomic_write(path, lambda p: p.write_text(text))

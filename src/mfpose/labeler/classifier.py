@@ -202,14 +202,9 @@ def save_checkpoint(path: Path, model: GapHiRes, optimizer, scheduler, step: int
 
 def load_checkpoint(path: Path) -> dict:
     """The checkpoint's contents; a :class:`LabelerError` for a missing, corrupt or foreign file."""
-    from mfpose.io import load_torch_file
+    from mfpose.io import load_stage_checkpoint
 
-    state = load_torch_file(path, LabelerError, "no Labeler checkpoint; run `mfpose label train` first")
-    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-        raise LabelerError(f"{path}: not a Labeler checkpoint (it comes from another model)")
-    if state.get("version") != CHECKPOINT_VERSION:
-        raise LabelerError(f"{path}: Labeler checkpoint version {state.get('version')} is not the supported "
-                           f"version {CHECKPOINT_VERSION}")  # fmt: skip
+    state = load_stage_checkpoint(path, LabelerError, "Labeler", "mfpose label train", CHECKPOINT_FORMAT, CHECKPOINT_VERSION)
     state["config"] = LabelerConfig.from_json(json.loads(state["config"]))
     state["history"] = json.loads(state["history"])
     return state

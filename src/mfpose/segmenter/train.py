@@ -174,14 +174,10 @@ def save_checkpoint(path: Path, model, optimizer, scheduler, step: int, cfg: Seg
 
 def load_checkpoint(path: Path) -> dict:
     """The checkpoint's contents; a :class:`SegmenterError` for a missing, corrupt or foreign file."""
-    from mfpose.io import load_torch_file
+    from mfpose.io import load_stage_checkpoint
 
-    state = load_torch_file(path, SegmenterError, "no Segmenter checkpoint; run `mfpose segment train` first")
-    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-        raise SegmenterError(f"{path}: not a Segmenter checkpoint (it comes from another model)")
-    if state.get("version") != CHECKPOINT_VERSION:
-        raise SegmenterError(f"{path}: Segmenter checkpoint version {state.get('version')} is not the supported "
-                             f"version {CHECKPOINT_VERSION}")  # fmt: skip
+    state = load_stage_checkpoint(path, SegmenterError, "Segmenter", "mfpose segment train", CHECKPOINT_FORMAT,
+                                  CHECKPOINT_VERSION)  # fmt: skip
     state["config"] = SegmenterConfig.from_json(json.loads(state["config"]))
     for k in ("history", "frames"):
         state[k] = json.loads(state[k])
