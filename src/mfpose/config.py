@@ -84,6 +84,10 @@ class LabelerConfig:
     average pooling) on ``backbone`` cut at ``backbone_end``; SGD with Nesterov momentum, ``lr``
     decayed exponentially to ``lr * lr_final_fraction`` over ``iterations``, weight decay, random
     scale / pad-crop / mirror. ``image_size`` is the classifier's input (``None``: the dataset's).
+    ``feature_cache`` (with a frozen backbone): the backbone's features of ``augment_copies`` augmented
+    copies of each image are computed once and the head trains on them (the same model and the same
+    augmentations, a finite sample of them; far cheaper steps), as the Regressor's ``feature_cache``.
+    Off, or with a fine-tuned backbone, every step augments afresh (the thesis).
 
     Algorithm 1 constants (the thesis' values are the defaults): ``cam_threshold`` 0.35,
     ``csm_std_factor`` 4 (threshold = mean + 4 std of |CSM|), ``csm_blur_kernel`` 5,
@@ -104,6 +108,8 @@ class LabelerConfig:
     pretrained: bool = True
     weights: str | None = None
     freeze_backbone: bool = True
+    feature_cache: bool = True  # with a frozen backbone: train the head on cached features of augmented copies
+    augment_copies: int = 4
     head_channels: tuple[int, int] = (256, 256)
     image_size: tuple[int, int] | None = None
     train_splits: tuple[str, ...] = ("train",)
@@ -148,13 +154,16 @@ class LabelerConfig:
         """The named size profile (``tiny``, ``cpu``, ``thesis``) with ``overrides`` applied."""
         profiles = {
             "tiny": dict(head_channels=(32, 32), iterations=30, batch_size=8, lr=2e-2, checkpoint_every=10,
-                         min_mask_pixels=8),
+                         min_mask_pixels=8, augment_copies=2),
             # efficientnet's stride-16 CAM spreads wider than the thesis' VGG hi-res one: at 0.35 its spotlight
             # takes in the floor around the object (mug IoU 0.51); 0.75 keeps it on the object (0.84 on 40 mug frames)
-            "cpu": dict(cam_threshold=0.75),
+            "cpu": dict(cam_threshold=0.75,
+                        # GAP over a 15x27 map dilutes a small object: SGD sits on a plateau for ~500 steps (the
+                        # remote: loss 0.69 after 300). Cached frozen features make 1500 steps cheaper than 300 were.
+                        iterations=1500, checkpoint_every=250),
             "thesis": dict(backbone="vgg16", backbone_end="conv5_3_hires", freeze_backbone=False,
                            head_channels=(1024, 1024), image_size=(240, 427), iterations=4000, batch_size=32,
-                           lr=5e-5, checkpoint_every=250),
+                           lr=5e-5, checkpoint_every=250, feature_cache=False),
         }  # fmt: skip
         if name not in profiles:
             raise ValueError(f"unknown labeler profile {name!r}; choose from {', '.join(profiles)}")

@@ -6,7 +6,7 @@ import torch
 from mfpose.config import LabelerConfig
 from mfpose.data.dataset import NOCLASS, Dataset
 from mfpose.labeler.classifier import (
-    GapHiRes, LabelerError, augment, checkpoint_path, labeler_classes, load_checkpoint, load_model, lr_at,
+    GapHiRes, LabelerError, augment, checkpoint_path, frozen_features, labeler_classes, load_checkpoint, load_model, lr_at,
     train_labeler,
 )  # fmt: skip
 
@@ -78,8 +78,9 @@ def test_augment_keeps_size_and_range_and_is_seeded():
     assert not torch.allclose(a, imgs.float() / 255)
 
 
-def test_training_resumes_exactly_and_checkpoints_load_weights_only(tiny_collection, tmp_path):
-    cfg = LabelerConfig.for_profile("tiny", object="mug", iterations=12, checkpoint_every=5)
+@pytest.mark.parametrize("cache", [False, True])  # augment at every step / cached features of augmented copies
+def test_training_resumes_exactly_and_checkpoints_load_weights_only(tiny_collection, tmp_path, cache):
+    cfg = LabelerConfig.for_profile("tiny", object="mug", iterations=12, checkpoint_every=5, feature_cache=cache)
     full = train_labeler(tiny_collection.root, tmp_path / "a", cfg, show_progress=False)
     assert full.step == 12 and set(full.accuracy) == {"val", "test", "test2"}
     assert full.weights.startswith("imagenet")
@@ -100,6 +101,21 @@ def test_training_resumes_exactly_and_checkpoints_load_weights_only(tiny_collect
 
     again = train_labeler(tiny_collection.root, tmp_path / "a", cfg, show_progress=False)  # done: no more steps
     assert again.step == 12 and again.resumed_from == 12
+
+
+def test_frozen_features_are_the_backbone_on_seeded_augmented_copies():
+    cfg = LabelerConfig(augment_copies=3, seed=4)
+    bb = GapHiRes(["noclass", "mug"], "efficientnet_lite0", "stride16", (8, 8), pretrained=False).backbone
+    bb.freeze()
+    imgs = torch.randint(0, 256, (5, 3, 32, 48), dtype=torch.uint8)
+    f = frozen_features(bb, imgs, cfg, batch=2)
+    assert f.shape == (15, 112, 2, 3) and f.dtype == torch.float16
+    assert torch.equal(f, frozen_features(bb, imgs, cfg, batch=2))  # a resumed run rebuilds the same copies
+    gen = torch.Generator().manual_seed(cfg.seed + 1)
+    views = [augment(imgs[i : i + 2], cfg, gen) for _ in range(3) for i in range(0, 5, 2)]
+    with torch.no_grad():
+        assert torch.allclose(f.float(), bb(torch.cat(views)).half().float())
+    assert not torch.allclose(f[:5].float(), f[5:10].float())  # the copies differ
 
 
 def test_checkpoint_of_another_model_is_refused(tiny_collection, tmp_path):

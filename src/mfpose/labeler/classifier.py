@@ -10,7 +10,8 @@ stride 8, or EfficientNet-Lite0 at stride 16), then the thesis' head::
 
 SOL ("single object library"): classes ``[noclass, object]``; MOL: ``[noclass, every object]``.
 Training: SGD with Nesterov momentum, exponential learning-rate decay, weight decay, random scale /
-pad-crop / mirror; class-balanced batches. A checkpoint (``RUN/labeler/checkpoint.pt``) holds the
+pad-crop / mirror; class-balanced batches. With a frozen backbone the head can train on cached
+features of a few augmented copies of each image (``feature_cache``), which buys many more steps. A checkpoint (``RUN/labeler/checkpoint.pt``) holds the
 model, optimiser, scheduler, step, RNG state and config; an interrupted run resumes from it. All
 training randomness comes from one ``torch.Generator`` whose state is saved, so a resumed run
 continues the same sequence. Checkpoints load with ``torch.load(weights_only=True)``.
@@ -171,6 +172,27 @@ def augment(images: torch.Tensor, cfg: LabelerConfig, gen: torch.Generator) -> t
     return out
 
 
+@torch.no_grad()
+def frozen_features(backbone: nn.Module, images: torch.Tensor, cfg: LabelerConfig,
+                    progress: Callable[[int], None] | None = None, batch: int = 16) -> torch.Tensor:  # fmt: skip
+    """A frozen backbone's features of ``cfg.augment_copies`` augmented copies of every image.
+
+    ``images`` ``(N, 3, H, W)`` uint8 -> ``(V * N, C, h, w)`` float16, copy ``v`` of image ``i`` at row
+    ``v * N + i``. A frozen backbone maps a copy to the same features at every step, so computing them
+    once lets the head take many more steps in the same time. The copies come from their own generator
+    (seeded by ``cfg.seed``), so a resumed run rebuilds the same ones.
+    """
+    gen = torch.Generator().manual_seed(cfg.seed + 1)
+    out = []
+    for _ in range(cfg.augment_copies):
+        for i in range(0, len(images), batch):
+            chunk = images[i : i + batch]
+            out.append(backbone(augment(chunk, cfg, gen)).half())
+            if progress:
+                progress(len(chunk))
+    return torch.cat(out)
+
+
 def sample_batch(labels: torch.Tensor, cfg: LabelerConfig, gen: torch.Generator, n_classes: int) -> torch.Tensor:
     """Indices of one batch; class-balanced when ``cfg.balanced_classes`` (each class equally likely)."""
     if not cfg.balanced_classes:
@@ -293,20 +315,29 @@ def train_labeler(data: Path | str, run: Path | str, cfg: LabelerConfig, show_pr
         with _progress(show_progress) as prog:
             task = prog.add_task("loading images", total=len(train_frames)) if prog else None
             images = load_images(ds, train_frames, cfg.image_size, (lambda n: prog.advance(task, n)) if prog else None)
+            views = None  # cached features of the augmented copies
+            if cfg.freeze_backbone and cfg.feature_cache:
+                if prog:
+                    prog.update(task, description="frozen features of augmented copies",
+                                total=cfg.augment_copies * len(images), completed=0)  # fmt: skip
+                views = frozen_features(model.backbone, images, cfg, (lambda n: prog.advance(task, n)) if prog else None)
+                labels = labels.repeat(cfg.augment_copies)
+                del images
             if prog:
                 prog.update(task, description="training GAP-HiRes", total=cfg.iterations, completed=step)
             model.train()
             n_this_call, running = 0, None
             while step < cfg.iterations:
                 idx = sample_batch(labels, cfg, gen, len(classes))
-                x = augment(images[idx], cfg, gen)
                 y = labels[idx]
-                if cfg.freeze_backbone:
+                if views is not None:
+                    logits, _ = model.head(views[idx].float())
+                elif cfg.freeze_backbone:
                     with torch.no_grad():
-                        feats = model.backbone(x)
+                        feats = model.backbone(augment(images[idx], cfg, gen))
                     logits, _ = model.head(feats)
                 else:
-                    logits, _ = model(x)
+                    logits, _ = model(augment(images[idx], cfg, gen))
                 loss = F.cross_entropy(logits, y)
                 if not torch.isfinite(loss):
                     raise LabelerError(f"training diverged at step {step} (loss {loss.item()}); "
@@ -331,7 +362,6 @@ def train_labeler(data: Path | str, run: Path | str, cfg: LabelerConfig, show_pr
                 if stop_after is not None and n_this_call >= stop_after and not finished:
                     save_checkpoint(ckpt, model, optimizer, scheduler, step, cfg, gen, history, False, data_str)
                     return TrainResult(run, step, classes, {}, history, weights, resumed_from, time.time() - t0)
-            del images
 
     model.eval()
     accuracy = evaluate_accuracy(model, ds, classes, cfg)
@@ -391,4 +421,4 @@ def lr_at(cfg: LabelerConfig, step: int) -> float:
 
 
 __all__ = ["GapHiRes", "LabelerError", "build_model", "train_labeler", "load_model", "load_checkpoint",
-           "labeler_classes", "augment", "checkpoint_path", "labeler_dir", "evaluate_accuracy", "lr_at"]  # fmt: skip
+           "labeler_classes", "augment", "frozen_features", "checkpoint_path", "labeler_dir", "evaluate_accuracy", "lr_at"]  # fmt: skip

@@ -8,7 +8,9 @@ Per frame::
     filter      temporal filter on SE(3) (:mod:`mfpose.tracker.filters`), reset when the object is lost
 
 Confidence in [0, 1] comes from a cheap presence signal: with a Segmenter, the mask's area (1 from
-``mask_reference`` of the image up); without one, the Labeler classifier's probability of the object
+``mask_reference`` of the image up; at the default 1 %, with ``lost_threshold`` 0.5, a mask under 0.5 %
+of the image is lost: on sim0's test2 that flags 98 % of the room's noclass frames, whose false
+positives on the floor stay below it, and none of the mug's); without one, the Labeler classifier's probability of the object
 (its noclass probability is the "absent" signal). When both frozen bases are the same pretrained
 network at the same input size, the classifier's head reads the Regressor's base features: no second
 pass. ``lost`` is ``confidence < lost_threshold``; a lost frame keeps its raw pose but restarts the
@@ -130,7 +132,7 @@ class Tracker:
     """
 
     def __init__(self, net, segment_net=None, segmenter_classes: list[str] | None = None, object_name: str | None = None,
-                 filter: PoseFilter | str = "none", lost_threshold: float = 0.5, mask_reference: float = 0.005,
+                 filter: PoseFilter | str = "none", lost_threshold: float = 0.5, mask_reference: float = 0.01,
                  has_presence: bool = False, segment_input: bool = True, camera=None, runtime: str = "torch"):  # fmt: skip
         self.net, self.segment_net, self.object_name = net, segment_net, object_name
         self.filter = make_filter(filter) if isinstance(filter, str) else filter
@@ -146,7 +148,7 @@ class Tracker:
 
     @classmethod
     def load(cls, run: Path | str, filter: PoseFilter | str = "none", segment: bool | None = None,
-             presence: bool = True, lost_threshold: float = 0.5, mask_reference: float = 0.005,
+             presence: bool = True, lost_threshold: float = 0.5, mask_reference: float = 0.01,
              data: Path | str | None = None) -> "Tracker":  # fmt: skip
         """The tracker of a run folder: the Regressor at ``RUN/regressor/`` (a pipeline run) or ``RUN/``,
         the Segmenter at ``RUN/segmenter/``, the Labeler's classifier at ``RUN/labeler/``.
