@@ -272,8 +272,8 @@ class RegressorConfig:
 
 PIPELINE_INPUTS = ("baseline", "segmented", "pasted")
 PIPELINE_PRESETS = {  # pipeline profiles beyond PROFILES: (stage profile, stage overrides)
-    "demo": ("cpu", {"labeler": dict(iterations=100, image_size=(120, 213), checkpoint_every=25),
-                     "segmenter": dict(iterations=300, checkpoint_every=100),
+    "demo": ("cpu", {"labeler": dict(iterations=600, image_size=(120, 213), checkpoint_every=100),
+                     "segmenter": dict(iterations=300, image_size=(120, 213), checkpoint_every=100),
                      "regressor": dict(iterations=600, augment_copies=2, image_scale=0.5)}),
 }  # fmt: skip
 
@@ -384,8 +384,8 @@ class SegmenterConfig:
     Labels are the Labeler's masks only (``RUN/masks/``) of the frames of ``train_splits``; without
     ``setting`` / ``object`` the Segmenter learns the classes of the run's Labeler.
 
-    Profiles: ``tiny`` (tests, seconds), ``cpu`` (one SOL object in minutes on 2 cores: half
-    resolution, stride-4 detail), ``thesis`` (the paper: faithful, 240x427, batch 8, 15k steps).
+    Profiles: ``tiny`` (tests, seconds), ``cpu`` (one SOL object in about 10 minutes on 2 cores:
+    full resolution, stride-4 detail), ``thesis`` (the paper: faithful, 240x427, batch 8, 15k steps).
     """
 
     profile: str = "cpu"
@@ -398,7 +398,8 @@ class SegmenterConfig:
     high_end: str = "stride32"
     head_channels: int = 128
     finetune: bool = True
-    image_size: tuple[int, int] | None = (120, 213)
+    # full resolution: at 120x213 the remote's thin masks blur (IoU test 0.63 / test2 0.54 vs 0.74 / 0.63)
+    image_size: tuple[int, int] | None = None
     train_splits: tuple[str, ...] = ("train",)
     iterations: int = 1000
     batch_size: int = 8
