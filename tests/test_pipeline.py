@@ -120,3 +120,22 @@ def test_paste_backgrounds_trains_on_pasted_objects_and_runs_on_raw_images(tiny_
     cfg = json.loads((run / "regressor" / "config.json").read_text())
     assert cfg["input"] == "raw" and cfg["paste_backgrounds"] == str(photos) and cfg["paste_masks"].endswith("sol-mug/masks")
     assert json.loads((run / "metrics.json").read_text())["experiment"]["input"] == "pasted"
+    from mfpose.tracker import Tracker
+
+    tracker = Tracker.load(run)  # runs on raw images; the shared Segmenter's mask is its presence signal
+    assert tracker.presence_signal == "mask" and not tracker.segment_input
+    assert Tracker.load(run, segment=False).presence_signal == "classifier"
+
+
+def test_the_tracker_of_a_pipeline_run_finds_its_shared_segmenter_and_labeler(tiny_collection, first_run):
+    from mfpose.data.dataset import read_image_checked
+    from mfpose.pipeline import stage_folder
+    from mfpose.tracker import Tracker
+
+    run = first_run[0]
+    assert stage_folder(run) == run / "shared" / "sol-mug"
+    tracker = Tracker.load(run)  # the Regressor learned segmented images: it needs the shared Segmenter
+    assert tracker.presence_signal == "mask"
+    frame = tiny_collection.select("test2", ["mug"])[0]
+    est = tracker.update(read_image_checked(tiny_collection.image_path(frame), tiny_collection.image_size))
+    assert est.pose.shape == (7,) and est.mask is not None

@@ -104,6 +104,20 @@ def group_name(setting: str, obj: str) -> str:
     return "mol" if setting == "mol" else f"sol-{obj}"
 
 
+def stage_folder(run: Path | str) -> Path:
+    """The folder holding a run's ``labeler/`` and ``segmenter/``: the shared group of a pipeline run
+    (read from ``RUN/config.json``), else ``RUN`` itself (a run of ``mfpose label`` / ``segment``)."""
+    run = Path(run)
+    record = run / "config.json"
+    if (run / "segmenter").is_dir() or (run / "labeler").is_dir() or not record.is_file():
+        return run
+    doc = read_json_object(record, PipelineError)
+    cfg, shared = doc.get("pipeline"), doc.get("shared")
+    if not isinstance(cfg, dict) or not shared or cfg.get("input") == "baseline" or not cfg.get("object"):
+        return run
+    return Path(shared) / group_name(cfg.get("setting", "sol"), cfg["object"])
+
+
 def _stage_config(cls, stage: str, profile: str, defaults: dict, overrides: dict, owned: dict):
     names = {f.name for f in fields(cls)}
     for k in overrides:

@@ -151,10 +151,12 @@ class Tracker:
              presence: bool = True, lost_threshold: float = 0.5, mask_reference: float = 0.01,
              data: Path | str | None = None) -> "Tracker":  # fmt: skip
         """The tracker of a run folder: the Regressor at ``RUN/regressor/`` (a pipeline run) or ``RUN/``,
-        the Segmenter at ``RUN/segmenter/``, the Labeler's classifier at ``RUN/labeler/``.
+        the Segmenter at ``RUN/segmenter/``, the Labeler's classifier at ``RUN/labeler/`` (for a
+        pipeline run, both in its shared group, :func:`mfpose.pipeline.stage_folder`).
 
-        ``segment``: ``None`` segments exactly when the Regressor was trained on segmented images;
-        ``True`` also segments for a raw-image Regressor (the mask then only gives the confidence).
+        ``segment``: ``None`` segments when the Regressor was trained on segmented images, and for a
+        segment-and-paste Regressor when a Segmenter is there (its mask then only gives the confidence);
+        ``True`` also segments for any raw-image Regressor.
         ``presence``: use the Labeler's classifier as the presence signal when not segmenting.
         ``data``: a dataset whose camera model the overlays use (default: the Regressor's own).
         """
@@ -170,17 +172,25 @@ class Tracker:
         if cropper is not None and object_name is None:
             object_name = next(iter(cropper.origins))
         camera = _camera(data, reg_dir)
-        if segment is None:
-            segment = cfg.input == "segmented"
-        if cfg.input == "segmented" and not segment:
+        if cfg.input == "segmented" and segment is False:
             raise TrackerError(f"{reg_dir}: this Regressor was trained on segmented images; it needs the Segmenter")
-        segmenter = _load_segmenter(run) if segment else None
+        from mfpose.pipeline import PipelineError, stage_folder
+
+        try:
+            stages = stage_folder(run)  # a pipeline run's Labeler and Segmenter are in its shared group
+        except PipelineError as e:
+            raise TrackerError(str(e)) from None
+        if segment is None:
+            # segment-and-paste needs no Segmenter to regress, but its mask is the presence signal that holds in
+            # a new room (sim0 test2: 98 % of noclass frames lost vs 0 % by the classifier, which saw one room)
+            segment = cfg.input == "segmented" or bool(cfg.paste_backgrounds and (stages / "segmenter" / "checkpoint.pt").is_file())
+        segmenter = _load_segmenter(stages) if segment else None
         classifier, classifier_size, index, share = None, None, None, False
-        if presence and segmenter is None and (run / "labeler" / "checkpoint.pt").is_file():
+        if presence and segmenter is None and (stages / "labeler" / "checkpoint.pt").is_file():
             from mfpose.labeler.classifier import LabelerError, load_model
 
             try:
-                classifier, lab_cfg, _ = load_model(run)
+                classifier, lab_cfg, _ = load_model(stages)
             except LabelerError as e:
                 raise TrackerError(str(e)) from None
             classifier_size = tuple(lab_cfg.image_size) if lab_cfg.image_size else None
