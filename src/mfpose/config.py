@@ -353,7 +353,10 @@ def read_config_file(path: Path | str) -> dict:
         raise ValueError(f"{path}: a config file must be .toml, .yaml, .yml or .json")
     try:
         if suffix == ".toml":
-            import tomllib
+            try:
+                import tomllib
+            except ImportError:  # Python 3.10
+                import tomli as tomllib
 
             d = tomllib.loads(path.read_text())
         elif suffix == ".json":
