@@ -73,6 +73,19 @@ def load_stage_checkpoint(path: str | Path, error: type[Exception], stage: str, 
     return state
 
 
+def save_stage_checkpoint(path: str | Path, format: str, version: int, model, optimizer, scheduler, step: int,
+                          config: dict, gen, history: list, done: bool, **extra) -> None:  # fmt: skip
+    """Write a trainer's checkpoint atomically, readable by :func:`load_stage_checkpoint`: the model,
+    optimiser, scheduler, step, config (JSON), RNG state, history (JSON), whether training finished,
+    and ``extra`` entries (tensors, strings, lists: what ``torch.load(weights_only=True)`` accepts)."""
+    import torch
+
+    state = {"format": format, "version": version, "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+             "scheduler": scheduler.state_dict(), "step": int(step), "config": json.dumps(config),
+             "rng": gen.get_state(), "history": json.dumps(history), "done": bool(done), **extra}  # fmt: skip
+    atomic_write(path, lambda p: torch.save(state, p))
+
+
 def write_text(path: str | Path, text: str) -> Path:
     """Write ``text`` to ``path`` atomically."""
     return atomic_write(path, lambda p: p.write_text(text))

@@ -35,7 +35,7 @@ from torch import nn
 from mfpose.backbones import load_backbone
 from mfpose.config import LabelerConfig
 from mfpose.data.dataset import NOCLASS, Dataset, Frame, read_image_checked
-from mfpose.io import atomic_write, write_json
+from mfpose.io import save_stage_checkpoint, write_json
 
 CHECKPOINT_FORMAT = "mfpose-labeler-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -213,13 +213,8 @@ def checkpoint_path(run: Path) -> Path:
 
 def save_checkpoint(path: Path, model: GapHiRes, optimizer, scheduler, step: int, cfg: LabelerConfig,
                     gen: torch.Generator, history: list, done: bool, data: str) -> None:  # fmt: skip
-    state = {
-        "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "model": model.state_dict(),
-        "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "step": int(step),
-        "config": json.dumps(cfg.to_json()), "classes": list(model.classes), "rng": gen.get_state(),
-        "history": json.dumps(history), "done": bool(done), "data": data, "weights": model.weights,
-    }  # fmt: skip
-    atomic_write(path, lambda p: torch.save(state, p))
+    save_stage_checkpoint(path, CHECKPOINT_FORMAT, CHECKPOINT_VERSION, model, optimizer, scheduler, step, cfg.to_json(),
+                          gen, history, done, classes=list(model.classes), data=data, weights=model.weights)  # fmt: skip
 
 
 def load_checkpoint(path: Path) -> dict:

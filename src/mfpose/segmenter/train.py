@@ -30,7 +30,7 @@ import torch.nn.functional as F
 from mfpose.config import LabelerConfig, SegmenterConfig, load_config, save_config
 from mfpose.data.dataset import NOCLASS, Dataset, Frame
 from mfpose.data.transforms import colour_jitter
-from mfpose.io import atomic_write, write_json
+from mfpose.io import save_stage_checkpoint, write_json
 from mfpose.labeler import mask_path
 from mfpose.labeler.classifier import LabelerError, _progress, labeler_classes, load_images
 from mfpose.segmenter.models import BACKGROUND, build_model
@@ -161,15 +161,10 @@ def augment(images: torch.Tensor, labels: torch.Tensor, cfg: SegmenterConfig,
 # ------------------------------------------------------------------------------------- checkpoints
 def save_checkpoint(path: Path, model, optimizer, scheduler, step: int, cfg: SegmenterConfig, classes: Sequence[str],
                     gen: torch.Generator, history: list, done: bool, data: str, weights: str, frames: dict) -> None:  # fmt: skip
-    state = {
-        "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "model": model.state_dict(),
-        "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "step": int(step),
-        "config": json.dumps(cfg.to_json()), "classes": list(classes), "rng": gen.get_state(),
-        "torch_rng": torch.get_rng_state(),  # dropout (the faithful model's ASPP) draws from it
-        "history": json.dumps(history), "done": bool(done), "data": data, "weights": weights,
-        "frames": json.dumps(frames),
-    }  # fmt: skip
-    atomic_write(path, lambda p: torch.save(state, p))
+    # torch_rng: dropout (the faithful model's ASPP) draws from torch's global generator
+    save_stage_checkpoint(path, CHECKPOINT_FORMAT, CHECKPOINT_VERSION, model, optimizer, scheduler, step, cfg.to_json(),
+                          gen, history, done, classes=list(classes), data=data, weights=weights, frames=json.dumps(frames),
+                          torch_rng=torch.get_rng_state())  # fmt: skip
 
 
 def load_checkpoint(path: Path) -> dict:
