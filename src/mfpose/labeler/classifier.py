@@ -11,8 +11,9 @@ stride 8, or EfficientNet-Lite0 at stride 16), then the thesis' head::
 SOL ("single object library"): classes ``[noclass, object]``; MOL: ``[noclass, every object]``.
 Training: SGD with Nesterov momentum, exponential learning-rate decay, weight decay, random scale /
 pad-crop / mirror; class-balanced batches. With a frozen backbone the head can train on cached
-features of a few augmented copies of each image (``feature_cache``), which buys many more steps. A checkpoint (``RUN/labeler/checkpoint.pt``) holds the
-model, optimiser, scheduler, step, RNG state and config; an interrupted run resumes from it. All
+features of a few augmented copies of each image (``feature_cache``), which buys many more steps.
+A checkpoint (``RUN/labeler/checkpoint.pt``) holds the model, optimiser, scheduler, step, RNG state
+and config; an interrupted run resumes from it. All
 training randomness comes from one ``torch.Generator`` whose state is saved, so a resumed run
 continues the same sequence. Checkpoints load with ``torch.load(weights_only=True)``.
 
@@ -310,12 +311,12 @@ def train_labeler(data: Path | str, run: Path | str, cfg: LabelerConfig, show_pr
         with _progress(show_progress) as prog:
             task = prog.add_task("loading images", total=len(train_frames)) if prog else None
             images = load_images(ds, train_frames, cfg.image_size, (lambda n: prog.advance(task, n)) if prog else None)
-            views = None  # cached features of the augmented copies
+            cached = None  # the frozen backbone's features of the augmented copies
             if cfg.freeze_backbone and cfg.feature_cache:
                 if prog:
                     prog.update(task, description="frozen features of augmented copies",
                                 total=cfg.augment_copies * len(images), completed=0)  # fmt: skip
-                views = frozen_features(model.backbone, images, cfg, (lambda n: prog.advance(task, n)) if prog else None)
+                cached = frozen_features(model.backbone, images, cfg, (lambda n: prog.advance(task, n)) if prog else None)
                 labels = labels.repeat(cfg.augment_copies)
                 del images
             if prog:
@@ -325,8 +326,8 @@ def train_labeler(data: Path | str, run: Path | str, cfg: LabelerConfig, show_pr
             while step < cfg.iterations:
                 idx = sample_batch(labels, cfg, gen, len(classes))
                 y = labels[idx]
-                if views is not None:
-                    logits, _ = model.head(views[idx].float())
+                if cached is not None:
+                    logits, _ = model.head(cached[idx].float())
                 elif cfg.freeze_backbone:
                     with torch.no_grad():
                         feats = model.backbone(augment(images[idx], cfg, gen))
