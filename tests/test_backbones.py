@@ -5,22 +5,23 @@ from PIL import Image
 
 from mfpose.backbones import ENDS, WeightsUnavailable, imagenet_logits, load_backbone
 
-SHARED = __import__("pathlib").Path(__file__).resolve().parents[2] / "shared" / "data" / "backgrounds"
+# shared/data/backgrounds/skimage_{chelsea,coffee}.png (scikit-image's CC0 samples) resized to 224x224,
+# shipped so that the check runs on any checkout
+ASSETS = __import__("pathlib").Path(__file__).resolve().parent / "assets"
 
 
 def _image(name):
-    im = Image.open(SHARED / name).convert("RGB").resize((224, 224))
+    im = Image.open(ASSETS / name).convert("RGB")
     return torch.tensor(np.asarray(im), dtype=torch.float32).permute(2, 0, 1)[None] / 255
 
 
-@pytest.mark.skipif(not SHARED.is_dir(), reason="shared/data not beside the checkout")
 def test_efficientnet_lite0_imagenet_weights_recognise_a_cat_and_an_espresso():
     bb = load_backbone("efficientnet_lite0", "stride32")
     assert bb.weights.startswith("imagenet")
     bb.eval()
     with torch.no_grad():
-        cat = imagenet_logits(bb, _image("skimage_chelsea.png")).argmax(1).item()
-        coffee = imagenet_logits(bb, _image("skimage_coffee.png")).argmax(1).item()
+        cat = imagenet_logits(bb, _image("skimage_chelsea_224.png")).argmax(1).item()
+        coffee = imagenet_logits(bb, _image("skimage_coffee_224.png")).argmax(1).item()
     assert 281 <= cat <= 285  # tabby, tiger cat, Persian, Siamese, Egyptian cat
     assert coffee == 967  # espresso
 
