@@ -776,7 +776,7 @@ def export_cmd(
     out_dir: Path = typer.Argument(..., help="Folder for the exported networks (posenet.*, segmenter.*)."),
     format: str = typer.Option("onnx", help="onnx (onnxruntime) or torchscript."),
     image_size: Optional[str] = typer.Option(None, help="HxW of the camera's frames (default: the run dataset's)."),
-    segment: Optional[bool] = typer.Option(None, "--segment/--no-segment", help="Export the Segmenter too (default: when the Regressor needs it)."),
+    segment: Optional[bool] = typer.Option(None, "--segment/--no-segment", help="Export the Segmenter too (default: as `mfpose track`: for a segmented or segment-and-paste Regressor)."),
 ) -> None:
     """Export a run's runtime networks (Regressor + presence head, Segmenter) for onnxruntime or TorchScript."""
     from mfpose.config import parse_image_size

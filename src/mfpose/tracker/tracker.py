@@ -8,10 +8,10 @@ Per frame::
     filter      temporal filter on SE(3) (:mod:`mfpose.tracker.filters`), reset when the object is lost
 
 Confidence in [0, 1] comes from a cheap presence signal: with a Segmenter, the mask's area (1 from
-``mask_reference`` of the image up; at the default 1 %, with ``lost_threshold`` 0.5, a mask under 0.5 %
-of the image is lost: on sim0's test2 that flags 98 % of the room's noclass frames, whose false
-positives on the floor stay below it, and none of the mug's); without one, the Labeler classifier's probability of the object
-(its noclass probability is the "absent" signal). When both frozen bases are the same pretrained
+``mask_reference`` of the image up; at the default 1 %, with ``lost_threshold`` 0.5, a mask under
+0.5 % of the image is lost: on sim0's test2 that flags 98-100 % of the room's noclass frames, whose
+false positives on the floor stay below it, and at most 1 % of the mug's); without one, the Labeler
+classifier's probability of the object (its noclass probability is the "absent" signal). When both frozen bases are the same pretrained
 network at the same input size, the classifier's head reads the Regressor's base features: no second
 pass. ``lost`` is ``confidence < lost_threshold``; a lost frame keeps its raw pose but restarts the
 filter, so re-detection starts from a fresh measurement. Without any presence signal the confidence
