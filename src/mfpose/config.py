@@ -8,8 +8,48 @@ from pathlib import Path
 from mfpose.io import write_json
 
 
+class _Settings:
+    """What every settings dataclass shares: JSON round trips and the named size profiles.
+
+    ``to_json`` is ``asdict``; ``from_json`` ignores keys it does not know (configs saved by older
+    versions) and turns JSON lists back into the tuples the fields declare. ``_profile`` builds the
+    named profile with ``overrides`` on top (``None`` values ignored, unknown names refused).
+    """
+
+    KIND = "settings"  # the name in error messages: "unknown labeler profile ..."
+    MODEL_FIELDS: tuple[str, ...] = ()  # fields that define a trained model (``model_key``)
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+    def model_key(self) -> dict:
+        """The fields a checkpoint must agree on to be resumed or used."""
+        d = self.to_json()
+        return {k: d[k] for k in self.MODEL_FIELDS}
+
+    @classmethod
+    def from_json(cls, d: dict):
+        known = {f.name: f for f in fields(cls)}
+        cfg = cls(**{k: v for k, v in d.items() if k in known})
+        for name, f in known.items():
+            value = getattr(cfg, name)
+            if isinstance(value, list) and "tuple" in str(f.type):
+                setattr(cfg, name, tuple(value))
+        return cfg
+
+    @classmethod
+    def _profile(cls, name: str, profiles: dict[str, dict], overrides: dict):
+        if name not in profiles:
+            raise ValueError(f"unknown {cls.KIND} profile {name!r}; choose from {', '.join(profiles)}")
+        names = {f.name for f in fields(cls)}
+        unknown = [k for k in overrides if k not in names]
+        if unknown:
+            raise ValueError(f"{cls.__name__} has no setting {unknown[0]!r}")
+        return cls(profile=name, **{**profiles[name], **{k: v for k, v in overrides.items() if v is not None}})
+
+
 @dataclass
-class CollectConfig:
+class CollectConfig(_Settings):
     """Settings of ``mfpose collect sim`` (SPEC §3, §12).
 
     ``grid`` is ``"POSITIONSxROTATIONS"``; positions fill a conical grid of 3 depths x 3 x 3 from the
@@ -45,16 +85,6 @@ class CollectConfig:
             raise ValueError(f"--grid {self.grid!r}: positions must be 1..27 and rotations at least 1")
         return n_pos, n_rot
 
-    def to_json(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_json(cls, d: dict) -> "CollectConfig":
-        names = {f.name for f in fields(cls)}
-        cfg = cls(**{k: v for k, v in d.items() if k in names})
-        cfg.image_size = tuple(cfg.image_size)  # type: ignore[assignment]
-        cfg.split_fractions = tuple(cfg.split_fractions)  # type: ignore[assignment]
-        return cfg
 
 
 def save_config(path: Path, config) -> None:
@@ -77,7 +107,7 @@ def parse_image_size(text: str) -> tuple[int, int]:
 
 
 @dataclass
-class LabelerConfig:
+class LabelerConfig(_Settings):
     """Settings of the Approximate Labeler (SPEC §4, thesis §3.3, §4.3.1, Algorithm 1).
 
     Training: a GAP-HiRes head (two biased 3x3 convs with ReLU, a 1x1 conv to the classes, global
@@ -146,6 +176,7 @@ class LabelerConfig:
     prior_radius_m: float = 0.12
     prior_bg_factor: float = 2.0
 
+    KIND = "labeler"
     # fields that define the trained model: a checkpoint must agree on them to be resumed or used
     MODEL_FIELDS = ("setting", "object", "backbone", "backbone_end", "head_channels")
 
@@ -165,43 +196,18 @@ class LabelerConfig:
                            head_channels=(1024, 1024), image_size=(240, 427), iterations=4000, batch_size=32,
                            lr=5e-5, checkpoint_every=250, feature_cache=False),
         }  # fmt: skip
-        if name not in profiles:
-            raise ValueError(f"unknown labeler profile {name!r}; choose from {', '.join(profiles)}")
-        cfg = cls(profile=name, **profiles[name])
         if overrides.get("backbone") and not overrides.get("backbone_end"):  # that backbone's sharp-CAM cut
-            overrides["backbone_end"] = {"vgg16": "conv5_3_hires", "efficientnet_lite0": "stride16"}.get(
-                overrides["backbone"], cfg.backbone_end)
-        names = {f.name for f in fields(cls)}
-        for k, v in overrides.items():
-            if k not in names:
-                raise ValueError(f"LabelerConfig has no setting {k!r}")
-            if v is not None:
-                setattr(cfg, k, v)
-        return cfg
+            cut = {"vgg16": "conv5_3_hires", "efficientnet_lite0": "stride16"}.get(overrides["backbone"])
+            overrides = {**overrides, "backbone_end": cut}  # None (unknown backbone): the profile's
+        return cls._profile(name, profiles, overrides)
 
-    def model_key(self) -> dict:
-        d = self.to_json()
-        return {k: d[k] for k in self.MODEL_FIELDS}
-
-    def to_json(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_json(cls, d: dict) -> "LabelerConfig":
-        names = {f.name for f in fields(cls)}
-        cfg = cls(**{k: v for k, v in d.items() if k in names})
-        for k in ("head_channels", "scale_range", "train_splits", "eval_splits", "label_splits"):
-            setattr(cfg, k, tuple(getattr(cfg, k)))
-        if cfg.image_size is not None:
-            cfg.image_size = tuple(cfg.image_size)  # type: ignore[assignment]
-        return cfg
 
 
 PROFILES = ("tiny", "cpu", "thesis")
 
 
 @dataclass
-class RegressorConfig:
+class RegressorConfig(_Settings):
     """Settings of ``mfpose regress train`` (thesis §4.3.3, SPEC §6); ``for_profile`` fills the sizes.
 
     ``feature_cache``: with a frozen pretrained base, compute its features once for ``augment_copies``
@@ -247,27 +253,22 @@ class RegressorConfig:
     seed: int = 0
     threads: int = 2
 
+    KIND = "regressor"
+
     @classmethod
     def for_profile(cls, profile: str, **overrides) -> "RegressorConfig":
-        if profile not in PROFILES:
-            raise ValueError(f"unknown profile {profile!r}; choose from {', '.join(PROFILES)}")
-        sizes = {
+        """The named size profile (``tiny``, ``cpu``, ``thesis``) with ``overrides`` (``None`` ignored)."""
+        profiles = {
             "tiny": dict(iterations=30, batch_size=8, augment_copies=1, width=16, checkpoint_every=10),
             "cpu": dict(iterations=1500, batch_size=32, augment_copies=4),
             "thesis": dict(iterations=15000, batch_size=32, feature_cache=False, backbone="vgg16", width=256),
-        }[profile]
-        return cls(profile=profile, **{**sizes, **{k: v for k, v in overrides.items() if v is not None}})
+        }
+        return cls._profile(profile, profiles, overrides)
 
     @property
     def end(self) -> str:
         return self.base_end or {"vgg16": "pool3", "efficientnet_lite0": "stride16"}[self.backbone]
 
-    def to_json(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_json(cls, d: dict) -> "RegressorConfig":
-        return cls(**{k: v for k, v in d.items() if k in {f.name for f in fields(cls)}})
 
 
 PIPELINE_INPUTS = ("baseline", "segmented", "pasted")
@@ -279,7 +280,7 @@ PIPELINE_PRESETS = {  # pipeline profiles beyond PROFILES: (stage profile, stage
 
 
 @dataclass
-class PipelineConfig:
+class PipelineConfig(_Settings):
     """One experiment of ``mfpose pipeline run`` (SPEC §7, §12): which stages run, with what.
 
     ``input``: ``baseline`` (the Regressor on raw images; no Labeler or Segmenter), ``segmented``
@@ -327,9 +328,6 @@ class PipelineConfig:
         preset = PIPELINE_PRESETS[self.profile][1].get(stage, {}) if self.profile in PIPELINE_PRESETS else {}
         return {**preset, **getattr(self, stage)}
 
-    def to_json(self) -> dict:
-        return asdict(self)
-
     @classmethod
     def from_json(cls, d: dict, where: str = "the pipeline config") -> "PipelineConfig":
         names = {f.name for f in fields(cls)}
@@ -373,7 +371,7 @@ def read_config_file(path: Path | str) -> dict:
 
 
 @dataclass
-class SegmenterConfig:
+class SegmenterConfig(_Settings):
     """Settings of the Segmenter (SPEC §5, thesis §3.4, §4.3.2); ``for_profile`` fills the sizes.
 
     ``model``: ``fast`` (EfficientNet-Lite0 + LR-ASPP head on the ``low_end`` and ``high_end`` maps,
@@ -416,6 +414,7 @@ class SegmenterConfig:
     seed: int = 0
     checkpoint_every: int = 100
 
+    KIND = "segmenter"
     # fields that define the trained network: a checkpoint must agree on them to be resumed or used
     MODEL_FIELDS = ("model", "setting", "object", "low_end", "high_end", "head_channels", "finetune", "image_size")
 
@@ -429,25 +428,4 @@ class SegmenterConfig:
             "thesis": dict(model="faithful", image_size=(240, 427), iterations=15000, batch_size=8,
                            lr_final_fraction=1.0, scale_range=(0.5, 1.5), checkpoint_every=500),
         }  # fmt: skip
-        if name not in profiles:
-            raise ValueError(f"unknown segmenter profile {name!r}; choose from {', '.join(profiles)}")
-        names = {f.name for f in fields(cls)}
-        unknown = [k for k in overrides if k not in names]
-        if unknown:
-            raise ValueError(f"SegmenterConfig has no setting {unknown[0]!r}")
-        return cls(profile=name, **{**profiles[name], **{k: v for k, v in overrides.items() if v is not None}})
-
-    def model_key(self) -> dict:
-        d = self.to_json()
-        return {k: d[k] for k in self.MODEL_FIELDS}
-
-    def to_json(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_json(cls, d: dict) -> "SegmenterConfig":
-        cfg = cls(**{k: v for k, v in d.items() if k in {f.name for f in fields(cls)}})
-        cfg.train_splits, cfg.scale_range = tuple(cfg.train_splits), tuple(cfg.scale_range)
-        if cfg.image_size is not None:
-            cfg.image_size = tuple(cfg.image_size)  # type: ignore[assignment]
-        return cfg
+        return cls._profile(name, profiles, overrides)
