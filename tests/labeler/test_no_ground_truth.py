@@ -10,22 +10,11 @@ LABELER = Path(mfpose.labeler.__file__).parent
 ALLOWED = {"evaluate.py"}  # evaluation is the one place that compares with ground truth
 
 
-def _imports(path: Path) -> set[str]:
-    names = set()
-    for node in ast.walk(ast.parse(path.read_text())):
-        if isinstance(node, ast.Import):
-            names |= {a.name for a in node.names}
-        elif isinstance(node, ast.ImportFrom) and node.module:
-            names.add(node.module)
-            names |= {f"{node.module}.{a.name}" for a in node.names}
-    return names
-
-
-def test_labeler_modules_do_not_import_ground_truth():
+def test_labeler_modules_do_not_import_ground_truth(imported_modules):
     files = [p for p in LABELER.glob("*.py") if p.name not in ALLOWED]
     assert {p.name for p in files} >= {"__init__.py", "classifier.py", "saliency.py", "approximate_mask.py", "figure.py"}
     for p in files:
-        bad = {n for n in _imports(p) if "ground_truth" in n}
+        bad = {n for n in imported_modules(ast.parse(p.read_text())) if "ground_truth" in n}
         assert not bad, f"{p.name} imports {bad}"
 
 

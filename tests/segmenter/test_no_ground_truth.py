@@ -11,29 +11,17 @@ ALLOWED = {"evaluate.py"}  # evaluation is the one place that compares with grou
 MODULES = ["mfpose.segmenter", "mfpose.segmenter.models", "mfpose.segmenter.train", "mfpose.segmenter.predict"]
 
 
-def _imports(tree: ast.AST) -> set[str]:
-    """Every module imported in ``tree``, at the top or inside a function."""
-    names = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            names |= {a.name for a in node.names}
-        elif isinstance(node, ast.ImportFrom) and node.module:
-            names.add(node.module)
-            names |= {f"{node.module}.{a.name}" for a in node.names}
-    return names
-
-
-def test_segmenter_modules_do_not_import_ground_truth():
+def test_segmenter_modules_do_not_import_ground_truth(imported_modules):
     files = [p for p in SEGMENTER.glob("*.py") if p.name not in ALLOWED]
     assert {p.name for p in files} >= {"__init__.py", "models.py", "train.py", "predict.py"}
     for p in files:
         tree = ast.parse(p.read_text())
         on_demand = [f for f in tree.body if isinstance(f, ast.FunctionDef) and f.name == "__getattr__"]
         if p.name == "__init__.py":  # the package hands out evaluate_segmenter when asked for it, and nothing else
-            assert _imports(on_demand[0]) == {"mfpose.segmenter.evaluate", "mfpose.segmenter.evaluate.evaluate_segmenter"}
+            assert imported_modules(on_demand[0]) == {"mfpose.segmenter.evaluate", "mfpose.segmenter.evaluate.evaluate_segmenter"}
             tree.body = [n for n in tree.body if n not in on_demand]
         evaluation = ("mfpose.segmenter.evaluate", "mfpose.labeler.evaluate")
-        bad = {n for n in _imports(tree) if "ground_truth" in n or n.startswith(evaluation)}
+        bad = {n for n in imported_modules(tree) if "ground_truth" in n or n.startswith(evaluation)}
         assert not bad, f"{p.name} imports {bad}"
 
 
