@@ -11,7 +11,8 @@ import numpy as np
 
 
 def atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:
-    """Call ``write(tmp_path)`` on a temporary file beside ``path``, then rename it onto ``path``.
+    """Call ``write(tmp_path)`` on a temporary file beside ``path``, then rename it onto ``path``
+    (with the permissions a plain ``open`` would give it under the current umask).
 
     >>> import tempfile; d = tempfile.mkdtemp()
     >>> atomic_write(Path(d) / "a.txt", lambda p: p.write_text("hi")).read_text()
@@ -23,11 +24,18 @@ def atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:
     os.close(fd)
     try:
         write(Path(tmp))
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp's 0600 would hide results from the user's group
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def read_json_object(path: str | Path, error: type[Exception] = ValueError, missing: str = "missing") -> dict:

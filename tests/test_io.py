@@ -1,0 +1,45 @@
+"""Atomic writes and the one-sentence errors of the readers."""
+import os
+import stat
+
+import numpy as np
+import pytest
+
+from mfpose.io import atomic_write, read_json_object, write_image, write_json
+
+
+def test_a_failed_write_keeps_the_old_file_and_leaves_no_temporary(tmp_path):
+    path = write_json(tmp_path / "metrics.json", {"iou": 0.8})
+
+    def broken(p):
+        p.write_text('{"iou": ')  # half written, then the process dies
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        atomic_write(path, broken)
+    assert read_json_object(path) == {"iou": 0.8}
+    assert sorted(os.listdir(tmp_path)) == ["metrics.json"]
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o077])
+def test_written_files_get_the_permissions_of_a_plain_open(tmp_path, umask):
+    old = os.umask(umask)
+    try:
+        plain = tmp_path / "plain.txt"
+        plain.write_text("x")
+        written = [write_json(tmp_path / "a.json", {}), write_image(tmp_path / "m.png", np.zeros((4, 4), np.uint8))]
+    finally:
+        os.umask(old)
+    for p in written:
+        assert stat.S_IMODE(p.stat().st_mode) == stat.S_IMODE(plain.stat().st_mode) == 0o666 & ~umask
+
+
+def test_a_bad_json_file_is_named_in_one_sentence(tmp_path):
+    (tmp_path / "a.json").write_text("[1, 2]")
+    (tmp_path / "b.json").write_text("{oops")
+    with pytest.raises(ValueError, match=r"a.json: expected a JSON object$"):
+        read_json_object(tmp_path / "a.json")
+    with pytest.raises(ValueError, match=r"b.json: not valid JSON"):
+        read_json_object(tmp_path / "b.json")
+    with pytest.raises(ValueError, match=r"c.json: run `mfpose x` first$"):
+        read_json_object(tmp_path / "c.json", missing="run `mfpose x` first")
