@@ -182,6 +182,11 @@ def frozen_features(backbone: nn.Module, images: torch.Tensor, cfg: LabelerConfi
     ``v * N + i``. A frozen backbone maps a copy to the same features at every step, so computing them
     once lets the head take many more steps in the same time. The copies come from their own generator
     (seeded by ``cfg.seed``), so a resumed run rebuilds the same ones.
+
+    >>> cfg = LabelerConfig.for_profile("tiny")  # 2 copies
+    >>> feats = frozen_features(nn.Conv2d(3, 4, 8, stride=8), torch.zeros(5, 3, 32, 48, dtype=torch.uint8), cfg)
+    >>> feats.shape, feats.dtype
+    (torch.Size([10, 4, 4, 6]), torch.float16)
     """
     gen = torch.Generator().manual_seed(cfg.seed + 1)
     out = []
