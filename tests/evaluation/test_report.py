@@ -30,6 +30,10 @@ def grid(tmp_path, grid_rows):
     picture(out / "shared" / "sol-mug" / "segmenter" / "overlays" / "test2" / "mug-r3-00001.png", 2)
     for k, row in enumerate(grid_rows[:3]):
         picture(out / row["run"] / "regressor" / "plots" / "error_histograms.png", 3 + k)
+    write_json(out / "shared" / "sol-mug" / "stages" / "label.json", {"stage": "label", "done": True, "seconds": 1800.0})
+    write_json(out / "shared" / "sol-mug" / "stages" / "segment.json", {"stage": "segment", "done": False, "config": {}})
+    for k, row in enumerate(grid_rows[:2]):
+        write_json(out / row["run"] / "stages" / "regress.json", {"stage": "regress", "done": True, "seconds": 300.0 * (k + 1)})
     return out
 
 
@@ -81,3 +85,10 @@ def test_run_report_shows_the_mean_pose_baseline(tmp_path):
     assert r.exit_code == 1 and "neither experiments.json" in r.output
     with pytest.raises(ReportError):
         write_report(tmp_path)
+
+
+def test_grid_report_sums_the_wall_time_of_finished_stages(grid):
+    md = write_report(grid)["markdown"].read_text()
+    # label 1800 s once, regress 300 + 600 s; the unfinished segment stage is not counted
+    assert "| label | 1 | 1800 | 0.50 |\n| regress | 2 | 450 | 0.25 |\n| *all stages* | 3 | 900 | 0.75 |" in md
+    assert "| segment |" not in md

@@ -66,6 +66,9 @@ def grid_blocks(out: Path) -> list[Block]:
             images = _figures(out / g)
             if images:
                 blocks.append(Block("images", text=g, images=images))
+    timing = _stage_time_table(out)
+    if timing is not None:
+        blocks += [Block("h2", "Compute"), Block("table", table=timing)]
     runs = list(dict.fromkeys(r["run"] for r in rows if r.get("status") == "done"))
     plots = [(p, run) for run in runs for p in sorted((out / run / "regressor" / "plots").glob("error_histograms.png"))]
     if plots:
@@ -82,6 +85,29 @@ def _group_table(out: Path, groups: list[str]) -> Table:
     return Table("groups", "Mask IoU against the simulator's masks (Labeler: train split)", ["shared stages"],
                  ["Labeler IoU", "CAM-only IoU", "Segmenter IoU test", "Segmenter IoU test2"], rows, highlight=False,
                  formats=["{:.3f}"] * 4)  # fmt: skip
+
+
+def _stage_time_table(out: Path) -> Table | None:
+    """Wall time of the finished stages under ``OUT/runs`` and ``OUT/shared`` (each trained once however
+    many experiments share it), per stage and in all; ``None`` before any stage has finished."""
+    per_stage: dict[str, list[float]] = {}
+    for record in sorted(out.glob("*/*/stages/*.json")):
+        if record.parts[-4] not in ("runs", "shared"):
+            continue
+        try:
+            r = read_json_object(record, ReportError)
+        except ReportError:  # a record being rewritten by a running shard: leave it out of the sums
+            continue
+        if r.get("done") and isinstance(r.get("seconds"), (int, float)):
+            per_stage.setdefault(str(r.get("stage", record.stem)), []).append(float(r["seconds"]))
+    if not per_stage:
+        return None
+    order = ["label", "segment", "regress", "evaluate"]  # the pipeline's; stages it does not know go last
+    stages = sorted(per_stage, key=lambda st: (order.index(st) if st in order else len(order), st))
+    row = lambda label, t, kind="experiment": Row([label], [len(t), sum(t) / len(t), sum(t) / 3600], kind)  # noqa: E731
+    rows = [row(st, per_stage[st]) for st in stages] + [row("all stages", sum(per_stage.values(), []), "average")]
+    return Table("compute", "Wall time of the finished stages (a resumed stage counts its last, finishing session)",
+                 ["stage"], ["finished", "mean s", "hours"], rows, highlight=False, formats=["{:d}", "{:.0f}", "{:.2f}"])
 
 
 def _figures(folder: Path) -> list[tuple[Path, str]]:
