@@ -94,6 +94,16 @@ def save_stage_checkpoint(path: str | Path, format: str, version: int, model, op
     atomic_write(path, lambda p: torch.save(state, p))
 
 
+def restore_stage_checkpoint(state: dict, model, optimizer, scheduler, gen) -> tuple[int, list, bool]:
+    """Load a checkpoint of :func:`save_stage_checkpoint` (as read by :func:`load_stage_checkpoint`) back
+    into the trainer's model, optimiser, scheduler and generator; returns ``(step, history, done)``."""
+    model.load_state_dict(state["model"])
+    optimizer.load_state_dict(state["optimizer"])
+    scheduler.load_state_dict(state["scheduler"])
+    gen.set_state(state["rng"])
+    return state["step"], state["history"], state["done"]
+
+
 def write_text(path: str | Path, text: str) -> Path:
     """Write ``text`` to ``path`` atomically."""
     return atomic_write(path, lambda p: p.write_text(text))

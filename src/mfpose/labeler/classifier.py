@@ -36,7 +36,7 @@ from torch import nn
 from mfpose.backbones import load_backbone
 from mfpose.config import LabelerConfig
 from mfpose.data.dataset import NOCLASS, Dataset, Frame, read_image_checked
-from mfpose.io import save_stage_checkpoint, write_json
+from mfpose.io import restore_stage_checkpoint, save_stage_checkpoint, write_json
 
 CHECKPOINT_FORMAT = "mfpose-labeler-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -299,11 +299,7 @@ def train_labeler(data: Path | str, run: Path | str, cfg: LabelerConfig, show_pr
     step, history, done = 0, [], False
     weights = model.weights
     if state is not None:
-        model.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
-        scheduler.load_state_dict(state["scheduler"])
-        gen.set_state(state["rng"])
-        step, history, done = state["step"], state["history"], state["done"]
+        step, history, done = restore_stage_checkpoint(state, model, optimizer, scheduler, gen)
         weights = state.get("weights", weights)
     resumed_from = step
     labeler_dir(run).mkdir(parents=True, exist_ok=True)

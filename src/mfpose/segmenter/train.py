@@ -30,7 +30,7 @@ import torch.nn.functional as F
 from mfpose.config import LabelerConfig, SegmenterConfig, load_config, save_config
 from mfpose.data.dataset import NOCLASS, Dataset, Frame
 from mfpose.data.transforms import colour_jitter
-from mfpose.io import save_stage_checkpoint, write_json
+from mfpose.io import restore_stage_checkpoint, save_stage_checkpoint, write_json
 from mfpose.labeler import mask_path
 from mfpose.labeler.classifier import LabelerError, _progress, labeler_classes, load_images
 from mfpose.segmenter.models import BACKGROUND, build_model
@@ -255,12 +255,8 @@ def train_segmenter(data: Path | str, run: Path | str, cfg: SegmenterConfig, sho
     optimizer, scheduler = make_optimizer(model, cfg)
     step, history, done, weights, frames_info = 0, [], False, model.weights, {}
     if state is not None:
-        model.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
-        scheduler.load_state_dict(state["scheduler"])
-        gen.set_state(state["rng"])
+        step, history, done = restore_stage_checkpoint(state, model, optimizer, scheduler, gen)
         torch.set_rng_state(state["torch_rng"])
-        step, history, done = state["step"], state["history"], state["done"]
         weights, frames_info = state["weights"], state["frames"]
     resumed_from = step
     segmenter_dir(run).mkdir(parents=True, exist_ok=True)
