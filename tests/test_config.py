@@ -77,3 +77,9 @@ def test_a_broken_config_file_is_named_in_one_sentence(tmp_path):
         read_config_file(path)
     with pytest.raises(ValueError, match="config file not found"):
         read_config_file(tmp_path / "missing.toml")
+
+
+def test_a_hand_built_labeler_config_trains_past_the_small_object_plateau():
+    # 300 cached steps left the remote's classifier at loss ln 2; the cpu profile and the class agree on more
+    assert LabelerConfig().iterations == LabelerConfig.for_profile("cpu").iterations >= 1000
+    assert LabelerConfig().cam_threshold == 0.35  # the Algorithm 1 defaults stay the thesis' constants

@@ -145,7 +145,9 @@ class LabelerConfig(_Settings):
     train_splits: tuple[str, ...] = ("train",)
     eval_splits: tuple[str, ...] = ("val", "test", "test2")
     label_splits: tuple[str, ...] = ("train", "val", "test")
-    iterations: int = 300
+    # GAP over a 15x27 map dilutes a small object: SGD sits on a plateau for ~500 steps (the remote: loss
+    # 0.69 after 300). Cached frozen features make 1500 steps cheaper than 300 uncached ones were.
+    iterations: int = 1500
     batch_size: int = 16
     lr: float = 1e-2
     lr_final_fraction: float = 0.1
@@ -156,7 +158,7 @@ class LabelerConfig(_Settings):
     mirror: bool = True
     balanced_classes: bool = True
     seed: int = 0
-    checkpoint_every: int = 50
+    checkpoint_every: int = 250
     # Algorithm 1
     cam_class: str = "top"  # "top": the highest scoring class (thesis); "label": the frame's known class
     cam_threshold: float = 0.35
@@ -188,10 +190,7 @@ class LabelerConfig(_Settings):
                          min_mask_pixels=8, augment_copies=2),
             # efficientnet's stride-16 CAM spreads wider than the thesis' VGG hi-res one: at 0.35 its spotlight
             # takes in the floor around the object (mug IoU 0.51); 0.75 keeps it on the object (0.84 on 40 mug frames)
-            "cpu": dict(cam_threshold=0.75,
-                        # GAP over a 15x27 map dilutes a small object: SGD sits on a plateau for ~500 steps (the
-                        # remote: loss 0.69 after 300). Cached frozen features make 1500 steps cheaper than 300 were.
-                        iterations=1500, checkpoint_every=250),
+            "cpu": dict(cam_threshold=0.75),
             "thesis": dict(backbone="vgg16", backbone_end="conv5_3_hires", freeze_backbone=False,
                            head_channels=(1024, 1024), image_size=(240, 427), iterations=4000, batch_size=32,
                            lr=5e-5, checkpoint_every=250, feature_cache=False),
