@@ -86,7 +86,6 @@ class CollectConfig(_Settings):
         return n_pos, n_rot
 
 
-
 def save_config(path: Path, config) -> None:
     write_json(path, config.to_json())
 

@@ -96,7 +96,7 @@ def _stage_time_table(out: Path) -> Table | None:
             continue
         try:
             r = read_json_object(record, ReportError)
-        except ReportError:  # a record being rewritten by a running shard: leave it out of the sums
+        except ReportError:  # an unreadable record (writes are atomic, so not a half-written one): skip it
             continue
         if r.get("done") and isinstance(r.get("seconds"), (int, float)):
             per_stage.setdefault(str(r.get("stage", record.stem)), []).append(float(r["seconds"]))
