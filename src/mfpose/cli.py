@@ -1,13 +1,18 @@
 """The ``mfpose`` command line: one sub-command group per stage, no logic beyond parsing and printing."""
 from __future__ import annotations
 
+import contextlib
 import sys
 from pathlib import Path
-from typing import Optional
+from typing import Literal, Optional
 
 import typer
 from rich.console import Console
 from rich.table import Table
+
+from mfpose.config import (Architecture, Backbone, CamClass, CollectConfig, LabelerConfig, Loss, OrientationInit,
+                           PipelineConfig, PipelineProfile, Profile, RegressorConfig, RegressorInput, RegressorSplit,
+                           RotationHead, SegmenterConfig, SegmenterModel, Setting, parse_image_size)  # fmt: skip
 
 app = typer.Typer(help="Learn to track the 6-DoF pose of an unseen object from RGB, with no 3D model and no labels.",
                   no_args_is_help=True, pretty_exceptions_enable=False)  # fmt: skip
@@ -25,36 +30,91 @@ def fail(message: str, code: int = 1) -> None:
     raise typer.Exit(code)
 
 
+# Options that set a config field default to None, so that the config (its profile) decides: a default
+# restated here would override the profile (``regress train --profile thesis`` trained efficientnet).
+def threads_option(default: int | None = None) -> typer.models.OptionInfo:
+    return typer.Option(default, min=1, help="torch CPU threads" + ("" if default else " (default: torch's)") + ".")
+
+
+def _image_size(value: str | None) -> tuple[int, int] | None:
+    try:
+        return None if value is None else parse_image_size(value)
+    except ValueError as e:
+        raise typer.BadParameter(str(e)) from None
+
+
+def _names(value: str | None) -> list[str] | None:
+    """``"a, b"`` -> ``["a", "b"]``; an empty list is refused."""
+    if value is None:
+        return None
+    names = [v.strip() for v in value.split(",") if v.strip()]
+    if not names:
+        raise typer.BadParameter(f"{value!r} names nothing; give comma-separated names")
+    return names
+
+
+def _gate(value: str | None) -> tuple[float, float] | None:
+    try:
+        gate = None if value is None else tuple(float(v) for v in value.split(","))
+    except ValueError:
+        gate = ()
+    if gate is not None and (len(gate) != 2 or min(gate) <= 0):
+        raise typer.BadParameter(f"{value!r} must be two positive numbers CM,DEG, e.g. 5,20")
+    return gate
+
+
+def image_size_option(help: str) -> typer.models.OptionInfo:
+    return typer.Option(None, callback=_image_size, help=help)
+
+
+def _set_threads(threads: int | None) -> None:
+    if threads:
+        import torch
+
+        torch.set_num_threads(threads)
+
+
+@contextlib.contextmanager
+def writing(folder: Path):
+    """Hold ``folder``'s lock while a command writes it (created now, so an unwritable path fails before
+    any work): a second writer is refused with a sentence naming the first."""
+    from mfpose.io import FolderInUse, folder_lock
+
+    try:
+        with folder_lock(folder):
+            yield
+    except FolderInUse as e:
+        fail(str(e))
+
+
 @collect_app.command("sim")
 def collect_sim_cmd(
     out: Path = typer.Argument(..., help="Dataset folder to write (or to resume)."),
-    objects: str = typer.Option("mug,pitcher,remote", help="Comma-separated objects: mug, pitcher, remote."),
-    image_size: str = typer.Option("240x427", help="HEIGHTxWIDTH of the images."),
-    seed: int = typer.Option(0, help="Seed of everything random: grid rotations, splits, textures, noise."),
-    grid: str = typer.Option("27x9", help="POSITIONSxROTATIONS of the conical target grid."),
+    objects: Optional[str] = typer.Option(None, callback=_names, help="Comma-separated objects: mug, pitcher, remote (default: all three)."),
+    image_size: Optional[str] = image_size_option("HEIGHTxWIDTH of the images (default 240x427)."),
+    seed: Optional[int] = typer.Option(None, help="Seed of everything random: grid rotations, splits, textures, noise (default 0)."),
+    grid: Optional[str] = typer.Option(None, help="POSITIONSxROTATIONS of the conical target grid (default 27x9)."),
     backgrounds: Optional[Path] = typer.Option(None, help="Photos texturing the 'wall' environment (rounds 1-2)."),
     test2_backgrounds: Optional[Path] = typer.Option(None, help="Photos texturing the 'room' environment (test2)."),
-    rotation_range: float = typer.Option(40.0, help="Bound of each Euler angle of the target rotations (deg)."),
-    noise_d_mm: float = typer.Option(0.0, help="Std of the object's placement error at O (mm), corrupting D."),
-    noise_d_deg: float = typer.Option(0.0, help="Std of the placement rotation error (deg)."),
-    noise_e_mm: float = typer.Option(0.0, help="Std of the recorded end-effector position noise (mm)."),
-    noise_e_deg: float = typer.Option(0.0, help="Std of the recorded end-effector rotation noise (deg)."),
-    hz: float = typer.Option(0.0, help="Continuous mode: record at this rate while moving (0: one frame per target)."),
-    workers: int = typer.Option(0, help="Parallel simulator processes (0: one per CPU core)."),
+    rotation_range: Optional[float] = typer.Option(None, help="Bound of each Euler angle of the target rotations (deg, default 40)."),
+    noise_d_mm: Optional[float] = typer.Option(None, help="Std of the object's placement error at O (mm), corrupting D."),
+    noise_d_deg: Optional[float] = typer.Option(None, help="Std of the placement rotation error (deg)."),
+    noise_e_mm: Optional[float] = typer.Option(None, help="Std of the recorded end-effector position noise (mm)."),
+    noise_e_deg: Optional[float] = typer.Option(None, help="Std of the recorded end-effector rotation noise (deg)."),
+    hz: Optional[float] = typer.Option(None, help="Continuous mode: record at this rate while moving (default 0: one frame per target)."),
+    workers: Optional[int] = typer.Option(None, min=1, help="Parallel simulator processes (default: one per CPU core)."),
 ) -> None:
     """Simulate the thesis' collection protocol with a Panda arm and write a dataset (resumable)."""
-    from mfpose.config import CollectConfig, parse_image_size
     from mfpose.data.sim.collect import CollectionError, collect_sim, collection_summary
 
+    settings = dict(objects=objects, image_size=image_size, seed=seed, grid=grid, rotation_range_deg=rotation_range,
+                    backgrounds=str(backgrounds) if backgrounds else None,
+                    test2_backgrounds=str(test2_backgrounds) if test2_backgrounds else None,
+                    noise_d_mm=noise_d_mm, noise_d_deg=noise_d_deg, noise_e_mm=noise_e_mm, noise_e_deg=noise_e_deg, hz=hz)  # fmt: skip
     try:
-        cfg = CollectConfig(
-            objects=[o.strip() for o in objects.split(",") if o.strip()], image_size=parse_image_size(image_size),
-            seed=seed, grid=grid, rotation_range_deg=rotation_range,
-            backgrounds=str(backgrounds) if backgrounds else None,
-            test2_backgrounds=str(test2_backgrounds) if test2_backgrounds else None,
-            noise_d_mm=noise_d_mm, noise_d_deg=noise_d_deg, noise_e_mm=noise_e_mm, noise_e_deg=noise_e_deg, hz=hz,
-        )  # fmt: skip
-        ds = collect_sim(cfg, out, workers=workers or None)
+        cfg = CollectConfig(**{k: v for k, v in settings.items() if v is not None})
+        with writing(out):
+            ds = collect_sim(cfg, out, workers=workers)
     except (CollectionError, ValueError, FileNotFoundError) as e:
         fail(str(e))
     rounds = Table("object", "round", "environment", "grasp", "reached", "IK failures", title="Rounds")
@@ -98,8 +158,8 @@ def data_validate(
 def data_show(
     root: Path = typer.Argument(..., help="Dataset folder."),
     out: Path = typer.Option(..., "--out", help="Contact sheet to write (PNG or JPEG)."),
-    n: int = typer.Option(48, help="Number of frames, spread over objects and rounds."),
-    columns: int = typer.Option(8, help="Thumbnails per row."),
+    n: int = typer.Option(48, min=1, help="Number of frames, spread over objects and rounds."),
+    columns: int = typer.Option(8, min=1, help="Thumbnails per row."),
     seed: int = typer.Option(0, help="Which frames are picked."),
 ) -> None:
     """Write a contact sheet with each label's pose axes drawn on its image via the camera model."""
@@ -117,12 +177,11 @@ def data_show(
 def demo(
     out: Path = typer.Option(Path("demo_run"), help="Folder for the demo's dataset, runs and report."),
     seed: int = typer.Option(0, help="Seed of the simulated collection and of training."),
-    profile: str = typer.Option("demo", help="Size profile of the pipeline (demo: minutes on 2 CPU cores)."),
-    object_name: str = typer.Option("mug", "--object", help="The object to learn (SOL)."),
-    loss: str = typer.Option("mse+quatdif", help="mse+mse or mse+quatdif."),
+    profile: PipelineProfile = typer.Option("demo", help="Size profile of the pipeline (demo: minutes on 2 CPU cores)."),
+    object_name: str = typer.Option("mug", "--object", help="The object to learn (SOL): mug, pitcher or remote."),
+    loss: Loss = typer.Option("mse+quatdif", help="The Regressor's loss."),
 ) -> None:
     """Collect a small simulated dataset, run the pipeline as Baseline and Segmented, write the report."""
-    from mfpose.config import CollectConfig, PipelineConfig
     from mfpose.data.contact_sheet import write_contact_sheet
     from mfpose.data.dataset import validate_dataset
     from mfpose.data.sim.collect import CollectionError, collect_sim, collection_summary
@@ -130,23 +189,24 @@ def demo(
     from mfpose.experiments import Experiment, run_experiments
     from mfpose.pipeline import stage_errors
 
-    data = out / "data"
-    try:
-        ds = collect_sim(CollectConfig(grid="9x4", seed=seed), data)
-    except CollectionError as e:
-        fail(str(e))
-    problems = validate_dataset(data)
-    if problems:
-        fail(f"the demo dataset is invalid: {problems[0]}")
-    _print_summary(collection_summary(ds))
-    sheet = write_contact_sheet(ds, out / "contact_sheet.png", n=42, columns=7)
-    console.print(f"dataset: {data} ({len(ds.frames)} frames, valid)\ncontact sheet: {sheet}")
-    grid = [Experiment("sol", object_name, inp, loss) for inp in ("baseline", "segmented")]
-    try:
-        summary = run_experiments(data, out, grid, PipelineConfig(profile=profile, seed=seed), grid="demo", log=_log)
-        report = write_report(out)
-    except stage_errors() as e:
-        fail(str(e))
+    with writing(out):
+        data = out / "data"
+        try:
+            ds = collect_sim(CollectConfig(grid="9x4", seed=seed), data)
+        except CollectionError as e:
+            fail(str(e))
+        problems = validate_dataset(data)
+        if problems:
+            fail(f"the demo dataset is invalid: {problems[0]}")
+        _print_summary(collection_summary(ds))
+        sheet = write_contact_sheet(ds, out / "contact_sheet.png", n=42, columns=7)
+        console.print(f"dataset: {data} ({len(ds.frames)} frames, valid)\ncontact sheet: {sheet}")
+        grid = [Experiment("sol", object_name, inp, loss) for inp in ("baseline", "segmented")]
+        try:
+            summary = run_experiments(data, out, grid, PipelineConfig(profile=profile, seed=seed), grid="demo", log=_log)
+            report = write_report(out)
+        except stage_errors() as e:
+            fail(str(e))
     _print_headline(summary)
     console.print(f"report: {report['html']} (and {report['markdown']})")
 
@@ -188,10 +248,10 @@ def import_bop_cmd(
     out: Path = typer.Argument(..., help="New dataset folder to write."),
     object_id: int = typer.Option(..., "--object", help="BOP obj_id of the object to import."),
     models: Optional[Path] = typer.Option(None, help="BOP models folder (models_info.json, obj_*.ply): diameter, points, masks."),
-    min_visible: float = typer.Option(0.1, help="Leave out frames whose visib_fract is below this."),
+    min_visible: float = typer.Option(0.1, min=0, max=1, help="Leave out frames whose visib_fract is below this."),
     seed: int = typer.Option(0, help="Seed of the 75/10/15 split."),
-    split_by: str = typer.Option("random", help="Split frames at random, or whole scenes ('scene')."),
-    rotation_tolerance: float = typer.Option(1e-2, help="Largest |singular value - 1| of cam_R_m2c accepted."),
+    split_by: Literal["random", "scene"] = typer.Option("random", help="Split frames at random, or whole scenes ('scene')."),
+    rotation_tolerance: float = typer.Option(1e-2, min=0, help="Largest |singular value - 1| of cam_R_m2c accepted."),
 ) -> None:
     """Import one object of a BOP scene: its pose in the camera is the label."""
     from mfpose.data.importers import ImporterError
@@ -224,7 +284,7 @@ def import_rosbag_cmd(
     pose_topic: Optional[str] = typer.Option(None, help="geometry_msgs/PoseStamped topic of the end effector."),
     tf_parent: Optional[str] = typer.Option(None, help="TF frame the end effector is expressed in (e.g. base_link)."),
     tf_child: Optional[str] = typer.Option(None, help="TF frame of the end effector."),
-    tolerance: float = typer.Option(0.02, help="Largest image-to-pose time difference (s)."),
+    tolerance: float = typer.Option(0.02, min=0, help="Largest image-to-pose time difference (s)."),
     rounds: Optional[str] = typer.Option(None, help="Rounds as time ranges 't0-t1,t2-t3' (s since the bag start); default one per bag."),
     round_origin: str = typer.Option("first", help="Each round's D: 'first' synchronised pose, or x,y,z,qx,qy,qz,qw."),
     seed: int = typer.Option(0, help="Seed of the 75/10/15 split."),
@@ -279,35 +339,34 @@ app.add_typer(regress_app, name="regress")
 def regress_train(
     data: Path = typer.Argument(..., help="Dataset folder."),
     run: Path = typer.Argument(..., help="Run folder (created; an existing one is resumed)."),
-    input: str = typer.Option("raw", help="raw images (the thesis' Baseline) or segmented ones."),
+    input: Optional[RegressorInput] = typer.Option(None, case_sensitive=False, help="raw images (the thesis' Baseline, default) or segmented ones."),
     segmented_dir: Optional[Path] = typer.Option(None, help="With --input segmented: the folder of segmented images."),
     paste_backgrounds: Optional[Path] = typer.Option(None, help="Train on the segmented images pasted on random crops of these photos; run on raw ones."),
     paste_masks: Optional[Path] = typer.Option(None, help="With --paste-backgrounds: masks <image path>.png cutting the objects out (default: non-black pixels)."),
-    loss: str = typer.Option("mse+quatdif", help="mse+mse or mse+quatdif."),
-    object_name: str = typer.Option("mug", "--object", help="An object of the dataset, or 'all'."),
-    backbone: str = typer.Option("efficientnet_lite0", help="efficientnet_lite0 or vgg16."),
+    loss: Optional[Loss] = typer.Option(None, case_sensitive=False, help="The loss (default mse+quatdif)."),
+    object_name: Optional[str] = typer.Option(None, "--object", help="An object of the dataset, or 'all' (default mug)."),
+    backbone: Optional[Backbone] = typer.Option(None, case_sensitive=False, help="The shared base (default: the profile's)."),
     base_end: Optional[str] = typer.Option(None, help="Layer where the shared base ends (default per backbone)."),
-    profile: str = typer.Option("cpu", help="Size profile: tiny, cpu or thesis."),
-    split: str = typer.Option("thesis", help="thesis (the dataset's random split) or positions (hold out grid positions)."),
-    architecture: str = typer.Option("vggsibs", help="vggsibs, or unified (the thesis' preliminary model)."),
-    rotation_head: str = typer.Option("quat", help="quat (the thesis), 6d or 9d."),
-    iterations: Optional[int] = typer.Option(None, help="Override the profile's iterations."),
-    image_scale: Optional[float] = typer.Option(None, help="Resize images by this factor before the base."),
+    profile: Profile = typer.Option("cpu", help="Size profile."),
+    split: Optional[RegressorSplit] = typer.Option(None, case_sensitive=False, help="thesis (the dataset's random split, default) or positions (hold out grid positions)."),
+    architecture: Optional[Architecture] = typer.Option(None, case_sensitive=False, help="vggsibs (default), or unified (the thesis' preliminary model)."),
+    rotation_head: Optional[RotationHead] = typer.Option(None, case_sensitive=False, help="quat (the thesis, default), 6d or 9d."),
+    iterations: Optional[int] = typer.Option(None, help="Training steps (default: the profile's)."),
+    image_scale: Optional[float] = typer.Option(None, help="Resize images by this factor before the base (default 1)."),
     weights: Optional[Path] = typer.Option(None, help="A local state dict for the backbone (e.g. VGG16 ImageNet)."),
-    pretrained: bool = typer.Option(True, help="Start from ImageNet weights (--no-pretrained: random, trainable base)."),
-    feature_cache: Optional[bool] = typer.Option(None, help="Train on cached base features of augmented copies."),
-    orientation_crop: int = typer.Option(0, help="Feed the orientation sibling an object-centred crop of N x N px (0: off)."),
-    crop_extent: float = typer.Option(0.30, help="Width of that crop in metres at the object's depth."),
+    pretrained: Optional[bool] = typer.Option(None, "--pretrained/--no-pretrained", help="Start from ImageNet weights (default), or random ones with a trainable base."),
+    feature_cache: Optional[bool] = typer.Option(None, "--feature-cache/--no-feature-cache", help="Train on cached base features of augmented copies (default: the profile's)."),
+    orientation_crop: Optional[int] = typer.Option(None, help="Feed the orientation sibling an object-centred crop of N x N px (default 0: off)."),
+    crop_extent: Optional[float] = typer.Option(None, help="Width of that crop in metres at the object's depth (default 0.30)."),
     orientation_end: Optional[str] = typer.Option(None, help="An earlier base layer for the orientation sibling, e.g. stride8."),
     dropout: Optional[float] = typer.Option(None, help="Dropout probability of both siblings (thesis: 0.25)."),
-    orientation_init: Optional[str] = typer.Option(None, help="mean: the rotation head starts at the training mean "
-                                                   "rotation (default); random: the thesis' start."),
-    seed: int = typer.Option(0, help="Seed of initialisation, sampling and augmentation."),
-    threads: int = typer.Option(2, help="torch threads."),
+    orientation_init: Optional[OrientationInit] = typer.Option(None, case_sensitive=False, help="mean: the rotation head starts at the training "
+                                                  "mean rotation (default); random: the thesis' start."),
+    seed: Optional[int] = typer.Option(None, help="Seed of initialisation, sampling and augmentation (default 0)."),
+    threads: Optional[int] = threads_option(),
 ) -> None:
     """Train the Regressor on one object (or all) and evaluate it; resumes an interrupted run."""
     from mfpose.backbones import WeightsUnavailable
-    from mfpose.config import RegressorConfig
     from mfpose.data.dataset import DatasetError
     from mfpose.regressor.train import RegressorError, train_regressor
 
@@ -322,7 +381,8 @@ def regress_train(
             orientation_crop=orientation_crop, crop_extent=crop_extent, orientation_end=orientation_end,
             dropout=dropout, orientation_init=orientation_init, seed=seed, threads=threads,
         )  # fmt: skip
-        metrics = train_regressor(data, run, cfg)
+        with writing(run):
+            metrics = train_regressor(data, run, cfg)
     except (RegressorError, DatasetError, WeightsUnavailable, ValueError) as e:
         fail(str(e))
     if metrics:
@@ -353,7 +413,8 @@ def evaluate_cmd(
     from mfpose.regressor.train import RegressorError
 
     try:
-        metrics = evaluate_regressor(run, data)
+        with writing(run):
+            metrics = evaluate_regressor(run, data)
     except (RegressorError, DatasetError, FileNotFoundError) as e:
         fail(str(e))
     _print_pose_metrics(metrics)
@@ -370,35 +431,31 @@ app.add_typer(label_app, name="label")
 def label_train_cmd(
     data: Path = typer.Argument(..., help="Dataset folder."),
     run: Path = typer.Argument(..., help="Run folder (the checkpoint goes to RUN/labeler/; resumes when present)."),
-    setting: str = typer.Option("sol", help="sol: the object vs noclass; mol: every object + noclass."),
+    setting: Optional[Setting] = typer.Option(None, case_sensitive=False, help="sol: the object vs noclass (default); mol: every object + noclass."),
     object_name: Optional[str] = typer.Option(None, "--object", help="The object of the SOL setting."),
-    backbone: Optional[str] = typer.Option(None, help="vgg16 or efficientnet_lite0 (default: the profile's)."),
+    backbone: Optional[Backbone] = typer.Option(None, case_sensitive=False, help="The classifier's backbone (default: the profile's)."),
     backbone_end: Optional[str] = typer.Option(None, help="Layer to cut the backbone at, e.g. stride16, conv5_3_hires."),
     weights: Optional[Path] = typer.Option(None, help="Local backbone weights file (a torchvision state dict)."),
-    profile: str = typer.Option("cpu", help="Size profile: tiny (tests), cpu (this machine), thesis (the paper)."),
+    profile: Profile = typer.Option("cpu", help="Size profile: tiny (tests), cpu (this machine), thesis (the paper)."),
     iterations: Optional[int] = typer.Option(None, help="Training steps (default: the profile's)."),
     lr: Optional[float] = typer.Option(None, help="Initial SGD learning rate (default: the profile's)."),
-    image_size: Optional[str] = typer.Option(None, help="HEIGHTxWIDTH of the classifier's input (default: the profile's)."),
-    seed: int = typer.Option(0, help="Seed of sampling and augmentation."),
-    threads: int = typer.Option(0, help="Torch CPU threads (0: torch's default)."),
+    image_size: Optional[str] = image_size_option("HEIGHTxWIDTH of the classifier's input (default: the profile's)."),
+    seed: Optional[int] = typer.Option(None, help="Seed of sampling and augmentation (default 0)."),
+    threads: Optional[int] = threads_option(),
 ) -> None:
     """Train the Labeler's GAP-HiRes classifier (resumes an interrupted run)."""
     from mfpose.backbones import WeightsUnavailable
-    from mfpose.config import LabelerConfig, parse_image_size
     from mfpose.data.dataset import DatasetError
     from mfpose.labeler.classifier import LabelerError, train_labeler
 
-    if threads:
-        import torch
-
-        torch.set_num_threads(threads)
+    _set_threads(threads)
     try:
         cfg = LabelerConfig.for_profile(
-            profile, setting=setting.lower(), object=object_name, backbone=backbone, backbone_end=backbone_end,
-            weights=str(weights) if weights else None, iterations=iterations, lr=lr, seed=seed,
-            image_size=parse_image_size(image_size) if image_size else None,
+            profile, setting=setting, object=object_name, backbone=backbone, backbone_end=backbone_end,
+            weights=str(weights) if weights else None, iterations=iterations, lr=lr, seed=seed, image_size=image_size,
         )  # fmt: skip
-        r = train_labeler(data, run, cfg)
+        with writing(run):
+            r = train_labeler(data, run, cfg)
     except (LabelerError, DatasetError, WeightsUnavailable, ValueError) as e:
         fail(str(e))
     acc = ", ".join(f"{k} {v:.3f}" for k, v in r.accuracy.items() if v is not None)
@@ -411,8 +468,8 @@ def label_train_cmd(
 def label_run_cmd(
     data: Path = typer.Argument(..., help="Dataset folder."),
     run: Path = typer.Argument(..., help="Run folder with a trained Labeler; masks go to RUN/masks/."),
-    splits: Optional[str] = typer.Option(None, help="Comma-separated splits to label (default train,val,test)."),
-    cam_class: Optional[str] = typer.Option(None, help="CAM/CSM of the 'top' class (thesis) or the frame's known 'label'."),
+    splits: Optional[str] = typer.Option(None, callback=_names, help="Comma-separated splits to label (default train,val,test)."),
+    cam_class: Optional[CamClass] = typer.Option(None, case_sensitive=False, help="CAM/CSM of the 'top' class (thesis) or the frame's known 'label'."),
     full_resolution_cams: Optional[bool] = typer.Option(None, "--full-resolution-cams/--training-size-cams",
                                                         help="Run the classifier on the full image (x --cam-scale)."),
     cam_scale: Optional[float] = typer.Option(None, help="Scale of the image for full-resolution CAMs."),
@@ -420,21 +477,19 @@ def label_run_cmd(
     prior_radius_m: Optional[float] = typer.Option(None, "--prior-radius", help="Kinematic prior: foreground seeds within this many metres of the object's projected origin."),
     kinematic_prior: Optional[bool] = typer.Option(None, "--kinematic-prior/--no-kinematic-prior",
                                                    help="Restrict seeds near the object's projected position."),
-    threads: int = typer.Option(0, help="Torch CPU threads (0: torch's default)."),
+    threads: Optional[int] = threads_option(),
 ) -> None:
     """Write an approximate mask per image (Algorithm 1), resumable."""
     from mfpose.data.dataset import DatasetError
     from mfpose.labeler import label_dataset
     from mfpose.labeler.classifier import LabelerError
 
-    if threads:
-        import torch
-
-        torch.set_num_threads(threads)
+    _set_threads(threads)
     overrides = dict(cam_class=cam_class, full_resolution_cams=full_resolution_cams, cam_scale=cam_scale,
                      cam_threshold=cam_threshold, kinematic_prior=kinematic_prior, prior_radius_m=prior_radius_m)  # fmt: skip
     try:
-        s = label_dataset(run, data, [x.strip() for x in splits.split(",") if x.strip()] if splits else None, overrides)
+        with writing(run):
+            s = label_dataset(run, data, splits, overrides)
     except (LabelerError, DatasetError, ValueError) as e:
         fail(str(e))
     console.print(f"labelled {s['frames']} images of {', '.join(s['splits'])} into {run / 'masks'}: "
@@ -480,7 +535,8 @@ def label_evaluate_cmd(
     from mfpose.labeler.evaluate import evaluate_labeler
 
     try:
-        m = evaluate_labeler(data, run)
+        with writing(run):
+            m = evaluate_labeler(data, run)
     except (LabelerError, DatasetError) as e:
         fail(str(e))
     t = Table("split", "object", "environment", "n", "mask IoU", "CAM-only IoU", title="Labeler")
@@ -499,42 +555,34 @@ segment_app = typer.Typer(help="The Segmenter: learns from the Labeler's masks, 
 app.add_typer(segment_app, name="segment")
 
 
-def _set_threads(threads: int) -> None:
-    if threads:
-        import torch
-
-        torch.set_num_threads(threads)
-
-
 @segment_app.command("train")
 def segment_train_cmd(
     data: Path = typer.Argument(..., help="Dataset folder."),
     run: Path = typer.Argument(..., help="Run folder with the Labeler's masks (RUN/masks/); the Segmenter goes to RUN/segmenter/."),
-    model: Optional[str] = typer.Option(None, help="fast (EfficientNet-Lite0 + LR-ASPP) or faithful (DeepLabV3-ResNet101); default: the profile's."),
-    setting: Optional[str] = typer.Option(None, help="sol (the object vs background) or mol (every object); default: the run's Labeler's."),
+    model: Optional[SegmenterModel] = typer.Option(None, case_sensitive=False, help="fast (EfficientNet-Lite0 + LR-ASPP) or faithful (DeepLabV3-ResNet101); default: the profile's."),
+    setting: Optional[Setting] = typer.Option(None, case_sensitive=False, help="sol (the object vs background) or mol (every object); default: the run's Labeler's."),
     object_name: Optional[str] = typer.Option(None, "--object", help="The object of the SOL setting (default: the run's Labeler's)."),
-    profile: str = typer.Option("cpu", help="Size profile: tiny (tests), cpu (this machine), thesis (the paper)."),
+    profile: Profile = typer.Option("cpu", help="Size profile: tiny (tests), cpu (this machine), thesis (the paper)."),
     weights: Optional[Path] = typer.Option(None, help="Local weights: faithful, a torchvision deeplabv3_resnet101 state dict (COCO_WITH_VOC_LABELS_V1); fast, an efficientnet-lite0 one."),
-    pretrained: bool = typer.Option(True, help="Start from pretrained weights (--no-pretrained: random ones, for timing)."),
+    pretrained: Optional[bool] = typer.Option(None, "--pretrained/--no-pretrained", help="Start from pretrained weights (default), or random ones (for timing)."),
     iterations: Optional[int] = typer.Option(None, help="Training steps (default: the profile's)."),
-    image_size: Optional[str] = typer.Option(None, help="HEIGHTxWIDTH the network runs at (default: the profile's)."),
+    image_size: Optional[str] = image_size_option("HEIGHTxWIDTH the network runs at (default: the profile's)."),
     seed: Optional[int] = typer.Option(None, help="Seed of initialisation, sampling and augmentation."),
-    threads: int = typer.Option(0, help="Torch CPU threads (0: torch's default)."),
+    threads: Optional[int] = threads_option(),
 ) -> None:
     """Train the Segmenter on the Labeler's masks (resumes an interrupted run)."""
     from mfpose.backbones import WeightsUnavailable
-    from mfpose.config import SegmenterConfig, parse_image_size
     from mfpose.data.dataset import DatasetError
     from mfpose.segmenter import SegmenterError, train_segmenter
 
     _set_threads(threads)
     try:
         cfg = SegmenterConfig.for_profile(
-            profile, model=model, setting=setting.lower() if setting else None, object=object_name,
-            weights=str(weights) if weights else None, pretrained=pretrained, iterations=iterations, seed=seed,
-            image_size=parse_image_size(image_size) if image_size else None,
+            profile, model=model, setting=setting, object=object_name, weights=str(weights) if weights else None,
+            pretrained=pretrained, iterations=iterations, seed=seed, image_size=image_size,
         )  # fmt: skip
-        r = train_segmenter(data, run, cfg)
+        with writing(run):
+            r = train_segmenter(data, run, cfg)
     except (SegmenterError, DatasetError, WeightsUnavailable, ValueError) as e:
         fail(str(e))
     fr = r.frames
@@ -549,8 +597,8 @@ def segment_train_cmd(
 def segment_run_cmd(
     data: Path = typer.Argument(..., help="Dataset folder."),
     run: Path = typer.Argument(..., help="Run folder with a trained Segmenter; images go to RUN/segmented/."),
-    splits: Optional[str] = typer.Option(None, help="Comma-separated splits to segment (default: all)."),
-    threads: int = typer.Option(0, help="Torch CPU threads (0: torch's default)."),
+    splits: Optional[str] = typer.Option(None, callback=_names, help="Comma-separated splits to segment (default: all)."),
+    threads: Optional[int] = threads_option(),
 ) -> None:
     """Write every image of the Segmenter's objects (and noclass) with its background black to
     RUN/segmented/<image path>; resumable. An unreadable image or one of the wrong size is skipped and
@@ -560,7 +608,8 @@ def segment_run_cmd(
 
     _set_threads(threads)
     try:
-        s = segment_dataset(run, data, [x.strip() for x in splits.split(",") if x.strip()] if splits else None)
+        with writing(run):
+            s = segment_dataset(run, data, splits)
     except (SegmenterError, DatasetError, ValueError) as e:
         fail(str(e))
     console.print(f"segmented {s['written']} images of {', '.join(s['splits'])} into {s['output']} "
@@ -576,8 +625,8 @@ def segment_run_cmd(
 def segment_evaluate_cmd(
     data: Path = typer.Argument(..., help="Dataset folder with gt_masks/ (simulated data)."),
     run: Path = typer.Argument(..., help="Run folder with a trained Segmenter."),
-    overlays: int = typer.Option(0, help="Write this many overlay pictures of test and test2 frames each to RUN/segmenter/overlays/."),
-    threads: int = typer.Option(0, help="Torch CPU threads (0: torch's default); also those of the latency."),
+    overlays: int = typer.Option(0, min=0, help="Write this many overlay pictures of test and test2 frames each to RUN/segmenter/overlays/."),
+    threads: Optional[int] = threads_option(),
 ) -> None:
     """IoU per split against gt_masks/ beside the Labeler's on the same frames, and the latency;
     merges segmenter_iou into RUN/metrics.json."""
@@ -586,7 +635,8 @@ def segment_evaluate_cmd(
 
     _set_threads(threads)
     try:
-        m = evaluate_segmenter(data, run, overlays=overlays)
+        with writing(run):
+            m = evaluate_segmenter(data, run, overlays=overlays)
     except (SegmenterError, DatasetError, ValueError) as e:
         fail(str(e))
     d = m["segmenter"]
@@ -619,11 +669,11 @@ app.add_typer(experiments_app, name="experiments")
 def pipeline_run_cmd(
     data: Path = typer.Argument(..., help="Dataset folder."),
     run: Path = typer.Argument(..., help="Run folder (created; finished stages are skipped, interrupted ones resumed)."),
-    profile: Optional[str] = typer.Option(None, help="Size profile: tiny, cpu, thesis or demo (default cpu)."),
+    profile: Optional[PipelineProfile] = typer.Option(None, case_sensitive=False, help="Size profile (default cpu)."),
     object_name: Optional[str] = typer.Option(None, "--object", help="The Regressor's object, or 'all' (MOL)."),
-    setting: Optional[str] = typer.Option(None, help="sol (one object vs noclass) or mol (every object): the Labeler and Segmenter's classes."),
+    setting: Optional[Setting] = typer.Option(None, case_sensitive=False, help="sol (one object vs noclass) or mol (every object): the Labeler and Segmenter's classes."),
     segmented: Optional[bool] = typer.Option(None, "--segmented/--baseline", help="Regress on segmented images (default) or raw ones."),
-    loss: Optional[str] = typer.Option(None, help="mse+mse or mse+quatdif (default)."),
+    loss: Optional[Loss] = typer.Option(None, case_sensitive=False, help="The Regressor's loss (default mse+quatdif)."),
     paste_backgrounds: Optional[Path] = typer.Option(None, help="Segment-and-paste: train on segmented objects pasted on these photos, run on raw images."),
     config: Optional[Path] = typer.Option(None, help="TOML / YAML / JSON file of settings (a RUN/config.json too); flags override it."),
     shared: Optional[Path] = typer.Option(None, help="Folder of the shareable Labeler / Segmenter stages (default RUN/shared)."),
@@ -655,9 +705,9 @@ def pipeline_run_cmd(
 def experiments_thesis28_cmd(
     data: Path = typer.Argument(..., help="Dataset folder (with mug, pitcher and remote)."),
     out: Path = typer.Argument(..., help="Folder of the grid: runs/, shared/, experiments.json (resumable)."),
-    profile: str = typer.Option("cpu", help="Size profile: tiny, cpu, thesis or demo."),
+    profile: Optional[PipelineProfile] = typer.Option(None, case_sensitive=False, help="Size profile (default cpu)."),
     shard: Optional[str] = typer.Option(None, help="Run only shard i of n (1-based, e.g. 2/4; a SLURM array: $SLURM_ARRAY_TASK_ID/N)."),
-    objects: str = typer.Option("mug,pitcher,remote", help="Comma-separated objects of the grid."),
+    objects: str = typer.Option("mug,pitcher,remote", callback=_names, help="Comma-separated objects of the grid."),
     paste_backgrounds: Optional[Path] = typer.Option(None, help="Also run every Segmented experiment as Pasted (segment-and-paste on these photos)."),
     config: Optional[Path] = typer.Option(None, help="TOML / YAML / JSON file of stage settings applied to every experiment."),
     seed: Optional[int] = typer.Option(None, help="Seed of every stage (default 0)."),
@@ -671,7 +721,7 @@ def experiments_thesis28_cmd(
                                     input="pasted" if paste_backgrounds else None,
                                     paste_backgrounds=str(paste_backgrounds) if paste_backgrounds else None)  # fmt: skip
         inputs = ("baseline", "segmented", "pasted") if paste_backgrounds else ("baseline", "segmented")
-        grid = thesis_grid([o.strip() for o in objects.split(",") if o.strip()], inputs)
+        grid = thesis_grid(objects, inputs)
         summary = run_experiments(data, out, grid, base, parse_shard(shard), grid="thesis28", log=_log)
     except stage_errors() as e:
         fail(str(e))
@@ -693,13 +743,11 @@ def report_cmd(target: Path = typer.Argument(..., help="A pipeline RUN folder, o
 
 # ----------------------------------------------------------------------------- track, export, bench (issue 7)
 def _load_tracker(run: Path, filter_name: str, segment: Optional[bool], lost_threshold: float, data: Optional[Path],
-                  gate: Optional[str] = None):  # fmt: skip
+                  gate: Optional[tuple[float, float]] = None):  # fmt: skip
     from mfpose.tracker import Tracker, make_filter
 
-    g = tuple(float(v) for v in gate.split(",")) if gate else None
-    if g is not None and len(g) != 2:
-        fail(f"--gate {gate!r} must be CM,DEG")
-    return Tracker.load(run, filter=make_filter(filter_name, gate=g), segment=segment, lost_threshold=lost_threshold, data=data)
+    return Tracker.load(run, filter=make_filter(filter_name, gate=gate), segment=segment, lost_threshold=lost_threshold,
+                        data=data)  # fmt: skip
 
 
 @app.command("track")
@@ -708,39 +756,36 @@ def track_cmd(
     source: str = typer.Argument(..., help="Folder of images, video file, camera index, dataset folder (or DATA:SPLIT), or a split with --data."),
     out: Path = typer.Option(..., "--out", help="Per-frame CSV to write; the summary goes beside it (.summary.json)."),
     overlay: Optional[Path] = typer.Option(None, help="Overlays: a folder of images, or a video file (.mp4)."),
-    filter_name: str = typer.Option("none", "--filter", help="Temporal filter: none, slerp or cv (constant velocity)."),
-    gate: Optional[str] = typer.Option(None, help="CM,DEG: a measurement this far from the filter's prediction restarts it."),
+    filter_name: Literal["none", "slerp", "cv"] = typer.Option("none", "--filter", help="Temporal filter: none, slerp or cv (constant velocity)."),
+    gate: Optional[str] = typer.Option(None, callback=_gate, help="CM,DEG: a measurement this far from the filter's prediction restarts it."),
     data: Optional[Path] = typer.Option(None, help="Dataset for the camera model (and SOURCE may be one of its splits)."),
     split: Optional[str] = typer.Option(None, help="With a dataset SOURCE: its split (default test2)."),
-    objects: Optional[str] = typer.Option(None, help="With a dataset SOURCE: objects whose frames to track (default: the tracked one + noclass)."),
+    objects: Optional[str] = typer.Option(None, callback=_names, help="With a dataset SOURCE: objects whose frames to track (default: the tracked one + noclass)."),
     segment: Optional[bool] = typer.Option(None, "--segment/--no-segment", help="Run the Segmenter (default: when the Regressor needs it)."),
-    runtime: str = typer.Option("torch", help="torch, or onnx / torchscript (exported now, beside --out)."),
-    image_size: Optional[str] = typer.Option(None, help="HxW of the frames, for an exported runtime (default: the dataset's)."),
-    lost_threshold: float = typer.Option(0.5, help="Frames with a lower confidence are flagged lost."),
-    max_frames: Optional[int] = typer.Option(None, help="Stop after this many frames (a camera runs until Ctrl-C)."),
-    threads: int = typer.Option(2, help="torch threads."),
+    runtime: Literal["torch", "onnx", "torchscript"] = typer.Option("torch", help="torch, or onnx / torchscript (exported now, beside --out)."),
+    image_size: Optional[str] = image_size_option("HxW of the frames, for an exported runtime (default: the dataset's)."),
+    lost_threshold: float = typer.Option(0.5, min=0, max=1, help="Frames with a lower confidence are flagged lost."),
+    max_frames: Optional[int] = typer.Option(None, min=1, help="Stop after this many frames (a camera runs until Ctrl-C)."),
+    threads: int = threads_option(2),
 ) -> None:
     """Track the object through a stream: a pose, confidence, lost flag and stage latencies per frame."""
-    import torch
-
-    from mfpose.config import parse_image_size
     from mfpose.data.dataset import NOCLASS, SPLITS
     from mfpose.tracker import TrackerError
     from mfpose.tracker.sources import SourceError, open_source
     from mfpose.tracker.track import summary_path, track
 
-    torch.set_num_threads(threads)
+    _set_threads(threads)
     if data is not None and source in SPLITS:
         source = f"{data}:{source}"
     try:
         tracker = _load_tracker(run, filter_name, segment, lost_threshold, data, gate)
-        chosen = [o.strip() for o in objects.split(",")] if objects else ([tracker.object_name, NOCLASS] if tracker.object_name else None)
+        chosen = objects or ([tracker.object_name, NOCLASS] if tracker.object_name else None)
         src = open_source(source, split, chosen)
         if runtime != "torch":
             from mfpose.tracker.export import exported_tracker
 
             known = src.dataset or tracker.camera
-            size = parse_image_size(image_size) if image_size else (known.image_size if known is not None else None)
+            size = image_size or (known.image_size if known is not None else None)
             if size is None:
                 fail("an exported runtime is traced at one image size: give --image-size HxW")
             tracker = exported_tracker(tracker, out.parent / f"{out.stem}_{runtime}", size, runtime)
@@ -774,21 +819,21 @@ def _print_track_summary(s: dict) -> None:
 def export_cmd(
     run: Path = typer.Argument(..., help="Run folder with a trained Regressor."),
     out_dir: Path = typer.Argument(..., help="Folder for the exported networks (posenet.*, segmenter.*)."),
-    format: str = typer.Option("onnx", help="onnx (onnxruntime) or torchscript."),
-    image_size: Optional[str] = typer.Option(None, help="HxW of the camera's frames (default: the run dataset's)."),
+    format: Literal["onnx", "torchscript"] = typer.Option("onnx", help="onnx (onnxruntime) or torchscript."),
+    image_size: Optional[str] = image_size_option("HxW of the camera's frames (default: the run dataset's)."),
     segment: Optional[bool] = typer.Option(None, "--segment/--no-segment", help="Export the Segmenter too (default: as `mfpose track`: for a segmented or segment-and-paste Regressor)."),
 ) -> None:
     """Export a run's runtime networks (Regressor + presence head, Segmenter) for onnxruntime or TorchScript."""
-    from mfpose.config import parse_image_size
     from mfpose.tracker import Tracker, TrackerError
     from mfpose.tracker.export import export_tracker
 
     try:
         tracker = Tracker.load(run, segment=segment)
-        size = parse_image_size(image_size) if image_size else (tracker.camera.image_size if tracker.camera else None)
+        size = image_size or (tracker.camera.image_size if tracker.camera else None)
         if size is None:
             fail("the run's dataset is not here to say the image size: give --image-size HxW")
-        paths = export_tracker(tracker, out_dir, size, format)
+        with writing(out_dir):
+            paths = export_tracker(tracker, out_dir, size, format)
     except (TrackerError, ValueError, OSError) as e:
         fail(str(e))
     console.print(f"exported for {size[0]}x{size[1]} images: " + ", ".join(str(p) for p in paths.values()), highlight=False)
@@ -796,31 +841,33 @@ def export_cmd(
 
 @app.command("bench")
 def bench_cmd(
-    image_size: str = typer.Option("240x427", help="HxW of the frames."),
-    configs: str = typer.Option("thesis,fast,paste", help="Configurations: thesis, fast, paste (random weights)."),
+    image_size: str = typer.Option("240x427", callback=_image_size, help="HxW of the frames."),
+    configs: str = typer.Option("thesis,fast,paste", callback=_names, help="Configurations: thesis, fast, paste (random weights)."),
     run: Optional[Path] = typer.Option(None, help="Time the trained networks of this run instead."),
-    threads: int = typer.Option(2, help="torch / onnxruntime threads."),
-    warmup: int = typer.Option(3, help="Untimed frames first."),
-    repeats: int = typer.Option(20, help="Timed frames (the median is reported)."),
+    threads: int = typer.Option(2, min=1, help="torch / onnxruntime threads."),
+    warmup: int = typer.Option(3, min=0, help="Untimed frames first."),
+    repeats: int = typer.Option(20, min=1, help="Timed frames (the median is reported)."),
     export: bool = typer.Option(True, "--export/--no-export", help="Also time each configuration exported to ONNX on onnxruntime."),
-    matmul_size: int = typer.Option(2048, help="N of the N x N float32 matmul that measures the GFLOP/s ceiling."),
+    matmul_size: int = typer.Option(2048, min=16, help="N of the N x N float32 matmul that measures the GFLOP/s ceiling."),
     out: Optional[Path] = typer.Option(None, "--out", help="JSON file to write."),
 ) -> None:
     """Frames per second, per-stage latency and GFLOP/s (vs a matmul ceiling) of the runtime configurations."""
-    from mfpose.config import parse_image_size
     from mfpose.io import write_json
     from mfpose.tracker import TrackerError
-    from mfpose.tracker.bench import bench
+    from mfpose.tracker.bench import CONFIGS, bench
 
+    unknown = [c for c in configs if c not in CONFIGS]
+    if unknown:
+        fail(f"--configs: unknown configuration {unknown[0]!r}; choose from {', '.join(CONFIGS)}")
     try:
-        r = bench(parse_image_size(image_size), [c.strip() for c in configs.split(",") if c.strip()], run, threads, warmup,
-                  repeats, export, matmul_size, report=lambda m: err.print(m, highlight=False))  # fmt: skip
+        r = bench(image_size, configs, run, threads, warmup, repeats, export, matmul_size,
+                  report=lambda m: err.print(m, highlight=False))  # fmt: skip
     except (TrackerError, ValueError, OSError) as e:
         fail(str(e))
     stages = ["preprocess", "segment", "regress", "filter"]
     weights = next(iter(r["configs"].values()))["weights"]
     t = Table("config", "runtime", "fps", *(f"{s} ms" for s in stages), "total ms", "GFLOPs", "GFLOP/s", "of ceiling",
-              title=f"{image_size}, batch 1, {threads} threads, {weights} weights; matmul ceiling "
+              title=f"{image_size[0]}x{image_size[1]}, batch 1, {threads} threads, {weights} weights; matmul ceiling "
                     f"{r['matmul_gflops_ceiling']:.1f} GFLOP/s")  # fmt: skip
     for name, c in r["configs"].items():
         ms = c["latency_ms"]
@@ -838,6 +885,10 @@ def main() -> None:
     except KeyboardInterrupt:
         err.print("interrupted; finished work is saved, run the same command again to resume")
         sys.exit(130)
+    except OSError as e:  # an output path that cannot be written (permissions, a full disk, a file in the way)
+        where = f"{e.filename}: " if e.filename else ""
+        err.print(f"[bold red]error:[/] {where}{e.strerror or e}", highlight=False)
+        sys.exit(1)
 
 
 if __name__ == "__main__":

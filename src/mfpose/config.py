@@ -1,11 +1,79 @@
 """Typed configuration, declared in one place and saved beside every output so it can be reproduced."""
 from __future__ import annotations
 
+import functools
 import json
+import types
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
+from typing import Annotated, Literal, Union, get_args, get_origin, get_type_hints
 
 from mfpose.io import write_json
+
+
+@dataclass(frozen=True)
+class Range:
+    """Bounds of a numeric setting, checked when a config is built: ``low <= value <= high``
+    (``open_low`` / ``open_high``: strict)."""
+
+    low: float | None = None
+    high: float | None = None
+    open_low: bool = False
+    open_high: bool = False
+
+    def problem(self, value) -> str | None:
+        """What is wrong with ``value`` (``None``: nothing)."""
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            return "it must be a number"
+        if self.low is not None and (value <= self.low if self.open_low else value < self.low):
+            return f"it must be {'above' if self.open_low else 'at least'} {self.low:g}"
+        if self.high is not None and (value >= self.high if self.open_high else value > self.high):
+            return f"it must be {'below' if self.open_high else 'at most'} {self.high:g}"
+        return None
+
+
+Count = Annotated[int, Range(1)]  # steps, sizes, copies: at least one
+Natural = Annotated[int, Range(0)]
+NonNegative = Annotated[float, Range(0)]
+Positive = Annotated[float, Range(0, open_low=True)]
+Fraction = Annotated[float, Range(0, 1)]
+Profile = Literal["tiny", "cpu", "thesis"]
+Setting = Literal["sol", "mol"]
+Backbone = Literal["efficientnet_lite0", "vgg16"]
+Loss = Literal["mse+mse", "mse+quatdif"]
+PipelineProfile = Literal["tiny", "cpu", "thesis", "demo"]
+PipelineInput = Literal["baseline", "segmented", "pasted"]
+RegressorInput = Literal["raw", "segmented"]
+Architecture = Literal["vggsibs", "unified"]
+RotationHead = Literal["quat", "6d", "9d"]
+OrientationInit = Literal["mean", "random"]
+RegressorSplit = Literal["thesis", "positions"]
+CamClass = Literal["top", "label"]
+SegmenterModel = Literal["fast", "faithful"]
+
+
+@functools.cache
+def _hints(cls) -> dict:
+    return get_type_hints(cls, include_extras=True)
+
+
+def _parts(hint) -> tuple:
+    """The members of a union (``X | None``), or the hint itself."""
+    return get_args(hint) if get_origin(hint) in (Union, types.UnionType) else (hint,)
+
+
+def _problem(hint, value) -> str | None:
+    """What is wrong with ``value`` for a field declared ``hint`` (Literal choices, Annotated ranges)."""
+    parts = _parts(hint)
+    if value is None:
+        return None if type(None) in parts else "it must be given"
+    for t in parts:
+        if get_origin(t) is Literal:
+            return None if value in get_args(t) else f"choose from {', '.join(map(str, get_args(t)))}"
+        if get_origin(t) is Annotated:
+            ranges = [m for m in t.__metadata__ if isinstance(m, Range)]
+            return next((p for p in (r.problem(value) for r in ranges) if p), None)
+    return None
 
 
 class _Settings:
@@ -18,6 +86,15 @@ class _Settings:
 
     KIND = "settings"  # the name in error messages: "unknown labeler profile ..."
     MODEL_FIELDS: tuple[str, ...] = ()  # fields that define a trained model (``model_key``)
+
+    def __post_init__(self):
+        """Refuse a value outside its field's ``Literal`` choices or ``Range``, naming the setting."""
+        hints = _hints(type(self))
+        for f in fields(self):
+            value = getattr(self, f.name)
+            problem = _problem(hints[f.name], value)
+            if problem:
+                raise ValueError(f"{self.KIND} setting {f.name} = {value!r}: {problem}")
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -63,17 +140,25 @@ class CollectConfig(_Settings):
     image_size: tuple[int, int] = (240, 427)
     seed: int = 0
     grid: str = "27x9"
-    rotation_range_deg: float = 40.0
+    rotation_range_deg: Annotated[float, Range(0, 180)] = 40.0
     backgrounds: str | None = None
     test2_backgrounds: str | None = None
-    noise_d_mm: float = 0.0
-    noise_d_deg: float = 0.0
-    noise_e_mm: float = 0.0
-    noise_e_deg: float = 0.0
-    hz: float = 0.0
-    joint_speed: float = 1.0
+    noise_d_mm: NonNegative = 0.0
+    noise_d_deg: NonNegative = 0.0
+    noise_e_mm: NonNegative = 0.0
+    noise_e_deg: NonNegative = 0.0
+    hz: NonNegative = 0.0
+    joint_speed: Positive = 1.0
     split_fractions: tuple[float, float, float] = (0.75, 0.10, 0.15)
-    jpeg_quality: int = 95
+    jpeg_quality: Annotated[int, Range(1, 100)] = 95
+
+    KIND = "collect"
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not self.objects:
+            raise ValueError("collect setting objects is empty: name at least one object")
+        self.grid_shape  # noqa: B018  (validates the grid)
 
     @property
     def grid_shape(self) -> tuple[int, int]:
@@ -129,16 +214,16 @@ class LabelerConfig(_Settings):
     Profiles: ``tiny`` (tests, seconds), ``cpu`` (this 2-core machine), ``thesis`` (the paper).
     """
 
-    profile: str = "cpu"
-    setting: str = "sol"  # sol: object vs noclass; mol: every object + noclass
+    profile: Profile = "cpu"
+    setting: Setting = "sol"  # sol: object vs noclass; mol: every object + noclass
     object: str | None = None
-    backbone: str = "efficientnet_lite0"
+    backbone: Backbone = "efficientnet_lite0"
     backbone_end: str = "stride16"
     pretrained: bool = True
     weights: str | None = None
     freeze_backbone: bool = True
     feature_cache: bool = True  # with a frozen backbone: train the head on cached features of augmented copies
-    augment_copies: int = 4
+    augment_copies: Count = 4
     head_channels: tuple[int, int] = (256, 256)
     image_size: tuple[int, int] | None = None
     train_splits: tuple[str, ...] = ("train",)
@@ -146,36 +231,36 @@ class LabelerConfig(_Settings):
     label_splits: tuple[str, ...] = ("train", "val", "test")
     # GAP over a 15x27 map dilutes a small object: SGD sits on a plateau for ~500 steps (the remote: loss
     # 0.69 after 300). Cached frozen features make 1500 steps cheaper than 300 uncached ones were.
-    iterations: int = 1500
-    batch_size: int = 16
-    lr: float = 1e-2
-    lr_final_fraction: float = 0.1
-    momentum: float = 0.9
-    weight_decay: float = 1e-4
+    iterations: Count = 1500
+    batch_size: Count = 16
+    lr: Positive = 1e-2
+    lr_final_fraction: Annotated[float, Range(0, 1, open_low=True)] = 0.1
+    momentum: Fraction = 0.9
+    weight_decay: NonNegative = 1e-4
     scale_range: tuple[float, float] = (0.8, 1.2)
-    pad_fraction: float = 0.1
+    pad_fraction: NonNegative = 0.1
     mirror: bool = True
     balanced_classes: bool = True
     seed: int = 0
-    checkpoint_every: int = 250
+    checkpoint_every: Count = 250
     # Algorithm 1
-    cam_class: str = "top"  # "top": the highest scoring class (thesis); "label": the frame's known class
-    cam_threshold: float = 0.35
-    csm_std_factor: float = 4.0
-    csm_blur_kernel: int = 5
+    cam_class: CamClass = "top"  # "top": the highest scoring class (thesis); "label": the frame's known class
+    cam_threshold: Fraction = 0.35
+    csm_std_factor: NonNegative = 4.0
+    csm_blur_kernel: Count = 5
     csm_blur_before_threshold: bool = False  # True: the thesis pseudocode's order (blur, then threshold)
-    close_kernel: int = 3
-    close_iterations: int = 2
-    bg_threshold: float = 0.20
-    fg_seed_erode: int = 2  # erode the definite-foreground seeds by this many pixels (0: the thesis, no erosion)
-    grabcut_iterations: int = 5
-    grabcut_margin: int | None = 16  # GrabCut on the box around the non-background seeds + margin (None: all)
-    min_mask_pixels: int = 200
+    close_kernel: Count = 3
+    close_iterations: Natural = 2
+    bg_threshold: Fraction = 0.20
+    fg_seed_erode: Natural = 2  # erode the definite-foreground seeds by this many pixels (0: the thesis, no erosion)
+    grabcut_iterations: Count = 5
+    grabcut_margin: Natural | None = 16  # GrabCut on the box around the non-background seeds + margin (None: all)
+    min_mask_pixels: Natural = 200
     full_resolution_cams: bool = False
-    cam_scale: float = 1.0
+    cam_scale: Positive = 1.0
     kinematic_prior: bool = False
-    prior_radius_m: float = 0.12
-    prior_bg_factor: float = 2.0
+    prior_radius_m: Positive = 0.12
+    prior_bg_factor: Annotated[float, Range(1)] = 2.0
 
     KIND = "labeler"
     # fields that define the trained model: a checkpoint must agree on them to be resumed or used
@@ -201,7 +286,7 @@ class LabelerConfig(_Settings):
 
 
 
-PROFILES = ("tiny", "cpu", "thesis")
+PROFILES = get_args(Profile)
 
 
 @dataclass
@@ -219,37 +304,37 @@ class RegressorConfig(_Settings):
     pixels), and evaluate / run on raw images (``input`` raw), so no Segmenter is needed at runtime.
     """
 
-    profile: str = "cpu"
+    profile: Profile = "cpu"
     objects: str = "mug"  # one object name, or "all"
-    input: str = "raw"  # raw | segmented
+    input: RegressorInput = "raw"
     segmented_dir: str | None = None
     paste_backgrounds: str | None = None
     paste_masks: str | None = None
-    loss: str = "mse+quatdif"
-    backbone: str = "efficientnet_lite0"
+    loss: Loss = "mse+quatdif"
+    backbone: Backbone = "efficientnet_lite0"
     base_end: str | None = None  # default per backbone: vgg16 pool3, efficientnet_lite0 stride16
     pretrained: bool = True
     weights: str | None = None
-    architecture: str = "vggsibs"  # vggsibs | unified
-    rotation_head: str = "quat"
+    architecture: Architecture = "vggsibs"
+    rotation_head: RotationHead = "quat"
     orientation_end: str | None = None  # an earlier base layer for the orientation sibling (e.g. stride8)
-    dropout: float = 0.25  # the thesis' keep probability 0.75
-    orientation_init: str = "mean"  # mean: the rotation head starts at the training mean rotation; random: the thesis
-    width: int = 128
-    split: str = "thesis"  # thesis | positions
-    image_scale: float = 1.0
-    iterations: int = 1500
-    batch_size: int = 32
-    lr_position: float = 1e-3
-    lr_orientation: float = 5e-4
+    dropout: Annotated[float, Range(0, 1, open_high=True)] = 0.25  # the thesis' keep probability 0.75
+    orientation_init: OrientationInit = "mean"  # mean: the rotation head starts at the training mean rotation; random: the thesis
+    width: Count = 128
+    split: RegressorSplit = "thesis"
+    image_scale: Positive = 1.0
+    iterations: Count = 1500
+    batch_size: Count = 32
+    lr_position: Positive = 1e-3
+    lr_orientation: Positive = 5e-4
     feature_cache: bool = True
-    augment_copies: int = 4
-    orientation_crop: int = 0  # > 0: the orientation sibling sees an object-centred crop of this many pixels
-    crop_extent: float = 0.30  # the crop's width in metres at the object's depth
-    crop_jitter: float = 0.10  # training: shift/scale of the crop window, as a fraction of it
-    checkpoint_every: int = 250
+    augment_copies: Count = 4
+    orientation_crop: Natural = 0  # > 0: the orientation sibling sees an object-centred crop of this many pixels
+    crop_extent: Positive = 0.30  # the crop's width in metres at the object's depth
+    crop_jitter: NonNegative = 0.10  # training: shift/scale of the crop window, as a fraction of it
+    checkpoint_every: Count = 250
     seed: int = 0
-    threads: int = 2
+    threads: Count = 2
 
     KIND = "regressor"
 
@@ -269,7 +354,6 @@ class RegressorConfig(_Settings):
 
 
 
-PIPELINE_INPUTS = ("baseline", "segmented", "pasted")
 PIPELINE_PRESETS = {  # pipeline profiles beyond PROFILES: (stage profile, stage overrides)
     "demo": ("cpu", {"labeler": dict(iterations=600, image_size=(120, 213), checkpoint_every=100),
                      "segmenter": dict(iterations=300, image_size=(120, 213), checkpoint_every=100),
@@ -291,26 +375,22 @@ class PipelineConfig(_Settings):
     or ``demo`` (``cpu`` cut down so that ``mfpose demo`` finishes in minutes).
     """
 
-    profile: str = "cpu"
-    setting: str = "sol"
+    profile: PipelineProfile = "cpu"
+    setting: Setting = "sol"
     object: str | None = None
-    input: str = "segmented"
-    loss: str = "mse+quatdif"
+    input: PipelineInput = "segmented"
+    loss: Loss = "mse+quatdif"
     paste_backgrounds: str | None = None
     seed: int = 0
     labeler: dict = field(default_factory=dict)
     segmenter: dict = field(default_factory=dict)
     regressor: dict = field(default_factory=dict)
 
+    KIND = "pipeline"
     STAGES = ("labeler", "segmenter", "regressor")
 
     def __post_init__(self):
-        if self.profile not in (*PROFILES, *PIPELINE_PRESETS):
-            raise ValueError(f"unknown profile {self.profile!r}; choose from {', '.join((*PROFILES, *PIPELINE_PRESETS))}")
-        if self.setting not in ("sol", "mol"):
-            raise ValueError(f"setting {self.setting!r} must be sol or mol")
-        if self.input not in PIPELINE_INPUTS:
-            raise ValueError(f"input {self.input!r} must be one of {', '.join(PIPELINE_INPUTS)}")
+        super().__post_init__()
         if (self.input == "pasted") != bool(self.paste_backgrounds):
             raise ValueError("input 'pasted' and --paste-backgrounds DIR go together")
         if self.setting == "sol" and self.object == "all" and self.input != "baseline":
@@ -387,30 +467,30 @@ class SegmenterConfig(_Settings):
     full resolution, stride-4 detail), ``thesis`` (the paper: faithful, 240x427, batch 8, 15k steps).
     """
 
-    profile: str = "cpu"
-    model: str = "fast"  # fast | faithful
-    setting: str | None = None  # sol: the object vs background; mol: every object; None: the run's Labeler's
+    profile: Profile = "cpu"
+    model: SegmenterModel = "fast"
+    setting: Setting | None = None  # sol: the object vs background; mol: every object; None: the run's Labeler's
     object: str | None = None  # the SOL object; None: the run's Labeler's, or the dataset's only object
     pretrained: bool = True
     weights: str | None = None
     low_end: str = "stride4"
     high_end: str = "stride32"
-    head_channels: int = 128
+    head_channels: Count = 128
     finetune: bool = True
     # full resolution: at 120x213 the remote's thin masks blur (IoU test 0.63 / test2 0.54 vs 0.74 / 0.63)
     image_size: tuple[int, int] | None = None
     train_splits: tuple[str, ...] = ("train",)
-    iterations: int = 1000
-    batch_size: int = 8
-    lr_new: float = 1e-3
-    lr_finetune: float = 1e-4
-    lr_final_fraction: float = 0.1
+    iterations: Count = 1000
+    batch_size: Count = 8
+    lr_new: Positive = 1e-3
+    lr_finetune: Positive = 1e-4
+    lr_final_fraction: Annotated[float, Range(0, 1, open_low=True)] = 0.1
     scale_range: tuple[float, float] = (0.75, 1.25)
-    pad_fraction: float = 0.1
+    pad_fraction: NonNegative = 0.1
     mirror: bool = True
-    colour_jitter: float = 0.25
+    colour_jitter: NonNegative = 0.25
     seed: int = 0
-    checkpoint_every: int = 100
+    checkpoint_every: Count = 100
 
     KIND = "segmenter"
     # fields that define the trained network: a checkpoint must agree on them to be resumed or used

@@ -1,13 +1,20 @@
 """Atomic file writes: a reader never sees a half-written file, an interruption loses nothing written."""
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import sys
 import tempfile
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
+
+try:
+    import fcntl
+except ImportError:  # not POSIX: locks are no-ops
+    fcntl = None
 
 
 def atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:
@@ -139,3 +146,63 @@ def write_image(path: str | Path, image: np.ndarray, jpeg_quality: int = 95) -> 
         tmp.write_bytes(buf.tobytes())
 
     return atomic_write(path, write)
+
+
+LOCK_NAME = ".mfpose.lock"
+
+
+class FolderInUse(RuntimeError):
+    """Another process holds the folder's lock."""
+
+
+@contextlib.contextmanager
+def file_lock(path: str | Path, wait: bool = True):
+    """An exclusive ``flock`` on ``path`` for the ``with`` block; yields the open lock file.
+
+    ``wait=False`` raises ``BlockingIOError`` at once when another process holds it. A no-op where
+    there is no ``fcntl`` (not POSIX).
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a+") as fh:
+        if fcntl is None:
+            yield fh
+            return
+        fcntl.flock(fh, fcntl.LOCK_EX if wait else fcntl.LOCK_EX | fcntl.LOCK_NB)
+        try:
+            yield fh
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+@contextlib.contextmanager
+def folder_lock(folder: str | Path):
+    """Hold ``folder/.mfpose.lock`` while a command writes ``folder`` (created if need be).
+
+    A second writer gets :class:`FolderInUse` at once, naming the holder's pid and command, instead
+    of interleaving its files with the first one's. The lock dies with its process (``kill -9`` too).
+
+    >>> import tempfile; d = Path(tempfile.mkdtemp())
+    >>> with folder_lock(d):
+    ...     with folder_lock(d):  # doctest: +ELLIPSIS
+    ...         pass
+    Traceback (most recent call last):
+    mfpose.io.FolderInUse: ... is being written by another mfpose process (pid ...); wait for it or use another folder
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    lock = file_lock(folder / LOCK_NAME, wait=False)
+    try:
+        fh = lock.__enter__()
+    except BlockingIOError:
+        holder = (folder / LOCK_NAME).read_text().strip() or "pid unknown"
+        raise FolderInUse(f"{folder} is being written by another mfpose process ({holder}); wait for it or use "
+                          "another folder") from None
+    try:
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"pid {os.getpid()}: {' '.join([Path(sys.argv[0]).name, *sys.argv[1:]])}")
+        fh.flush()
+        yield
+    finally:
+        lock.__exit__(None, None, None)

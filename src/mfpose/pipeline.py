@@ -35,7 +35,7 @@ from typing import Callable
 
 from mfpose.config import LabelerConfig, PipelineConfig, RegressorConfig
 from mfpose.data.dataset import NOCLASS, Dataset
-from mfpose.io import read_json_object, write_json
+from mfpose.io import FolderInUse, file_lock, folder_lock, read_json_object, write_json
 
 STAGE_VERSION = 1  # bump when a stage's outputs change meaning, so old stamps no longer match
 OVERLAYS = 4  # Segmenter overlays (thesis Appendix B) of test and test2 frames, for the report
@@ -323,23 +323,6 @@ def _record_path(stage: Stage) -> Path:
     return stage.folder / "stages" / f"{stage.name}.json"
 
 
-@contextlib.contextmanager
-def _lock(path: Path):
-    """An exclusive ``flock`` on ``path`` (waits for the holder); a no-op where there is none."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        import fcntl
-    except ImportError:  # not POSIX
-        yield
-        return
-    with open(path, "a") as fh:
-        fcntl.flock(fh, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
-
-
 def _clear(stage: Stage) -> None:
     """Remove a stage's outputs and its keys of ``folder/metrics.json`` (its stamp changed)."""
     for pattern in stage.outputs:
@@ -354,7 +337,7 @@ def _clear(stage: Stage) -> None:
 def run_stage(stage: Stage, stamp: str) -> tuple[str, float]:
     """Run, resume or skip one stage; returns ``(ran | resumed | skipped, seconds)``."""
     record_path = _record_path(stage)
-    with _lock(record_path.with_suffix(".lock")):
+    with file_lock(record_path.with_suffix(".lock")):  # grid shards share the Labeler / Segmenter stages: wait
         record = read_json_object(record_path, PipelineError) if record_path.is_file() else None
         if record and record.get("stamp") == stamp and record.get("done"):
             return "skipped", 0.0
@@ -377,7 +360,15 @@ def run_pipeline(data: Path | str, run: Path | str, cfg: PipelineConfig, shared:
     ``log`` receives one line per stage as it starts and ends.
     """
     data, run = Path(data), Path(run)
-    shared = Path(shared) if shared is not None else run / "shared"
+    try:
+        with folder_lock(run):
+            return _run_pipeline(data, run, cfg, Path(shared) if shared is not None else run / "shared", show_progress, log)
+    except FolderInUse as e:
+        raise PipelineError(str(e)) from None
+
+
+def _run_pipeline(data: Path, run: Path, cfg: PipelineConfig, shared: Path, show_progress: bool,
+                  log: Callable[[str], None] | None) -> PipelineResult:  # fmt: skip
     ds = Dataset.load(data)
     cfg = resolve(ds, cfg)
     stages = plan(data, run, cfg, shared, show_progress)
@@ -404,7 +395,10 @@ def load_pipeline_config(config_file: Path | str | None = None, **overrides) -> 
     values are ignored: a flag that was not given does not override the file)."""
     from mfpose.config import read_config_file
 
-    d = read_config_file(config_file) if config_file is not None else {}
+    try:
+        d = read_config_file(config_file) if config_file is not None else {}
+    except ValueError as e:  # a missing or malformed file: the sentence names it
+        raise PipelineError(str(e)) from None
     if overrides.get("input") in ("baseline", "segmented"):  # a flag's input replaces the file's Pasted one
         d.pop("paste_backgrounds", None)
     d = {**d, **{k: v for k, v in overrides.items() if v is not None}}

@@ -30,7 +30,7 @@ from mfpose.config import CollectConfig, save_config
 from mfpose.data.dataset import NOCLASS, Dataset, Frame, Round, new_info, write_frames_csv
 from mfpose.data.ground_truth import gt_mask_path, write_truth
 from mfpose.geometry import pose_compose, pose_inverse, relative_object_pose
-from mfpose.io import write_image, write_json
+from mfpose.io import LOCK_NAME, write_image, write_json
 
 FINGER_OPENING = {"mug": 0.04, "pitcher": 0.04, "remote": 0.03, NOCLASS: 0.04}
 DWELL_S = 0.4  # continuous mode: pause at each target
@@ -308,7 +308,7 @@ def collect_sim(cfg: CollectConfig, out: Path, workers: int | None = None, show_
         if old != json.loads(json.dumps(cfg.to_json())):
             diff = sorted(k for k in set(old) | set(cfg.to_json()) if old.get(k) != json.loads(json.dumps(cfg.to_json())).get(k))
             raise CollectionError(f"{out} holds a collection made with other settings ({', '.join(diff)}); use a new folder or the same settings")
-    elif out.exists() and any(out.iterdir()):
+    elif out.exists() and any(p.name != LOCK_NAME for p in out.iterdir()):
         raise CollectionError(f"{out} is not empty and holds no collection to resume; choose a new folder")
     out.mkdir(parents=True, exist_ok=True)
     save_config(cfg_path, cfg)

@@ -1,0 +1,152 @@
+"""The command line: options build the config their profile declares, bad values get one sentence, a run
+folder has one writer at a time, an unwritable output is named before any work."""
+
+import subprocess
+import sys
+import time
+import typing
+
+import pytest
+from typer.testing import CliRunner
+
+from mfpose import cli
+from mfpose.cli import app
+from mfpose.config import PROFILES, CollectConfig, LabelerConfig, PipelineConfig, RegressorConfig, SegmenterConfig
+
+runner = CliRunner(env={"COLUMNS": "240"})  # one line per message, for the asserts
+
+
+def _captured(monkeypatch, module: str, function: str) -> list:
+    """Replace ``module.function(..., cfg)`` by one that records ``cfg`` and stops the command."""
+    import importlib
+
+    seen = []
+
+    def record(*args, **kwargs):
+        seen.append(next(a for a in (*args, *kwargs.values()) if hasattr(a, "to_json")))
+        raise ValueError("captured")
+
+    monkeypatch.setattr(importlib.import_module(module), function, record)
+    return seen
+
+
+@pytest.mark.parametrize("profile", PROFILES)
+@pytest.mark.parametrize(
+    "command, module, function, cls",
+    [
+        (["label", "train"], "mfpose.labeler.classifier", "train_labeler", LabelerConfig),
+        (["segment", "train"], "mfpose.segmenter", "train_segmenter", SegmenterConfig),
+        (["regress", "train"], "mfpose.regressor.train", "train_regressor", RegressorConfig),
+    ],
+)
+def test_a_command_without_options_trains_exactly_its_profile(tmp_path, monkeypatch, profile, command, module, function, cls):
+    seen = _captured(monkeypatch, module, function)
+    r = runner.invoke(app, [*command, str(tmp_path / "data"), str(tmp_path / "run"), "--profile", profile])
+    assert "captured" in r.output, r.output
+    assert seen[0].to_json() == cls.for_profile(profile).to_json()
+
+
+def test_the_thesis_profile_trains_vgg16_from_the_cli(tmp_path, monkeypatch):
+    seen = _captured(monkeypatch, "mfpose.regressor.train", "train_regressor")
+    runner.invoke(app, ["regress", "train", str(tmp_path), str(tmp_path / "run"), "--profile", "thesis"])
+    assert seen[0].backbone == "vgg16" and seen[0].iterations == 15000
+
+
+def test_collect_and_pipeline_without_options_use_the_config_defaults(tmp_path, monkeypatch):
+    seen = _captured(monkeypatch, "mfpose.data.sim.collect", "collect_sim")
+    runner.invoke(app, ["collect", "sim", str(tmp_path / "ds")])
+    assert seen[0].to_json() == CollectConfig().to_json()
+    seen = _captured(monkeypatch, "mfpose.pipeline", "run_pipeline")
+    runner.invoke(app, ["pipeline", "run", str(tmp_path / "ds"), str(tmp_path / "run")])
+    assert seen[0].to_json() == PipelineConfig().to_json()
+
+
+BAD_VALUES = [  # (command line, what the sentence names)
+    ("collect sim {t}/c --rotation-range -10", "rotation_range_deg"),
+    ("collect sim {t}/c --objects ,", "--objects"),
+    ("collect sim {t}/c --hz -1", "hz"),
+    ("collect sim {t}/c --noise-d-mm -5", "noise_d_mm"),
+    ("collect sim {t}/c --workers -1", "--workers"),
+    ("collect sim {t}/c --image-size 0x5", "--image-size"),
+    ("label train {t}/d {t}/r --iterations 0", "iterations"),
+    ("label train {t}/d {t}/r --threads 0", "--threads"),
+    ("label train {t}/d {t}/r --setting both", "--setting"),
+    ("segment train {t}/d {t}/r --iterations 0", "iterations"),
+    ("segment run {t}/d {t}/r --threads -1", "--threads"),
+    ("regress train {t}/d {t}/r --image-scale 0", "image_scale"),
+    ("regress train {t}/d {t}/r --orientation-crop -5", "orientation_crop"),
+    ("regress train {t}/d {t}/r --crop-extent 0", "crop_extent"),
+    ("regress train {t}/d {t}/r --loss l1", "--loss"),
+    ("regress train {t}/d {t}/r --threads 0", "--threads"),
+    ("track {t}/r {t}/d --out {t}/o.csv --max-frames -1", "--max-frames"),
+    ("track {t}/r {t}/d --out {t}/o.csv --lost-threshold -1", "--lost-threshold"),
+    ("track {t}/r {t}/d --out {t}/o.csv --runtime bogus", "--runtime"),
+    ("track {t}/r {t}/d --out {t}/o.csv --gate abc", "--gate"),
+    ("track {t}/r {t}/d --out {t}/o.csv --gate 5", "--gate"),
+    ("bench --repeats 0", "--repeats"),
+    ("bench --matmul-size 0", "--matmul-size"),
+    ("bench --configs warp", "warp"),
+    ("pipeline run {t}/d {t}/r --config {t}/missing.toml", "missing.toml"),
+    ("pipeline run {t}/d {t}/r --config {t}/bad.toml", "bad.toml"),
+    ("pipeline run {t}/d {t}/r --profile huge", "--profile"),
+]
+
+
+@pytest.mark.parametrize("line, named", BAD_VALUES)
+def test_a_bad_value_gets_one_sentence_and_no_work(tmp_path, line, named):
+    (tmp_path / "bad.toml").write_text("[[[ not toml")
+    r = runner.invoke(app, line.format(t=tmp_path).split())
+    assert r.exit_code in (1, 2), r.output
+    assert not isinstance(r.exception, Exception) or isinstance(r.exception, SystemExit), r.exception
+    assert named in r.output and ("error:" in r.output or "Invalid value" in r.output), r.output
+    assert not (tmp_path / "c").exists() and not (tmp_path / "r").exists()  # refused before anything was written
+
+
+def test_a_second_writer_of_a_run_is_refused_naming_the_first(tmp_path):
+    run = tmp_path / "run"
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from mfpose.io import folder_lock\n"
+                               f"with folder_lock({str(run)!r}):\n print('held', flush=True); time.sleep(60)"],
+                              stdout=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        for line in (["regress", "train", str(tmp_path), str(run), "--profile", "tiny"], ["evaluate", str(run)],
+                     ["label", "train", str(tmp_path), str(run)], ["segment", "run", str(tmp_path), str(run)],
+                     ["pipeline", "run", str(tmp_path), str(run)]):  # fmt: skip
+            r = runner.invoke(app, line)
+            assert r.exit_code == 1, r.output
+            assert f"being written by another mfpose process (pid {holder.pid}" in r.output, r.output
+    finally:
+        holder.kill()
+        holder.wait()
+    time.sleep(0.05)
+    from mfpose.io import folder_lock
+
+    with folder_lock(run):  # the lock died with its holder (no stale lock after kill -9)
+        pass
+
+
+@pytest.mark.parametrize("line", [
+    "data show {d} --out {f}/sheet.png",
+    "regress train {d} {f}/run --profile tiny",
+    "collect sim {f}/ds --objects mug --grid 1x1",
+    "report {f}/run",
+])  # fmt: skip
+def test_an_unwritable_output_is_one_sentence_naming_it(tiny_collection, tmp_path, monkeypatch, capsys, line):
+    blocker = tmp_path / "a_file"  # a file where a folder should be: fails for root too, unlike chmod
+    blocker.write_text("")
+    monkeypatch.setattr(sys, "argv", ["mfpose", *line.format(d=tiny_collection.root, f=blocker).split()])
+    with pytest.raises(SystemExit) as e:
+        cli.main()
+    out = capsys.readouterr()
+    assert e.value.code not in (0, None)
+    assert "error:" in out.err and str(blocker) in out.err and "Traceback" not in out.err, out.err
+
+
+def test_the_cli_choices_are_the_runtime_modules_own():
+    from mfpose.tracker.export import FORMATS
+    from mfpose.tracker.filters import FILTERS
+
+    hints = typing.get_type_hints(cli.track_cmd)
+    assert typing.get_args(hints["filter_name"]) == FILTERS
+    assert typing.get_args(hints["runtime"]) == ("torch", *FORMATS)
+    assert typing.get_args(typing.get_type_hints(cli.export_cmd)["format"]) == FORMATS
