@@ -205,4 +205,5 @@ def folder_lock(folder: str | Path):
         fh.flush()
         yield
     finally:
+        fh.truncate(0)  # a finished writer leaves an empty lock file: a folder's bytes do not depend on its pid
         lock.__exit__(None, None, None)

@@ -68,4 +68,4 @@ def test_cli_errors_are_one_sentence(tiny_collection, tmp_path):
     r = runner.invoke(app, ["label", "run", data, str(tmp_path / "nothing")])
     assert r.exit_code != 0 and "no Labeler checkpoint" in " ".join(r.output.split())
     r = runner.invoke(app, ["label", "train", data, str(tmp_path / "r"), "--setting", "both", "--profile", "tiny"])
-    assert r.exit_code != 0 and "must be 'sol' or 'mol'" in " ".join(r.output.split())
+    assert r.exit_code != 0 and "'both' is not one of 'sol'" in " ".join(r.output.split())
