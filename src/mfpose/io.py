@@ -191,6 +191,9 @@ def folder_lock(folder: str | Path):
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
+    if "TORCHELASTIC_RUN_ID" in os.environ and int(os.environ.get("RANK", "0")) > 0:
+        yield  # the ranks of one torchrun job are one writer: rank 0 holds the lock
+        return
     lock = file_lock(folder / LOCK_NAME, wait=False)
     try:
         fh = lock.__enter__()

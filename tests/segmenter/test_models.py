@@ -72,5 +72,5 @@ def test_build_model_follows_the_config():
     cfg = SegmenterConfig.for_profile("tiny", pretrained=False)
     m = build_model(cfg, 3)
     assert isinstance(m, FastSegmenter) and m.low_end == cfg.low_end and m.head.low_classifier.out_channels == 3
-    with pytest.raises(ValueError, match="unknown Segmenter model"):
-        build_model(SegmenterConfig(model="huge"), 2)
+    with pytest.raises(ValueError, match="segmenter setting model = 'huge': choose from fast, faithful"):
+        SegmenterConfig(model="huge")
