@@ -741,6 +741,49 @@ def report_cmd(target: Path = typer.Argument(..., help="A pipeline RUN folder, o
     console.print(f"wrote {r['html']} and {r['markdown']} ({len(r['tables'])} tables)", highlight=False)
 
 
+# ----------------------------------------------------------------------------- model (issue 13)
+model_app = typer.Typer(help="The self-built object model: a voted visual hull from posed frames and masks.",
+                        no_args_is_help=True)  # fmt: skip
+app.add_typer(model_app, name="model")
+
+
+@model_app.command("build")
+def model_build_cmd(
+    data: Path = typer.Argument(..., help="Dataset folder."),
+    run: Path = typer.Argument(..., help="A Labeler run (RUN/masks/) or a pipeline run; the model goes to RUN/model/."),
+    out: Optional[Path] = typer.Option(None, help="Folder of the model (default RUN/model)."),
+    masks: Optional[Path] = typer.Option(None, help="A folder of <image path>.png masks instead of the Labeler's (a real dataset's own)."),
+    object_name: Optional[str] = typer.Option(None, "--object", help="The object (default: the run's Labeler's, or the dataset's only one)."),
+    profile: Profile = typer.Option("cpu", help="Size profile."),
+    voxel_mm: Optional[float] = typer.Option(None, help="Side of the voxels (mm, default 2)."),
+    vote: Optional[float] = typer.Option(None, help="Share of the views seeing a voxel that must have it in their mask (default 0.95)."),
+    min_views: Optional[int] = typer.Option(None, help="Views that must see a voxel (default 10)."),
+    max_views: Optional[int] = typer.Option(None, help="Frames used at the most, spread over the training rounds (default 400)."),
+) -> None:
+    """Carve the object from its training frames' poses and masks, colour it, write PLY files and a card;
+    in simulation, its distance to the simulator's object goes to RUN/metrics.json under 'model'."""
+    from mfpose.config import ModelConfig
+    from mfpose.data.dataset import DatasetError
+    from mfpose.model import ModelError
+    from mfpose.model.build import build_object_model
+
+    try:
+        cfg = ModelConfig.for_profile(profile, object=object_name, voxel_mm=voxel_mm, vote=vote, min_views=min_views,
+                                      max_views=max_views)  # fmt: skip
+        with writing(run):
+            card = build_object_model(data, run, cfg, out=out, masks=masks, log=_log)
+    except (ModelError, DatasetError, ValueError) as e:
+        fail(str(e))
+    e = card.get("evaluation")
+    extent = " x ".join(f"{v * 100:.1f}" for v in card["extent_m"])
+    console.print(f"model of {card['object']}: {extent} cm, diameter {card['diameter_m'] * 100:.1f} cm, {card['vertices']} vertices "
+                  f"from {card['views']} views in {card['seconds']:.0f} s -> {out or run / 'model'}", highlight=False)  # fmt: skip
+    if e:
+        console.print(f"vs the simulator's object: model -> mesh {e['model_to_mesh_mm']:.2f} mm, mesh -> model "
+                      f"{e['mesh_to_model_mm']:.2f} mm, chamfer {e['chamfer_mm']:.2f} mm, voxel IoU {e['voxel_iou']:.3f}",
+                      highlight=False)  # fmt: skip
+
+
 # ----------------------------------------------------------------------------- track, export, bench (issue 7)
 def _load_tracker(run: Path, filter_name: str, segment: Optional[bool], lost_threshold: float, data: Optional[Path],
                   gate: Optional[tuple[float, float]] = None):  # fmt: skip

@@ -507,3 +507,34 @@ class SegmenterConfig(_Settings):
                            lr_final_fraction=1.0, scale_range=(0.5, 1.5), checkpoint_every=500),
         }  # fmt: skip
         return cls._profile(name, profiles, overrides)
+
+
+@dataclass
+class ModelConfig(_Settings):
+    """Settings of ``mfpose model build``: the self-built object model (a voted visual hull).
+
+    The Labeler's masks of the ``object``'s frames in ``splits`` and their poses carve a grid of
+    ``voxel_mm`` cubes: a voxel is the object's when at least ``vote`` of the views that see it (and at
+    least ``min_views`` do) have it inside their mask. The first pass searches the cube of half side
+    ``search_half_extent_m`` around the object's frame origin. ``max_views`` spreads that many views
+    evenly over the frames (all when fewer). Profiles: ``tiny`` (tests), ``cpu``, ``thesis`` (the same).
+    """
+
+    profile: Profile = "cpu"
+    object: str | None = None
+    splits: tuple[str, ...] = ("train", "val")
+    voxel_mm: Positive = 2.0
+    # a voxel just outside the object projects into the mask of every view looking through it at the object:
+    # votes fall off slowly outside (a box from 40 views: 0.95 at 2 mm, 0.80 at 8 mm), so the vote is strict
+    vote: Annotated[float, Range(0, 1, open_low=True)] = 0.95
+    min_views: Count = 10
+    search_half_extent_m: Positive = 0.25
+    max_views: Count = 400
+
+    KIND = "model"
+
+    @classmethod
+    def for_profile(cls, name: str, **overrides) -> "ModelConfig":
+        """The named size profile (``tiny``, ``cpu``, ``thesis``) with ``overrides`` (``None`` ignored)."""
+        profiles = {"tiny": dict(voxel_mm=5.0, min_views=3, max_views=60), "cpu": dict(), "thesis": dict()}
+        return cls._profile(name, profiles, overrides)

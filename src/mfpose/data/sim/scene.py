@@ -105,41 +105,65 @@ def _multibody(parts: list[tuple[int, list[float], list[float]]]) -> int:
     )  # fmt: skip
 
 
-def _box(half, rgba, pos=(0, 0, 0), q=(0, 0, 0, 1)):
-    return (p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=rgba), list(pos), list(q))
+@dataclass(frozen=True)
+class Part:
+    """One visual part of a simulated object, placed at ``pos`` / ``q`` (xyzw) in the object's frame:
+    ``shape`` ``mesh`` (pybullet_data's ``mesh``), ``box`` (``size`` = half extents) or ``cylinder``
+    (``size`` = radius, length; along z). The simulator and the model's evaluation both read these."""
+
+    shape: str
+    size: tuple[float, ...]
+    rgba: tuple[float, float, float, float]
+    pos: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    q: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
+    mesh: str = ""
 
 
-def _cylinder(radius, length, rgba, pos=(0, 0, 0), q=(0, 0, 0, 1)):
-    return (p.createVisualShape(p.GEOM_CYLINDER, radius=radius, length=length, rgbaColor=rgba), list(pos), list(q))
+def object_parts(name: str) -> list[Part]:
+    """The parts of one of :data:`OBJECTS` (frame at its centre, upright, handle or buttons facing +y / +z)."""
+    if name == "mug":  # pybullet_data's mug, 8 cm wide and 10 cm tall, made red; handle towards +y
+        return [Part("mesh", (), (0.78, 0.07, 0.07, 1), pos=(0, -0.02, -0.05), mesh="objects/mug.obj")]
+    if name == "pitcher":  # blue, 17 cm tall: body, handle on +y, spout on -y
+        blue, dark = (0.10, 0.25, 0.80, 1), (0.06, 0.15, 0.55, 1)
+        tilt = tuple(Rotation.from_euler("x", 35, degrees=True).as_quat().tolist())
+        return [
+            Part("cylinder", (0.055, 0.17), blue),
+            Part("cylinder", (0.058, 0.015), dark, pos=(0, 0, 0.08)),
+            Part("box", (0.012, 0.008, 0.055), dark, pos=(0, 0.085, 0.0)),
+            Part("box", (0.012, 0.018, 0.008), dark, pos=(0, 0.068, 0.05)),
+            Part("box", (0.012, 0.018, 0.008), dark, pos=(0, 0.068, -0.05)),
+            Part("box", (0.022, 0.03, 0.012), blue, pos=(0, -0.07, 0.075), q=tilt),
+        ]  # fmt: skip
+    if name == "remote":  # black box 20 x 5.5 x 2.4 cm with white buttons and a red one on top (+z)
+        black, white, red = (0.05, 0.05, 0.06, 1), (0.92, 0.92, 0.9, 1), (0.85, 0.1, 0.1, 1)
+        parts = [Part("box", (0.10, 0.0275, 0.012), black), Part("box", (0.007, 0.007, 0.003), red, pos=(0.08, 0, 0.013))]
+        for i in range(5):
+            for j in range(3):
+                parts.append(Part("box", (0.006, 0.005, 0.003), white, pos=(0.05 - 0.025 * i, -0.016 + 0.016 * j, 0.013)))
+        return parts
+    raise ValueError(f"unknown object {name!r}; choose from {', '.join(OBJECTS)}")
+
+
+def mesh_file(part: Part) -> Path:
+    return Path(pybullet_data.getDataPath()) / part.mesh
 
 
 def build_object(name: str) -> int:
-    """Create one of :data:`OBJECTS` (frame at its centre, upright, handle or buttons facing +y / +z)."""
-    if name == "mug":  # pybullet_data's mug, 8 cm wide and 10 cm tall, made red; handle towards +y
-        shape = p.createVisualShape(
-            p.GEOM_MESH, fileName=str(Path(pybullet_data.getDataPath()) / "objects" / "mug.obj"),
-            rgbaColor=[0.78, 0.07, 0.07, 1], visualFramePosition=[0, -0.02, -0.05],
-        )  # fmt: skip
+    """Create one of :data:`OBJECTS` in the simulator from :func:`object_parts`."""
+    parts = object_parts(name)
+    if parts[0].shape == "mesh":  # one mesh, offset within its body
+        part = parts[0]
+        shape = p.createVisualShape(p.GEOM_MESH, fileName=str(mesh_file(part)), rgbaColor=list(part.rgba),
+                                    visualFramePosition=list(part.pos))  # fmt: skip
         return p.createMultiBody(baseMass=0, baseVisualShapeIndex=shape, basePosition=[0, 0, -5])
-    if name == "pitcher":  # blue, 17 cm tall: body, handle on +y, spout on -y
-        blue, dark = [0.10, 0.25, 0.80, 1], [0.06, 0.15, 0.55, 1]
-        tilt = Rotation.from_euler("x", 35, degrees=True).as_quat().tolist()
-        return _multibody([
-            _cylinder(0.055, 0.17, blue),
-            _cylinder(0.058, 0.015, dark, pos=(0, 0, 0.08)),
-            _box([0.012, 0.008, 0.055], dark, pos=(0, 0.085, 0.0)),
-            _box([0.012, 0.018, 0.008], dark, pos=(0, 0.068, 0.05)),
-            _box([0.012, 0.018, 0.008], dark, pos=(0, 0.068, -0.05)),
-            _box([0.022, 0.03, 0.012], blue, pos=(0, -0.07, 0.075), q=tilt),
-        ])  # fmt: skip
-    if name == "remote":  # black box 20 x 5.5 x 2.4 cm with white buttons and a red one on top (+z)
-        black, white, red = [0.05, 0.05, 0.06, 1], [0.92, 0.92, 0.9, 1], [0.85, 0.1, 0.1, 1]
-        parts = [_box([0.10, 0.0275, 0.012], black), _box([0.007, 0.007, 0.003], red, pos=(0.08, 0, 0.013))]
-        for i in range(5):
-            for j in range(3):
-                parts.append(_box([0.006, 0.005, 0.003], white, pos=(0.05 - 0.025 * i, -0.016 + 0.016 * j, 0.013)))
-        return _multibody(parts)
-    raise ValueError(f"unknown object {name!r}; choose from {', '.join(OBJECTS)}")
+    shapes = []
+    for part in parts:
+        if part.shape == "box":
+            shape = p.createVisualShape(p.GEOM_BOX, halfExtents=list(part.size), rgbaColor=list(part.rgba))
+        else:
+            shape = p.createVisualShape(p.GEOM_CYLINDER, radius=part.size[0], length=part.size[1], rgbaColor=list(part.rgba))
+        shapes.append((shape, list(part.pos), list(part.q)))
+    return _multibody(shapes)
 
 
 # The robot presents objects with its gripper pointing down (the nominal target orientation; the grid

@@ -1,0 +1,104 @@
+"""A visual hull by voting: each voxel keeps the share of the views that see it whose mask covers it.
+
+Conventions: points are ``(N, 3)`` metres in the object's frame; a view's ``pose`` ``(7,)`` is the
+object's pose in the OpenCV camera frame (``x`` right, ``y`` down, ``z`` forward), ``K`` ``(3, 3)`` its
+intrinsics and ``mask`` ``(H, W)`` bool the object's pixels. Intersecting the masks (the classic hull)
+loses the object wherever one mask misses it; voting keeps a voxel that most views agree on, so a few
+bad masks, and the gripper (elsewhere on the object in each grasp), are carved away.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mfpose.geometry import quat_to_matrix
+
+
+@dataclass
+class View:
+    """One posed, masked image: ``K`` (3, 3), ``pose`` (7,) object in camera, ``mask`` (H, W) bool,
+    ``image`` (H, W, 3) uint8 or ``None``."""
+
+    K: np.ndarray
+    pose: np.ndarray
+    mask: np.ndarray
+    image: np.ndarray | None = None
+
+    def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(u, v, z, inside)`` of ``points`` (N, 3): integer pixel column and row, depth (m), and whether
+        the point lies in front of the camera and inside the image."""
+        cam = points @ quat_to_matrix(self.pose[3:]).T + self.pose[:3]
+        z = cam[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = cam @ self.K.T
+            u = np.floor(uv[:, 0] / z).astype(np.int64, copy=False)
+            v = np.floor(uv[:, 1] / z).astype(np.int64, copy=False)
+        h, w = self.mask.shape
+        inside = (z > 1e-3) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        return u, v, z, inside
+
+
+@dataclass
+class VoxelGrid:
+    """An axis-aligned grid of ``shape`` (nx, ny, nz) cubes of side ``voxel`` (m) whose first centre is ``origin`` (3,)."""
+
+    origin: np.ndarray
+    voxel: float
+    shape: tuple[int, int, int]
+
+    @classmethod
+    def around(cls, low: np.ndarray, high: np.ndarray, voxel: float) -> "VoxelGrid":
+        """The grid of side ``voxel`` covering the box ``[low, high]``."""
+        shape = tuple(int(n) for n in np.maximum(np.ceil((np.asarray(high) - low) / voxel), 1))
+        return cls(np.asarray(low, dtype=np.float64) + voxel / 2, float(voxel), shape)
+
+    def centres(self) -> np.ndarray:
+        """``(nx * ny * nz, 3)`` voxel centres, C order (x slowest)."""
+        axes = [self.origin[i] + self.voxel * np.arange(n) for i, n in enumerate(self.shape)]
+        return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+
+
+def vote(points: np.ndarray, views: list[View]) -> tuple[np.ndarray, np.ndarray]:
+    """``(fraction, seen)`` per point (N,): the share of the views seeing it whose mask covers it, and
+    how many views see it."""
+    covered = np.zeros(len(points), np.int32)
+    seen = np.zeros(len(points), np.int32)
+    for view in views:
+        u, v, _, inside = view.project(points)
+        seen += inside
+        covered[inside] += view.mask[v[inside], u[inside]]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(seen > 0, covered / np.maximum(seen, 1), 0.0), seen
+
+
+def carve(views: list[View], voxel: float, threshold: float, min_views: int, search_half_extent: float,
+          coarse_voxels: int = 48) -> tuple[VoxelGrid, np.ndarray]:  # fmt: skip
+    """The vote field of the object on a grid of side ``voxel`` around it: ``(grid, field)``, ``field``
+    of ``grid.shape`` in [0, 1] (0 where fewer than ``min_views`` views see a voxel).
+
+    A coarse pass over the cube of half side ``search_half_extent`` around the frame's origin finds the
+    object (the voxels voting at least ``threshold``); the fine pass covers that box and a margin.
+
+    >>> import numpy as np
+    >>> K = np.array([[200.0, 0, 64], [0, 200.0, 64], [0, 0, 1]])
+    >>> yy, xx = np.mgrid[:128, :128]
+    >>> disc = (xx - 63.5) ** 2 + (yy - 63.5) ** 2 < 20 ** 2  # a 5 cm ball 0.5 m away
+    >>> view = View(K, np.array([0, 0, 0.5, 0, 0, 0, 1.0]), disc)
+    >>> grid, field = carve([view], voxel=0.01, threshold=0.5, min_views=1, search_half_extent=0.1)
+    >>> field.shape == grid.shape and bool(field.max() == 1.0)
+    True
+    """
+    if not views:
+        raise ValueError("no views to carve from")
+    step = 2 * search_half_extent / coarse_voxels
+    coarse = VoxelGrid.around(np.full(3, -search_half_extent), np.full(3, search_half_extent), step)
+    centres = coarse.centres()
+    fraction, seen = vote(centres, views)
+    kept = centres[(fraction >= threshold) & (seen >= min_views)]
+    if not len(kept):
+        raise ValueError(f"no voxel within {search_half_extent:g} m of the object's origin is inside "
+                         f"{threshold:.0%} of the masks that see it")  # fmt: skip
+    grid = VoxelGrid.around(kept.min(0) - 2 * step, kept.max(0) + 2 * step, voxel)
+    fraction, seen = vote(grid.centres(), views)
+    return grid, np.where(seen >= min_views, fraction, 0.0).reshape(grid.shape)

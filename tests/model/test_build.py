@@ -1,0 +1,46 @@
+"""``mfpose model build`` on a tiny simulated collection: masks in, PLY + card + metrics out, bad input named."""
+
+import json
+import shutil
+
+import cv2
+import numpy as np
+from typer.testing import CliRunner
+
+from mfpose.cli import app
+from mfpose.model import ObjectModel
+
+runner = CliRunner(env={"COLUMNS": "240"})
+
+
+def _labeler_run(tiny_collection, tmp_path):
+    """A run folder with masks where a Labeler writes them (the simulator's, standing in for the Labeler's)."""
+    run = tmp_path / "run"
+    shutil.copytree(tiny_collection.root / "gt_masks", run / "masks" / "images")
+    return run
+
+
+def test_model_build_writes_a_model_near_the_simulated_object(tiny_collection, tmp_path):
+    run = _labeler_run(tiny_collection, tmp_path)
+    r = runner.invoke(app, ["model", "build", str(tiny_collection.root), str(run), "--object", "mug", "--profile", "tiny"])
+    assert r.exit_code == 0, r.output
+    model = ObjectModel.load(run / "model")
+    assert model.card["object"] == "mug" and model.card["views"] > 3
+    e = json.loads((run / "metrics.json").read_text())["model"]["evaluation"]
+    assert e["model_to_mesh_mm"] < 15 and 0.2 < e["voxel_iou"] <= 1  # 48x85 images, 5 mm voxels: coarse, but the mug
+    assert 0.06 < model.card["diameter_m"] < 0.2 and (run / "model" / "points.ply").stat().st_size > 1000
+    assert cv2.imread(str(run / "model" / "turntable.png")).shape[0] == 320  # the model's row and the simulator's
+
+
+def test_the_simulators_masks_are_refused_and_bad_masks_named(tiny_collection, tmp_path):
+    data = tiny_collection.root
+    r = runner.invoke(app, ["model", "build", str(data), str(tmp_path / "r"), "--masks", str(data / "gt_masks")])
+    assert r.exit_code == 1 and "for evaluation only" in r.output, r.output
+    r = runner.invoke(app, ["model", "build", str(data), str(tmp_path / "empty")])
+    assert r.exit_code == 1 and "no masks here" in r.output, r.output
+    run = _labeler_run(tiny_collection, tmp_path)
+    frame = tiny_collection.select("train", ["mug"])[0]
+    victim = run / "masks" / frame.image.replace(".jpg", ".png")
+    cv2.imwrite(str(victim), np.zeros((5, 7), np.uint8))
+    r = runner.invoke(app, ["model", "build", str(data), str(run), "--object", "mug", "--profile", "tiny"])
+    assert r.exit_code == 1 and f"{victim}: mask is 5x7" in r.output, r.output
