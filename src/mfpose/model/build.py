@@ -11,6 +11,8 @@ from mfpose.data.contact_sheet import label_in_camera
 from mfpose.data.dataset import NOCLASS, Dataset, Frame, read_image_checked
 from mfpose.io import read_json_object, write_json
 from mfpose.model.carve import View
+from mfpose.model.evaluate import compare_to_reference, reference
+from mfpose.model.figure import write_turntable
 from mfpose.model.object_model import ModelError, ObjectModel
 
 
@@ -76,7 +78,8 @@ def spread(frames: list[Frame], n: int) -> list[Frame]:
 
 def build_object_model(data: Path | str, run: Path | str, cfg: ModelConfig, out: Path | str | None = None,
                        masks: Path | str | None = None, log: Callable[[str], None] | None = None) -> dict:  # fmt: skip
-    """Build, save and (in simulation) evaluate the model of one object; returns the card.
+    """Build, save and evaluate (against the simulator's object or a stored CAD model) the model of one
+    object; returns the card.
 
     ``masks``: a folder of ``<image path>.png`` masks instead of the Labeler's (a real dataset's own, e.g.
     an imported BOP dataset's ``gt_masks/``); a simulated dataset's ``gt_masks/`` is refused (the
@@ -103,15 +106,12 @@ def build_object_model(data: Path | str, run: Path | str, cfg: ModelConfig, out:
                          f"and a pose in the camera; the model needs at least {cfg.min_views}")  # fmt: skip
     model = ObjectModel.build(views, cfg, log)
     model.card.update(object=name, masks=str(folder), frames_without_mask=missing, data=str(ds.root.resolve()))
-    if ds.info.get("source") == "sim":
-        from mfpose.model.evaluate import compare_to_reference
-
-        model.card["evaluation"] = compare_to_reference(model, name, cfg.voxel_mm)
+    truth = reference(ds, name)
+    if truth is not None:
+        model.card["evaluation"] = compare_to_reference(model, truth, cfg.voxel_mm)
     model.save(out)
     save_config(out / "config.json", cfg)
-    from mfpose.model.figure import write_turntable
-
-    model.card["turntable"] = str(write_turntable(model, out / "turntable.png", reference=name if ds.info.get("source") == "sim" else None))
+    model.card["turntable"] = str(write_turntable(model, out / "turntable.png", truth))
     write_json(out / "model.json", model.card)
     _merge_metrics(run / "metrics.json", {k: model.card[k] for k in ("evaluation", "diameter_m", "extent_m", "views", "seconds")
                                           if k in model.card})  # fmt: skip

@@ -7,6 +7,7 @@ import numpy as np
 
 from mfpose.geometry import matrix_to_quat
 from mfpose.io import write_image
+from mfpose.model.evaluate import Reference
 from mfpose.model.object_model import ObjectModel
 from mfpose.model.render import render_points
 
@@ -36,18 +37,13 @@ def turntable(points: np.ndarray, colours: np.ndarray, radius: float, views: int
     return out
 
 
-def write_turntable(model: ObjectModel, path: Path, reference: str | None = None) -> Path:
-    """A sheet of the model's renders from 8 sides; with ``reference`` (a simulated object's name) a
-    second row shows the simulator's object from the same sides."""
+def write_turntable(model: ObjectModel, path: Path, truth: Reference | None = None) -> Path:
+    """A sheet of the model's renders from 8 sides; with ``truth`` a second row shows the true object
+    (the simulator's, or a CAD model) from the same sides."""
     radius = float(np.linalg.norm(model.vertices, axis=1).max())
     rows = [turntable(model.vertices, model.colours, radius)]
-    if reference is not None:
-        from mfpose.data.sim.scene import object_parts
-        from mfpose.model.evaluate import reference_surface
-
-        points, part, _ = reference_surface(reference, samples=60_000)
-        rgb = np.array([p.rgba[:3] for p in object_parts(reference)]) * 255
-        rows.append(turntable(points, rgb[part].astype(np.uint8), radius))
+    if truth is not None:
+        points, mesh = truth.surface(samples=60_000)
+        rows.append(turntable(points, np.stack(truth.colours)[mesh].astype(np.uint8), radius))
     sheet = np.concatenate([np.concatenate(r, axis=1) for r in rows], axis=0)
     return write_image(path, sheet)
-
