@@ -779,7 +779,8 @@ def model_build_cmd(
     console.print(f"model of {card['object']}: {extent} cm, diameter {card['diameter_m'] * 100:.1f} cm, {card['vertices']} vertices "
                   f"from {card['views']} views in {card['seconds']:.0f} s -> {out or run / 'model'}", highlight=False)  # fmt: skip
     if e:
-        console.print(f"vs the simulator's object: model -> mesh {e['model_to_mesh_mm']:.2f} mm, mesh -> model "
+        truth = "the simulator's object" if e["reference"] == "sim" else "the dataset's CAD model"
+        console.print(f"vs {truth}: model -> mesh {e['model_to_mesh_mm']:.2f} mm, mesh -> model "
                       f"{e['mesh_to_model_mm']:.2f} mm, chamfer {e['chamfer_mm']:.2f} mm, voxel IoU {e['voxel_iou']:.3f}",
                       highlight=False)  # fmt: skip
 

@@ -2,9 +2,11 @@
 
 import json
 import shutil
+from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 from typer.testing import CliRunner
 
 from mfpose.cli import app
@@ -44,3 +46,21 @@ def test_the_simulators_masks_are_refused_and_bad_masks_named(tiny_collection, t
     cv2.imwrite(str(victim), np.zeros((5, 7), np.uint8))
     r = runner.invoke(app, ["model", "build", str(data), str(run), "--object", "mug", "--profile", "tiny"])
     assert r.exit_code == 1 and f"{victim}: mask is 5x7" in r.output, r.output
+
+
+LMO = Path(__file__).resolve().parents[3] / "shared" / "data" / "lmo-sample"
+if not LMO.is_dir():
+    LMO = Path("/work/shared/data/lmo-sample")
+
+
+@pytest.mark.skipif(not (LMO / "test" / "000002").is_dir(), reason="shared/data/lmo-sample is not here")
+def test_model_build_on_real_bop_frames_is_near_the_cad_model(tmp_path):
+    from mfpose.data.importers.bop import import_bop
+
+    data = tmp_path / "lmo8"
+    import_bop(LMO / "test" / "000002", data, 8, models=LMO / "models")
+    run = tmp_path / "run"
+    r = runner.invoke(app, ["model", "build", str(data), str(run), "--masks", str(data / "gt_masks"), "--profile", "tiny"])
+    assert r.exit_code == 0, r.output
+    e = json.loads((run / "metrics.json").read_text())["model"]["evaluation"]
+    assert e["reference"] == "cad" and e["model_to_mesh_mm"] < 6, e  # 34 real posed views of the LM-O driller

@@ -108,7 +108,8 @@ def build_object_model(data: Path | str, run: Path | str, cfg: ModelConfig, out:
     model.card.update(object=name, masks=str(folder), frames_without_mask=missing, data=str(ds.root.resolve()))
     truth = reference(ds, name)
     if truth is not None:
-        model.card["evaluation"] = compare_to_reference(model, truth, cfg.voxel_mm)
+        kind = "sim" if ds.info.get("source") == "sim" else "cad"
+        model.card["evaluation"] = {"reference": kind, **compare_to_reference(model, truth, cfg.voxel_mm)}
     model.save(out)
     save_config(out / "config.json", cfg)
     model.card["turntable"] = str(write_turntable(model, out / "turntable.png", truth))
