@@ -87,6 +87,17 @@ def test_run_report_shows_the_mean_pose_baseline(tmp_path):
         write_report(tmp_path)
 
 
+def test_run_report_shows_the_object_model(tmp_path):
+    run = tmp_path / "run"
+    write_json(run / "metrics.json", {"splits": {}, "model": {"evaluation": {"model_to_mesh_mm": 3.25, "mesh_to_model_mm": 4.5,
+                                                                             "voxel_iou": 0.8}}})  # fmt: skip
+    picture(run / "model" / "turntable.png", 1)
+    r = runner.invoke(app, ["report", str(run)])
+    assert r.exit_code == 0, r.output
+    page = (run / "report.html").read_text()
+    assert "model to mesh 3.25 mm" in page and "object model: turntable" in page and page.count("data:image/png;base64,") == 1
+
+
 def test_grid_report_sums_the_wall_time_of_finished_stages(grid):
     md = write_report(grid)["markdown"].read_text()
     # label 1800 s once, regress 300 + 600 s; the unfinished segment stage is not counted

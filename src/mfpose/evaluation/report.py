@@ -133,7 +133,12 @@ def run_blocks(run: Path) -> list[Block]:
     iou += [f"segmenter_iou {s} {v:.3f}" for s, v in (m.get("segmenter_iou") or {}).items() if isinstance(v, (int, float))]
     if iou:
         blocks.append(Block("p", "Mask IoU against the simulator's masks: " + ", ".join(iou) + "."))
-    images = []
+    e = (m.get("model") or {}).get("evaluation") if isinstance(m.get("model"), dict) else None
+    if isinstance(e, dict) and all(isinstance(e.get(k), (int, float)) for k in ("model_to_mesh_mm", "mesh_to_model_mm", "voxel_iou")):
+        blocks.append(Block("p", f"Object model (mfpose model build) against the true surface: model to mesh "
+                                 f"{e['model_to_mesh_mm']:.2f} mm, mesh to model {e['mesh_to_model_mm']:.2f} mm, "
+                                 f"voxel IoU {e['voxel_iou']:.3f}."))  # fmt: skip
+    images = [(p, "object model: turntable (the true object below)") for p in [run / "model" / "turntable.png"] if p.is_file()]
     folders = [run / "regressor" / "plots", run / "plots"]
     state = read_json_object(run / "pipeline.json", ReportError) if (run / "pipeline.json").is_file() else {}
     if state.get("stages"):
