@@ -1,6 +1,7 @@
 import ast
 import os
 
+import numpy as np
 import pytest
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -33,3 +34,61 @@ def imported_modules():
         return names
 
     return imports
+
+
+class BoxScene:
+    """A 6 x 4 x 3 cm box at the object's origin, ray-cast exactly: masks and face-coloured images at any
+    pose, and posed views around it (the object model's and the refinement's tests)."""
+
+    HALF = np.array([0.03, 0.02, 0.015])
+    FACE_COLOURS = np.array([[220, 30, 30], [30, 200, 30], [30, 30, 220], [220, 220, 30], [30, 220, 220], [220, 30, 220]])
+    K = np.array([[300.0, 0, 80], [0, 300.0, 60], [0, 0, 1]])
+    SIZE = (120, 160)
+
+    def render(self, pose: np.ndarray, boxes=None) -> tuple[np.ndarray, np.ndarray]:
+        """``(mask, image)`` of axis-aligned ``boxes`` ``(centre, half)`` (default: the box) seen at ``pose``;
+        the first box's faces in FACE_COLOURS (order -x, +x, -y, +y, -z, +z), the others grey."""
+        from mfpose.geometry import quat_to_matrix
+
+        boxes = boxes or [(np.zeros(3), self.HALF)]
+        K, size = self.K, self.SIZE
+        R, t = quat_to_matrix(pose[3:]), pose[:3]
+        v, u = np.mgrid[: size[0], : size[1]] + 0.5
+        rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1).reshape(-1, 3)
+        origin, dirs = -R.T @ t, rays @ R  # in the object's frame
+        best = np.full(len(rays), np.inf)
+        colour = np.zeros((len(rays), 3), np.uint8)
+        for b, (centre, half) in enumerate(boxes):
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t0, t1 = (centre - half - origin) / dirs, (centre + half - origin) / dirs
+            near, far = np.minimum(t0, t1), np.maximum(t0, t1)
+            enter, leave = near.max(1), far.min(1)
+            hit = (enter <= leave) & (enter > 0) & (enter < best)
+            axis = near.argmax(1)
+            side = (dirs[np.arange(len(dirs)), axis] < 0).astype(int)  # entering through the + face
+            best[hit] = enter[hit]
+            colour[hit] = self.FACE_COLOURS[2 * axis[hit] + side[hit]] if b == 0 else 128
+        return np.isfinite(best).reshape(size), colour.reshape(*size, 3)
+
+    def views(self, n: int, gripper: bool = False) -> list:
+        """``n`` views from random directions 0.4 m away; ``gripper``: a 2 cm finger on the +x end in odd
+        views and on the -x end in even ones (two grasps)."""
+        from mfpose.model import View
+        from mfpose.model.figure import look_at
+
+        rng = np.random.default_rng(0)
+        out = []
+        for i in range(n):
+            az, el = rng.uniform(0, 2 * np.pi), rng.uniform(-0.9, 0.9)
+            pose = look_at(0.4 * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)]))
+            boxes = [(np.zeros(3), self.HALF)]
+            if gripper:
+                boxes.append((np.array([0.04 if i % 2 else -0.04, 0, 0]), np.array([0.01, 0.01, 0.01])))
+            mask, image = self.render(pose, boxes)
+            out.append(View(self.K, pose, mask, image))
+        return out
+
+
+@pytest.fixture(scope="session")
+def box():
+    return BoxScene()
