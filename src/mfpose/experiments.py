@@ -20,7 +20,8 @@ from typing import Callable, Sequence
 
 from mfpose.config import PipelineConfig
 from mfpose.io import read_json_object, write_json
-from mfpose.pipeline import PipelineError, group_name, run_pipeline
+from mfpose.pipeline import PipelineError, run_pipeline
+from mfpose.runs import group_name
 
 OBJECTS = ("mug", "pitcher", "remote")
 LOSSES = ("mse+mse", "mse+quatdif")

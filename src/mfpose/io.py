@@ -54,7 +54,7 @@ def read_json_object(path: str | Path, error: type[Exception] = ValueError, miss
     return doc
 
 
-def load_torch_file(path: str | Path, error: type[Exception], missing: str, unreadable: str = "not a readable checkpoint"):
+def load_torch_file(path: str | Path, error: type[Exception], missing: str, unreadable: str):
     """``torch.load(path, weights_only=True)`` on the CPU; ``error`` with one sentence naming the file
     when it is missing (``missing`` says what to do) or cannot be unpickled (``unreadable``)."""
     import torch
@@ -68,40 +68,80 @@ def load_torch_file(path: str | Path, error: type[Exception], missing: str, unre
         raise error(f"{path}: {unreadable} ({type(e).__name__}: {e})") from None
 
 
+CHECKPOINT_KEYS = ("format", "version", "model", "optimizer", "scheduler", "step", "config", "rng", "torch_rng",
+                   "history", "done")  # fmt: skip  (the schema every stage's checkpoint.pt follows)
+
+
 def load_stage_checkpoint(path: str | Path, error: type[Exception], stage: str, command: str, format: str,
                           version: int) -> dict:  # fmt: skip
-    """A stage's checkpoint dict via :func:`load_torch_file`, checked to be ``format`` at ``version``;
-    otherwise ``error`` with one sentence naming the file (``stage``: e.g. "Labeler"; ``command``: how
-    to make one)."""
-    state = load_torch_file(path, error, f"no {stage} checkpoint; run `{command}` first")
-    if not isinstance(state, dict) or state.get("format") != format:
+    """A stage's checkpoint (:func:`save_stage_checkpoint`), loaded with ``weights_only=True`` on the CPU
+    and checked to be ``format`` at ``version``; otherwise ``error`` with one sentence naming the file
+    (``stage``: e.g. "Labeler"; ``command``: how to make one). Anything that is not a checkpoint of
+    this schema (garbage, another pickle or zip, a dict of other keys) is "not an mfpose checkpoint"."""
+    import torch
+
+    path = Path(path)
+    if not path.is_file():
+        raise error(f"{path}: no {stage} checkpoint; run `{command}` first")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception:  # noqa: BLE001  (torch's own message would suggest weights_only=False: never that)
+        state = None
+    if not isinstance(state, dict) or not set(CHECKPOINT_KEYS) <= set(state):
+        raise error(f"not an mfpose checkpoint ({path})")
+    if state["format"] != format:
         raise error(f"{path}: not a {stage} checkpoint (it comes from another model)")
-    if state.get("version") != version:
-        raise error(f"{path}: {stage} checkpoint version {state.get('version')} is not the supported version {version}")
+    if state["version"] != version:
+        raise error(f"{path}: {stage} checkpoint version {state['version']} is not the supported version {version}")
     return state
 
 
 def save_stage_checkpoint(path: str | Path, format: str, version: int, model, optimizer, scheduler, step: int,
                           config: dict, gen, history: list, done: bool, **extra) -> None:  # fmt: skip
     """Write a trainer's checkpoint atomically, readable by :func:`load_stage_checkpoint`: the model,
-    optimiser, scheduler, step, config (JSON), RNG state, history (JSON), whether training finished,
-    and ``extra`` entries (tensors, strings, lists: what ``torch.load(weights_only=True)`` accepts)."""
+    optimiser, scheduler (``None``: constant rates), step, config (JSON), the RNG states (``gen`` and
+    torch's global one, which dropout draws from), history (JSON), whether training finished, and
+    ``extra`` entries (tensors, strings, lists: what ``torch.load(weights_only=True)`` accepts)."""
     import torch
 
     state = {"format": format, "version": version, "model": model.state_dict(), "optimizer": optimizer.state_dict(),
-             "scheduler": scheduler.state_dict(), "step": int(step), "config": json.dumps(config),
-             "rng": gen.get_state(), "history": json.dumps(history), "done": bool(done), **extra}  # fmt: skip
+             "scheduler": None if scheduler is None else scheduler.state_dict(), "step": int(step),
+             "config": json.dumps(config), "rng": gen.get_state(), "torch_rng": torch.get_rng_state(),
+             "history": json.dumps(history), "done": bool(done), **extra}  # fmt: skip
     atomic_write(path, lambda p: torch.save(state, p))
 
 
 def restore_stage_checkpoint(state: dict, model, optimizer, scheduler, gen) -> tuple[int, list, bool]:
     """Load a checkpoint of :func:`save_stage_checkpoint` (as read by :func:`load_stage_checkpoint`) back
-    into the trainer's model, optimiser, scheduler and generator; returns ``(step, history, done)``."""
+    into the trainer's model, optimiser, scheduler, generator and torch's global RNG; returns
+    ``(step, history, done)``."""
+    import torch
+
     model.load_state_dict(state["model"])
     optimizer.load_state_dict(state["optimizer"])
-    scheduler.load_state_dict(state["scheduler"])
+    if scheduler is not None:
+        scheduler.load_state_dict(state["scheduler"])
     gen.set_state(state["rng"])
+    torch.set_rng_state(state["torch_rng"])
     return state["step"], state["history"], state["done"]
+
+
+def read_json_or_empty(path: str | Path) -> dict:
+    """The JSON object of a log the program rewrites (``label_log.json``, ...); ``{}`` when it is missing
+    or was left unreadable, so that the work it records is redone rather than trusted."""
+    try:
+        doc = json.loads(Path(path).read_text()) if Path(path).is_file() else {}
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        return {}
+    return doc if isinstance(doc, dict) else {}
+
+
+def hash_file(path: str | Path, h):
+    """``h`` (a ``hashlib`` object) updated with the bytes of ``path``, read in 1 MiB chunks; returns ``h``."""
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h
 
 
 def write_text(path: str | Path, text: str) -> Path:

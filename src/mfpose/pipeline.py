@@ -36,6 +36,7 @@ from typing import Callable
 from mfpose.config import LabelerConfig, PipelineConfig, RegressorConfig
 from mfpose.data.dataset import NOCLASS, Dataset
 from mfpose.io import read_json_object, write_json
+from mfpose.runs import RunFolderError, group_name, stage_folder
 
 STAGE_VERSION = 1  # bump when a stage's outputs change meaning, so old stamps no longer match
 OVERLAYS = 4  # Segmenter overlays (thesis Appendix B) of test and test2 frames, for the report
@@ -99,25 +100,6 @@ def resolve(ds: Dataset, cfg: PipelineConfig) -> PipelineConfig:
     return PipelineConfig.from_json({**cfg.to_json(), "object": obj})
 
 
-def group_name(setting: str, obj: str) -> str:
-    """The shared folder of the Labeler and Segmenter: ``sol-<object>`` or ``mol``."""
-    return "mol" if setting == "mol" else f"sol-{obj}"
-
-
-def stage_folder(run: Path | str) -> Path:
-    """The folder holding a run's ``labeler/`` and ``segmenter/``: the shared group of a pipeline run
-    (read from ``RUN/config.json``), else ``RUN`` itself (a run of ``mfpose label`` / ``segment``)."""
-    run = Path(run)
-    record = run / "config.json"
-    if (run / "segmenter").is_dir() or (run / "labeler").is_dir() or not record.is_file():
-        return run
-    doc = read_json_object(record, PipelineError)
-    cfg, shared = doc.get("pipeline"), doc.get("shared")
-    if not isinstance(cfg, dict) or not shared or cfg.get("input") == "baseline" or not cfg.get("object"):
-        return run
-    return Path(shared) / group_name(cfg.get("setting", "sol"), cfg["object"])
-
-
 def _stage_config(cls, stage: str, profile: str, defaults: dict, overrides: dict, owned: dict):
     names = {f.name for f in fields(cls)}
     for k in overrides:
@@ -171,7 +153,8 @@ def stage_errors() -> tuple[type[Exception], ...]:
     from mfpose.labeler.classifier import LabelerError
     from mfpose.regressor.train import RegressorError
 
-    errors = [PipelineError, DatasetError, LabelerError, RegressorError, WeightsUnavailable, MetricsFileError]
+    errors = [PipelineError, RunFolderError, DatasetError, LabelerError, RegressorError, WeightsUnavailable,
+              MetricsFileError]
     with contextlib.suppress(PipelineError, AttributeError):
         errors.append(_segmenter().SegmenterError)
     return tuple(errors)
@@ -415,4 +398,4 @@ def load_pipeline_config(config_file: Path | str | None = None, **overrides) -> 
 
 
 __all__ = ["run_pipeline", "load_pipeline_config", "PipelineError", "PipelineResult", "plan", "group_name",
-           "dataset_stamp", "stage_errors"]  # fmt: skip
+           "stage_folder", "dataset_stamp", "stage_errors"]  # fmt: skip

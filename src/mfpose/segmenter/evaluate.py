@@ -26,10 +26,10 @@ from mfpose.data.ground_truth import load_gt_mask
 from mfpose.evaluation.evaluate import MetricsFileError, merge_metrics
 from mfpose.io import write_image
 from mfpose.labeler import mask_path
-from mfpose.labeler.classifier import _progress
 from mfpose.labeler.evaluate import iou
 from mfpose.segmenter.predict import Segmenter, colour_mask, latency_ms, overlay, segment_frames
 from mfpose.segmenter.train import SegmenterError, load_model, read_label, segmenter_dir
+from mfpose.training import StageProgress
 
 OVERLAY_SPLITS = ("test", "test2")
 
@@ -75,8 +75,8 @@ def evaluate_segmenter(data: Path | str, run: Path | str, overlays: int = 0, spl
         raise SegmenterError(f"{data}: no images of {', '.join(seg.classes[1:])} to evaluate the Segmenter on")
     pictures = overlay_frames(ds, seg.classes, overlays) if splits is None or set(OVERLAY_SPLITS) & set(splits) else set()
     rows = []  # (frame, Segmenter IoU | None for noclass, Labeler IoU | None, prediction empty)
-    with _progress(show_progress) as prog:
-        task = prog.add_task("evaluating the Segmenter", total=len(frames)) if prog else None
+    with StageProgress(show_progress) as prog:
+        prog.stage("evaluating the Segmenter", len(frames))
         for i in range(0, len(frames), batch):
             chunk = frames[i : i + batch]
             images = [read_image_checked(ds.image_path(f), ds.image_size) for f in chunk]
@@ -92,8 +92,7 @@ def evaluate_segmenter(data: Path | str, run: Path | str, overlays: int = 0, spl
                 if f.frame_id in pictures:
                     picture = overlay_picture(image, pred, gt)
                     write_image(segmenter_dir(run) / "overlays" / f.split / f"{f.frame_id}.png", picture)
-            if prog:
-                prog.advance(task, len(chunk))
+            prog.advance(len(chunk))
 
     details: dict = {"splits": {}}
     for split in [s for s in SPLITS if any(r[0].split == s for r in rows)]:

@@ -22,7 +22,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from mfpose.backbones import _IMAGENET_MEAN, _IMAGENET_STD, ENDS, WeightsUnavailable, _load_state_dict, load_backbone
+from mfpose.backbones import ENDS, IMAGENET_MEAN, IMAGENET_STD, WeightsUnavailable, load_backbone, load_state_dict_file
 
 BACKGROUND = "background"
 MODELS = ("fast", "faithful")
@@ -92,7 +92,7 @@ class FaithfulSegmenter(nn.Module):
         net = deeplabv3_resnet101(weights=None, weights_backbone=None, num_classes=num_classes, aux_loss=False)
         if weights is not None:
             self.weights = f"file {weights}"
-            _load_deeplab(net, _load_state_dict(weights), str(weights))
+            _load_deeplab(net, load_state_dict_file(weights), str(weights))
         elif pretrained:
             from torchvision.models.segmentation import DeepLabV3_ResNet101_Weights
 
@@ -114,8 +114,8 @@ class FaithfulSegmenter(nn.Module):
         for module in trained:
             for p in module.parameters():
                 p.requires_grad_(True)
-        self.register_buffer("mean", torch.tensor(_IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("std", torch.tensor(_IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
 
     def train(self, mode: bool = True) -> "FaithfulSegmenter":
         super().train(mode)

@@ -28,10 +28,9 @@ import torch.nn.functional as F
 
 from mfpose.config import SegmenterConfig
 from mfpose.data.dataset import NOCLASS, Dataset, DatasetError, Frame, read_image_checked
-from mfpose.io import write_image, write_json
-from mfpose.labeler import _read_log
-from mfpose.labeler.classifier import _progress
+from mfpose.io import hash_file, read_json_or_empty, write_image, write_json
 from mfpose.segmenter.train import checkpoint_path, load_model
+from mfpose.training import StageProgress
 
 CLASS_COLOURS = ((0, 0, 0), (255, 64, 64), (64, 160, 255), (255, 200, 0), (64, 220, 120), (220, 90, 255))
 
@@ -155,15 +154,15 @@ def segment_dataset(run: Path | str, data: Path | str | None = None, splits: Seq
         where = "/".join(splits) if splits else "any split"
         raise DatasetError(f"{ds.root}: no images of {', '.join(seg.classes[1:])} or noclass in {where} to segment")
     log_path = segmented_dir(run) / "segment_log.json"
-    stamp = _file_hash(checkpoint_path(run))
-    log = _read_log(log_path)
+    stamp = hash_file(checkpoint_path(run), hashlib.sha1()).hexdigest()[:16]
+    log = read_json_or_empty(log_path)
     if log.get("stamp") != stamp:
         log = {"stamp": stamp, "frames": {}}
     log.update({"data": str(ds.root.resolve()), "classes": seg.classes, "weights": seg.weights})
     todo = [f for f in frames if not (f.frame_id in log["frames"] and segmented_path(run, f).is_file())]
     skipped: dict[str, str] = {}
-    with _progress(show_progress) as prog:
-        task = prog.add_task("segmenting", total=len(frames), completed=len(frames) - len(todo)) if prog else None
+    with StageProgress(show_progress) as prog:
+        prog.stage("segmenting", len(frames), len(frames) - len(todo))
         for i in range(0, len(todo), batch):
             chunk, images = [], []
             for f in todo[i : i + batch]:
@@ -176,8 +175,7 @@ def segment_dataset(run: Path | str, data: Path | str | None = None, splits: Seq
             for f, image, mask in zip(chunk, images, masks):
                 write_image(segmented_path(run, f), apply_mask(image, mask))
                 log["frames"][f.frame_id] = {"split": f.split, "object": f.object, "pixels": int((mask > 0).sum())}
-            if prog:
-                prog.advance(task, len(todo[i : i + batch]))
+            prog.advance(len(todo[i : i + batch]))
             if (i // batch + 1) % 10 == 0:
                 write_json(log_path, log)
     log["summary"] = {
@@ -186,14 +184,6 @@ def segment_dataset(run: Path | str, data: Path | str | None = None, splits: Seq
     }  # fmt: skip
     write_json(log_path, log)
     return log["summary"]
-
-
-def _file_hash(path: Path) -> str:
-    h = hashlib.sha1()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()[:16]
 
 
 __all__ = ["Segmenter", "apply_mask", "overlay", "colour_mask", "latency_ms", "segment_dataset", "segmented_path",

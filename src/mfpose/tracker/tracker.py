@@ -152,7 +152,7 @@ class Tracker:
              data: Path | str | None = None) -> "Tracker":  # fmt: skip
         """The tracker of a run folder: the Regressor at ``RUN/regressor/`` (a pipeline run) or ``RUN/``,
         the Segmenter at ``RUN/segmenter/``, the Labeler's classifier at ``RUN/labeler/`` (for a
-        pipeline run, both in its shared group, :func:`mfpose.pipeline.stage_folder`).
+        pipeline run, both in its shared group, :func:`mfpose.runs.stage_folder`).
 
         ``segment``: ``None`` segments when the Regressor was trained on segmented images, and for a
         segment-and-paste Regressor when a Segmenter is there (its mask then only gives the confidence);
@@ -174,11 +174,11 @@ class Tracker:
         camera = _camera(data, reg_dir)
         if cfg.input == "segmented" and segment is False:
             raise TrackerError(f"{reg_dir}: this Regressor was trained on segmented images; it needs the Segmenter")
-        from mfpose.pipeline import PipelineError, stage_folder
+        from mfpose.runs import RunFolderError, stage_folder
 
         try:
             stages = stage_folder(run)  # a pipeline run's Labeler and Segmenter are in its shared group
-        except PipelineError as e:
+        except RunFolderError as e:
             raise TrackerError(str(e)) from None
         if segment is None:
             # segment-and-paste needs no Segmenter to regress, but its mask is the presence signal that holds in
