@@ -4,7 +4,7 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-import mfpose.evaluation.evaluate
+import mfpose.regressor.evaluate
 from mfpose.cli import app
 from mfpose.experiments import Experiment, parse_shard, shard, thesis_grid
 from mfpose.pipeline import PipelineError
@@ -57,7 +57,7 @@ def test_parse_shard():
 
 
 def test_thesis28_tiny_runs_to_28_rows_in_two_shards(three_objects, tmp_path, monkeypatch):
-    monkeypatch.setattr(mfpose.evaluation.evaluate, "_plots", lambda folder, preds: None)  # speed: plots are tested elsewhere
+    monkeypatch.setattr(mfpose.regressor.evaluate, "_plots", lambda folder, preds: None)  # speed: plots are tested elsewhere
     config = tmp_path / "fast.toml"
     config.write_text("[labeler]\niterations = 6\n[segmenter]\niterations = 4\n[regressor]\niterations = 5\nthreads = 1\n")
     out = tmp_path / "grid"

@@ -309,7 +309,9 @@ def regress_train(
     from mfpose.backbones import WeightsUnavailable
     from mfpose.config import RegressorConfig
     from mfpose.data.dataset import DatasetError
-    from mfpose.regressor.train import RegressorError, train_regressor
+    from mfpose.regressor.evaluate import evaluate_regressor
+    from mfpose.regressor.predict import RegressorError
+    from mfpose.regressor.train import train_regressor
 
     try:
         cfg = RegressorConfig.for_profile(
@@ -322,7 +324,8 @@ def regress_train(
             orientation_crop=orientation_crop, crop_extent=crop_extent, orientation_end=orientation_end,
             dropout=dropout, orientation_init=orientation_init, seed=seed, threads=threads,
         )  # fmt: skip
-        metrics = train_regressor(data, run, cfg)
+        trained = train_regressor(data, run, cfg)
+        metrics = evaluate_regressor(trained, data) if trained else None  # DDP: rank 0 evaluates
     except (RegressorError, DatasetError, WeightsUnavailable, ValueError) as e:
         fail(str(e))
     if metrics:
@@ -349,8 +352,8 @@ def evaluate_cmd(
 ) -> None:
     """Per-split pose errors, the mean-pose baseline, predictions.csv, plots; merged into RUN/metrics.json."""
     from mfpose.data.dataset import DatasetError
-    from mfpose.evaluation.evaluate import evaluate_regressor
-    from mfpose.regressor.train import RegressorError
+    from mfpose.regressor.evaluate import evaluate_regressor
+    from mfpose.regressor.predict import RegressorError
 
     try:
         metrics = evaluate_regressor(run, data)

@@ -68,8 +68,8 @@ def load_torch_file(path: str | Path, error: type[Exception], missing: str, unre
         raise error(f"{path}: {unreadable} ({type(e).__name__}: {e})") from None
 
 
-CHECKPOINT_KEYS = ("format", "version", "model", "optimizer", "scheduler", "step", "config", "rng", "torch_rng",
-                   "history", "done")  # fmt: skip  (the schema every stage's checkpoint.pt follows)
+CHECKPOINT_KEYS = ("format", "version", "model", "optimizer", "scheduler", "step", "config", "rng", "history",
+                   "done")  # fmt: skip  (the schema every stage's checkpoint.pt follows; "torch_rng" beside them)
 
 
 def load_stage_checkpoint(path: str | Path, error: type[Exception], stage: str, command: str, format: str,
@@ -122,7 +122,8 @@ def restore_stage_checkpoint(state: dict, model, optimizer, scheduler, gen) -> t
     if scheduler is not None:
         scheduler.load_state_dict(state["scheduler"])
     gen.set_state(state["rng"])
-    torch.set_rng_state(state["torch_rng"])
+    if "torch_rng" in state:  # Labeler checkpoints written before it was saved: the Labeler has no dropout
+        torch.set_rng_state(state["torch_rng"])
     return state["step"], state["history"], state["done"]
 
 

@@ -151,7 +151,7 @@ def stage_errors() -> tuple[type[Exception], ...]:
     from mfpose.data.dataset import DatasetError
     from mfpose.evaluation.evaluate import MetricsFileError
     from mfpose.labeler.classifier import LabelerError
-    from mfpose.regressor.train import RegressorError
+    from mfpose.regressor.predict import RegressorError
 
     errors = [PipelineError, RunFolderError, DatasetError, LabelerError, RegressorError, WeightsUnavailable,
               MetricsFileError]
@@ -233,13 +233,14 @@ def _segmented_figure(data: Path, folder: Path) -> None:
 
 
 def _regress(data: Path, folder: Path, rcfg: RegressorConfig, show_progress: bool) -> None:
+    from mfpose.regressor.evaluate import evaluate_regressor
     from mfpose.regressor.train import train_regressor
 
-    train_regressor(data, folder, rcfg, show_progress=show_progress)
+    evaluate_regressor(train_regressor(data, folder, rcfg, show_progress=show_progress), data)
 
 
 def _evaluate(run: Path, regressor: Path, group: Path | None, cfg: PipelineConfig) -> None:
-    """RUN/metrics.json: the Regressor's metrics (it evaluates itself) and the shared stages' IoUs."""
+    """RUN/metrics.json: the Regressor's metrics (the regress stage evaluates it) and the shared stages' IoUs."""
     from mfpose.evaluation.evaluate import merge_metrics
 
     m = read_json_object(regressor / "metrics.json", PipelineError, "missing; the regress stage did not finish")

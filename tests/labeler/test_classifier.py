@@ -125,8 +125,8 @@ def test_checkpoint_of_another_model_is_refused(tiny_collection, tmp_path):
     with pytest.raises(LabelerError, match="checkpoint of another labeler"):
         train_labeler(tiny_collection.root, tmp_path, other, show_progress=False)
     torch.save({"something": torch.zeros(1)}, checkpoint_path(tmp_path))
-    with pytest.raises(LabelerError, match="not a Labeler checkpoint"):
+    with pytest.raises(LabelerError, match="not an mfpose checkpoint"):
         load_checkpoint(checkpoint_path(tmp_path))
     checkpoint_path(tmp_path).write_bytes(b"garbage")
-    with pytest.raises(LabelerError, match="not a readable checkpoint"):
+    with pytest.raises(LabelerError, match="not an mfpose checkpoint"):
         load_checkpoint(checkpoint_path(tmp_path))

@@ -11,7 +11,9 @@ from typer.testing import CliRunner
 from mfpose.cli import app
 from mfpose.config import RegressorConfig
 from mfpose.data.dataset import Dataset
-from mfpose.regressor.train import RegressorError, load_checkpoint, select_frames, train_regressor
+from mfpose.regressor.evaluate import evaluate_regressor
+from mfpose.regressor.predict import RegressorError, load_checkpoint, select_frames
+from mfpose.regressor.train import train_regressor
 
 runner = CliRunner()
 
@@ -58,7 +60,7 @@ def test_positions_split_holds_out_whole_grid_positions(tiny_collection):
 
 def test_vgg16_sibs_train_without_the_cache(tiny_collection, tmp_path):
     cfg = tiny(backbone="vgg16", pretrained=False, feature_cache=False, iterations=3)
-    m = train_regressor(tiny_collection.root, tmp_path / "vgg", cfg, show_progress=False)
+    m = evaluate_regressor(train_regressor(tiny_collection.root, tmp_path / "vgg", cfg, show_progress=False))
     assert m["splits"]["test"]["n"] > 0 and np.isfinite(m["splits"]["test"]["position_cm_mean"])
 
 
@@ -75,7 +77,7 @@ def test_empty_split_and_foreign_checkpoint_fail_clearly(tiny_collection, tmp_pa
     run.mkdir()
     torch.save({"state_dict": {}}, run / "checkpoint.pt")
     result = runner.invoke(app, ["evaluate", str(run), "--data", str(tiny_collection.root)])
-    assert result.exit_code == 1 and "not an mfpose regressor checkpoint" in result.output
+    assert result.exit_code == 1 and "not an mfpose checkpoint" in result.output
 
 
 def test_ddp_with_two_cpu_processes(tiny_collection, tmp_path):
@@ -102,12 +104,15 @@ def test_orientation_crop_is_centred_on_the_object(tiny_collection, tmp_path):
         ys, xs = np.nonzero(load_gt_mask(ds.root, f))
         assert x1 < xs.mean() < x2 and y1 < ys.mean() < y2  # the object is inside its window
         assert (x2 - x1) > np.ptp(xs)  # and the window holds all of it across
-    m = train_regressor(tiny_collection.root, tmp_path / "crop", tiny(orientation_crop=24, orientation_end="stride8"), show_progress=False)
+    run = train_regressor(tiny_collection.root, tmp_path / "crop", tiny(orientation_crop=24, orientation_end="stride8"), show_progress=False)
+    m = evaluate_regressor(run)
     assert m["regressor"]["orientation_crop"] == 24 and np.isfinite(m["splits"]["test2"]["orientation_deg_mean"])
 
 
 def test_paste_on_backgrounds_keeps_the_object_and_replaces_the_rest(tiny_collection, tmp_path):
-    from mfpose.regressor.train import image_paths, load_backgrounds, object_masks, paste_on_backgrounds
+    from mfpose.data.augment import paste_on_backgrounds
+    from mfpose.regressor.predict import image_paths
+    from mfpose.regressor.train import load_backgrounds, object_masks
 
     photo = np.zeros((30, 40, 3), np.uint8)
     photo[..., 1] = 200  # a green photo

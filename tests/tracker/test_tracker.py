@@ -3,8 +3,8 @@ import pytest
 import torch
 
 from mfpose.data.dataset import NOCLASS, Dataset, read_image_checked
-from mfpose.data.transforms import load_images
-from mfpose.regressor.train import load_regressor, predict_poses
+from mfpose.data.images import load_float_images
+from mfpose.regressor.predict import load_regressor, predict_poses
 from mfpose.tracker import Tracker, TrackerError
 from mfpose.tracker.sources import DatasetSource
 from mfpose.tracker.track import summarise
@@ -19,7 +19,7 @@ def test_tracker_gives_the_regressors_poses_with_one_shared_base(tiny_run, tiny_
     ds = Dataset.load(tiny_collection.root)
     frames = ds.select("test", ["mug"])[:3]
     model, _, norm, cropper = load_regressor(tiny_run)
-    expected = predict_poses(model, norm, load_images([ds.image_path(f) for f in frames], ds.image_size), cropper)
+    expected = predict_poses(model, norm, load_float_images([ds.image_path(f) for f in frames], ds.image_size), cropper)
     for f, want in zip(frames, expected):
         est = tracker.update(read_image_checked(ds.image_path(f)))
         assert np.allclose(est.raw_pose, want, atol=1e-5)
@@ -64,7 +64,7 @@ def test_the_filter_restarts_after_a_loss():
 
 
 def test_load_and_update_fail_with_one_sentence(tiny_run, tmp_path):
-    with pytest.raises(TrackerError, match="no checkpoint"):
+    with pytest.raises(TrackerError, match="no Regressor checkpoint"):
         Tracker.load(tmp_path)
     with pytest.raises(TrackerError, match="no Segmenter"):
         Tracker.load(tiny_run, segment=True)

@@ -28,15 +28,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from mfpose.backbones import load_backbone
 from mfpose.config import LabelerConfig
-from mfpose.data.dataset import NOCLASS, Dataset, Frame, read_image_checked
+from mfpose.data.augment import scale_pad_crop
+from mfpose.data.dataset import NOCLASS, Dataset, Frame
+from mfpose.data.images import load_uint8_images
 from mfpose.io import restore_stage_checkpoint, save_stage_checkpoint, write_json
+from mfpose.training import StageProgress, check_finite, train_steps
 
 CHECKPOINT_FORMAT = "mfpose-labeler-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -126,51 +128,10 @@ def check_training_frames(ds: Dataset, classes: Sequence[str], frames: Sequence[
             raise LabelerError(f"{ds.root}: class {c!r} has no images in split {where}")
 
 
-def load_images(ds: Dataset, frames: Sequence[Frame], size: tuple[int, int] | None = None,
-                progress: Callable[[int], None] | None = None) -> torch.Tensor:  # fmt: skip
-    """``(N, 3, H, W)`` uint8 images, resized to ``size`` (H, W) when given."""
-    import cv2
-
-    out = None
-    for i, f in enumerate(frames):
-        img = read_image_checked(ds.image_path(f), ds.image_size)
-        if size is not None and img.shape[:2] != tuple(size):
-            img = cv2.resize(img, (size[1], size[0]), interpolation=cv2.INTER_AREA)
-        if out is None:
-            out = torch.empty((len(frames), 3, *img.shape[:2]), dtype=torch.uint8)
-        out[i] = torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1)))
-        if progress:
-            progress(1)
-    if out is None:
-        raise LabelerError(f"{ds.root}: no images to load")
-    return out
-
-
 def augment(images: torch.Tensor, cfg: LabelerConfig, gen: torch.Generator) -> torch.Tensor:
-    """Random scale, random pad-and-crop back to the input size, random mirror; float in [0, 1].
-
-    Padding is filled with mid-grey so it reads as "nothing" to the normalised backbone.
-    """
-    x = images.float() / 255.0
-    b, _, h, w = x.shape
-    out = torch.empty_like(x)
-    lo, hi = cfg.scale_range
-    for i in range(b):
-        s = lo + (hi - lo) * float(torch.rand((), generator=gen))
-        sh, sw = max(8, round(h * s)), max(8, round(w * s))
-        img = F.interpolate(x[i : i + 1], size=(sh, sw), mode="bilinear", align_corners=False)
-        ph, pw = round(cfg.pad_fraction * h), round(cfg.pad_fraction * w)
-        # pad so that a crop of (h, w) always fits, then crop at random
-        pad_h, pad_w = max(ph, h - sh + ph), max(pw, w - sw + pw)
-        img = F.pad(img, (pad_w, pad_w, pad_h, pad_h), value=0.5)
-        H, W = img.shape[-2:]
-        y0 = int(torch.randint(0, H - h + 1, (), generator=gen))
-        x0 = int(torch.randint(0, W - w + 1, (), generator=gen))
-        img = img[..., y0 : y0 + h, x0 : x0 + w]
-        if cfg.mirror and float(torch.rand((), generator=gen)) < 0.5:
-            img = img.flip(-1)
-        out[i] = img[0]
-    return out
+    """Random scale, pad-and-crop back to the input size (mid-grey padding), mirror: ``(B, 3, H, W)``
+    uint8 -> float in [0, 1] (:func:`mfpose.data.augment.scale_pad_crop` with the Labeler's settings)."""
+    return scale_pad_crop(images.float() / 255.0, gen, cfg.scale_range, cfg.pad_fraction, mirror=cfg.mirror)[0]
 
 
 @torch.no_grad()
@@ -308,23 +269,21 @@ def train_labeler(data: Path | str, run: Path | str, cfg: LabelerConfig, show_pr
     save_config(labeler_dir(run) / "config.json", cfg)
     data_str = str(Path(data).resolve())
 
+    def save(steps: int, finished: bool) -> None:
+        save_checkpoint(ckpt, model, optimizer, scheduler, steps, cfg, gen, history, finished, data_str)
+
     if not done:
-        with _progress(show_progress) as prog:
-            task = prog.add_task("loading images", total=len(train_frames)) if prog else None
-            images = load_images(ds, train_frames, cfg.image_size, (lambda n: prog.advance(task, n)) if prog else None)
+        with StageProgress(show_progress) as prog:
+            prog.stage("loading images", len(train_frames))
+            images = load_uint8_images(ds, train_frames, cfg.image_size, prog.advance)
             cached = None  # the frozen backbone's features of the augmented copies
             if cfg.freeze_backbone and cfg.feature_cache:
-                if prog:
-                    prog.update(task, description="frozen features of augmented copies",
-                                total=cfg.augment_copies * len(images), completed=0)  # fmt: skip
-                cached = frozen_features(model.backbone, images, cfg, (lambda n: prog.advance(task, n)) if prog else None)
+                prog.stage("frozen features of augmented copies", cfg.augment_copies * len(images))
+                cached = frozen_features(model.backbone, images, cfg, prog.advance)
                 labels = labels.repeat(cfg.augment_copies)
                 del images
-            if prog:
-                prog.update(task, description="training GAP-HiRes", total=cfg.iterations, completed=step)
-            model.train()
-            n_this_call, running = 0, None
-            while step < cfg.iterations:
+
+            def train_step(i: int) -> dict[str, float]:
                 idx = sample_batch(labels, cfg, gen, len(classes))
                 y = labels[idx]
                 if cached is not None:
@@ -336,29 +295,21 @@ def train_labeler(data: Path | str, run: Path | str, cfg: LabelerConfig, show_pr
                 else:
                     logits, _ = model(augment(images[idx], cfg, gen))
                 loss = F.cross_entropy(logits, y)
-                if not torch.isfinite(loss):
-                    raise LabelerError(f"training diverged at step {step} (loss {loss.item()}); "
-                                       "lower the learning rate")  # fmt: skip
+                check_finite(loss, i, LabelerError, "lower the learning rate")
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 optimizer.step()
                 scheduler.step()
-                step += 1
-                n_this_call += 1
                 acc = float((logits.argmax(1) == y).float().mean())
-                running = (loss.item(), acc) if running is None else (0.9 * running[0] + 0.1 * loss.item(),
-                                                                      0.9 * running[1] + 0.1 * acc)  # fmt: skip
-                history.append({"step": step, "loss": round(loss.item(), 5), "acc": round(acc, 4),
+                history.append({"step": i + 1, "loss": round(loss.item(), 5), "acc": round(acc, 4),
                                 "lr": scheduler.get_last_lr()[0]})  # fmt: skip
-                if prog:
-                    desc = f"training GAP-HiRes  loss {running[0]:.3f}  acc {running[1]:.2f}"
-                    prog.update(task, advance=1, description=desc)
-                finished = step >= cfg.iterations
-                if finished or step % cfg.checkpoint_every == 0:
-                    save_checkpoint(ckpt, model, optimizer, scheduler, step, cfg, gen, history, finished, data_str)
-                if stop_after is not None and n_this_call >= stop_after and not finished:
-                    save_checkpoint(ckpt, model, optimizer, scheduler, step, cfg, gen, history, False, data_str)
-                    return TrainResult(run, step, classes, {}, history, weights, resumed_from, time.time() - t0)
+                return {"loss": loss.item(), "acc": acc}
+
+            model.train()
+            step = train_steps(train_step, step, cfg.iterations, cfg.checkpoint_every, save, prog, "training GAP-HiRes",
+                               stop_after)  # fmt: skip
+            if step < cfg.iterations:
+                return TrainResult(run, step, classes, {}, history, weights, resumed_from, time.time() - t0)
 
     model.eval()
     accuracy = evaluate_accuracy(model, ds, classes, cfg)
@@ -387,29 +338,11 @@ def evaluate_accuracy(model: GapHiRes, ds: Dataset, classes: Sequence[str], cfg:
         correct = 0
         for i in range(0, len(frames), batch):
             chunk = frames[i : i + batch]
-            x = load_images(ds, chunk, cfg.image_size).float() / 255.0
+            x = load_uint8_images(ds, chunk, cfg.image_size).float() / 255.0
             pred = model(x)[0].argmax(1)
             correct += int(sum(int(p) == classes.index(f.object) for p, f in zip(pred, chunk)))
         out[split] = correct / len(frames)
     return out
-
-
-class _NoProgress:
-    def __enter__(self):
-        return None
-
-    def __exit__(self, *a):
-        return False
-
-
-def _progress(show: bool):
-    if not show:
-        return _NoProgress()
-    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
-                               TimeRemainingColumn)  # fmt: skip
-
-    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                    TimeRemainingColumn(), transient=False)  # fmt: skip
 
 
 def lr_at(cfg: LabelerConfig, step: int) -> float:

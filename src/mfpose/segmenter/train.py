@@ -28,12 +28,14 @@ import torch
 import torch.nn.functional as F
 
 from mfpose.config import LabelerConfig, SegmenterConfig, load_config, save_config
+from mfpose.data.augment import colour_jitter, scale_pad_crop
 from mfpose.data.dataset import NOCLASS, Dataset, Frame
-from mfpose.data.transforms import colour_jitter
+from mfpose.data.images import load_uint8_images
 from mfpose.io import restore_stage_checkpoint, save_stage_checkpoint, write_json
 from mfpose.labeler import mask_path
-from mfpose.labeler.classifier import LabelerError, _progress, labeler_classes, load_images
+from mfpose.labeler.classifier import LabelerError, labeler_classes
 from mfpose.segmenter.models import BACKGROUND, build_model
+from mfpose.training import StageProgress, check_finite, train_steps
 
 CHECKPOINT_FORMAT = "mfpose-segmenter-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -124,47 +126,23 @@ def read_labels(run: Path, ds: Dataset, frames: Sequence[Frame], classes: Sequen
 def augment(images: torch.Tensor, labels: torch.Tensor, cfg: SegmenterConfig,
             gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
     """Random scale, pad-and-crop back to the input size and mirror, applied to each image and its
-    mask together (torchvision ``tv_tensors``: masks are resized nearest and padded with background),
-    then colour jitter on the images. ``(B, 3, H, W)`` uint8 and ``(B, H, W)`` -> float in [0, 1] and long.
-
-    The padding is mid-grey, which reads as "nothing" to the normalised backbones.
+    mask together (:func:`mfpose.data.augment.scale_pad_crop`: masks resized nearest and padded with
+    background, images antialiased and padded mid-grey), then colour jitter on the images.
+    ``(B, 3, H, W)`` uint8 and ``(B, H, W)`` -> float in [0, 1] and long.
     """
-    from torchvision import tv_tensors
-    from torchvision.transforms.v2 import functional as TF
-
-    _, _, h, w = images.shape
-    lo, hi = cfg.scale_range
-    xs, ys = [], []
-    for img, lab in zip(images, labels):
-        img, mask = tv_tensors.Image(img.float() / 255.0), tv_tensors.Mask(lab[None].long())
-        s = lo + (hi - lo) * float(torch.rand((), generator=gen))
-        sh, sw = max(8, round(h * s)), max(8, round(w * s))
-        img, mask = TF.resize(img, [sh, sw], antialias=True), TF.resize(mask, [sh, sw])
-        # pad so that a crop of (h, w) always fits, then crop at random
-        pad_h = max(round(cfg.pad_fraction * h), h - sh + round(cfg.pad_fraction * h))
-        pad_w = max(round(cfg.pad_fraction * w), w - sw + round(cfg.pad_fraction * w))
-        img, mask = TF.pad(img, [pad_w, pad_h], fill=0.5), TF.pad(mask, [pad_w, pad_h], fill=0)
-        y0 = int(torch.randint(0, img.shape[-2] - h + 1, (), generator=gen))
-        x0 = int(torch.randint(0, img.shape[-1] - w + 1, (), generator=gen))
-        img, mask = TF.crop(img, y0, x0, h, w), TF.crop(mask, y0, x0, h, w)
-        if cfg.mirror and float(torch.rand((), generator=gen)) < 0.5:
-            img, mask = TF.horizontal_flip(img), TF.horizontal_flip(mask)
-        xs.append(img.as_subclass(torch.Tensor))
-        ys.append(mask.as_subclass(torch.Tensor)[0])
-    x = torch.stack(xs)
+    x, y = scale_pad_crop(images.float() / 255.0, gen, cfg.scale_range, cfg.pad_fraction, mirror=cfg.mirror,
+                          masks=labels, antialias=True)  # fmt: skip
     if cfg.colour_jitter > 0:
         j = cfg.colour_jitter
         x = colour_jitter(x, gen, brightness=j, contrast=j, saturation=j)
-    return x, torch.stack(ys)
+    return x, y
 
 
 # ------------------------------------------------------------------------------------- checkpoints
 def save_checkpoint(path: Path, model, optimizer, scheduler, step: int, cfg: SegmenterConfig, classes: Sequence[str],
                     gen: torch.Generator, history: list, done: bool, data: str, weights: str, frames: dict) -> None:  # fmt: skip
-    # torch_rng: dropout (the faithful model's ASPP) draws from torch's global generator
     save_stage_checkpoint(path, CHECKPOINT_FORMAT, CHECKPOINT_VERSION, model, optimizer, scheduler, step, cfg.to_json(),
-                          gen, history, done, classes=list(classes), data=data, weights=weights, frames=json.dumps(frames),
-                          torch_rng=torch.get_rng_state())  # fmt: skip
+                          gen, history, done, classes=list(classes), data=data, weights=weights, frames=json.dumps(frames))  # fmt: skip
 
 
 def load_checkpoint(path: Path) -> dict:
@@ -255,8 +233,7 @@ def train_segmenter(data: Path | str, run: Path | str, cfg: SegmenterConfig, sho
     optimizer, scheduler = make_optimizer(model, cfg)
     step, history, done, weights, frames_info = 0, [], False, model.weights, {}
     if state is not None:
-        step, history, done = restore_stage_checkpoint(state, model, optimizer, scheduler, gen)
-        torch.set_rng_state(state["torch_rng"])
+        step, history, done = restore_stage_checkpoint(state, model, optimizer, scheduler, gen)  # dropout's RNG too
         weights, frames_info = state["weights"], state["frames"]
     resumed_from = step
     segmenter_dir(run).mkdir(parents=True, exist_ok=True)
@@ -264,38 +241,33 @@ def train_segmenter(data: Path | str, run: Path | str, cfg: SegmenterConfig, sho
     data_str = str(Path(data).resolve())
 
     if not done:
-        with _progress(show_progress) as prog:
-            task = prog.add_task("loading images", total=len(used)) if prog else None
-            images = load_images(ds, used, size, (lambda n: prog.advance(task, n)) if prog else None)
+        with StageProgress(show_progress) as prog:
+            prog.stage("loading images", len(used))
+            images = load_uint8_images(ds, used, size, prog.advance)
             frames_info = {"splits": list(cfg.train_splits), "images": len(used),
                            "noclass": sum(f.object == NOCLASS for f in used), "empty_masks_left_out": empty}  # fmt: skip
-            if prog:
-                prog.update(task, description="training the Segmenter", total=cfg.iterations, completed=step)
-            model.train()
-            n_this_call, running = 0, None
-            while step < cfg.iterations:
+
+            def train_step(i: int) -> dict[str, float]:
                 idx = torch.randint(0, len(used), (cfg.batch_size,), generator=gen)
                 x, y = augment(images[idx], labels[idx], cfg, gen)
                 loss = F.cross_entropy(model(x), y)
-                if not torch.isfinite(loss):
-                    raise SegmenterError(f"training diverged at step {step} (loss {loss.item()}); lower the learning rates")
+                check_finite(loss, i, SegmenterError, "lower the learning rates")
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 optimizer.step()
                 scheduler.step()
-                step += 1
-                n_this_call += 1
-                running = loss.item() if running is None else 0.9 * running + 0.1 * loss.item()
-                history.append({"step": step, "loss": round(loss.item(), 5), "lr": scheduler.get_last_lr()[0]})
-                if prog:
-                    prog.update(task, advance=1, description=f"training the Segmenter  loss {running:.4f}")
-                finished = step >= cfg.iterations
-                interrupted = stop_after is not None and n_this_call >= stop_after and not finished
-                if finished or interrupted or step % cfg.checkpoint_every == 0:
-                    save_checkpoint(ckpt, model, optimizer, scheduler, step, cfg, classes, gen, history, finished,
-                                    data_str, weights, frames_info)  # fmt: skip
-                if interrupted:
-                    return TrainResult(run, step, classes, history, weights, frames_info, resumed_from, time.time() - t0)
+                history.append({"step": i + 1, "loss": round(loss.item(), 5), "lr": scheduler.get_last_lr()[0]})
+                return {"loss": loss.item()}
+
+            def save(steps: int, finished: bool) -> None:
+                save_checkpoint(ckpt, model, optimizer, scheduler, steps, cfg, classes, gen, history, finished, data_str,
+                                weights, frames_info)  # fmt: skip
+
+            model.train()
+            step = train_steps(train_step, step, cfg.iterations, cfg.checkpoint_every, save, prog,
+                               "training the Segmenter", stop_after)  # fmt: skip
+            if step < cfg.iterations:
+                return TrainResult(run, step, classes, history, weights, frames_info, resumed_from, time.time() - t0)
 
     write_json(segmenter_dir(run) / "train_log.json", {
         "classes": classes, "steps": step, "weights": weights, "frames": frames_info, "config": cfg.to_json(),

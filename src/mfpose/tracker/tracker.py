@@ -77,7 +77,7 @@ class PoseNet(nn.Module):
             classifier.backbone = None  # its weights are the Regressor's base: do not hold them twice
 
     def regressor_size(self, h: int, w: int) -> tuple[int, int]:
-        """The Regressor's input size for an image of ``h`` x ``w`` (as ``mfpose.regressor.train.input_size``)."""
+        """The Regressor's input size for an image of ``h`` x ``w`` (as ``mfpose.regressor.predict.input_size``)."""
         return max(16, round(h * self.image_scale)), max(16, round(w * self.image_scale))
 
     def shares(self, h: int, w: int) -> bool:
@@ -160,7 +160,7 @@ class Tracker:
         ``presence``: use the Labeler's classifier as the presence signal when not segmenting.
         ``data``: a dataset whose camera model the overlays use (default: the Regressor's own).
         """
-        from mfpose.regressor.train import RegressorError, load_regressor
+        from mfpose.regressor.predict import RegressorError, load_regressor
 
         run = Path(run)
         reg_dir = run / "regressor" if (run / "regressor" / "checkpoint.pt").is_file() else run

@@ -1,0 +1,82 @@
+"""The augmentations of the three trainers (thesis §4.3): colour; random scale + pad-crop + mirror; pasting.
+
+Images are float tensors in ``[0, 1]``, ``(B, 3, H, W)``. Every random transform takes a
+``torch.Generator`` so that a run is reproducible from its seed, and a resumed run continues the
+same sequence of draws.
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+
+def colour_jitter(x: torch.Tensor, gen: torch.Generator, brightness: float = 0.25, contrast: float = 0.25,
+                  saturation: float = 0.25, hue: float = 0.04) -> torch.Tensor:  # fmt: skip
+    """Random brightness, contrast, saturation and hue per image (thesis §4.3.3), ``(B, 3, H, W)``."""
+    from torchvision.transforms.v2 import functional as TF
+
+    out = []
+    for img in x:
+        r = torch.rand(4, generator=gen) * 2 - 1
+        img = TF.adjust_brightness(img, 1 + brightness * r[0].item())
+        img = TF.adjust_contrast(img, 1 + contrast * r[1].item())
+        img = TF.adjust_saturation(img, 1 + saturation * r[2].item())
+        img = TF.adjust_hue(img, hue * r[3].item())
+        out.append(img.clamp(0, 1))
+    return torch.stack(out) if out else x
+
+
+def scale_pad_crop(images: torch.Tensor, gen: torch.Generator, scale: tuple[float, float], pad: float,
+                   fill: float = 0.5, mirror: bool = False, masks: torch.Tensor | None = None,
+                   antialias: bool = False) -> tuple[torch.Tensor, torch.Tensor | None]:  # fmt: skip
+    """Random scale in ``scale``, pad and crop back to ``(H, W)`` at a random place, random mirror.
+
+    ``images`` ``(B, 3, H, W)`` float; ``masks`` ``(B, H, W)`` class indices move with them (resized
+    nearest, padded with 0). Padding adds ``pad`` of the size on each side (more when the image shrank,
+    so that a crop always fits) and is ``fill``: mid-grey reads as "nothing" to a normalised backbone,
+    black matches segmented images. ``antialias`` low-pass filters when shrinking.
+    Returns ``(images, masks)`` (``masks`` ``None`` without them), the images in ``[0, 1]``.
+    """
+    _, _, h, w = images.shape
+    ph, pw = round(pad * h), round(pad * w)
+    xs, ys = [], []
+    for i in range(len(images)):
+        s = scale[0] + (scale[1] - scale[0]) * float(torch.rand((), generator=gen))
+        sh, sw = max(8, round(h * s)), max(8, round(w * s))
+        pad_h, pad_w = max(ph, h - sh + ph), max(pw, w - sw + pw)
+        img = F.interpolate(images[i : i + 1], size=(sh, sw), mode="bilinear", align_corners=False, antialias=antialias)
+        img = F.pad(img, (pad_w, pad_w, pad_h, pad_h), value=fill)
+        y0 = int(torch.randint(0, img.shape[-2] - h + 1, (), generator=gen))
+        x0 = int(torch.randint(0, img.shape[-1] - w + 1, (), generator=gen))
+        flip = mirror and float(torch.rand((), generator=gen)) < 0.5
+        img = img[0, :, y0 : y0 + h, x0 : x0 + w]
+        xs.append(img.flip(-1) if flip else img)
+        if masks is not None:
+            m = F.interpolate(masks[i : i + 1, None].float(), size=(sh, sw), mode="nearest")
+            m = F.pad(m, (pad_w, pad_w, pad_h, pad_h), value=0)[0, 0, y0 : y0 + h, x0 : x0 + w].long()
+            ys.append(m.flip(-1) if flip else m)
+    return torch.stack(xs), (torch.stack(ys) if masks is not None else None)
+
+
+def paste_on_backgrounds(images: torch.Tensor, masks: torch.Tensor, backgrounds: list[torch.Tensor],
+                         gen: torch.Generator) -> torch.Tensor:  # fmt: skip
+    """Objects pasted on photos: ``images * masks + crop * (1 - masks)``, ``(B, 3, H, W)``.
+
+    ``masks`` ``(B, 1, H, W)`` in ``[0, 1]``; each crop is a random window of a random photo of
+    ``backgrounds`` (``(3, h, w)`` each, at least the image size), 1 to 2 times the image size (a
+    random zoom), resized to it and mirrored at random.
+    """
+    b, _, h, w = images.shape
+    crops = torch.empty_like(images)
+    for i in range(b):
+        photo = backgrounds[int(torch.randint(0, len(backgrounds), (1,), generator=gen))]
+        z = 1 + torch.rand(1, generator=gen).item()
+        ch, cw = min(photo.shape[1], round(h * z)), min(photo.shape[2], round(w * z))
+        y0 = int(torch.randint(0, photo.shape[1] - ch + 1, (1,), generator=gen))
+        x0 = int(torch.randint(0, photo.shape[2] - cw + 1, (1,), generator=gen))
+        crop = F.interpolate(photo[None, :, y0 : y0 + ch, x0 : x0 + cw], size=(h, w), mode="bilinear", align_corners=False)[0]
+        crops[i] = crop.flip(-1) if torch.rand(1, generator=gen).item() < 0.5 else crop
+    return images * masks + crops * (1 - masks)
+
+
+__all__ = ["colour_jitter", "scale_pad_crop", "paste_on_backgrounds"]
