@@ -9,22 +9,6 @@ def _iou(a, b):
     return np.logical_and(a, b).sum() / max(1, np.logical_or(a, b).sum())
 
 
-def _scene(h=96, w=128, squares=((30, 40, 28),), seed=0):
-    """Noise image with bright squares (top, left, size); a coarse blurry CAM on each, and a CSM that is
-    strong on the squares and weak noise elsewhere."""
-    rng = np.random.default_rng(seed)
-    image = rng.integers(0, 90, (h, w, 3)).astype(np.uint8)
-    truth = np.zeros((h, w), bool)
-    for t, l, s in squares:
-        image[t : t + s, l : l + s] = (230, 220, 40)
-        truth[t : t + s, l : l + s] = True
-    small = cv2.resize(truth.astype(np.float32), (w // 8, h // 8), interpolation=cv2.INTER_AREA)
-    cam = cv2.GaussianBlur(small, (3, 3), 0) * 5 - 1  # raw logits: any offset and scale
-    csm = rng.normal(0, 0.01, (h, w, 3)).astype(np.float32)
-    csm[truth] += rng.normal(0, 1.0, (int(truth.sum()), 3))
-    return image, cam, csm, truth
-
-
 def test_thesis_constants_are_the_defaults():
     c = LabelerConfig()
     assert (c.cam_threshold, c.csm_std_factor, c.csm_blur_kernel, c.close_kernel, c.close_iterations,
@@ -32,8 +16,8 @@ def test_thesis_constants_are_the_defaults():
     assert LabelerConfig.for_profile("thesis").min_mask_pixels == 200
 
 
-def test_bright_square_on_noise_gives_a_mask_with_high_iou():
-    image, cam, csm, truth = _scene()
+def test_bright_square_on_noise_gives_a_mask_with_high_iou(square_scene):
+    image, cam, csm, truth = square_scene()
     r = approximate_mask(image, cam, csm, LabelerConfig())
     assert r.source == "grabcut"
     assert _iou(r.mask, truth) > 0.85
@@ -46,17 +30,17 @@ def test_bright_square_on_noise_gives_a_mask_with_high_iou():
     assert whole.source == "grabcut" and _iou(whole.mask, truth) > 0.85
 
 
-def test_small_grabcut_result_falls_back_to_the_foreground_model():
-    image, cam, csm, truth = _scene()
+def test_small_grabcut_result_falls_back_to_the_foreground_model(square_scene):
+    image, cam, csm, truth = square_scene()
     cfg = LabelerConfig(min_mask_pixels=10**6)  # every GrabCut result is "too small"
     r = approximate_mask(image, cam, csm, cfg)
     assert r.source == "foreground" and r.grabcut_pixels > 0
     assert np.array_equal(r.mask, r.foreground_mask) and r.mask.any()
 
 
-def test_fallback_at_the_200_pixel_threshold():
+def test_fallback_at_the_200_pixel_threshold(square_scene):
     # a 12x12 object (144 px <= 200): whatever GrabCut finds is at most a few hundred pixels
-    image, cam, csm, truth = _scene(squares=((40, 50, 12),))
+    image, cam, csm, truth = square_scene(squares=((40, 50, 12),))
     r = approximate_mask(image, cam, csm, LabelerConfig())
     if r.grabcut_pixels <= 200:
         assert r.source == "foreground" and np.array_equal(r.mask, r.foreground_mask)
@@ -64,14 +48,14 @@ def test_fallback_at_the_200_pixel_threshold():
         assert r.source == "grabcut"
 
 
-def test_a_flat_cam_gives_an_empty_fallback_not_an_error():
-    image, _, csm, _ = _scene()
+def test_a_flat_cam_gives_an_empty_fallback_not_an_error(square_scene):
+    image, _, csm, _ = square_scene()
     r = approximate_mask(image, np.zeros((12, 16), np.float32), csm)
     assert r.source == "foreground" and not r.mask.any() and r.grabcut_pixels == -1
 
 
-def test_kinematic_prior_picks_the_object_near_the_robot():
-    image, cam, csm, truth = _scene(squares=((10, 10, 36), (50, 90, 24)))
+def test_kinematic_prior_picks_the_object_near_the_robot(square_scene):
+    image, cam, csm, truth = square_scene(squares=((10, 10, 36), (50, 90, 24)))
     near = np.zeros_like(truth)
     near[50:74, 90:114] = True
     cfg = LabelerConfig(cam_threshold=0.1)
@@ -116,10 +100,10 @@ def test_kinematic_prior_from_the_robot_pose_covers_the_object(tiny_collection):
     assert np.mean(covered) > 0.9
 
 
-def test_the_same_frame_gives_the_same_mask_whatever_opencvs_rng_did_before():
+def test_the_same_frame_gives_the_same_mask_whatever_opencvs_rng_did_before(square_scene):
     # a textured object on texture: GrabCut's k-means start (OpenCV's global RNG) changes the result
     rng = np.random.default_rng(3)
-    image, cam, csm, truth = _scene(seed=3)
+    image, cam, csm, truth = square_scene(seed=3)
     image[truth] = rng.integers(60, 255, (int(truth.sum()), 3)).astype(np.uint8)
     masks = []
     for seed in (1, 2, 3):

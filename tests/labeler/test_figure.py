@@ -1,17 +1,11 @@
-import sys
-from pathlib import Path
-
 from PIL import Image
 
 from mfpose.labeler.approximate_mask import approximate_mask
 from mfpose.labeler.figure import PANELS, labeler_figure, panels, write_figure
 
-sys.path.insert(0, str(Path(__file__).parent))
-from test_approximate_mask import _scene  # noqa: E402
 
-
-def test_twelve_panels_in_the_thesis_order(tmp_path):
-    image, cam, csm, _ = _scene()
+def test_twelve_panels_in_the_thesis_order(tmp_path, square_scene):
+    image, cam, csm, _ = square_scene()
     r = approximate_mask(image, cam, csm)
     p = panels(image, r)
     assert len(p) == 12 == len(PANELS)

@@ -12,7 +12,7 @@ ALLOWED = {"evaluate.py"}  # evaluation is the one place that compares with grou
 
 def test_labeler_modules_do_not_import_ground_truth(imported_modules):
     files = [p for p in LABELER.glob("*.py") if p.name not in ALLOWED]
-    assert {p.name for p in files} >= {"__init__.py", "classifier.py", "saliency.py", "approximate_mask.py", "figure.py"}
+    assert {p.name for p in files} >= {"__init__.py", "classifier.py", "saliency.py", "approximate_mask.py", "label.py", "figure.py"}
     for p in files:
         bad = {n for n in imported_modules(ast.parse(p.read_text())) if "ground_truth" in n}
         assert not bad, f"{p.name} imports {bad}"
@@ -20,7 +20,7 @@ def test_labeler_modules_do_not_import_ground_truth(imported_modules):
 
 def test_labeler_modules_import_with_ground_truth_blocked(monkeypatch):
     names = ["mfpose.labeler", "mfpose.labeler.classifier", "mfpose.labeler.saliency",
-             "mfpose.labeler.approximate_mask", "mfpose.labeler.figure"]  # fmt: skip
+             "mfpose.labeler.approximate_mask", "mfpose.labeler.label", "mfpose.labeler.figure"]  # fmt: skip
     for n in names:
         monkeypatch.delitem(sys.modules, n, raising=False)
     monkeypatch.setitem(sys.modules, "mfpose.data.ground_truth", None)

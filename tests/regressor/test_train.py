@@ -140,3 +140,29 @@ def test_paste_on_backgrounds_keeps_the_object_and_replaces_the_rest(tiny_collec
         object_masks(frames, images, tiny(paste_masks=str(tmp_path / "none")))
     with pytest.raises(RegressorError, match="no photos"):
         load_backgrounds(tmp_path / "seg", (48, 85))
+
+
+def test_a_tiny_regressor_beats_the_mean_pose(tiny_collection, tmp_path):
+    run = train_regressor(tiny_collection.root, tmp_path / "run", tiny(iterations=100), show_progress=False)
+    m = evaluate_regressor(run)
+    fit, test, mean = m["splits"]["train"], m["splits"]["test"], m["mean_pose_baseline"]
+    assert fit["position_cm_mean"] < 0.5 * mean["train"]["position_cm_mean"]
+    assert fit["orientation_deg_mean"] < mean["train"]["orientation_deg_mean"]
+    assert test["position_cm_mean"] < 0.6 * mean["test"]["position_cm_mean"]  # test poses sit on training positions
+
+
+@pytest.mark.parametrize("content", ["garbage", "zip of something else", "dict of other keys"])
+def test_a_file_that_is_not_a_checkpoint_is_named_in_one_sentence(tmp_path, content):
+    import zipfile
+
+    path = tmp_path / "checkpoint.pt"
+    if content == "garbage":
+        path.write_bytes(b"\x00garbage bytes, not a checkpoint")
+    elif content == "zip of something else":
+        with zipfile.ZipFile(path, "w") as z:
+            z.writestr("notes.txt", "hello")
+    else:
+        torch.save({"model": {}, "step": 3}, path)
+    with pytest.raises(RegressorError) as e:
+        load_checkpoint(path)
+    assert str(e.value) == f"not an mfpose checkpoint ({path})"

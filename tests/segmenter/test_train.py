@@ -111,3 +111,12 @@ def test_empty_labeler_masks_are_left_out_and_another_segmenter_is_refused(tiny_
     with pytest.raises(SegmenterError, match="a checkpoint of another Segmenter .*SOL mug"):
         train_segmenter(tiny_collection.root, new_run, SegmenterConfig.for_profile("tiny", object="remote"),
                         show_progress=False)  # fmt: skip
+
+
+def test_garbage_in_the_checkpoint_is_not_an_mfpose_checkpoint(tmp_path):
+    path = checkpoint_path(tmp_path)
+    path.parent.mkdir(parents=True)
+    path.write_bytes(b"garbage")
+    with pytest.raises(SegmenterError) as e:
+        load_checkpoint(path)
+    assert str(e.value) == f"not an mfpose checkpoint ({path})" and "weights_only" not in str(e.value)
