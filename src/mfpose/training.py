@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import sys
 import time
+from pathlib import Path
 from typing import Callable
 
 
@@ -65,6 +66,31 @@ class StageProgress:
         self.last_log = time.monotonic()
 
 
+def checkpoint_to_resume(path: Path, load: Callable[[Path], dict], cfg, classes: list[str], error: type[Exception],
+                         stage: str, describe: Callable) -> tuple[dict | None, object]:  # fmt: skip
+    """``(checkpoint or None, config to train with)`` for a run whose checkpoint may be at ``path``.
+
+    A run resumes with the settings it was started with (the checkpoint's config); a checkpoint of
+    another model (``cfg.model_key()`` or ``classes`` differ) is refused with ``error``, which names
+    both (``describe(config)``) and ``stage`` ("labeler", "Segmenter").
+    """
+    if not Path(path).is_file():
+        return None, cfg
+    state = load(path)
+    old = state["config"]
+    if old.model_key() != cfg.model_key() or state["classes"] != classes:
+        raise error(f"{path}: a checkpoint of another {stage} ({describe(old)}) is in this run; use another RUN "
+                    f"folder or delete {path} to train {describe(cfg)}")  # fmt: skip
+    return state, old
+
+
+def exponential_decay(optimizer, final_fraction: float, iterations: int):
+    """The scheduler that takes every rate of ``optimizer`` to ``final_fraction`` of itself in ``iterations`` steps."""
+    import torch
+
+    return torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=final_fraction ** (1.0 / max(1, iterations)))
+
+
 def check_finite(loss, step: int, error: type[Exception], hint: str) -> None:
     """``error`` with one sentence when ``loss`` (a scalar tensor) is NaN or infinite."""
     if not bool(loss.isfinite()):
@@ -97,4 +123,4 @@ def train_steps(step: Callable[[int], dict[str, float]], start: int, iterations:
     return done
 
 
-__all__ = ["StageProgress", "check_finite", "train_steps"]
+__all__ = ["StageProgress", "checkpoint_to_resume", "exponential_decay", "check_finite", "train_steps"]

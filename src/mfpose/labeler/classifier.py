@@ -38,7 +38,7 @@ from mfpose.data.augment import scale_pad_crop
 from mfpose.data.dataset import NOCLASS, Dataset, Frame
 from mfpose.data.images import load_uint8_images
 from mfpose.io import restore_stage_checkpoint, save_stage_checkpoint, write_json
-from mfpose.training import StageProgress, check_finite, train_steps
+from mfpose.training import StageProgress, check_finite, checkpoint_to_resume, exponential_decay, train_steps
 
 CHECKPOINT_FORMAT = "mfpose-labeler-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -238,14 +238,7 @@ def train_labeler(data: Path | str, run: Path | str, cfg: LabelerConfig, show_pr
     ds = Dataset.load(data)
     classes = labeler_classes(ds, cfg)
     ckpt = checkpoint_path(run)
-    state = None
-    if ckpt.is_file():
-        state = load_checkpoint(ckpt)
-        old: LabelerConfig = state["config"]
-        if old.model_key() != cfg.model_key() or state["classes"] != classes:
-            raise LabelerError(f"{ckpt}: a checkpoint of another labeler ({_describe(old)}) is in this run; "
-                               f"use another RUN folder or delete {ckpt} to train {_describe(cfg)}")  # fmt: skip
-        cfg = old  # resume with the settings the run was started with
+    state, cfg = checkpoint_to_resume(ckpt, load_checkpoint, cfg, classes, LabelerError, "labeler", _describe)
     train_frames = frames_for(ds, classes, cfg.train_splits)
     check_training_frames(ds, classes, train_frames, cfg.train_splits)
     labels = torch.tensor([classes.index(f.object) for f in train_frames])
@@ -255,8 +248,7 @@ def train_labeler(data: Path | str, run: Path | str, cfg: LabelerConfig, show_pr
     model = build_model(cfg, classes)
     params = [p for p in model.parameters() if p.requires_grad]
     optimizer = torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, nesterov=True, weight_decay=cfg.weight_decay)
-    gamma = cfg.lr_final_fraction ** (1.0 / max(1, cfg.iterations))
-    scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=gamma)
+    scheduler = exponential_decay(optimizer, cfg.lr_final_fraction, cfg.iterations)
     step, history, done = 0, [], False
     weights = model.weights
     if state is not None:

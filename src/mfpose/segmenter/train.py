@@ -35,7 +35,7 @@ from mfpose.io import restore_stage_checkpoint, save_stage_checkpoint, write_jso
 from mfpose.labeler import mask_path
 from mfpose.labeler.classifier import LabelerError, labeler_classes
 from mfpose.segmenter.models import BACKGROUND, build_model
-from mfpose.training import StageProgress, check_finite, train_steps
+from mfpose.training import StageProgress, check_finite, checkpoint_to_resume, exponential_decay, train_steps
 
 CHECKPOINT_FORMAT = "mfpose-segmenter-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -200,8 +200,7 @@ def make_optimizer(model, cfg: SegmenterConfig):
     groups = [{"params": list(model.new_parameters()), "lr": cfg.lr_new},
               {"params": list(model.finetuned_parameters()), "lr": cfg.lr_finetune}]  # fmt: skip
     optimizer = torch.optim.Adam([g for g in groups if g["params"]])
-    gamma = cfg.lr_final_fraction ** (1.0 / max(1, cfg.iterations))
-    return optimizer, torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=gamma)
+    return optimizer, exponential_decay(optimizer, cfg.lr_final_fraction, cfg.iterations)
 
 
 def train_segmenter(data: Path | str, run: Path | str, cfg: SegmenterConfig, show_progress: bool = True,
@@ -216,13 +215,7 @@ def train_segmenter(data: Path | str, run: Path | str, cfg: SegmenterConfig, sho
     cfg = SegmenterConfig.from_json(cfg.to_json())  # the caller's config is not changed
     classes = segmenter_classes(ds, run, cfg)
     ckpt = checkpoint_path(run)
-    state = load_checkpoint(ckpt) if ckpt.is_file() else None
-    if state is not None:
-        old: SegmenterConfig = state["config"]
-        if old.model_key() != cfg.model_key() or state["classes"] != classes:
-            raise SegmenterError(f"{ckpt}: a checkpoint of another Segmenter ({_describe(old)}) is in this run; use "
-                                 f"another RUN folder or delete {ckpt} to train {_describe(cfg)}")  # fmt: skip
-        cfg = old  # resume with the settings the run was started with
+    state, cfg = checkpoint_to_resume(ckpt, load_checkpoint, cfg, classes, SegmenterError, "Segmenter", _describe)
     size = tuple(cfg.image_size) if cfg.image_size else ds.image_size
     if state is None or not state["done"]:  # the labels first: a missing mask fails before any network is built
         labels, used, empty = read_labels(run, ds, training_frames(ds, classes, cfg.train_splits), classes, size)
