@@ -29,11 +29,12 @@ class StageProgress:
 
     def __enter__(self) -> "StageProgress":
         if self.show and self.stream.isatty():
+            from rich.console import Console
             from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
                                        TimeRemainingColumn)  # fmt: skip
 
             self.bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                                TimeRemainingColumn(), transient=False).__enter__()  # fmt: skip
+                                TimeRemainingColumn(), console=Console(file=self.stream)).__enter__()  # fmt: skip
         return self
 
     def __exit__(self, *exc) -> bool:
