@@ -215,6 +215,28 @@ def _no_download(cfg: LabelerConfig) -> LabelerConfig:
 
 
 # ----------------------------------------------------------------------------------------- training
+def make_optimizer(model: GapHiRes, cfg: LabelerConfig):
+    """SGD with Nesterov momentum and weight decay on the trainable parameters, the rate decayed
+    exponentially from ``lr`` to ``lr * lr_final_fraction`` over ``iterations``."""
+    params = [p for p in model.parameters() if p.requires_grad]
+    optimizer = torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, nesterov=True, weight_decay=cfg.weight_decay)
+    return optimizer, exponential_decay(optimizer, cfg.lr_final_fraction, cfg.iterations)
+
+
+def batch_logits(model: GapHiRes, cfg: LabelerConfig, gen: torch.Generator, features: torch.Tensor | None = None,
+                 images: torch.Tensor | None = None) -> torch.Tensor:  # fmt: skip
+    """Logits ``(B, K)`` of one training batch: the head on cached ``features`` of augmented copies, or
+    on augmented ``images`` ``(B, 3, H, W)`` uint8 (through the backbone, without its gradient when frozen)."""
+    if features is not None:
+        return model.head(features)[0]
+    x = augment(images, cfg, gen)
+    if not cfg.freeze_backbone:
+        return model(x)[0]
+    with torch.no_grad():
+        feats = model.backbone(x)
+    return model.head(feats)[0]
+
+
 @dataclass
 class TrainResult:
     run: Path
@@ -246,9 +268,7 @@ def train_labeler(data: Path | str, run: Path | str, cfg: LabelerConfig, show_pr
     gen = torch.Generator().manual_seed(cfg.seed)
     torch.manual_seed(cfg.seed)
     model = build_model(cfg, classes)
-    params = [p for p in model.parameters() if p.requires_grad]
-    optimizer = torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, nesterov=True, weight_decay=cfg.weight_decay)
-    scheduler = exponential_decay(optimizer, cfg.lr_final_fraction, cfg.iterations)
+    optimizer, scheduler = make_optimizer(model, cfg)
     step, history, done = 0, [], False
     weights = model.weights
     if state is not None:
@@ -278,14 +298,8 @@ def train_labeler(data: Path | str, run: Path | str, cfg: LabelerConfig, show_pr
             def train_step(i: int) -> dict[str, float]:
                 idx = sample_batch(labels, cfg, gen, len(classes))
                 y = labels[idx]
-                if cached is not None:
-                    logits, _ = model.head(cached[idx].float())
-                elif cfg.freeze_backbone:
-                    with torch.no_grad():
-                        feats = model.backbone(augment(images[idx], cfg, gen))
-                    logits, _ = model.head(feats)
-                else:
-                    logits, _ = model(augment(images[idx], cfg, gen))
+                logits = batch_logits(model, cfg, gen, cached[idx].float() if cached is not None else None,
+                                      images[idx] if cached is None else None)  # fmt: skip
                 loss = F.cross_entropy(logits, y)
                 check_finite(loss, i, LabelerError, "lower the learning rate")
                 optimizer.zero_grad(set_to_none=True)
