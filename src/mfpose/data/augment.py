@@ -28,13 +28,15 @@ def colour_jitter(x: torch.Tensor, gen: torch.Generator, brightness: float = 0.2
 
 def scale_pad_crop(images: torch.Tensor, gen: torch.Generator, scale: tuple[float, float], pad: float,
                    fill: float = 0.5, mirror: bool = False, masks: torch.Tensor | None = None,
-                   antialias: bool = False) -> tuple[torch.Tensor, torch.Tensor | None]:  # fmt: skip
+                   antialias: bool = False,
+                   centre_shrunk: bool = False) -> tuple[torch.Tensor, torch.Tensor | None]:  # fmt: skip
     """Random scale in ``scale``, pad and crop back to ``(H, W)`` at a random place, random mirror.
 
     ``images`` ``(B, 3, H, W)`` float; ``masks`` ``(B, H, W)`` class indices move with them (resized
-    nearest, padded with 0). Padding adds ``pad`` of the size on each side (more when the image shrank,
-    so that a crop always fits) and is ``fill``: mid-grey reads as "nothing" to a normalised backbone,
-    black matches segmented images. ``antialias`` low-pass filters when shrinking.
+    nearest, padded with 0). Padding adds ``pad`` of the size on each side and is ``fill``: mid-grey
+    reads as "nothing" to a normalised backbone, black matches segmented images. A shrunken image may
+    land anywhere in the frame (give or take ``pad``), or with ``centre_shrunk`` only ``pad`` away from
+    the centre (the Regressor's orientation view). ``antialias`` low-pass filters when shrinking.
     Returns ``(images, masks)`` (``masks`` ``None`` without them), the images in ``[0, 1]``.
     """
     _, _, h, w = images.shape
@@ -43,9 +45,15 @@ def scale_pad_crop(images: torch.Tensor, gen: torch.Generator, scale: tuple[floa
     for i in range(len(images)):
         s = scale[0] + (scale[1] - scale[0]) * float(torch.rand((), generator=gen))
         sh, sw = max(8, round(h * s)), max(8, round(w * s))
-        pad_h, pad_w = max(ph, h - sh + ph), max(pw, w - sw + pw)
+        if centre_shrunk:  # a canvas of the larger of both sizes plus the padding, the image in its centre
+            ch, cw = max(sh, h) + 2 * ph, max(sw, w) + 2 * pw
+            top, left = (ch - sh) // 2, (cw - sw) // 2
+            pads = (left, cw - sw - left, top, ch - sh - top)
+        else:  # enough padding that the crop may hold any part of the image
+            pad_h, pad_w = max(ph, h - sh + ph), max(pw, w - sw + pw)
+            pads = (pad_w, pad_w, pad_h, pad_h)
         img = F.interpolate(images[i : i + 1], size=(sh, sw), mode="bilinear", align_corners=False, antialias=antialias)
-        img = F.pad(img, (pad_w, pad_w, pad_h, pad_h), value=fill)
+        img = F.pad(img, pads, value=fill)
         y0 = int(torch.randint(0, img.shape[-2] - h + 1, (), generator=gen))
         x0 = int(torch.randint(0, img.shape[-1] - w + 1, (), generator=gen))
         flip = mirror and float(torch.rand((), generator=gen)) < 0.5
@@ -53,7 +61,7 @@ def scale_pad_crop(images: torch.Tensor, gen: torch.Generator, scale: tuple[floa
         xs.append(img.flip(-1) if flip else img)
         if masks is not None:
             m = F.interpolate(masks[i : i + 1, None].float(), size=(sh, sw), mode="nearest")
-            m = F.pad(m, (pad_w, pad_w, pad_h, pad_h), value=0)[0, 0, y0 : y0 + h, x0 : x0 + w].long()
+            m = F.pad(m, pads, value=0)[0, 0, y0 : y0 + h, x0 : x0 + w].long()
             ys.append(m.flip(-1) if flip else m)
     return torch.stack(xs), (torch.stack(ys) if masks is not None else None)
 

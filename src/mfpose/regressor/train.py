@@ -124,33 +124,47 @@ class _Siblings(nn.Module):
 # ----------------------------------------------------------------------------- augmented base features
 
 
-@torch.no_grad()
-def base_features(extract, images: torch.Tensor, batch: int = 16) -> torch.Tensor:
+def augmented_features(model, images: torch.Tensor, gen: torch.Generator, crop=None, paste=None,
+                       batch: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
+    """Base features of one augmented copy of ``images``, for the position and the orientation sibling.
+
+    Pasted on a photo when ``paste = (masks, backgrounds)`` (:func:`paste_on_backgrounds`), colour
+    jitter for both siblings, then :func:`orientation_view` for the orientation one; the base runs on
+    ``batch`` images at a time (``None``: all at once).
+    """
+    coloured = colour_jitter(images if paste is None else paste_on_backgrounds(images, *paste, gen), gen)
+    f_pos = _in_batches(model.base, coloured, batch)
+    return f_pos, _in_batches(model.orientation_features, orientation_view(coloured, gen, crop), batch)
+
+
+def _in_batches(extract, images: torch.Tensor, batch: int | None) -> torch.Tensor:
+    """``extract(images)``, on ``batch`` images at a time (``None``: all at once)."""
+    if batch is None:
+        return extract(images)
     return torch.cat([extract(images[i : i + batch]) for i in range(0, len(images), batch)]) if len(images) else images
 
 
 def orientation_view(images: torch.Tensor, gen: torch.Generator, crop: tuple | None) -> torch.Tensor:
     """The spatially augmented copy for the orientation sibling: scale + pad-crop of the whole image
-    (the thesis; black padding, as segmented images), or a jittered object-centred crop when
+    (the thesis; black padding, as segmented images; the object stays near the centre), or a jittered
+    object-centred crop when
     ``crop = (cropper, label positions, objects)``."""
     if crop is None:
-        return scale_pad_crop(images, gen, ORIENTATION_SCALE, ORIENTATION_PAD, fill=0.0)[0]
+        return scale_pad_crop(images, gen, ORIENTATION_SCALE, ORIENTATION_PAD, fill=0.0, centre_shrunk=True)[0]
     cropper, positions, objects = crop
     return cropper.crop(images, cropper.boxes(positions, objects, jitter=cropper.jitter, gen=gen))
 
 
 def augmented_feature_cache(model, images: torch.Tensor, copies: int, gen: torch.Generator, crop=None, progress=None,
                             paste=None):  # fmt: skip
-    """Base features of ``copies`` augmented versions of each image: ``(copies, N, C, h, w)`` twice.
-
-    Copy k of image i: pasted on a photo when ``paste = (masks, backgrounds)`` (:func:`paste_on_backgrounds`),
-    colour jitter for both siblings, then :func:`orientation_view` for the orientation one.
-    """
+    """Base features of ``copies`` augmented versions of each image (:func:`augmented_features`):
+    ``(copies, N, C, h, w)`` twice, float16."""
     f_pos, f_ori = [], []
     for _ in range(copies):
-        coloured = colour_jitter(images if paste is None else paste_on_backgrounds(images, *paste, gen), gen)
-        f_pos.append(base_features(model.base, coloured).half())
-        f_ori.append(base_features(model.orientation_features, orientation_view(coloured, gen, crop)).half())
+        with torch.no_grad():
+            pos, ori = augmented_features(model, images, gen, crop, paste, batch=16)
+        f_pos.append(pos.half())
+        f_ori.append(ori.half())
         if progress:
             progress()
     return torch.stack(f_pos), torch.stack(f_ori)
@@ -240,9 +254,8 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
                 k = torch.randint(0, cfg.augment_copies, (len(idx),), generator=gen)
                 f_pos, f_ori = cache[0][k, idx].float(), cache[1][k, idx].float()
             else:
-                x = images[idx] if paste is None else paste_on_backgrounds(images[idx], paste[0][idx], paste[1], gen)
-                coloured = colour_jitter(x, gen)
-                f_pos, f_ori = model.base(coloured), model.orientation_features(orientation_view(coloured, gen, crop_of(idx)))
+                f_pos, f_ori = augmented_features(model, images[idx], gen, crop_of(idx),
+                                                  None if paste is None else (paste[0][idx], paste[1]))
             pred_p, pred_q = trainer(f_pos, f_ori)
             lp, lq = pose_loss(cfg.loss, pred_p, pred_q, targets_p[idx], targets[idx, 3:])
             opt.zero_grad(set_to_none=True)
@@ -261,5 +274,5 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
     return run if rank == 0 else None
 
 
-__all__ = ["train_regressor", "load_backgrounds", "object_masks", "make_cropper", "augmented_feature_cache",
-           "orientation_view"]  # fmt: skip
+__all__ = ["train_regressor", "load_backgrounds", "object_masks", "make_cropper", "augmented_features",
+           "augmented_feature_cache", "orientation_view"]  # fmt: skip
