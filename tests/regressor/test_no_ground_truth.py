@@ -26,6 +26,7 @@ def test_training_and_evaluating_run_without_ground_truth(tiny_collection, tmp_p
 
     data = tmp_path / "data"  # the collection without truth.csv and gt_masks/: nothing can read them
     shutil.copytree(tiny_collection.root, data, ignore=shutil.ignore_patterns("truth.csv", "gt_masks"))
+    monkeypatch.setattr(mfpose, "regressor", mfpose.regressor)  # the fresh imports below rebind it: undo that too
     for n in MODULES:
         monkeypatch.delitem(sys.modules, n, raising=False)
     monkeypatch.setitem(sys.modules, "mfpose.data.ground_truth", None)  # and importing the readers fails
