@@ -18,14 +18,14 @@ from mfpose.model.object_model import ModelError, ObjectModel
 
 def labeler_masks(run: Path) -> Path:
     """The folder of a run's Labeler masks: ``RUN/masks`` (a ``mfpose label`` run) or its pipeline group's."""
-    from mfpose.pipeline import stage_folder
+    from mfpose.runs import stage_folder
 
     return stage_folder(run) / "masks"
 
 
 def run_object(run: Path) -> str | None:
     """The object a run's Labeler learned (SOL), when it says."""
-    from mfpose.pipeline import stage_folder
+    from mfpose.runs import stage_folder
 
     path = stage_folder(run) / "labeler" / "config.json"
     if not path.is_file():
