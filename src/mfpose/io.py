@@ -95,6 +95,9 @@ def load_stage_checkpoint(path: str | Path, error: type[Exception], stage: str, 
     except Exception:  # noqa: BLE001  (torch's own message would suggest weights_only=False: never that)
         state = None
     if not isinstance(state, dict) or not set(CHECKPOINT_KEYS) <= set(state):
+        if isinstance(state, dict) and str(state.get("format", "")).startswith("mfpose-"):  # before this schema
+            raise error(f"{path}: a {stage} checkpoint of an older mfpose ({state['format']}); run `{command}` "
+                        "in a new folder")  # fmt: skip
         raise error(f"not an mfpose checkpoint ({path})")
     if state["format"] != format:
         raise error(f"{path}: not a {stage} checkpoint (it comes from another model)")

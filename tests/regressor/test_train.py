@@ -166,3 +166,9 @@ def test_a_file_that_is_not_a_checkpoint_is_named_in_one_sentence(tmp_path, cont
     with pytest.raises(RegressorError) as e:
         load_checkpoint(path)
     assert str(e.value) == f"not an mfpose checkpoint ({path})"
+
+
+def test_a_checkpoint_of_the_layout_before_the_stage_schema_says_so(tmp_path):
+    torch.save({"format": "mfpose-regressor-1", "model": {}, "step": 3, "config": {}}, tmp_path / "checkpoint.pt")
+    with pytest.raises(RegressorError, match=r"older mfpose \(mfpose-regressor-1\); run `mfpose regress train`"):
+        load_checkpoint(tmp_path / "checkpoint.pt")
