@@ -368,7 +368,9 @@ def regress_train(
     """Train the Regressor on one object (or all) and evaluate it; resumes an interrupted run."""
     from mfpose.backbones import WeightsUnavailable
     from mfpose.data.dataset import DatasetError
-    from mfpose.regressor.train import RegressorError, train_regressor
+    from mfpose.regressor.evaluate import evaluate_regressor
+    from mfpose.regressor.predict import RegressorError
+    from mfpose.regressor.train import train_regressor
 
     try:
         cfg = RegressorConfig.for_profile(
@@ -382,7 +384,8 @@ def regress_train(
             dropout=dropout, orientation_init=orientation_init, seed=seed, threads=threads,
         )  # fmt: skip
         with writing(run):
-            metrics = train_regressor(data, run, cfg)
+            trained = train_regressor(data, run, cfg)
+            metrics = evaluate_regressor(trained, data) if trained else None  # DDP: rank 0 evaluates
     except (RegressorError, DatasetError, WeightsUnavailable, ValueError) as e:
         fail(str(e))
     if metrics:
@@ -409,8 +412,8 @@ def evaluate_cmd(
 ) -> None:
     """Per-split pose errors, the mean-pose baseline, predictions.csv, plots; merged into RUN/metrics.json."""
     from mfpose.data.dataset import DatasetError
-    from mfpose.evaluation.evaluate import evaluate_regressor
-    from mfpose.regressor.train import RegressorError
+    from mfpose.regressor.evaluate import evaluate_regressor
+    from mfpose.regressor.predict import RegressorError
 
     try:
         with writing(run):

@@ -11,7 +11,9 @@ from typer.testing import CliRunner
 from mfpose.cli import app
 from mfpose.config import RegressorConfig
 from mfpose.data.dataset import Dataset
-from mfpose.regressor.train import RegressorError, load_checkpoint, select_frames, train_regressor
+from mfpose.regressor.evaluate import evaluate_regressor
+from mfpose.regressor.predict import RegressorError, load_checkpoint, select_frames
+from mfpose.regressor.train import train_regressor
 
 runner = CliRunner()
 
@@ -58,7 +60,7 @@ def test_positions_split_holds_out_whole_grid_positions(tiny_collection):
 
 def test_vgg16_sibs_train_without_the_cache(tiny_collection, tmp_path):
     cfg = tiny(backbone="vgg16", pretrained=False, feature_cache=False, iterations=3)
-    m = train_regressor(tiny_collection.root, tmp_path / "vgg", cfg, show_progress=False)
+    m = evaluate_regressor(train_regressor(tiny_collection.root, tmp_path / "vgg", cfg, show_progress=False))
     assert m["splits"]["test"]["n"] > 0 and np.isfinite(m["splits"]["test"]["position_cm_mean"])
 
 
@@ -75,7 +77,7 @@ def test_empty_split_and_foreign_checkpoint_fail_clearly(tiny_collection, tmp_pa
     run.mkdir()
     torch.save({"state_dict": {}}, run / "checkpoint.pt")
     result = runner.invoke(app, ["evaluate", str(run), "--data", str(tiny_collection.root)])
-    assert result.exit_code == 1 and "not an mfpose regressor checkpoint" in result.output
+    assert result.exit_code == 1 and "not an mfpose checkpoint" in result.output
 
 
 def test_ddp_with_two_cpu_processes(tiny_collection, tmp_path):
@@ -102,12 +104,15 @@ def test_orientation_crop_is_centred_on_the_object(tiny_collection, tmp_path):
         ys, xs = np.nonzero(load_gt_mask(ds.root, f))
         assert x1 < xs.mean() < x2 and y1 < ys.mean() < y2  # the object is inside its window
         assert (x2 - x1) > np.ptp(xs)  # and the window holds all of it across
-    m = train_regressor(tiny_collection.root, tmp_path / "crop", tiny(orientation_crop=24, orientation_end="stride8"), show_progress=False)
+    run = train_regressor(tiny_collection.root, tmp_path / "crop", tiny(orientation_crop=24, orientation_end="stride8"), show_progress=False)
+    m = evaluate_regressor(run)
     assert m["regressor"]["orientation_crop"] == 24 and np.isfinite(m["splits"]["test2"]["orientation_deg_mean"])
 
 
 def test_paste_on_backgrounds_keeps_the_object_and_replaces_the_rest(tiny_collection, tmp_path):
-    from mfpose.regressor.train import image_paths, load_backgrounds, object_masks, paste_on_backgrounds
+    from mfpose.data.augment import paste_on_backgrounds
+    from mfpose.regressor.predict import image_paths
+    from mfpose.regressor.train import load_backgrounds, object_masks
 
     photo = np.zeros((30, 40, 3), np.uint8)
     photo[..., 1] = 200  # a green photo
@@ -135,3 +140,35 @@ def test_paste_on_backgrounds_keeps_the_object_and_replaces_the_rest(tiny_collec
         object_masks(frames, images, tiny(paste_masks=str(tmp_path / "none")))
     with pytest.raises(RegressorError, match="no photos"):
         load_backgrounds(tmp_path / "seg", (48, 85))
+
+
+def test_a_tiny_regressor_beats_the_mean_pose(tiny_collection, tmp_path):
+    run = train_regressor(tiny_collection.root, tmp_path / "run", tiny(iterations=100), show_progress=False)
+    m = evaluate_regressor(run)
+    fit, test, mean = m["splits"]["train"], m["splits"]["test"], m["mean_pose_baseline"]
+    assert fit["position_cm_mean"] < 0.5 * mean["train"]["position_cm_mean"]
+    assert fit["orientation_deg_mean"] < mean["train"]["orientation_deg_mean"]
+    assert test["position_cm_mean"] < 0.6 * mean["test"]["position_cm_mean"]  # test poses sit on training positions
+
+
+@pytest.mark.parametrize("content", ["garbage", "zip of something else", "dict of other keys"])
+def test_a_file_that_is_not_a_checkpoint_is_named_in_one_sentence(tmp_path, content):
+    import zipfile
+
+    path = tmp_path / "checkpoint.pt"
+    if content == "garbage":
+        path.write_bytes(b"\x00garbage bytes, not a checkpoint")
+    elif content == "zip of something else":
+        with zipfile.ZipFile(path, "w") as z:
+            z.writestr("notes.txt", "hello")
+    else:
+        torch.save({"model": {}, "step": 3}, path)
+    with pytest.raises(RegressorError) as e:
+        load_checkpoint(path)
+    assert str(e.value) == f"not an mfpose checkpoint ({path})"
+
+
+def test_a_checkpoint_of_the_layout_before_the_stage_schema_says_so(tmp_path):
+    torch.save({"format": "mfpose-regressor-1", "model": {}, "step": 3, "config": {}}, tmp_path / "checkpoint.pt")
+    with pytest.raises(RegressorError, match=r"older mfpose \(mfpose-regressor-1\); run `mfpose regress train`"):
+        load_checkpoint(tmp_path / "checkpoint.pt")

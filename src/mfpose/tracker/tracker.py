@@ -77,7 +77,7 @@ class PoseNet(nn.Module):
             classifier.backbone = None  # its weights are the Regressor's base: do not hold them twice
 
     def regressor_size(self, h: int, w: int) -> tuple[int, int]:
-        """The Regressor's input size for an image of ``h`` x ``w`` (as ``mfpose.regressor.train.input_size``)."""
+        """The Regressor's input size for an image of ``h`` x ``w`` (as ``mfpose.regressor.predict.input_size``)."""
         return max(16, round(h * self.image_scale)), max(16, round(w * self.image_scale))
 
     def shares(self, h: int, w: int) -> bool:
@@ -152,7 +152,7 @@ class Tracker:
              data: Path | str | None = None) -> "Tracker":  # fmt: skip
         """The tracker of a run folder: the Regressor at ``RUN/regressor/`` (a pipeline run) or ``RUN/``,
         the Segmenter at ``RUN/segmenter/``, the Labeler's classifier at ``RUN/labeler/`` (for a
-        pipeline run, both in its shared group, :func:`mfpose.pipeline.stage_folder`).
+        pipeline run, both in its shared group, :func:`mfpose.runs.stage_folder`).
 
         ``segment``: ``None`` segments when the Regressor was trained on segmented images, and for a
         segment-and-paste Regressor when a Segmenter is there (its mask then only gives the confidence);
@@ -160,7 +160,7 @@ class Tracker:
         ``presence``: use the Labeler's classifier as the presence signal when not segmenting.
         ``data``: a dataset whose camera model the overlays use (default: the Regressor's own).
         """
-        from mfpose.regressor.train import RegressorError, load_regressor
+        from mfpose.regressor.predict import RegressorError, load_regressor
 
         run = Path(run)
         reg_dir = run / "regressor" if (run / "regressor" / "checkpoint.pt").is_file() else run
@@ -174,11 +174,11 @@ class Tracker:
         camera = _camera(data, reg_dir)
         if cfg.input == "segmented" and segment is False:
             raise TrackerError(f"{reg_dir}: this Regressor was trained on segmented images; it needs the Segmenter")
-        from mfpose.pipeline import PipelineError, stage_folder
+        from mfpose.runs import RunFolderError, stage_folder
 
         try:
             stages = stage_folder(run)  # a pipeline run's Labeler and Segmenter are in its shared group
-        except PipelineError as e:
+        except RunFolderError as e:
             raise TrackerError(str(e)) from None
         if segment is None:
             # segment-and-paste needs no Segmenter to regress, but its mask is the presence signal that holds in
