@@ -80,11 +80,12 @@ CHECKPOINT_KEYS = ("format", "version", "model", "optimizer", "scheduler", "step
 
 
 def load_stage_checkpoint(path: str | Path, error: type[Exception], stage: str, command: str, format: str,
-                          version: int) -> dict:  # fmt: skip
+                          version: int, upgrades: dict[str, Callable[[dict], dict]] | None = None) -> dict:  # fmt: skip
     """A stage's checkpoint (:func:`save_stage_checkpoint`), loaded with ``weights_only=True`` on the CPU
     and checked to be ``format`` at ``version``; otherwise ``error`` with one sentence naming the file
     (``stage``: e.g. "Labeler"; ``command``: how to make one). Anything that is not a checkpoint of
-    this schema (garbage, another pickle or zip, a dict of other keys) is "not an mfpose checkpoint"."""
+    this schema (garbage, another pickle or zip, a dict of other keys) is "not an mfpose checkpoint".
+    ``upgrades``: an older layout's ``format`` -> a function giving this schema's dict from it."""
     import torch
 
     path = Path(path)
@@ -94,6 +95,8 @@ def load_stage_checkpoint(path: str | Path, error: type[Exception], stage: str, 
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception:  # noqa: BLE001  (torch's own message would suggest weights_only=False: never that)
         state = None
+    if isinstance(state, dict) and state.get("format") in (upgrades or {}):
+        state = upgrades[state["format"]](state)
     if not isinstance(state, dict) or not set(CHECKPOINT_KEYS) <= set(state):
         if isinstance(state, dict) and str(state.get("format", "")).startswith("mfpose-"):  # before this schema
             raise error(f"{path}: a {stage} checkpoint of an older mfpose ({state['format']}); run `{command}` "

@@ -172,3 +172,22 @@ def test_a_checkpoint_of_the_layout_before_the_stage_schema_says_so(tmp_path):
     torch.save({"format": "mfpose-regressor-1", "model": {}, "step": 3, "config": {}}, tmp_path / "checkpoint.pt")
     with pytest.raises(RegressorError, match=r"older mfpose \(mfpose-regressor-1\); run `mfpose regress train`"):
         load_checkpoint(tmp_path / "checkpoint.pt")
+
+
+def test_a_checkpoint_of_the_older_layout_still_predicts_the_same(tiny_collection, tmp_path):
+    from mfpose.regressor.predict import load_regressor
+
+    run = train_regressor(tiny_collection.root, tmp_path / "new", tiny(iterations=4), show_progress=False)
+    new = torch.load(run / "checkpoint.pt", weights_only=True)
+    old = tmp_path / "old"  # what mfpose wrote before the shared schema (the thesis28 grid's runs)
+    old.mkdir()
+    torch.save({"crop": new["crop"], "format": "mfpose-regressor-1", "model": new["model"], "optimizer": new["optimizer"],
+                "step": new["step"], "generator": new["rng"], "torch_rng": new["torch_rng"],
+                "config": json.loads(new["config"]), "position_mean": new["position_mean"],
+                "position_std": new["position_std"]}, old / "checkpoint.pt")  # fmt: skip
+    images = torch.rand(2, 3, *tiny_collection.image_size)
+    from mfpose.regressor.predict import predict_poses
+
+    (m_new, _, norm_new, _), (m_old, cfg, norm_old, _) = load_regressor(run), load_regressor(old)
+    assert cfg.iterations == 4 and load_checkpoint(old / "checkpoint.pt")["done"]
+    assert np.array_equal(predict_poses(m_new, norm_new, images), predict_poses(m_old, norm_old, images))

@@ -101,10 +101,18 @@ def load_checkpoint(path: Path) -> dict:
     """A Regressor checkpoint, its ``config`` a :class:`RegressorConfig`; one clear :class:`RegressorError`
     when it is missing, not an mfpose checkpoint, or another stage's."""
     state = load_stage_checkpoint(path, RegressorError, "Regressor", "mfpose regress train", CHECKPOINT_FORMAT,
-                                  CHECKPOINT_VERSION)  # fmt: skip
+                                  CHECKPOINT_VERSION, upgrades={"mfpose-regressor-1": _from_regressor_1})  # fmt: skip
     state["config"] = RegressorConfig.from_json(json.loads(state["config"]))
     state["history"] = json.loads(state["history"])
     return state
+
+
+def _from_regressor_1(old: dict) -> dict:
+    """A checkpoint of the layout before the stages shared one schema (runs of the thesis28 grid) in this one."""
+    config = old.get("config") if isinstance(old.get("config"), dict) else {}
+    done = int(old.get("step", 0)) >= int(config.get("iterations", 0))
+    return {**{k: v for k, v in old.items() if k != "generator"}, "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
+            "scheduler": None, "config": json.dumps(config), "rng": old.get("generator"), "history": "[]", "done": done}  # fmt: skip
 
 
 def load_regressor(run: Path):
