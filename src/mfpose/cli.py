@@ -80,7 +80,9 @@ def data_validate(
     skip_images: bool = typer.Option(False, help="Check the manifests only, not every image file."),
 ) -> None:
     """Check a dataset and name every problem; exit 0 only when it is valid."""
-    from mfpose.data.dataset import Dataset, validate_dataset
+    from mfpose.data.dataset import Dataset
+    from mfpose.data.schema import SPLITS
+    from mfpose.data.validate import validate_dataset
 
     problems = validate_dataset(root, check_images=not skip_images)
     if problems:
@@ -90,7 +92,7 @@ def data_validate(
             err.print(f"... and {len(problems) - 200} more", highlight=False)
         fail(f"{root}: {len(problems)} problem{'s' if len(problems) > 1 else ''}")
     ds = Dataset.load(root)
-    counts = {s: len(ds.select(s)) for s in ("train", "val", "test", "test2", "test2_bg")}
+    counts = {s: len(ds.select(s)) for s in SPLITS}
     console.print(f"{root}: valid, {len(ds.frames)} frames (" + ", ".join(f"{k} {v}" for k, v in counts.items() if v) + ")")
 
 
@@ -124,7 +126,7 @@ def demo(
     """Collect a small simulated dataset, run the pipeline as Baseline and Segmented, write the report."""
     from mfpose.config import CollectConfig, PipelineConfig
     from mfpose.data.contact_sheet import write_contact_sheet
-    from mfpose.data.dataset import validate_dataset
+    from mfpose.data.validate import validate_dataset
     from mfpose.data.sim.collect import CollectionError, collect_sim, collection_summary
     from mfpose.evaluation.report import write_report
     from mfpose.experiments import Experiment, run_experiments

@@ -19,12 +19,12 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from mfpose.config import PipelineConfig
+from mfpose.data.schema import SPLITS
 from mfpose.io import read_json_object, write_json
 from mfpose.pipeline import PipelineError, group_name, run_pipeline
 
 OBJECTS = ("mug", "pitcher", "remote")
 LOSSES = ("mse+mse", "mse+quatdif")
-SUMMARY_SPLITS = ("train", "val", "test", "test2", "test2_bg")
 SUMMARY_METRICS = ("n", "position_cm_mean", "orientation_deg_mean", "position_cm_median", "orientation_deg_median")
 
 
@@ -141,7 +141,7 @@ def experiment_row(out: Path, e: Experiment) -> dict:
     if not record.is_file() or not read_json_object(record, PipelineError).get("done"):
         return row
     m = read_json_object(run / "metrics.json", PipelineError)
-    pick = lambda d: {s: {k: d[s][k] for k in SUMMARY_METRICS if k in d[s]} for s in SUMMARY_SPLITS if s in d}  # noqa: E731
+    pick = lambda d: {s: {k: d[s][k] for k in SUMMARY_METRICS if k in d[s]} for s in SPLITS if s in d}  # noqa: E731
     row.update(status="done", splits=pick(m.get("splits", {})), mean_pose_baseline=pick(m.get("mean_pose_baseline", {})),
                labeler_iou=m.get("labeler_iou"), cam_iou=m.get("cam_iou"), segmenter_iou=m.get("segmenter_iou"))  # fmt: skip
     return row

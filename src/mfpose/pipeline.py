@@ -35,6 +35,8 @@ from typing import Callable
 
 from mfpose.config import LabelerConfig, PipelineConfig, RegressorConfig
 from mfpose.data.dataset import NOCLASS, Dataset
+from mfpose.data.paths import inside
+from mfpose.data.schema import NEW_ENVIRONMENT_SPLITS
 from mfpose.io import read_json_object, write_json
 
 STAGE_VERSION = 1  # bump when a stage's outputs change meaning, so old stamps no longer match
@@ -218,7 +220,7 @@ def _labeler_figures(data: Path, folder: Path) -> None:
     for f in _figure_frames(ds, [c for c in model.classes if c != NOCLASS], ("test",)):
         lab = label_frame(model, cfg, ds, f)
         title = f"{f.frame_id}: top class {model.classes[lab.saliency.top]} ({lab.saliency.probs.max():.2f})"
-        write_figure(folder / "figures" / f"labeler_{f.frame_id}.png", lab.image, lab.result, title)
+        write_figure(inside(folder / "figures", f"labeler_{f.frame_id}.png", f"frame_id {f.frame_id!r}"), lab.image, lab.result, title)
 
 
 def _segment(data: Path, folder: Path, scfg, show_progress: bool) -> None:
@@ -236,11 +238,12 @@ def _segmented_figure(data: Path, folder: Path) -> None:
 
     from mfpose.data.dataset import read_image_checked
     from mfpose.io import write_image
+    from mfpose.segmenter.predict import segmented_path
 
     ds = Dataset.load(data)
     rows = []
-    for f in _figure_frames(ds, [c for c in ds.classes if c != NOCLASS], ("test", "test2", "test2_bg")):
-        seg_path = folder / "segmented" / f.image  # the Segmenter's contract: RUN/segmented/<image path>
+    for f in _figure_frames(ds, [c for c in ds.classes if c != NOCLASS], ("test", *NEW_ENVIRONMENT_SPLITS)):
+        seg_path = segmented_path(folder, f)  # the Segmenter's contract: RUN/segmented/<image path>
         if seg_path.is_file():
             raw, seg = read_image_checked(ds.image_path(f)), read_image_checked(seg_path, ds.image_size)
             rows.append(np.concatenate([raw, np.full((raw.shape[0], 4, 3), 255, np.uint8), seg], 1))

@@ -6,7 +6,8 @@ import pytest
 from typer.testing import CliRunner
 
 from mfpose.cli import app
-from mfpose.data.dataset import Dataset, DatasetError, validate_dataset
+from mfpose.data.dataset import Dataset, DatasetError
+from mfpose.data.validate import validate_dataset
 
 runner = CliRunner()
 

@@ -49,3 +49,28 @@ def test_errors_are_one_sentence(tiny_collection, new_run, tmp_path):
     r = runner.invoke(app, ["segment", "train", data, str(new_run), "--model", "faithful", "--profile", "tiny",
                             "--weights", str(tmp_path / "missing.pth"), "--object", "mug"])  # fmt: skip
     assert r.exit_code == 1 and "missing.pth: weights file does not exist" in _text(r)
+
+
+def test_segment_run_never_writes_outside_the_run(tiny_collection, trained_run, tmp_path):
+    """A frames.csv naming an image by absolute path: `segment run` once overwrote that file (issue 17)."""
+    import csv
+
+    victim = tmp_path / "victim.jpg"
+    shutil.copyfile(tiny_collection.image_path(tiny_collection.select("test", ["mug"])[0]), victim)
+    before = victim.read_bytes()
+    data, run = tmp_path / "data", tmp_path / "run"
+    shutil.copytree(tiny_collection.root, data)
+    shutil.copytree(trained_run, run)
+    with open(data / "frames.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    row = next(r for r in rows if r["split"] == "test" and r["object"] == "mug")
+    row["image"] = str(victim)
+    with open(data / "frames.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]), lineterminator="\n")
+        w.writeheader()
+        w.writerows(rows)
+    outside = sorted(p for p in tmp_path.rglob("*") if not p.is_relative_to(run))
+    r = runner.invoke(app, ["segment", "run", str(data), str(run), "--splits", "test"])
+    assert r.exit_code == 1 and f"column image {str(victim)!r} is absolute" in _text(r) and "Traceback" not in r.output
+    assert victim.read_bytes() == before
+    assert sorted(p for p in tmp_path.rglob("*") if not p.is_relative_to(run)) == outside

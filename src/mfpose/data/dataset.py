@@ -1,4 +1,4 @@
-"""The mfpose dataset format (SPEC §3): read, write and validate.
+"""The mfpose dataset format (SPEC §3): read and write (:mod:`mfpose.data.validate` checks one).
 
 A dataset is a folder::
 
@@ -20,33 +20,18 @@ from __future__ import annotations
 
 import csv
 import io
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Sequence
 
 import numpy as np
 
+from mfpose.data.paths import inside, path_problem
+from mfpose.data.schema import (  # noqa: F401  (TRAINING_SPLITS: still imported from here by regressor.train)
+    EE_COLUMNS, FORMAT_VERSION, FRAME_COLUMNS, NOCLASS, POSE_COLUMNS, REQUIRED_COLUMNS, SPLITS, TRAINING_SPLITS,
+    DatasetError, parse_pose,
+)
 from mfpose.io import read_json_object, write_json, write_text
-
-FORMAT_VERSION = 1
-NOCLASS = "noclass"
-SPLITS = ("train", "val", "test", "test2", "test2_bg")
-TRAINING_SPLITS = ("train", "val", "test")  # rounds of the training environment
-EE_COLUMNS = ("ee_x", "ee_y", "ee_z", "ee_qx", "ee_qy", "ee_qz", "ee_qw")
-POSE_COLUMNS = ("x", "y", "z", "qx", "qy", "qz", "qw")
-FRAME_COLUMNS = (
-    "frame_id", "image", "object", "class_id", "round", "environment", "split",
-    "position_index", "rotation_index", "t", *EE_COLUMNS, *POSE_COLUMNS,
-)  # fmt: skip
-REQUIRED_COLUMNS = (
-    "frame_id", "image", "object", "class_id", "round", "environment", "split", *EE_COLUMNS, *POSE_COLUMNS,
-)  # fmt: skip
-QUAT_TOLERANCE = 1e-3
-
-
-class DatasetError(ValueError):
-    """A dataset that cannot be used; the message names the file and the problem."""
 
 
 @dataclass
@@ -98,22 +83,24 @@ class Round:
     targets: int = 0
     reached: int = 0
     ik_failures: int = 0
+    frames: int | None = None  # frames written; None: one per reached target (grid mode)
     extra: dict = field(default_factory=dict)
 
     def to_json(self) -> dict:
         return {
             "object": self.object, "round": self.round, "environment": self.environment, "grasp": self.grasp,
             "D": self.D, "targets": self.targets, "reached": self.reached, "ik_failures": self.ik_failures,
-            **self.extra,
+            **({} if self.frames is None else {"frames": self.frames}), **self.extra,
         }  # fmt: skip
 
     @classmethod
     def from_json(cls, d: dict) -> "Round":
-        known = {"object", "round", "environment", "grasp", "D", "targets", "reached", "ik_failures"}
+        known = {"object", "round", "environment", "grasp", "D", "targets", "reached", "ik_failures", "frames"}
         return cls(
             object=d["object"], round=int(d["round"]), environment=d.get("environment", ""),
             grasp=d.get("grasp", ""), D=d.get("D"), targets=int(d.get("targets", 0)),
             reached=int(d.get("reached", 0)), ik_failures=int(d.get("ik_failures", 0)),
+            frames=None if d.get("frames") is None else int(d["frames"]),
             extra={k: v for k, v in d.items() if k not in known},
         )  # fmt: skip
 
@@ -158,7 +145,8 @@ class Dataset:
         return None if o is None else np.asarray(o, dtype=np.float64)
 
     def image_path(self, frame: Frame) -> Path:
-        return self.root / frame.image
+        """The frame's image file, inside the dataset folder (else a :class:`DatasetError` naming the row)."""
+        return inside(self.root, frame.image, f"{self.root / 'frames.csv'} (frame_id {frame.frame_id!r})")
 
     def select(self, split: str | Sequence[str] | None = None, objects: Sequence[str] | None = None) -> list[Frame]:
         """Frames of the given split(s) and object(s) (``None``: all), in file order."""
@@ -180,10 +168,9 @@ class Dataset:
         root = Path(root)
         if not root.is_dir():
             raise DatasetError(f"{root}: no such dataset folder")
-        info = _read_json(root / "dataset.json")
-        rounds_doc = _read_json(root / "rounds.json")
-        rounds = [Round.from_json(r) for r in rounds_doc.get("rounds", [])]
-        frames, problems = _read_frames(root / "frames.csv", info.get("classes", []))
+        info = read_info(root / "dataset.json")
+        rounds = read_rounds(root / "rounds.json")
+        frames, problems = read_frames(root / "frames.csv", info["classes"])
         if problems:
             raise DatasetError(problems[0] + (f" (and {len(problems) - 1} more problems)" if len(problems) > 1 else ""))
         return cls(root=root, info=info, frames=frames, rounds=rounds)
@@ -222,79 +209,82 @@ def write_frames_csv(path: Path, frames: Sequence[Frame]) -> None:
     write_text(path, buf.getvalue())
 
 
-def _read_json(path: Path) -> dict:
-    return read_json_object(path, DatasetError)
+def read_info(path: Path) -> dict:
+    """``dataset.json``, checked to hold ``classes`` (names) and ``image_size`` (two positive integers)."""
+    info = read_json_object(path, DatasetError)
+    classes, size = info.get("classes"), info.get("image_size")
+    if not (isinstance(classes, list) and classes and all(isinstance(c, str) for c in classes)):
+        raise DatasetError(f"{path}: 'classes' must be a non-empty list of names, not {classes!r}")
+    if not (isinstance(size, list) and len(size) == 2 and all(type(v) is int and v > 0 for v in size)):
+        raise DatasetError(f"{path}: 'image_size' must be [height, width] in pixels, not {size!r}")
+    return info
 
 
-def _parse_float(row: dict, col: str, where: str, problems: list[str]) -> float | None:
-    text = (row.get(col) or "").strip()
+def read_rounds(path: Path) -> list[Round]:
+    """The rounds of ``rounds.json``; a :class:`DatasetError` naming the file for a malformed one."""
+    entries = read_json_object(path, DatasetError).get("rounds", [])
+    if not isinstance(entries, list):
+        raise DatasetError(f"{path}: 'rounds' must be a list")
     try:
-        v = float(text)
-    except ValueError:
-        problems.append(f"{where}: column {col} is {text!r}, not a number")
-        return None
-    if not math.isfinite(v):
-        problems.append(f"{where}: column {col} is {text}")
-        return None
-    return v
+        return [Round.from_json(r) for r in entries]
+    except (KeyError, TypeError, ValueError, AttributeError) as e:
+        raise DatasetError(f"{path}: malformed round ({type(e).__name__}: {e})") from None
 
 
-def _parse_pose(row: dict, cols: Sequence[str], where: str, problems: list[str]) -> np.ndarray | None:
-    n_before = len(problems)
-    vals = [_parse_float(row, c, where, problems) for c in cols]
-    if len(problems) > n_before:
-        return None
-    pose = np.array(vals, dtype=np.float64)
-    norm = float(np.linalg.norm(pose[3:]))
-    if abs(norm - 1.0) > QUAT_TOLERANCE:
-        problems.append(f"{where}: quaternion {','.join(cols[3:])} has norm {norm:.4f}, not 1")
-        return None
-    return pose
-
-
-def _read_frames(path: Path, classes: Sequence[str]) -> tuple[list[Frame], list[str]]:
+def read_frames(path: Path, classes: Sequence[str]) -> tuple[list[Frame], list[str]]:
     """Parse ``frames.csv`` into frames; every row-level problem is named by file, line and column."""
     if not path.is_file():
         return [], [f"{path}: missing"]
+    try:
+        with path.open(newline="", encoding="utf-8") as fh:
+            return _parse_frames(path, csv.DictReader(fh), classes)
+    except (UnicodeDecodeError, csv.Error) as e:
+        return [], [f"{path}: not a readable CSV file ({e})"]
+
+
+def _parse_frames(path: Path, reader: csv.DictReader, classes: Sequence[str]) -> tuple[list[Frame], list[str]]:
+    header = reader.fieldnames or []
+    missing = [c for c in REQUIRED_COLUMNS if c not in header]
+    if missing:
+        return [], [f"{path}: missing columns {', '.join(missing)}"]
     problems: list[str] = []
     frames: list[Frame] = []
-    with path.open(newline="") as fh:
-        reader = csv.DictReader(fh)
-        header = reader.fieldnames or []
-        missing = [c for c in REQUIRED_COLUMNS if c not in header]
-        if missing:
-            return [], [f"{path}: missing columns {', '.join(missing)}"]
-        for line, row in enumerate(reader, start=2):
-            where = f"{path} line {line} (frame_id {row.get('frame_id')!r})"
-            n_before = len(problems)
-            ee = _parse_pose(row, EE_COLUMNS, where, problems)
-            label_cells = [(row.get(c) or "").strip() for c in POSE_COLUMNS]
-            obj = (row.get("object") or "").strip()
-            pose = None
-            if any(label_cells) or obj != NOCLASS:
-                pose = _parse_pose(row, POSE_COLUMNS, where, problems)
-            try:
-                class_id, rnd = int(row["class_id"]), int(row["round"])
-            except ValueError:
-                problems.append(f"{where}: class_id and round must be integers")
-                continue
-            if obj not in classes:
-                problems.append(f"{where}: object {obj!r} is not one of the classes {list(classes)} of dataset.json")
-            elif classes.index(obj) != class_id:
-                problems.append(f"{where}: class_id {class_id} but {obj!r} is class {classes.index(obj)} in dataset.json")
-            if row["split"] not in SPLITS:
-                problems.append(f"{where}: split {row['split']!r} is not one of {', '.join(SPLITS)}")
-            if len(problems) > n_before or ee is None:
-                continue
-            frames.append(
-                Frame(
-                    frame_id=row["frame_id"], image=row["image"], object=obj, class_id=class_id, round=rnd,
-                    environment=row["environment"], split=row["split"], ee_pose=ee, pose=pose,
-                    position_index=int(row.get("position_index") or -1),
-                    rotation_index=int(row.get("rotation_index") or -1),
-                    t=float(row.get("t") or 0.0),
-                )
-            )  # fmt: skip
+    for line, row in enumerate(reader, start=2):
+        row = {k: (v if isinstance(v, str) else "") for k, v in row.items() if k is not None}  # short rows: empty cells
+        where = f"{path} line {line} (frame_id {row['frame_id']!r})"
+        n_before = len(problems)
+        ee = parse_pose(row, EE_COLUMNS, where, problems)
+        label_cells = [row.get(c, "").strip() for c in POSE_COLUMNS]
+        obj = row["object"].strip()
+        pose = None
+        if any(label_cells) or obj != NOCLASS:
+            pose = parse_pose(row, POSE_COLUMNS, where, problems)
+        try:
+            class_id, rnd = int(row["class_id"]), int(row["round"])
+            position, rotation = int(row.get("position_index") or -1), int(row.get("rotation_index") or -1)
+            t = float(row.get("t") or 0.0)
+        except ValueError:
+            problems.append(f"{where}: class_id, round, position_index and rotation_index must be integers, t a number")
+            continue
+        for col in ("frame_id", "image"):  # both name files: the image, and per-frame outputs of the stages
+            problem = path_problem(row[col])
+            if problem:
+                problems.append(f"{where}: column {col} {row[col]!r} {problem}; a dataset names files inside its folder")
+        if obj not in classes:
+            problems.append(f"{where}: object {obj!r} is not one of the classes {list(classes)} of dataset.json")
+        elif classes.index(obj) != class_id:
+            problems.append(f"{where}: class_id {class_id} but {obj!r} is class {classes.index(obj)} in dataset.json")
+        if row["split"] not in SPLITS:
+            problems.append(f"{where}: split {row['split']!r} is not one of {', '.join(SPLITS)}")
+        if len(problems) > n_before or ee is None:
+            continue
+        frames.append(
+            Frame(
+                frame_id=row["frame_id"], image=row["image"], object=obj, class_id=class_id, round=rnd,
+                environment=row["environment"], split=row["split"], ee_pose=ee, pose=pose,
+                position_index=position, rotation_index=rotation, t=t,
+            )
+        )  # fmt: skip
     return frames, problems
 
 
@@ -312,73 +302,8 @@ def read_image_checked(path: Path, size: tuple[int, int] | None = None) -> np.nd
         with Image.open(path) as im:
             im.load()
             arr = np.asarray(im.convert("RGB"))
-    except (OSError, UnidentifiedImageError, SyntaxError, ValueError) as e:
+    except (OSError, UnidentifiedImageError, Image.DecompressionBombError, SyntaxError, ValueError) as e:
         raise DatasetError(f"{path}: image cannot be read ({e})") from None
     if size is not None and arr.shape[:2] != tuple(size):
         raise DatasetError(f"{path}: image is {arr.shape[0]}x{arr.shape[1]}, the dataset says {size[0]}x{size[1]}")
     return arr
-
-
-def validate_dataset(root: str | Path, check_images: bool = True) -> list[str]:
-    """Every problem of a dataset folder, one sentence each (empty list: valid).
-
-    Checks the three manifests, each row (numbers, NaN, unit quaternions, classes, splits, duplicate
-    ids), every image (present, decodable, of the declared size), split leaks between rounds and
-    environments, and the simulator's ``truth.csv`` and ``gt_masks/`` where present.
-    """
-    root = Path(root)
-    if not root.is_dir():
-        return [f"{root}: no such dataset folder"]
-    problems: list[str] = []
-    try:
-        info = _read_json(root / "dataset.json")
-    except DatasetError as e:
-        return [str(e)]
-    for key in ("classes", "image_size"):
-        if key not in info:
-            problems.append(f"{root / 'dataset.json'}: missing key {key!r}")
-    if problems:
-        return problems
-    size = tuple(int(v) for v in info["image_size"])
-    try:
-        rounds = [Round.from_json(r) for r in _read_json(root / "rounds.json").get("rounds", [])]
-    except (DatasetError, KeyError, TypeError, ValueError) as e:
-        problems.append(str(e) if isinstance(e, DatasetError) else f"{root / 'rounds.json'}: malformed round ({e})")
-        rounds = []
-    frames, row_problems = _read_frames(root / "frames.csv", info["classes"])
-    problems += row_problems
-    if not frames and not row_problems:
-        problems.append(f"{root / 'frames.csv'}: no frames")
-
-    seen: dict[str, int] = {}
-    for f in frames:
-        seen[f.frame_id] = seen.get(f.frame_id, 0) + 1
-    problems += [f"{root / 'frames.csv'}: frame_id {k!r} appears {n} times" for k, n in seen.items() if n > 1]
-
-    known_rounds = {(r.object, r.round) for r in rounds}
-    round_splits: dict[tuple[str, int], set[str]] = {}
-    for f in frames:
-        round_splits.setdefault((f.object, f.round), set()).add(f.split)
-    for key, splits in sorted(round_splits.items()):
-        if rounds and key not in known_rounds:
-            problems.append(f"{root / 'rounds.json'}: no entry for round {key[1]} of {key[0]!r}")
-        kinds = {"train" if s in TRAINING_SPLITS else s for s in splits}
-        if len(kinds) > 1:
-            problems.append(f"{root / 'frames.csv'}: round {key[1]} of {key[0]!r} leaks across splits {sorted(splits)}")
-    train_envs = {f.environment for f in frames if f.split in TRAINING_SPLITS}
-    for split in ("test2", "test2_bg"):
-        leaked = train_envs & {f.environment for f in frames if f.split == split}
-        if leaked:
-            problems.append(f"{root / 'frames.csv'}: environment {sorted(leaked)} appears in training splits and in {split}")
-
-    if check_images:
-        for f in frames:
-            try:
-                read_image_checked(root / f.image, size)
-            except DatasetError as e:
-                problems.append(f"{e} (frame_id {f.frame_id!r})")
-
-    from mfpose.data.ground_truth import validate_ground_truth
-
-    problems += validate_ground_truth(root, frames, size, check_images)
-    return problems

@@ -12,7 +12,9 @@ from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
-from mfpose.data.dataset import POSE_COLUMNS, DatasetError, _parse_pose
+from mfpose.data.masks import read_mask
+from mfpose.data.paths import inside
+from mfpose.data.schema import POSE_COLUMNS, DatasetError, parse_pose
 from mfpose.io import write_text
 
 if TYPE_CHECKING:
@@ -22,22 +24,16 @@ TRUTH_COLUMNS = ("frame_id", *POSE_COLUMNS)
 
 
 def gt_mask_path(root: Path, frame: "Frame") -> Path:
-    """``gt_masks/<same relative path and stem as the image>.png``."""
+    """``gt_masks/<same relative path and stem as the image>.png``, inside the dataset folder."""
     rel = Path(frame.image)
-    if rel.parts and rel.parts[0] == "images":
+    if len(rel.parts) > 1 and rel.parts[0] == "images":
         rel = Path(*rel.parts[1:])
-    return Path(root) / "gt_masks" / rel.with_suffix(".png")
+    return inside(Path(root) / "gt_masks", rel.as_posix(), f"{Path(root) / 'frames.csv'} (frame_id {frame.frame_id!r})", ".png")
 
 
 def load_gt_mask(root: Path, frame: "Frame") -> np.ndarray:
     """The ground-truth mask ``(H, W)`` bool of a frame (all False for a frame without the object)."""
-    import cv2
-
-    path = gt_mask_path(root, frame)
-    mask = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if mask is None:
-        raise DatasetError(f"{path}: ground-truth mask is missing or unreadable (frame_id {frame.frame_id!r})")
-    return mask > 127
+    return read_mask(gt_mask_path(root, frame), what="ground-truth mask", hint=f"frame_id {frame.frame_id!r}")
 
 
 def read_truth(root: Path) -> dict[str, np.ndarray]:
@@ -54,15 +50,18 @@ def read_truth(root: Path) -> dict[str, np.ndarray]:
 def _read_truth(path: Path) -> tuple[dict[str, np.ndarray], list[str]]:
     truth: dict[str, np.ndarray] = {}
     problems: list[str] = []
-    with path.open(newline="") as fh:
-        reader = csv.DictReader(fh)
-        missing = [c for c in TRUTH_COLUMNS if c not in (reader.fieldnames or [])]
-        if missing:
-            return {}, [f"{path}: missing columns {', '.join(missing)}"]
-        for line, row in enumerate(reader, start=2):
-            pose = _parse_pose(row, POSE_COLUMNS, f"{path} line {line} (frame_id {row['frame_id']!r})", problems)
-            if pose is not None:
-                truth[row["frame_id"]] = pose
+    try:
+        with path.open(newline="", encoding="utf-8") as fh:
+            reader = csv.DictReader(fh)
+            missing = [c for c in TRUTH_COLUMNS if c not in (reader.fieldnames or [])]
+            if missing:
+                return {}, [f"{path}: missing columns {', '.join(missing)}"]
+            for line, row in enumerate(reader, start=2):
+                pose = parse_pose(row, POSE_COLUMNS, f"{path} line {line} (frame_id {row['frame_id']!r})", problems)
+                if pose is not None:
+                    truth[row["frame_id"]] = pose
+    except (UnicodeDecodeError, csv.Error) as e:
+        return {}, [f"{path}: not a readable CSV file ({e})"]
     return truth, problems
 
 
@@ -77,8 +76,6 @@ def write_truth(path: Path, truth: Sequence[tuple[str, np.ndarray]]) -> None:
 
 def validate_ground_truth(root: Path, frames: Sequence["Frame"], size: tuple[int, int], check_images: bool) -> list[str]:
     """Problems of ``truth.csv`` and ``gt_masks/`` where the dataset has them."""
-    import cv2
-
     root = Path(root)
     problems: list[str] = []
     if (root / "truth.csv").is_file():
@@ -89,10 +86,8 @@ def validate_ground_truth(root: Path, frames: Sequence["Frame"], size: tuple[int
             problems.append(f"{root / 'truth.csv'}: no row for {len(lacking)} object frames, e.g. {lacking[0]!r}")
     if check_images and (root / "gt_masks").is_dir():
         for f in frames:
-            path = gt_mask_path(root, f)
-            mask = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.is_file() else None
-            if mask is None:
-                problems.append(f"{path}: ground-truth mask is missing or unreadable (frame_id {f.frame_id!r})")
-            elif mask.shape != tuple(size):
-                problems.append(f"{path}: mask is {mask.shape[0]}x{mask.shape[1]}, the dataset says {size[0]}x{size[1]}")
+            try:
+                read_mask(gt_mask_path(root, f), size, what="ground-truth mask", hint=f"frame_id {f.frame_id!r}")
+            except DatasetError as e:
+                problems.append(str(e))
     return problems

@@ -29,6 +29,8 @@ from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
+from mfpose.data.paths import frame_output
+
 if TYPE_CHECKING:
     from mfpose.config import LabelerConfig
     from mfpose.data.dataset import Dataset, Frame
@@ -46,12 +48,12 @@ ALGORITHM_FIELDS = (
 
 def mask_path(run: Path | str, frame: "Frame") -> Path:
     """``RUN/masks/<the image's path relative to the dataset, suffix .png>`` (object = 255)."""
-    return Path(run) / "masks" / Path(frame.image).with_suffix(".png")
+    return frame_output(run, "masks", frame, ".png")
 
 
 def cam_mask_path(run: Path | str, frame: "Frame") -> Path:
     """The CAM-only mask of a frame: ``RUN/labeler/cam_masks/<image path>.png``."""
-    return Path(run) / "labeler" / "cam_masks" / Path(frame.image).with_suffix(".png")
+    return frame_output(run, "labeler/cam_masks", frame, ".png")
 
 
 def kinematic_prior(ds: "Dataset", frame: "Frame", cfg: "LabelerConfig") -> "Prior | None":

@@ -18,6 +18,7 @@ import numpy as np
 
 from mfpose.data.dataset import NOCLASS, Dataset, DatasetError
 from mfpose.data.ground_truth import load_gt_mask
+from mfpose.data.masks import read_mask
 from mfpose.evaluation.evaluate import MetricsFileError, merge_metrics
 from mfpose.labeler import cam_mask_path, mask_path
 from mfpose.labeler.classifier import LabelerError, labeler_dir
@@ -36,12 +37,7 @@ def iou(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def _read_mask(path: Path) -> np.ndarray:
-    import cv2
-
-    m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.is_file() else None
-    if m is None:
-        raise LabelerError(f"{path}: mask is missing or unreadable; run `mfpose label run` first")
-    return m > 127
+    return read_mask(path, error=LabelerError, hint="run `mfpose label run` first")
 
 
 def _mean(v: Sequence[float]) -> float | None:

@@ -22,6 +22,9 @@ from torch import nn
 
 from mfpose.config import RegressorConfig
 from mfpose.data.dataset import NOCLASS, TRAINING_SPLITS, Dataset, DatasetError, Frame
+from mfpose.data.masks import read_mask
+from mfpose.data.paths import frame_output
+from mfpose.data.schema import SPLITS
 from mfpose.data.transforms import colour_jitter, load_images, scale_pad_crop
 from mfpose.io import atomic_write, write_json
 from mfpose.losses import pose_loss
@@ -47,7 +50,7 @@ def select_frames(ds: Dataset, cfg: RegressorConfig) -> dict[str, list[Frame]]:
         frames = _resplit_by_position(frames, cfg.seed)
     elif cfg.split != "thesis":
         raise RegressorError(f"unknown split {cfg.split!r}; choose thesis or positions")
-    splits = {s: [f for f in frames if f.split == s] for s in ("train", "val", "test", "test2", "test2_bg")}
+    splits = {s: [f for f in frames if f.split == s] for s in SPLITS}
     for s in ("train", "test"):
         if not splits[s]:
             raise RegressorError(f"{ds.root}: the {s} split of {cfg.objects!r} is empty")
@@ -78,7 +81,7 @@ def image_paths(ds: Dataset, frames: list[Frame], cfg: RegressorConfig, training
     if not cfg.segmented_dir:
         what = "--paste-backgrounds" if cfg.paste_backgrounds else "--input segmented"
         raise RegressorError(f"{what} needs --segmented-dir (the folder `mfpose segment run` wrote)")
-    return [Path(cfg.segmented_dir) / f.image for f in frames]
+    return [frame_output(cfg.segmented_dir, ".", f) for f in frames]
 
 
 def load_backgrounds(folder: Path | str, size: tuple[int, int]) -> list[torch.Tensor]:
@@ -109,11 +112,8 @@ def object_masks(frames: list[Frame], images: torch.Tensor, cfg: RegressorConfig
     h, w = images.shape[-2:]
     out = torch.empty(len(frames), 1, h, w)
     for i, f in enumerate(frames):
-        path = Path(cfg.paste_masks) / Path(f.image).with_suffix(".png")
-        m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.is_file() else None
-        if m is None:
-            raise RegressorError(f"{path}: mask is missing or unreadable (--paste-masks needs one per training image)")
-        out[i, 0] = torch.from_numpy(cv2.resize(m, (w, h), interpolation=cv2.INTER_AREA)).float() / 255
+        m = read_mask(frame_output(cfg.paste_masks, ".", f, ".png"), error=RegressorError, hint="--paste-masks needs one per training image")
+        out[i, 0] = torch.from_numpy(cv2.resize(m.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA))
     return out
 
 

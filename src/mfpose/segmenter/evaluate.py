@@ -23,6 +23,7 @@ import torch
 
 from mfpose.data.dataset import NOCLASS, SPLITS, Dataset, read_image_checked
 from mfpose.data.ground_truth import load_gt_mask
+from mfpose.data.paths import inside
 from mfpose.evaluation.evaluate import MetricsFileError, merge_metrics
 from mfpose.io import write_image
 from mfpose.labeler import mask_path
@@ -91,7 +92,7 @@ def evaluate_segmenter(data: Path | str, run: Path | str, overlays: int = 0, spl
                 rows.append((f, iou(own, gt), lab_iou, not own.any()))
                 if f.frame_id in pictures:
                     picture = overlay_picture(image, pred, gt)
-                    write_image(segmenter_dir(run) / "overlays" / f.split / f"{f.frame_id}.png", picture)
+                    write_image(inside(segmenter_dir(run) / "overlays" / f.split, f"{f.frame_id}.png", f"frame_id {f.frame_id!r}"), picture)
             if prog:
                 prog.advance(task, len(chunk))
 

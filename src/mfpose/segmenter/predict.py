@@ -28,6 +28,7 @@ import torch.nn.functional as F
 
 from mfpose.config import SegmenterConfig
 from mfpose.data.dataset import NOCLASS, Dataset, DatasetError, Frame, read_image_checked
+from mfpose.data.paths import frame_output
 from mfpose.io import write_image, write_json
 from mfpose.labeler import _read_log
 from mfpose.labeler.classifier import _progress
@@ -130,7 +131,7 @@ def segmented_dir(run: Path | str) -> Path:
 
 def segmented_path(run: Path | str, frame: Frame) -> Path:
     """``RUN/segmented/<the image's path relative to the dataset>`` (same format)."""
-    return segmented_dir(run) / frame.image
+    return frame_output(run, "segmented", frame)
 
 
 def segment_frames(ds: Dataset, classes: Sequence[str], splits: Sequence[str] | None = None) -> list[Frame]:

@@ -29,6 +29,7 @@ import torch.nn.functional as F
 
 from mfpose.config import LabelerConfig, SegmenterConfig, load_config, save_config
 from mfpose.data.dataset import NOCLASS, Dataset, Frame
+from mfpose.data.masks import read_mask
 from mfpose.data.transforms import colour_jitter
 from mfpose.io import restore_stage_checkpoint, save_stage_checkpoint, write_json
 from mfpose.labeler import mask_path
@@ -83,19 +84,11 @@ def training_frames(ds: Dataset, classes: Sequence[str], splits: Sequence[str]) 
 def read_label(run: Path | str, frame: Frame, classes: Sequence[str], size: tuple[int, int]) -> np.ndarray:
     """The Labeler's mask of ``frame`` as class indices ``(H, W)`` uint8 at the dataset's ``size``:
     the frame's class where the mask is set, 0 elsewhere; all 0 for a noclass frame."""
-    import cv2
-
     if frame.object == NOCLASS:
         return np.zeros(size, np.uint8)
-    path = mask_path(run, frame)
-    mask = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.is_file() else None
-    if mask is None:
-        raise SegmenterError(f"{path}: the Labeler's mask of frame {frame.frame_id!r} is missing or unreadable; "
-                             f"run `mfpose label run` on split {frame.split}")  # fmt: skip
-    if mask.shape != tuple(size):
-        raise SegmenterError(f"{path}: mask is {mask.shape[0]}x{mask.shape[1]}, the dataset's images are "
-                             f"{size[0]}x{size[1]}")  # fmt: skip
-    return ((mask > 127) * classes.index(frame.object)).astype(np.uint8)
+    mask = read_mask(mask_path(run, frame), size, SegmenterError, f"the Labeler's mask of frame {frame.frame_id!r}",
+                     f"run `mfpose label run` on split {frame.split}")  # fmt: skip
+    return (mask * classes.index(frame.object)).astype(np.uint8)
 
 
 def read_labels(run: Path, ds: Dataset, frames: Sequence[Frame], classes: Sequence[str],

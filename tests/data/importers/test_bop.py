@@ -12,7 +12,8 @@ import pytest
 from typer.testing import CliRunner
 
 from mfpose.cli import app
-from mfpose.data.dataset import Dataset, validate_dataset
+from mfpose.data.dataset import Dataset
+from mfpose.data.validate import validate_dataset
 from mfpose.data.ground_truth import gt_mask_path
 from mfpose.data.importers import ImporterError
 from mfpose.data.importers.bop import import_bop, load_model_points, read_ply

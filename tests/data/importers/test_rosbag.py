@@ -6,7 +6,8 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from typer.testing import CliRunner
 
 from mfpose.cli import app
-from mfpose.data.dataset import Dataset, read_image_checked, validate_dataset
+from mfpose.data.dataset import Dataset, read_image_checked
+from mfpose.data.validate import validate_dataset
 from mfpose.data.importers import ImporterError
 from mfpose.data.importers.rosbag import import_rosbag, parse_rounds
 from mfpose.geometry import pose_compose, relative_object_pose

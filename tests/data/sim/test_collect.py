@@ -12,7 +12,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from mfpose.config import CollectConfig
-from mfpose.data.dataset import Dataset, validate_dataset
+from mfpose.data.dataset import Dataset
+from mfpose.data.validate import validate_dataset
 from mfpose.data.ground_truth import load_gt_mask, read_truth
 from mfpose.data.sim.collect import CollectionError, collect_sim, grid_targets, plan_rounds
 from mfpose.data.sim.scene import default_camera

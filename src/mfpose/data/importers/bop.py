@@ -37,10 +37,11 @@ from pathlib import Path
 
 import numpy as np
 
-from mfpose.data.dataset import NOCLASS, Dataset, Frame, Round, new_info, write_frames_csv
+from mfpose.data.dataset import NOCLASS, Dataset, DatasetError, Frame, Round, new_info, write_frames_csv
 from mfpose.data.importers import (
     IDENTITY_POSE, ImporterError, copy_file, format_list, image_size_of, prepare_out, random_splits,
 )  # fmt: skip
+from mfpose.data.masks import read_mask
 from mfpose.geometry import matrix_to_quat, quat_rotate
 from mfpose.io import read_json_object, write_image, write_json, write_text
 
@@ -489,17 +490,17 @@ def _read_models(models: Path, obj_id: int) -> tuple[np.ndarray, np.ndarray, flo
 
 def _write_masks(per_scene, out: Path, vertices, faces, K, size) -> str:
     """Write ``gt_masks/`` for every frame: BOP ``mask_visib`` where the scene has it, else rendered silhouettes."""
-    import cv2
-
     kinds = set()
     for scene, fs in per_scene:
         for f in fs:
             dst = out / "gt_masks" / f.scene / f"{f.im_id:06d}.png"
-            visib = scene / "mask_visib" / f"{f.im_id:06d}_{f.gt_index:06d}.png"
-            mask = cv2.imread(str(visib), cv2.IMREAD_GRAYSCALE) if visib.is_file() else None
-            if mask is not None and mask.shape == tuple(size):
+            try:
+                mask = read_mask(scene / "mask_visib" / f"{f.im_id:06d}_{f.gt_index:06d}.png", size)
+            except DatasetError:
+                mask = None
+            if mask is not None:
                 kinds.add("visible")
-                write_image(dst, np.where(mask > 127, 255, 0).astype(np.uint8))
+                write_image(dst, mask.astype(np.uint8) * 255)
             else:
                 kinds.add("silhouette")
                 write_image(dst, render_silhouette(vertices, faces, f.pose, K, size))

@@ -22,8 +22,9 @@ from pathlib import Path, PurePosixPath
 
 import numpy as np
 
-from mfpose.data.dataset import NOCLASS, SPLITS, TRAINING_SPLITS, Frame, Round, new_info, write_frames_csv
+from mfpose.data.dataset import Frame, Round, new_info, write_frames_csv
 from mfpose.data.importers import IDENTITY_POSE, ImporterError, copy_file, image_size_of, prepare_out, random_splits
+from mfpose.data.schema import NEW_ENVIRONMENT_SPLITS, NOCLASS, SPLITS, TRAINING_SPLITS
 from mfpose.io import write_json
 
 POSE_KEYS = ("x", "y", "z", "qx", "qy", "qz", "qw")
@@ -131,7 +132,7 @@ def import_folder(images: str | Path, poses: str | Path, out: str | Path, object
         for e, s in zip(todo, random_splits(len(todo), rng)):
             e["split"] = s
     train_envs = {e["env"] for e in entries if e["split"] in TRAINING_SPLITS}
-    for split in ("test2", "test2_bg"):
+    for split in NEW_ENVIRONMENT_SPLITS:
         shared = train_envs & {e["env"] for e in entries if e["split"] == split}
         if shared:
             raise ImporterError(f"{poses}: environment {sorted(shared)} is in training splits and in {split}")

@@ -29,6 +29,8 @@ from scipy.spatial.transform import Rotation
 from mfpose.config import CollectConfig, save_config
 from mfpose.data.dataset import NOCLASS, Dataset, Frame, Round, new_info, write_frames_csv
 from mfpose.data.ground_truth import gt_mask_path, write_truth
+from mfpose.data.paths import frame_output
+from mfpose.data.schema import SPLITS
 from mfpose.geometry import pose_compose, pose_inverse, relative_object_pose
 from mfpose.io import write_image, write_json
 
@@ -195,7 +197,7 @@ def collect_round(cfg: CollectConfig, plan: RoundPlan, out: Path, tick: Callable
                 ee_pose=E, pose=relative_object_pose(E, D, O) if has_object else None,
                 position_index=k, rotation_index=j, t=t,
             )  # fmt: skip
-            write_image(out / frame.image, rgb, cfg.jpeg_quality)
+            write_image(frame_output(out, ".", frame), rgb, cfg.jpeg_quality)
             write_image(gt_mask_path(out, frame), mask.astype(np.uint8) * 255)
             frames.append(frame)
             if has_object:
@@ -212,7 +214,7 @@ def collect_round(cfg: CollectConfig, plan: RoundPlan, out: Path, tick: Callable
         "round": Round(
             object=plan.object, round=plan.round, environment=plan.environment, grasp=plan.grasp or "",
             D=None if D is None else D.tolist(), targets=int(targets.shape[0] * targets.shape[1]),
-            reached=len(reached), ik_failures=failures,
+            reached=len(reached), ik_failures=failures, frames=len(frames),
             extra={"split": plan.split or "train/val/test", "grasp_in_hand": None if grasp is None else grasp.tolist()},
         ).to_json(),
     }  # fmt: skip
@@ -352,7 +354,7 @@ def collection_summary(ds: Dataset) -> list[dict]:
     rows = []
     for obj in ds.classes:
         train = ds.select("train", [obj])
-        for split in ("train", "val", "test", "test2", "test2_bg"):
+        for split in SPLITS:
             frames = ds.select(split, [obj])
             if not frames:
                 continue
