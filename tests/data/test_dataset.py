@@ -138,3 +138,14 @@ def test_contact_sheet_draws_axes(tiny_collection, tmp_path):
     assert sheet.shape[0] > 48 and sheet.shape[1] == 4 * 214
     red = (sheet[..., 0] > 200) & (sheet[..., 1] < 80) & (sheet[..., 2] < 80)
     assert red.sum() > 20  # the x axes (and the red mug)
+
+
+def test_a_frames_csv_cut_at_a_row_boundary_is_invalid(copy):
+    """rounds.json counts each round's frames: a frames.csv that lost its last rows is not a smaller valid dataset."""
+    lines = (copy / "frames.csv").read_text().splitlines(keepends=True)
+    (copy / "frames.csv").write_text("".join(lines[:-3]))
+    problems = validate_dataset(copy, check_images=False)
+    last = Dataset.load(copy).frames[-1]
+    assert len(problems) == 1 and f"round {last.round} of {last.object!r} has" in problems[0], problems
+    assert "rounds.json says" in problems[0]
+    assert "rounds.json says" in problems_of(copy)

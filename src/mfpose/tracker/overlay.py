@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from mfpose.data.contact_sheet import draw_axes
+from mfpose.data.paths import inside
 from mfpose.geometry import pose_compose, pose_inverse
 from mfpose.io import write_image
 
@@ -79,7 +80,7 @@ class OverlayWriter:
 
     def write(self, name: str, image: np.ndarray) -> None:
         if not self.video:
-            write_image(self.target / f"{Path(name).stem}.jpg", image)
+            write_image(inside(self.target, f"{Path(name).stem}.jpg", f"frame {name!r}"), image)
         else:
             import cv2
 
