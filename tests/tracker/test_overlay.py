@@ -41,3 +41,17 @@ def test_mask_is_tinted_and_overlays_are_written_as_video_or_images(tmp_path):
     with OverlayWriter(tmp_path / "frames") as w:
         w.write("a.png", out)
     assert (tmp_path / "frames" / "a.jpg").is_file()
+
+
+def test_a_video_of_an_odd_width_keeps_every_column(tmp_path):
+    """mp4v stores even sizes: an 85-wide frame lost its last column (issue 17); it gets a black one instead."""
+    import cv2
+
+    img = np.full((49, 85, 3), 40, np.uint8)
+    img[:, -1] = (255, 255, 255)  # the column an even crop would lose
+    with OverlayWriter(tmp_path / "v.mp4", fps=5) as w:
+        for i in range(3):
+            w.write(f"f{i}", img)
+    ok, frame = cv2.VideoCapture(str(tmp_path / "v.mp4")).read()
+    assert ok and frame.shape[:2] == (50, 86)
+    assert frame[:49, 84].mean() > 200 and frame[:49, :83].mean() < 60 and frame[:, 85].mean() < 60

@@ -52,3 +52,23 @@ def test_jitter_measures_frame_to_frame_change_and_error_jitter_removes_the_moti
     noisy = truth.copy()
     noisy[1::2, 0] += 0.01
     assert np.isclose(error_jitter(noisy, truth)["error_jitter_cm"], 1.0)
+
+
+def test_tracking_a_labeler_folder_says_the_regressor_is_missing(tiny_run, tiny_collection, tmp_path):
+    """It said "checkpoint.pt: no checkpoint" (issue 17)."""
+    import shutil
+
+    shutil.copytree(tiny_run / "labeler", tmp_path / "lab" / "labeler")
+    r = runner.invoke(app, ["track", str(tmp_path / "lab"), "test", "--data", str(tiny_collection.root), "--out", str(tmp_path / "p.csv")])
+    text = " ".join(r.output.split())
+    assert r.exit_code == 1 and f"{tmp_path / 'lab'}: no Regressor to track with" in text and "Traceback" not in r.output
+
+
+def test_the_summary_names_the_filter(tiny_run, tiny_collection, tmp_path):
+    """--filter none was summarised as "filter: PoseFilter" (issue 17)."""
+    for name in ("none", "slerp"):
+        r = runner.invoke(app, ["track", str(tiny_run), "test", "--data", str(tiny_collection.root), "--out",
+                                str(tmp_path / "p.csv"), "--filter", name, "--threads", "1"])  # fmt: skip
+        assert r.exit_code == 0, r.output
+        assert f"filter: {name})" in " ".join(r.output.split())
+        assert json.loads(summary_path(tmp_path / "p.csv").read_text())["filter"] == name

@@ -64,7 +64,7 @@ def test_the_filter_restarts_after_a_loss():
 
 
 def test_load_and_update_fail_with_one_sentence(tiny_run, tmp_path):
-    with pytest.raises(TrackerError, match="no checkpoint"):
+    with pytest.raises(TrackerError, match=f"^{tmp_path}: no Regressor to track with"):
         Tracker.load(tmp_path)
     with pytest.raises(TrackerError, match="no Segmenter"):
         Tracker.load(tiny_run, segment=True)
@@ -96,3 +96,43 @@ def test_load_runs_the_runs_segmenter(tiny_run, tiny_collection, tmp_path):
     est = tracker.update(read_image_checked(tiny_collection.image_path(frame)))
     assert est.mask.shape == (48, 85) and est.latency_ms["segment"] > 0
     assert est.confidence == pytest.approx(min(1.0, est.mask.mean() / tracker.mask_reference))
+
+
+def test_an_image_of_another_size_is_resized_once_said_or_refused(tiny_run, tiny_collection):
+    """Images of another size than training gave other poses without a word (issue 17)."""
+    import cv2
+
+    ds = Dataset.load(tiny_collection.root)
+    image = read_image_checked(ds.image_path(ds.select("test", ["mug"])[0]))
+    big = cv2.resize(image, (170, 96), interpolation=cv2.INTER_CUBIC)
+    said = []
+    tracker = Tracker.load(tiny_run, report=said.append)
+    assert tracker.image_size == (48, 85)
+    poses = [tracker.update(big).raw_pose for _ in range(2)]
+    want = tracker.update(cv2.resize(big, (85, 48), interpolation=cv2.INTER_AREA)).raw_pose
+    assert np.allclose(poses, want, atol=1e-6)
+    assert said == ["the images are 96x170, this run was trained on 48x85: resizing them to 48x85"]
+    with pytest.warns(UserWarning, match="resizing them to 48x85"):
+        Tracker.load(tiny_run).update(big)
+    with pytest.raises(TrackerError, match=r"^the image is 96x170 but this run was trained on 48x85 images; [^.]*\)$"):
+        Tracker.load(tiny_run, on_size_mismatch="refuse").update(big)
+    with pytest.raises(TrackerError, match="choose resize or refuse"):
+        Tracker.load(tiny_run, on_size_mismatch="stretch")
+
+
+def test_a_resized_input_gets_its_mask_at_its_own_size(random_posenet, stand_in_segmenter):
+    tracker = Tracker(random_posenet, SegmenterNet(stand_in_segmenter), stand_in_segmenter.classes, "mug",
+                      image_size=(48, 85), report=lambda m: None)  # fmt: skip
+    image = np.zeros((96, 170, 3), np.uint8)
+    image[20:60, 40:100] = (255, 40, 40)
+    est = tracker.update(image)
+    assert est.mask.shape == (96, 170) and est.mask[20:60, 40:100].all() and est.mask.sum() == 40 * 60
+
+
+def test_the_tracker_is_importable_from_the_package_which_stays_light():
+    import subprocess
+    import sys
+
+    code = "import sys, mfpose; assert 'torch' not in sys.modules; from mfpose import Tracker; print(Tracker.__module__)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "mfpose.tracker.tracker"

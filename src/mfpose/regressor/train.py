@@ -282,7 +282,7 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
         if {**old.to_json(), "iterations": 0} != {**cfg.to_json(), "iterations": 0}:
             raise RegressorError(f"{run} holds a regressor trained with other settings; use a new run folder")
     if rank == 0:
-        write_json(saved, {**cfg.to_json(), "data": str(data)})
+        write_json(saved, {**cfg.to_json(), "data": str(data), "image_size": list(ds.image_size)})  # the tracker checks it
 
     torch.manual_seed(cfg.seed)
     model = build_model(cfg)

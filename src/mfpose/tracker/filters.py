@@ -23,6 +23,8 @@ FILTERS = ("none", "slerp", "cv")
 class PoseFilter:
     """The identity filter (``none``) and the interface: ``filter(pose, dt=1.0) -> pose``, ``reset()``."""
 
+    name = "none"  # its name in make_filter and in summaries
+
     def __init__(self, gate: tuple[float, float] | None = None):
         self.gate = gate
         self.state: np.ndarray | None = None
@@ -62,6 +64,8 @@ class SlerpFilter(PoseFilter):
     Steady jitter shrinks by ``sqrt(alpha / (2 - alpha))``; a moving pose lags ``(1 - alpha) / alpha`` frames.
     """
 
+    name = "slerp"  # its name in make_filter and in summaries
+
     def __init__(self, alpha: float = 0.5, gate: tuple[float, float] | None = None):
         super().__init__(gate)
         if not 0 < alpha <= 1:
@@ -80,6 +84,8 @@ class ConstantVelocityFilter(PoseFilter):
     Predict ``p + v dt`` and ``exp(w dt) q``; correct by ``alpha`` of the residual, and the velocities
     ``v``, ``w`` (per frame; ``w`` a rotation vector, applied on the left) by ``beta / dt`` of it.
     """
+
+    name = "cv"  # its name in make_filter and in summaries
 
     def __init__(self, alpha: float = 0.5, beta: float = 0.1, gate: tuple[float, float] | None = None):
         super().__init__(gate)

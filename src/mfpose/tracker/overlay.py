@@ -69,6 +69,8 @@ class OverlayWriter:
     """Writes overlays to a video (``.mp4`` etc., OpenCV's ``mp4v``) or as ``NAME.jpg`` into a folder.
 
     The video is written beside its target and moved onto it on ``close()``: no half-written file.
+    Its codecs store even sizes only, so an odd width or height gets one black column or row (rather
+    than losing one of the image's).
     """
 
     def __init__(self, target: Path | str, fps: float = 10.0):
@@ -88,11 +90,14 @@ class OverlayWriter:
                 self.target.parent.mkdir(parents=True, exist_ok=True)
                 self._tmp = self.target.with_name(f".{self.target.name}.tmp{self.target.suffix}")
                 self._size = (image.shape[1], image.shape[0])
-                self._writer = cv2.VideoWriter(str(self._tmp), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, self._size)
+                even = (self._size[0] + self._size[0] % 2, self._size[1] + self._size[1] % 2)
+                self._writer = cv2.VideoWriter(str(self._tmp), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, even)
                 if not self._writer.isOpened():
                     raise OSError(f"{self.target}: OpenCV cannot write this video (codec mp4v)")
             if (image.shape[1], image.shape[0]) != self._size:
                 image = cv2.resize(image, self._size)
+            w, h = self._size
+            image = cv2.copyMakeBorder(image, 0, h % 2, 0, w % 2, cv2.BORDER_CONSTANT, value=(0, 0, 0))
             self._writer.write(np.ascontiguousarray(image[..., ::-1]))
         self.count += 1
 

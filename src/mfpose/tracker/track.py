@@ -39,6 +39,7 @@ def track(tracker: Tracker, source, out: Path | str, overlay: Path | str | None 
     stages = tracker.stages()
     rows, records, skipped = [], [], []
     writer = OverlayWriter(overlay, fps=source.fps or 10.0) if overlay else None
+    tracker.report = tracker.report or report  # a resized input is said where skipped frames are
     tracker.reset()
     t_start, last, interrupted = time.perf_counter(), None, False
     total = min(len(source), max_frames) if len(source) and max_frames else (len(source) or max_frames)
@@ -74,7 +75,7 @@ def track(tracker: Tracker, source, out: Path | str, overlay: Path | str | None 
     write_text(out, buf.getvalue())
     summary = summarise(records, stages, wall)
     summary.update({"skipped": skipped, "interrupted": interrupted, "runtime": tracker.runtime,
-                    "presence_signal": tracker.presence_signal, "filter": type(tracker.filter).__name__,
+                    "presence_signal": tracker.presence_signal, "filter": tracker.filter.name,
                     "csv": str(out), "overlay": None if overlay is None else str(overlay)})  # fmt: skip
     write_json(summary_path(out), summary)
     return summary

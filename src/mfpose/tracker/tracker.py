@@ -22,19 +22,22 @@ Poses are the Regressor's: the object's pose relative to its origin pose O (the 
 """
 from __future__ import annotations
 
-import json
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from mfpose.io import read_json_object
 from mfpose.tracker.filters import PoseFilter, make_filter
 
 STAGES = ("preprocess", "segment", "regress", "filter")
+SIZE_MISMATCH = ("resize", "refuse")  # what Tracker does with an image of another size than the run's
 
 
 class TrackerError(ValueError):
@@ -129,11 +132,22 @@ class Tracker:
     ``net`` maps float images ``(1, 3, H, W)`` to ``(pose (1, 7), presence (1,))``; ``segment_net``
     (optional) maps them to a class map ``(1, H, W)``: :class:`PoseNet` / :class:`SegmenterNet`, or
     their exported versions (:mod:`mfpose.tracker.export`).
+
+    ``image_size`` ``(H, W)`` is the size the networks were trained on (``None``: any). An image of
+    another size is, by ``on_size_mismatch``, resized to it (``"resize"``, as training resized its
+    images; ``report`` says so once, by default as a warning) or refused (``"refuse"``): networks
+    fed another scale return other poses without a word.
     """
 
     def __init__(self, net, segment_net=None, segmenter_classes: list[str] | None = None, object_name: str | None = None,
                  filter: PoseFilter | str = "none", lost_threshold: float = 0.5, mask_reference: float = 0.01,
-                 has_presence: bool = False, segment_input: bool = True, camera=None, runtime: str = "torch"):  # fmt: skip
+                 has_presence: bool = False, segment_input: bool = True, camera=None, runtime: str = "torch",
+                 image_size: tuple[int, int] | None = None, on_size_mismatch: str = "resize",
+                 report: Callable[[str], None] | None = None):  # fmt: skip
+        if on_size_mismatch not in SIZE_MISMATCH:
+            raise TrackerError(f"on_size_mismatch is {on_size_mismatch!r}; choose {' or '.join(SIZE_MISMATCH)}")
+        self.image_size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
+        self.on_size_mismatch, self.report, self._resized_from = on_size_mismatch, report, None
         self.net, self.segment_net, self.object_name = net, segment_net, object_name
         self.filter = make_filter(filter) if isinstance(filter, str) else filter
         self.lost_threshold, self.mask_reference = lost_threshold, mask_reference
@@ -149,7 +163,8 @@ class Tracker:
     @classmethod
     def load(cls, run: Path | str, filter: PoseFilter | str = "none", segment: bool | None = None,
              presence: bool = True, lost_threshold: float = 0.5, mask_reference: float = 0.01,
-             data: Path | str | None = None) -> "Tracker":  # fmt: skip
+             data: Path | str | None = None, on_size_mismatch: str = "resize",
+             report: Callable[[str], None] | None = None) -> "Tracker":  # fmt: skip
         """The tracker of a run folder: the Regressor at ``RUN/regressor/`` (a pipeline run) or ``RUN/``,
         the Segmenter at ``RUN/segmenter/``, the Labeler's classifier at ``RUN/labeler/`` (for a
         pipeline run, both in its shared group, :func:`mfpose.pipeline.stage_folder`).
@@ -159,11 +174,16 @@ class Tracker:
         ``True`` also segments for any raw-image Regressor.
         ``presence``: use the Labeler's classifier as the presence signal when not segmenting.
         ``data``: a dataset whose camera model the overlays use (default: the Regressor's own).
+        ``on_size_mismatch``, ``report``: for images of another size than the Regressor's training
+        images (:class:`Tracker`).
         """
         from mfpose.regressor.train import RegressorError, load_regressor
 
         run = Path(run)
         reg_dir = run / "regressor" if (run / "regressor" / "checkpoint.pt").is_file() else run
+        if not (reg_dir / "checkpoint.pt").is_file():
+            raise TrackerError(f"{run}: no Regressor to track with (neither regressor/checkpoint.pt nor checkpoint.pt); "
+                               f"train one with `mfpose regress train` or `mfpose pipeline run`")  # fmt: skip
         try:
             model, cfg, norm, cropper = load_regressor(reg_dir)
         except RegressorError as e:
@@ -171,7 +191,9 @@ class Tracker:
         object_name = None if cfg.objects == "all" else cfg.objects
         if cropper is not None and object_name is None:
             object_name = next(iter(cropper.origins))
-        camera = _camera(data, reg_dir)
+        run_config = _read_config(reg_dir)
+        trained_on = _training_data(run_config)
+        camera = _camera(data, trained_on)
         if cfg.input == "segmented" and segment is False:
             raise TrackerError(f"{reg_dir}: this Regressor was trained on segmented images; it needs the Segmenter")
         from mfpose.pipeline import PipelineError, stage_folder
@@ -200,7 +222,10 @@ class Tracker:
         seg_net, seg_classes = (None, None) if segmenter is None else (SegmenterNet(segmenter).eval(), list(segmenter.classes))
         return cls(net, seg_net, seg_classes,
                    object_name, filter, lost_threshold, mask_reference, has_presence=classifier is not None,
-                   segment_input=cfg.input == "segmented", camera=camera)  # fmt: skip
+                   segment_input=cfg.input == "segmented", camera=camera,
+                   image_size=run_config.get("image_size") or (trained_on and trained_on.image_size),
+                   on_size_mismatch=on_size_mismatch,
+                   report=report)  # fmt: skip
 
     def reset(self) -> None:
         """Forget the temporal state (a new sequence)."""
@@ -214,6 +239,9 @@ class Tracker:
                                f"{getattr(image, 'shape', '')}")  # fmt: skip
         ms: dict[str, float] = {}
         t0 = t = time.perf_counter()
+        size = image.shape[:2]
+        if self.image_size is not None and size != self.image_size:
+            image = self._fit(image)
         x = torch.tensor(image).permute(2, 0, 1)[None].float().div_(255)  # a copy: camera buffers may be read-only
         t = _lap(ms, "preprocess", t)
         mask, signals = None, {}
@@ -224,6 +252,10 @@ class Tracker:
             if self.segment_input:  # every class on black, as the offline pass (segment_dataset) wrote them
                 x = x * (labels > 0).to(x.dtype)
             mask = mask_t.numpy()
+            if mask.shape != size:  # the mask of the image as given
+                import cv2
+
+                mask = cv2.resize(mask.astype(np.uint8), size[::-1], interpolation=cv2.INTER_NEAREST).astype(bool)
             t = _lap(ms, "segment", t)
         pose_t, presence = self.net(x)
         raw = pose_t[0].double().numpy()
@@ -240,6 +272,20 @@ class Tracker:
         t = _lap(ms, "filter", t)
         ms["total"] = 1000 * (t - t0)
         return PoseEstimate(pose, confidence, lost, ms, raw, mask, signals)
+
+    def _fit(self, image: np.ndarray) -> np.ndarray:
+        """``image`` at the run's size, or a :class:`TrackerError` (``on_size_mismatch="refuse"``)."""
+        import cv2
+
+        (h, w), (th, tw) = image.shape[:2], self.image_size
+        if self.on_size_mismatch == "refuse":
+            raise TrackerError(f"the image is {h}x{w} but this run was trained on {th}x{tw} images; "
+                               f"resize the input or let the tracker resize it (on_size_mismatch='resize')")  # fmt: skip
+        if self._resized_from != (h, w):
+            self._resized_from = (h, w)
+            message = f"the images are {h}x{w}, this run was trained on {th}x{tw}: resizing them to {th}x{tw}"
+            (self.report or (lambda m: warnings.warn(m, stacklevel=3)))(message)
+        return cv2.resize(image, (tw, th), interpolation=cv2.INTER_AREA)  # as training's area interpolation
 
     def stages(self) -> list[str]:
         """The stages this tracker runs, in order (the keys of ``latency_ms`` besides ``total``)."""
@@ -275,18 +321,36 @@ def _same_base(a: nn.Module, b: nn.Module) -> bool:
     return sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
 
 
-def _camera(data, reg_dir: Path):
-    """The camera model of ``data``, else of the Regressor's training dataset if it is still there, else None."""
+def _read_config(reg_dir: Path) -> dict:
+    """The Regressor's ``config.json`` (its training ``data`` and ``image_size``); empty when unreadable."""
+    try:
+        doc = read_json_object(reg_dir / "config.json")
+    except ValueError:
+        return {}
+    size = doc.get("image_size")
+    if not (isinstance(size, list) and len(size) == 2 and all(type(v) is int and v > 0 for v in size)):
+        doc.pop("image_size", None)  # older runs did not record it; the training dataset may still say
+    return doc
+
+
+def _training_data(run_config: dict):
+    """The Regressor's training dataset if it is still there and readable, else None."""
+    from mfpose.data.dataset import Dataset, DatasetError
+
+    data = run_config.get("data")
+    try:
+        return Dataset.load(data) if isinstance(data, str) and Path(data).is_dir() else None
+    except DatasetError:
+        return None
+
+
+def _camera(data, trained_on):
+    """The camera model of ``data``, else of the Regressor's training dataset ``trained_on``, else None."""
     from mfpose.data.dataset import Dataset, DatasetError
     from mfpose.tracker.overlay import CameraModel
 
     if data is None:
-        try:
-            data = json.loads((reg_dir / "config.json").read_text()).get("data")
-        except (OSError, ValueError):
-            return None
-        if data is None or not Path(data).is_dir():
-            return None
+        return None if trained_on is None else CameraModel.from_dataset(trained_on)
     try:
         return CameraModel.from_dataset(Dataset.load(data))
     except DatasetError as e:
