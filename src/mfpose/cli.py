@@ -126,8 +126,8 @@ def demo(
     """Collect a small simulated dataset, run the pipeline as Baseline and Segmented, write the report."""
     from mfpose.config import CollectConfig, PipelineConfig
     from mfpose.data.contact_sheet import write_contact_sheet
-    from mfpose.data.validate import validate_dataset
     from mfpose.data.sim.collect import CollectionError, collect_sim, collection_summary
+    from mfpose.data.validate import validate_dataset
     from mfpose.evaluation.report import write_report
     from mfpose.experiments import Experiment, run_experiments
     from mfpose.pipeline import stage_errors

@@ -30,7 +30,7 @@ from mfpose.data.paths import inside, path_problem
 from mfpose.data.schema import (  # noqa: F401  (TRAINING_SPLITS: still imported from here by regressor.train)
     EE_COLUMNS, FORMAT_VERSION, FRAME_COLUMNS, NOCLASS, POSE_COLUMNS, REQUIRED_COLUMNS, SPLITS, TRAINING_SPLITS,
     DatasetError, parse_pose,
-)
+)  # fmt: skip
 from mfpose.io import read_json_object, write_json, write_text
 
 

@@ -13,10 +13,10 @@ from typer.testing import CliRunner
 
 from mfpose.cli import app
 from mfpose.data.dataset import Dataset
-from mfpose.data.validate import validate_dataset
 from mfpose.data.ground_truth import gt_mask_path
 from mfpose.data.importers import ImporterError
 from mfpose.data.importers.bop import import_bop, load_model_points, read_ply
+from mfpose.data.validate import validate_dataset
 from mfpose.geometry import project_points, quat_to_matrix
 
 SAMPLE = Path(__file__).resolve().parents[4] / "shared" / "data" / "lmo-sample"

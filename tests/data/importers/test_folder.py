@@ -7,9 +7,9 @@ from typer.testing import CliRunner
 
 from mfpose.cli import app
 from mfpose.data.dataset import Dataset, read_image_checked
-from mfpose.data.validate import validate_dataset
 from mfpose.data.importers import ImporterError
 from mfpose.data.importers.folder import import_folder
+from mfpose.data.validate import validate_dataset
 from mfpose.io import write_image
 
 HEADER = "image,x,y,z,qx,qy,qz,qw"

@@ -7,9 +7,9 @@ from typer.testing import CliRunner
 
 from mfpose.cli import app
 from mfpose.data.dataset import Dataset, read_image_checked
-from mfpose.data.validate import validate_dataset
 from mfpose.data.importers import ImporterError
 from mfpose.data.importers.rosbag import import_rosbag, parse_rounds
+from mfpose.data.validate import validate_dataset
 from mfpose.geometry import pose_compose, relative_object_pose
 
 T0 = 1_700_000_000  # seconds, a realistic stamp

@@ -13,10 +13,10 @@ from scipy.spatial.transform import Rotation
 
 from mfpose.config import CollectConfig
 from mfpose.data.dataset import Dataset
-from mfpose.data.validate import validate_dataset
 from mfpose.data.ground_truth import load_gt_mask, read_truth
 from mfpose.data.sim.collect import CollectionError, collect_sim, grid_targets, plan_rounds
 from mfpose.data.sim.scene import default_camera
+from mfpose.data.validate import validate_dataset
 
 
 def _T(pose):
@@ -193,3 +193,47 @@ def test_the_three_grasps_object_orientations_overlap():
         nearest = rotation_error_deg(rot[list(grasps)[2]][:, None], train[None]).min(1)
         assert np.mean(nearest < 20) > 0.5, obj
         assert np.median(nearest) > 2  # and they are not the same orientations
+
+
+def _children(pid: int) -> list[int]:
+    """The live child processes of ``pid``, from /proc."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid and fields[0] not in "ZX":
+            out.append(int(stat.parent.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] not in "ZX"  # a zombie is gone
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="reads processes from /proc")
+def test_workers_die_with_a_killed_collection(tmp_path):
+    """``kill -9`` of ``collect sim`` left its PyBullet workers writing for seconds (issue 17)."""
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[3] / "src")}
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "mfpose.cli", "collect", "sim", str(out), "--objects", "mug", "--image-size", "40x71",
+           "--grid", "27x9", "--workers", "2"]  # fmt: skip
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 60
+    while not (out / "images").is_dir() and time.time() < deadline:  # a worker is rendering
+        time.sleep(0.02)
+    workers = _children(proc.pid)
+    assert workers, "no worker process started"
+    proc.kill()
+    proc.wait()
+    deadline = time.time() + 1.5
+    while any(_alive(w) for w in workers) and time.time() < deadline:
+        time.sleep(0.02)
+    left = [w for w in workers if _alive(w)]
+    for w in left:
+        os.kill(w, signal.SIGKILL)
+    assert not left, f"workers {left} outlived their killed parent"

@@ -15,9 +15,12 @@ dataset of its finished rounds and a rerun does only the rest. Every round draws
 """
 from __future__ import annotations
 
+import ctypes
 import json
 import multiprocessing as mp
 import os
+import signal
+import sys
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
@@ -202,8 +205,7 @@ def collect_round(cfg: CollectConfig, plan: RoundPlan, out: Path, tick: Callable
             frames.append(frame)
             if has_object:
                 truth.append((frame.frame_id, pose_compose(pose_inverse(O), world.object_pose())))
-            if cfg.hz > 0:
-                tick(0)
+            tick(0)  # progress in continuous mode; every frame, a worker's chance to see its parent gone
     finally:
         world.close()
 
@@ -235,17 +237,34 @@ def _assign_splits(frames: list[Frame], plan: RoundPlan, fractions, rng: np.rand
 # ----------------------------------------------------------------------------- orchestration
 
 _progress_queue = None
+_parent_pid = None
+PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
 
-def _init_worker(queue) -> None:
-    global _progress_queue
-    _progress_queue = queue
+def _init_worker(queue, parent_pid: int) -> None:
+    """A collection worker dies with its parent: a ``kill -9`` of ``collect sim`` gives the pool no
+    chance to stop it, and it would go on writing images into the folder."""
+    global _progress_queue, _parent_pid
+    _progress_queue, _parent_pid = queue, parent_pid
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+        except (OSError, AttributeError):
+            pass  # the check in _tick still stops it
+    _tick(0)  # the parent may have died before prctl
+
+
+def _tick(n: int) -> None:
+    """Report ``n`` targets done; exit at once if the parent is gone (elsewhere than on Linux, the only check)."""
+    if os.getppid() != _parent_pid:
+        os._exit(1)
+    if n and _progress_queue is not None:
+        _progress_queue.put(n)
 
 
 def _run_unit(args: tuple[CollectConfig, RoundPlan, str]) -> str:
     cfg, plan, out = args
-    queue = _progress_queue
-    result = collect_round(cfg, plan, Path(out), (lambda n: queue.put(n)) if queue is not None else (lambda n: None))
+    result = collect_round(cfg, plan, Path(out), _tick)
     write_json(Path(out) / ".rounds" / f"{plan.key}.json", result)
     return plan.key
 
@@ -333,7 +352,7 @@ def _run_all(cfg, out, plans, todo, workers, per_round, show_progress) -> None:
                TimeElapsedColumn(), TimeRemainingColumn())  # fmt: skip
     with Progress(*columns, disable=not show_progress, transient=False) as bar:
         task = bar.add_task("collect", total=len(todo) * per_round)
-        with ctx.Pool(workers, initializer=_init_worker, initargs=(queue,)) as pool:
+        with ctx.Pool(workers, initializer=_init_worker, initargs=(queue, os.getpid())) as pool:
             pending = pool.imap_unordered(_run_unit, [(cfg, p, str(out)) for p in todo])
             done = 0
             while done < len(todo):
