@@ -13,23 +13,6 @@ def one_thread():
     torch.set_num_threads(1)
 
 
-@pytest.fixture(scope="session")
-def tiny_run(tiny_collection, tmp_path_factory):
-    """A run of the tiny collection: a tiny mug Regressor (RUN/) and a SOL mug Labeler (RUN/labeler/),
-    trained just long enough for the classifier to tell the mug from the empty gripper (augmenting at
-    every step: the cached copies of the tiny profile give a classifier that calls the room the mug)."""
-    from mfpose.config import LabelerConfig, RegressorConfig
-    from mfpose.labeler.classifier import train_labeler
-    from mfpose.regressor.train import train_regressor
-
-    torch.set_num_threads(1)
-    run = tmp_path_factory.mktemp("tracker") / "run"
-    train_regressor(tiny_collection.root, run, RegressorConfig.for_profile("tiny", objects="mug", threads=1), show_progress=False)
-    train_labeler(tiny_collection.root, run, LabelerConfig.for_profile("tiny", object="mug", iterations=60, lr=5e-2, feature_cache=False),
-                  show_progress=False)  # fmt: skip
-    return run
-
-
 class StandInSegmenter:
     """The Segmenter contract (``model``, ``classes``, ``logits``, ``predict``): a 1x1 conv that calls
     pixels brighter than ``threshold`` in the red channel the object."""

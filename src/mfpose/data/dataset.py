@@ -95,6 +95,12 @@ class Round:
 
     @classmethod
     def from_json(cls, d: dict) -> "Round":
+        """A ``rounds.json`` entry; ``TypeError`` / ``ValueError`` / ``KeyError`` saying what is wrong with it."""
+        bad = [k for k in ("object", "environment", "grasp") if not isinstance(d.get(k, ""), str)]
+        if bad:
+            raise TypeError(f"{bad[0]} must be a name, not {d[bad[0]]!r}")
+        if d.get("D") is not None and not _finite_array(d["D"], (7,)):
+            raise ValueError(f"D must be a pose of 7 numbers, not {d['D']!r}")
         known = {"object", "round", "environment", "grasp", "D", "targets", "reached", "ik_failures", "frames"}
         return cls(
             object=d["object"], round=int(d["round"]), environment=d.get("environment", ""),
@@ -210,14 +216,32 @@ def write_frames_csv(path: Path, frames: Sequence[Frame]) -> None:
 
 
 def read_info(path: Path) -> dict:
-    """``dataset.json``, checked to hold ``classes`` (names) and ``image_size`` (two positive integers)."""
+    """``dataset.json``, checked to hold ``classes`` (names), ``image_size`` (two positive integers) and,
+    where given, a camera model (``K`` 3x3, ``camera_to_robot`` a pose) and origin poses of the shapes
+    their readers expect."""
     info = read_json_object(path, DatasetError)
     classes, size = info.get("classes"), info.get("image_size")
     if not (isinstance(classes, list) and classes and all(isinstance(c, str) for c in classes)):
         raise DatasetError(f"{path}: 'classes' must be a non-empty list of names, not {classes!r}")
     if not (isinstance(size, list) and len(size) == 2 and all(type(v) is int and v > 0 for v in size)):
         raise DatasetError(f"{path}: 'image_size' must be [height, width] in pixels, not {size!r}")
+    camera, objects = info.get("camera") or {}, info.get("objects") or {}
+    if not isinstance(camera, dict) or not isinstance(objects, dict) or not all(isinstance(o, dict) for o in objects.values()):
+        raise DatasetError(f"{path}: 'camera' and 'objects' must be JSON objects")
+    arrays = [("camera K", camera.get("K"), (3, 3)), ("camera_to_robot", camera.get("camera_to_robot"), (7,))]
+    arrays += [(f"origin_pose of {o!r}", d.get("origin_pose"), (7,)) for o, d in objects.items()]
+    for what, value, shape in arrays:
+        if value is not None and not _finite_array(value, shape):
+            raise DatasetError(f"{path}: {what} must be {'x'.join(map(str, shape))} finite numbers, not {value!r}")
     return info
+
+
+def _finite_array(value, shape: tuple[int, ...]) -> bool:
+    try:
+        a = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        return False
+    return a.shape == shape and bool(np.isfinite(a).all())
 
 
 def read_rounds(path: Path) -> list[Round]:
@@ -227,7 +251,7 @@ def read_rounds(path: Path) -> list[Round]:
         raise DatasetError(f"{path}: 'rounds' must be a list")
     try:
         return [Round.from_json(r) for r in entries]
-    except (KeyError, TypeError, ValueError, AttributeError) as e:
+    except (KeyError, TypeError, ValueError, AttributeError, OverflowError) as e:
         raise DatasetError(f"{path}: malformed round ({type(e).__name__}: {e})") from None
 
 

@@ -1,9 +1,29 @@
 """Pose-error metrics (SPEC §7) and the mean-pose baseline."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from mfpose.geometry import position_error_cm, quat_average, rotation_error_deg
+from mfpose.io import read_json_object
+
+SPLIT_TABLES = ("splits", "regressor_splits", "mean_pose_baseline")  # metrics.json: {split: {metric: number}}
+SECTIONS = ("segmenter_iou", "experiment", "regressor", "labeler", "segmenter", "model")  # metrics.json: objects
+
+
+def read_metrics(path: Path | str, error: type[Exception] = ValueError) -> dict:
+    """A run's ``metrics.json`` (SPEC §12), checked to nest as its readers expect; ``error`` with one
+    sentence naming the file otherwise. Values are not checked: a reader shows a non-number as such."""
+    m = read_json_object(path, error)
+    for key in SPLIT_TABLES:
+        table = m.get(key)
+        if table is not None and not (isinstance(table, dict) and all(isinstance(v, dict) for v in table.values())):
+            raise error(f"{path}: {key!r} must map each split to its metrics, not {str(table)[:60]!r}")
+    for key in SECTIONS:
+        if m.get(key) is not None and not isinstance(m[key], dict):
+            raise error(f"{path}: {key!r} must be a JSON object, not {str(m[key])[:60]!r}")
+    return m
 
 
 def pose_error_summary(pred: np.ndarray, true: np.ndarray) -> dict[str, float | int]:

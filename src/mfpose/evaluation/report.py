@@ -15,6 +15,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from mfpose.evaluation.metrics import read_metrics
 from mfpose.evaluation.tables import TABLE_CSS, Row, Table, beats, beats_sentence, thesis_tables, to_html, to_markdown
 from mfpose.io import read_json_object, write_text
 
@@ -79,7 +80,7 @@ def grid_blocks(out: Path) -> list[Block]:
 def _group_table(out: Path, groups: list[str]) -> Table:
     rows = []
     for g in groups:
-        m = read_json_object(out / g / "metrics.json", ReportError) if (out / g / "metrics.json").is_file() else {}
+        m = read_metrics(out / g / "metrics.json", ReportError) if (out / g / "metrics.json").is_file() else {}
         seg = m.get("segmenter_iou") or {}
         rows.append(Row([g], [m.get("labeler_iou"), m.get("cam_iou"), seg.get("test"), seg.get("test2")]))
     return Table("groups", "Mask IoU against the simulator's masks (Labeler: train split)", ["shared stages"],
@@ -117,15 +118,15 @@ def _figures(folder: Path) -> list[tuple[Path, str]]:
 
 
 def run_blocks(run: Path) -> list[Block]:
-    m = read_json_object(run / "metrics.json", ReportError)
+    m = read_metrics(run / "metrics.json", ReportError)
     exp = m.get("experiment") or {}
     title = " ".join(str(exp[k]) for k in ("setting", "object", "input", "loss") if exp.get(k)) or run.name
     blocks = [Block("h1", f"mfpose run: {title}"),
               Block("p", f"{run}; profile {exp.get('profile', (m.get('regressor') or {}).get('profile', '?'))}. Errors per "
                          "split next to the mean-pose baseline (predict the training mean pose).")]  # fmt: skip
     rows = []
-    for split, s in m.get("splits", {}).items():
-        b = m.get("mean_pose_baseline", {}).get(split, {})
+    for split, s in (m.get("splits") or {}).items():  # null: not evaluated yet
+        b = (m.get("mean_pose_baseline") or {}).get(split, {})
         rows.append(Row([split], [s.get(k) for k in RUN_COLUMNS] + [b.get("position_cm_mean"), b.get("orientation_deg_mean")]))
     blocks.append(Block("table", table=Table("run", "Pose errors", ["split"], RUN_HEADERS, rows, highlight=False,
                                              formats=["{:d}"] + ["{:.2f}"] * 8)))  # fmt: skip

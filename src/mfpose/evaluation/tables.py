@@ -55,7 +55,10 @@ class Table:
         if not _num(v):
             return "-"
         fmt = self.formats[j] if j < len(self.formats) else "{:.2f}"
-        return fmt.format(v)
+        try:
+            return fmt.format(v)
+        except ValueError:  # a fraction where a count belongs ("{:d}"): a hand-edited metrics.json
+            return f"{v:.2f}"
 
 
 def _num(v) -> bool:
