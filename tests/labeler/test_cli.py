@@ -69,3 +69,31 @@ def test_cli_errors_are_one_sentence(tiny_collection, tmp_path):
     assert r.exit_code != 0 and "no Labeler checkpoint" in " ".join(r.output.split())
     r = runner.invoke(app, ["label", "train", data, str(tmp_path / "r"), "--setting", "both", "--profile", "tiny"])
     assert r.exit_code != 0 and "must be 'sol' or 'mol'" in " ".join(r.output.split())
+
+
+def test_label_run_never_writes_outside_the_run(tiny_collection, tiny_run, tmp_path):
+    """`label run` wrote a .png beside an image named by absolute path, and follows no link out of RUN (issue 17)."""
+    import csv
+    import shutil
+
+    victim = tmp_path / "victim.jpg"
+    shutil.copyfile(tiny_collection.image_path(tiny_collection.select("test", ["mug"])[0]), victim)
+    data, run, outside = tmp_path / "data", tmp_path / "run", tmp_path / "outside"
+    shutil.copytree(tiny_collection.root, data)
+    shutil.copytree(tiny_run / "labeler", run / "labeler")
+    with open(data / "frames.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    next(r for r in rows if r["split"] == "test" and r["object"] == "mug")["image"] = str(victim)
+    with open(data / "frames.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]), lineterminator="\n")
+        w.writeheader()
+        w.writerows(rows)
+    r = runner.invoke(app, ["label", "run", str(data), str(run), "--splits", "test", "--threads", "1"])
+    assert r.exit_code == 1 and "is absolute" in r.output and "Traceback" not in r.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["data", "run", "victim.jpg"]
+
+    outside.mkdir()
+    (run / "masks").symlink_to(outside, target_is_directory=True)  # RUN/masks linked out of the run
+    r = runner.invoke(app, ["label", "run", str(tiny_collection.root), str(run), "--splits", "test", "--threads", "1"])
+    assert r.exit_code == 1 and "not to a file inside" in " ".join(r.output.split()) and "Traceback" not in r.output
+    assert not any(outside.iterdir())
