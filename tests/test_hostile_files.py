@@ -90,9 +90,14 @@ def _damaged(original: bytes, data, suffix: str) -> bytes:
 @given(data=st.data())
 def test_a_damaged_file_gives_one_sentence_not_a_traceback(victims, name, data):
     path, commands = victims[name]
-    assert path.is_file(), path
     original = path.read_bytes()
-    path.write_bytes(_damaged(original, data, path.suffix))
+    _check(path, _damaged(original, data, path.suffix), commands)
+
+
+def _check(path, damaged: bytes, commands) -> None:
+    """Write ``damaged`` into ``path``, run ``commands``: each succeeds or says one ``error:`` sentence."""
+    original = path.read_bytes()
+    path.write_bytes(damaged)
     try:
         for args in commands:
             r = runner.invoke(app, args)
@@ -102,3 +107,19 @@ def test_a_damaged_file_gives_one_sentence_not_a_traceback(victims, name, data):
                 assert [line.startswith("error:") for line in r.output.splitlines()].count(True) == 1, (args, r.output)
     finally:
         path.write_bytes(original)
+
+
+@pytest.mark.parametrize(("name", "damaged"), [  # the tracebacks the search above found in the readers
+    ("rounds.json", b'{"rounds": [{"object": [], "round": 1}]}'),
+    ("rounds.json", b'{"rounds": null}'),
+    ("rounds.json", b'{"rounds": [{"object": "mug", "round": Infinity}]}'),
+    ("dataset.json", b'{"classes": ["noclass", "mug"], "image_size": [48, 85], "camera": {"K": []}}'),
+    ("dataset.json", b'{"classes": ["noclass", "mug"], "image_size": "48x85"}'),
+    ("metrics.json", b'{"splits": null}'),
+    ("metrics.json", b'{"splits": {"test": {"n": 2.5}}, "regressor": []}'),
+    ("frames.csv", b"frame_id,image\x00\n"),
+    ("config.json", b"[]"),
+])  # fmt: skip
+def test_known_damage_gives_one_sentence(victims, name, damaged):
+    path, commands = victims[name]
+    _check(path, damaged, commands)
