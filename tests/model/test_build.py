@@ -45,7 +45,7 @@ def test_the_simulators_masks_are_refused_and_bad_masks_named(tiny_collection, t
     victim = run / "masks" / frame.image.replace(".jpg", ".png")
     cv2.imwrite(str(victim), np.zeros((5, 7), np.uint8))
     r = runner.invoke(app, ["model", "build", str(data), str(run), "--object", "mug", "--profile", "tiny"])
-    assert r.exit_code == 1 and f"{victim}: mask is 5x7" in r.output, r.output
+    assert r.exit_code == 1 and f"{victim}: mask is 5x7" in " ".join(r.output.split()), r.output
 
 
 LMO = Path(__file__).resolve().parents[3] / "shared" / "data" / "lmo-sample"

@@ -9,6 +9,7 @@ import numpy as np
 from mfpose.config import ModelConfig, save_config
 from mfpose.data.contact_sheet import label_in_camera
 from mfpose.data.dataset import NOCLASS, Dataset, Frame, read_image_checked
+from mfpose.data.masks import read_mask
 from mfpose.io import read_json_object, write_json
 from mfpose.model.carve import View
 from mfpose.model.evaluate import compare_to_reference, reference
@@ -33,18 +34,6 @@ def run_object(run: Path) -> str | None:
     return read_json_object(path, ModelError).get("object")
 
 
-def read_mask(path: Path, size: tuple[int, int]) -> np.ndarray:
-    """A mask PNG as ``(H, W)`` bool (object > 127); a :class:`ModelError` names a bad file."""
-    import cv2
-
-    mask = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if mask is None:
-        raise ModelError(f"{path}: not a readable mask image")
-    if mask.shape != tuple(size):
-        raise ModelError(f"{path}: mask is {mask.shape[0]}x{mask.shape[1]}, the images are {size[0]}x{size[1]}")
-    return mask > 127
-
-
 def dataset_views(ds: Dataset, frames: list[Frame], mask_of: Callable[[Frame], Path], images: bool = True) -> tuple[list[View], int]:
     """The posed, masked views of ``frames`` and how many had no mask (skipped)."""
     views, missing = [], 0
@@ -56,7 +45,7 @@ def dataset_views(ds: Dataset, frames: list[Frame], mask_of: Callable[[Frame], P
             missing += 1
             continue
         image = read_image_checked(ds.image_path(frame), ds.image_size) if images else None
-        views.append(View(np.asarray(ds.K, np.float64), pose, read_mask(path, ds.image_size), image))
+        views.append(View(np.asarray(ds.K, np.float64), pose, read_mask(path, ds.image_size, ModelError), image))
     return views, missing
 
 

@@ -17,6 +17,8 @@ from torch import nn
 
 from mfpose.config import RegressorConfig
 from mfpose.data.dataset import NOCLASS, TRAINING_SPLITS, Dataset, Frame
+from mfpose.data.paths import frame_output
+from mfpose.data.schema import SPLITS
 from mfpose.io import load_stage_checkpoint
 
 CHECKPOINT_FORMAT = "mfpose-regressor-checkpoint"
@@ -41,7 +43,7 @@ def select_frames(ds: Dataset, cfg: RegressorConfig) -> dict[str, list[Frame]]:
         frames = _resplit_by_position(frames, cfg.seed)
     elif cfg.split != "thesis":
         raise RegressorError(f"unknown split {cfg.split!r}; choose thesis or positions")
-    splits = {s: [f for f in frames if f.split == s] for s in ("train", "val", "test", "test2", "test2_bg")}
+    splits = {s: [f for f in frames if f.split == s] for s in SPLITS}
     for s in ("train", "test"):
         if not splits[s]:
             raise RegressorError(f"{ds.root}: the {s} split of {cfg.objects!r} is empty")
@@ -70,7 +72,7 @@ def image_paths(ds: Dataset, frames: list[Frame], cfg: RegressorConfig, training
     if not cfg.segmented_dir:
         what = "--paste-backgrounds" if cfg.paste_backgrounds else "--input segmented"
         raise RegressorError(f"{what} needs --segmented-dir (the folder `mfpose segment run` wrote)")
-    return [Path(cfg.segmented_dir) / f.image for f in frames]
+    return [frame_output(cfg.segmented_dir, ".", f) for f in frames]
 
 
 def input_size(ds: Dataset, cfg: RegressorConfig) -> tuple[int, int]:

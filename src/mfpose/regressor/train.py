@@ -23,6 +23,8 @@ from mfpose.config import RegressorConfig
 from mfpose.data.augment import colour_jitter, paste_on_backgrounds, scale_pad_crop
 from mfpose.data.dataset import NOCLASS, Dataset, Frame
 from mfpose.data.images import load_float_images
+from mfpose.data.masks import read_mask
+from mfpose.data.paths import frame_output
 from mfpose.io import restore_stage_checkpoint, save_stage_checkpoint, write_json
 from mfpose.losses import pose_loss
 from mfpose.regressor.predict import (CHECKPOINT_FORMAT, CHECKPOINT_VERSION, RegressorError, build_model, image_paths,
@@ -63,11 +65,8 @@ def object_masks(frames: list[Frame], images: torch.Tensor, cfg: RegressorConfig
     h, w = images.shape[-2:]
     out = torch.empty(len(frames), 1, h, w)
     for i, f in enumerate(frames):
-        path = Path(cfg.paste_masks) / Path(f.image).with_suffix(".png")
-        m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.is_file() else None
-        if m is None:
-            raise RegressorError(f"{path}: mask is missing or unreadable (--paste-masks needs one per training image)")
-        out[i, 0] = torch.from_numpy(cv2.resize(m, (w, h), interpolation=cv2.INTER_AREA)).float() / 255
+        m = read_mask(frame_output(cfg.paste_masks, ".", f, ".png"), error=RegressorError, hint="--paste-masks needs one per training image")
+        out[i, 0] = torch.from_numpy(cv2.resize(m.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA))
     return out
 
 
@@ -209,7 +208,7 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
     splits = select_frames(ds, cfg)
     _check_run_folder(run, cfg)
     if rank == 0:
-        write_json(run / "config.json", {**cfg.to_json(), "data": str(data)})
+        write_json(run / "config.json", {**cfg.to_json(), "data": str(data), "image_size": list(ds.image_size)})  # the tracker checks it
 
     torch.manual_seed(cfg.seed)
     model = build_model(cfg)

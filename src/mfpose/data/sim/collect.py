@@ -15,9 +15,12 @@ dataset of its finished rounds and a rerun does only the rest. Every round draws
 """
 from __future__ import annotations
 
+import ctypes
 import json
 import multiprocessing as mp
 import os
+import signal
+import sys
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,6 +32,8 @@ from scipy.spatial.transform import Rotation
 from mfpose.config import CollectConfig, save_config
 from mfpose.data.dataset import NOCLASS, Dataset, Frame, Round, new_info, write_frames_csv
 from mfpose.data.ground_truth import gt_mask_path, write_truth
+from mfpose.data.paths import frame_output
+from mfpose.data.schema import SPLITS
 from mfpose.geometry import pose_compose, pose_inverse, relative_object_pose
 from mfpose.io import LOCK_NAME, write_image, write_json
 
@@ -195,13 +200,12 @@ def collect_round(cfg: CollectConfig, plan: RoundPlan, out: Path, tick: Callable
                 ee_pose=E, pose=relative_object_pose(E, D, O) if has_object else None,
                 position_index=k, rotation_index=j, t=t,
             )  # fmt: skip
-            write_image(out / frame.image, rgb, cfg.jpeg_quality)
+            write_image(frame_output(out, ".", frame), rgb, cfg.jpeg_quality)
             write_image(gt_mask_path(out, frame), mask.astype(np.uint8) * 255)
             frames.append(frame)
             if has_object:
                 truth.append((frame.frame_id, pose_compose(pose_inverse(O), world.object_pose())))
-            if cfg.hz > 0:
-                tick(0)
+            tick(0)  # progress in continuous mode; every frame, a worker's chance to see its parent gone
     finally:
         world.close()
 
@@ -212,7 +216,7 @@ def collect_round(cfg: CollectConfig, plan: RoundPlan, out: Path, tick: Callable
         "round": Round(
             object=plan.object, round=plan.round, environment=plan.environment, grasp=plan.grasp or "",
             D=None if D is None else D.tolist(), targets=int(targets.shape[0] * targets.shape[1]),
-            reached=len(reached), ik_failures=failures,
+            reached=len(reached), ik_failures=failures, frames=len(frames),
             extra={"split": plan.split or "train/val/test", "grasp_in_hand": None if grasp is None else grasp.tolist()},
         ).to_json(),
     }  # fmt: skip
@@ -233,17 +237,34 @@ def _assign_splits(frames: list[Frame], plan: RoundPlan, fractions, rng: np.rand
 # ----------------------------------------------------------------------------- orchestration
 
 _progress_queue = None
+_parent_pid = None
+PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
 
-def _init_worker(queue) -> None:
-    global _progress_queue
-    _progress_queue = queue
+def _init_worker(queue, parent_pid: int) -> None:
+    """A collection worker dies with its parent: a ``kill -9`` of ``collect sim`` gives the pool no
+    chance to stop it, and it would go on writing images into the folder."""
+    global _progress_queue, _parent_pid
+    _progress_queue, _parent_pid = queue, parent_pid
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+        except (OSError, AttributeError):
+            pass  # the check in _tick still stops it
+    _tick(0)  # the parent may have died before prctl
+
+
+def _tick(n: int) -> None:
+    """Report ``n`` targets done; exit at once if the parent is gone (elsewhere than on Linux, the only check)."""
+    if os.getppid() != _parent_pid:
+        os._exit(1)
+    if n and _progress_queue is not None:
+        _progress_queue.put(n)
 
 
 def _run_unit(args: tuple[CollectConfig, RoundPlan, str]) -> str:
     cfg, plan, out = args
-    queue = _progress_queue
-    result = collect_round(cfg, plan, Path(out), (lambda n: queue.put(n)) if queue is not None else (lambda n: None))
+    result = collect_round(cfg, plan, Path(out), _tick)
     write_json(Path(out) / ".rounds" / f"{plan.key}.json", result)
     return plan.key
 
@@ -331,7 +352,7 @@ def _run_all(cfg, out, plans, todo, workers, per_round, show_progress) -> None:
                TimeElapsedColumn(), TimeRemainingColumn())  # fmt: skip
     with Progress(*columns, disable=not show_progress, transient=False) as bar:
         task = bar.add_task("collect", total=len(todo) * per_round)
-        with ctx.Pool(workers, initializer=_init_worker, initargs=(queue,)) as pool:
+        with ctx.Pool(workers, initializer=_init_worker, initargs=(queue, os.getpid())) as pool:
             pending = pool.imap_unordered(_run_unit, [(cfg, p, str(out)) for p in todo])
             done = 0
             while done < len(todo):
@@ -352,7 +373,7 @@ def collection_summary(ds: Dataset) -> list[dict]:
     rows = []
     for obj in ds.classes:
         train = ds.select("train", [obj])
-        for split in ("train", "val", "test", "test2", "test2_bg"):
+        for split in SPLITS:
             frames = ds.select(split, [obj])
             if not frames:
                 continue
