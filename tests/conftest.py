@@ -27,11 +27,13 @@ def tiny_run(tiny_collection, tmp_path_factory):
 
     from mfpose.config import LabelerConfig, RegressorConfig
     from mfpose.labeler.classifier import train_labeler
+    from mfpose.regressor.evaluate import evaluate_regressor
     from mfpose.regressor.train import train_regressor
 
     torch.set_num_threads(1)
     run = tmp_path_factory.mktemp("tracker") / "run"
     train_regressor(tiny_collection.root, run, RegressorConfig.for_profile("tiny", objects="mug", threads=1), show_progress=False)
+    evaluate_regressor(run)  # RUN/metrics.json, as `mfpose regress train` leaves it
     train_labeler(tiny_collection.root, run, LabelerConfig.for_profile("tiny", object="mug", iterations=60, lr=5e-2, feature_cache=False),
                   show_progress=False)  # fmt: skip
     return run

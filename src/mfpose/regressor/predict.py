@@ -110,7 +110,10 @@ def load_checkpoint(path: Path) -> dict:
 
 
 def _from_regressor_1(old: dict) -> dict:
-    """A checkpoint of the layout before the stages shared one schema (runs of the thesis28 grid) in this one."""
+    """A checkpoint of the layout before the stages shared one schema (runs of the thesis28 grid) in this one;
+    an incomplete one is returned as it is (and refused as an older layout)."""
+    if not {"model", "optimizer", "step", "generator", "torch_rng", "config", "position_mean", "position_std"} <= set(old):
+        return old
     config = old.get("config") if isinstance(old.get("config"), dict) else {}
     done = int(old.get("step", 0)) >= int(config.get("iterations", 0))
     return {**{k: v for k, v in old.items() if k != "generator"}, "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
