@@ -145,8 +145,24 @@ def test_an_unwritable_output_is_one_sentence_naming_it(tiny_collection, tmp_pat
 def test_the_cli_choices_are_the_runtime_modules_own():
     from mfpose.tracker.export import FORMATS
     from mfpose.tracker.filters import FILTERS
+    from mfpose.tracker.tracker import SIZE_MISMATCH
 
     hints = typing.get_type_hints(cli.track_cmd)
     assert typing.get_args(hints["filter_name"]) == FILTERS
     assert typing.get_args(hints["runtime"]) == ("torch", *FORMATS)
+    assert typing.get_args(hints["on_size_mismatch"]) == SIZE_MISMATCH
     assert typing.get_args(typing.get_type_hints(cli.export_cmd)["format"]) == FORMATS
+
+
+def test_track_resizes_frames_of_another_size_or_refuses_them(tiny_run, tiny_collection, tmp_path):
+    import cv2
+
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for i, f in enumerate(tiny_collection.select("test2", ["mug"])[:2]):
+        cv2.imwrite(str(frames / f"{i}.png"), cv2.resize(cv2.imread(str(tiny_collection.image_path(f))), (170, 96)))
+    line = ["track", str(tiny_run), str(frames), "--out", str(tmp_path / "poses.csv"), "--threads", "1"]
+    r = runner.invoke(app, [*line, "--on-size-mismatch", "refuse"])
+    assert r.exit_code == 1 and "96x170 but this run was trained on 48x85" in r.output, r.output
+    r = runner.invoke(app, line)
+    assert r.exit_code == 0 and "resizing them to 48x85" in r.output and "2 frames tracked" in r.output, r.output

@@ -792,11 +792,11 @@ def model_build_cmd(
 
 # ----------------------------------------------------------------------------- track, export, bench (issue 7)
 def _load_tracker(run: Path, filter_name: str, segment: Optional[bool], lost_threshold: float, data: Optional[Path],
-                  gate: Optional[tuple[float, float]] = None):  # fmt: skip
+                  gate: Optional[tuple[float, float]] = None, on_size_mismatch: str = "resize"):  # fmt: skip
     from mfpose.tracker import Tracker, make_filter
 
     return Tracker.load(run, filter=make_filter(filter_name, gate=gate), segment=segment, lost_threshold=lost_threshold,
-                        data=data)  # fmt: skip
+                        data=data, on_size_mismatch=on_size_mismatch)  # fmt: skip
 
 
 @app.command("track")
@@ -815,6 +815,8 @@ def track_cmd(
     image_size: Optional[str] = image_size_option("HxW of the frames, for an exported runtime (default: the dataset's)."),
     lost_threshold: float = typer.Option(0.5, min=0, max=1, help="Frames with a lower confidence are flagged lost."),
     max_frames: Optional[int] = typer.Option(None, min=1, help="Stop after this many frames (a camera runs until Ctrl-C)."),
+    on_size_mismatch: Literal["resize", "refuse"] = typer.Option("resize", help="Frames of another size than the run's "
+                                                                 "training images: resize them as training did (said once) or refuse."),
     threads: int = threads_option(2),
 ) -> None:
     """Track the object through a stream: a pose, confidence, lost flag and stage latencies per frame."""
@@ -827,7 +829,7 @@ def track_cmd(
     if data is not None and source in SPLITS:
         source = f"{data}:{source}"
     try:
-        tracker = _load_tracker(run, filter_name, segment, lost_threshold, data, gate)
+        tracker = _load_tracker(run, filter_name, segment, lost_threshold, data, gate, on_size_mismatch)
         chosen = objects or ([tracker.object_name, NOCLASS] if tracker.object_name else None)
         src = open_source(source, split, chosen)
         if runtime != "torch":
