@@ -32,10 +32,16 @@ def tiny_run(tiny_collection, tmp_path_factory):
 
     torch.set_num_threads(1)
     run = tmp_path_factory.mktemp("tracker") / "run"
-    train_regressor(tiny_collection.root, run, RegressorConfig.for_profile("tiny", objects="mug", threads=1), show_progress=False)
+    train_regressor(
+        tiny_collection.root, run, RegressorConfig.for_profile("tiny", objects="mug", threads=1), show_progress=False
+    )
     evaluate_regressor(run)  # RUN/metrics.json, as `mfpose regress train` leaves it
-    train_labeler(tiny_collection.root, run, LabelerConfig.for_profile("tiny", object="mug", iterations=60, lr=5e-2, feature_cache=False),
-                  show_progress=False)  # fmt: skip
+    train_labeler(
+        tiny_collection.root,
+        run,
+        LabelerConfig.for_profile("tiny", object="mug", iterations=60, lr=5e-2, feature_cache=False),
+        show_progress=False,
+    )
     return run
 
 
@@ -62,7 +68,9 @@ class BoxScene:
     pose, and posed views around it (the object model's and the refinement's tests)."""
 
     HALF = np.array([0.03, 0.02, 0.015])
-    FACE_COLOURS = np.array([[220, 30, 30], [30, 200, 30], [30, 30, 220], [220, 220, 30], [30, 220, 220], [220, 30, 220]])
+    FACE_COLOURS = np.array(
+        [[220, 30, 30], [30, 200, 30], [30, 30, 220], [220, 220, 30], [30, 220, 220], [220, 30, 220]]
+    )
     K = np.array([[300.0, 0, 80], [0, 300.0, 60], [0, 0, 1]])
     SIZE = (120, 160)
 

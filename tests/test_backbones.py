@@ -52,8 +52,11 @@ def test_vgg16_loads_a_local_state_dict(tmp_path):
 def test_vgg16_without_weights_is_never_silently_random(tmp_path, monkeypatch):
     from torchvision.models import VGG16_Weights
 
-    monkeypatch.setattr(type(VGG16_Weights.IMAGENET1K_V1), "get_state_dict",
-                        lambda *a, **k: (_ for _ in ()).throw(OSError("no network")))  # fmt: skip
+    monkeypatch.setattr(
+        type(VGG16_Weights.IMAGENET1K_V1),
+        "get_state_dict",
+        lambda *a, **k: (_ for _ in ()).throw(OSError("no network")),
+    )
     with pytest.raises(WeightsUnavailable, match="--weights FILE"):
         load_backbone("vgg16", "pool3")
     (tmp_path / "bad.pth").write_bytes(b"garbage")

@@ -39,7 +39,9 @@ def _captured(monkeypatch, module: str, function: str) -> list:
         (["regress", "train"], "mfpose.regressor.train", "train_regressor", RegressorConfig),
     ],
 )
-def test_a_command_without_options_trains_exactly_its_profile(tmp_path, monkeypatch, profile, command, module, function, cls):
+def test_a_command_without_options_trains_exactly_its_profile(
+    tmp_path, monkeypatch, profile, command, module, function, cls
+):
     seen = _captured(monkeypatch, module, function)
     r = runner.invoke(app, [*command, str(tmp_path / "data"), str(tmp_path / "run"), "--profile", profile])
     assert "captured" in r.output, r.output
@@ -104,14 +106,25 @@ def test_a_bad_value_gets_one_sentence_and_no_work(tmp_path, line, named):
 
 def test_a_second_writer_of_a_run_is_refused_naming_the_first(tmp_path):
     run = tmp_path / "run"
-    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from mfpose.io import folder_lock\n"
-                               f"with folder_lock({str(run)!r}):\n print('held', flush=True); time.sleep(60)"],
-                              stdout=subprocess.PIPE, text=True)  # fmt: skip
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import sys, time; from mfpose.io import folder_lock\n"
+            f"with folder_lock({str(run)!r}):\n print('held', flush=True); time.sleep(60)",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert holder.stdout.readline().strip() == "held"
-        for line in (["regress", "train", str(tmp_path), str(run), "--profile", "tiny"], ["evaluate", str(run)],
-                     ["label", "train", str(tmp_path), str(run)], ["segment", "run", str(tmp_path), str(run)],
-                     ["pipeline", "run", str(tmp_path), str(run)]):  # fmt: skip
+        for line in (
+            ["regress", "train", str(tmp_path), str(run), "--profile", "tiny"],
+            ["evaluate", str(run)],
+            ["label", "train", str(tmp_path), str(run)],
+            ["segment", "run", str(tmp_path), str(run)],
+            ["pipeline", "run", str(tmp_path), str(run)],
+        ):
             r = runner.invoke(app, line)
             assert r.exit_code == 1, r.output
             assert f"being written by another mfpose process (pid {holder.pid}" in r.output, r.output
@@ -125,12 +138,15 @@ def test_a_second_writer_of_a_run_is_refused_naming_the_first(tmp_path):
         pass
 
 
-@pytest.mark.parametrize("line", [
-    "data show {d} --out {f}/sheet.png",
-    "regress train {d} {f}/run --profile tiny",
-    "collect sim {f}/ds --objects mug --grid 1x1",
-    "report {f}/run",
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "line",
+    [
+        "data show {d} --out {f}/sheet.png",
+        "regress train {d} {f}/run --profile tiny",
+        "collect sim {f}/ds --objects mug --grid 1x1",
+        "report {f}/run",
+    ],
+)
 def test_an_unwritable_output_is_one_sentence_naming_it(tiny_collection, tmp_path, monkeypatch, capsys, line):
     blocker = tmp_path / "a_file"  # a file where a folder should be: fails for root too, unlike chmod
     blocker.write_text("")

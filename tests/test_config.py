@@ -1,10 +1,18 @@
 """The settings dataclasses: JSON round trips, profiles and their errors, config files."""
+
 import json
 
 import pytest
 
-from mfpose.config import (PROFILES, CollectConfig, LabelerConfig, PipelineConfig, RegressorConfig, SegmenterConfig,
-                           read_config_file)  # fmt: skip
+from mfpose.config import (
+    PROFILES,
+    CollectConfig,
+    LabelerConfig,
+    PipelineConfig,
+    RegressorConfig,
+    SegmenterConfig,
+    read_config_file,
+)
 
 STAGE_CONFIGS = (LabelerConfig, SegmenterConfig, RegressorConfig)
 
@@ -61,9 +69,14 @@ def test_a_labeler_backbone_override_brings_its_sharp_cam_cut():
     assert LabelerConfig.for_profile("cpu", backbone="vgg16", backbone_end="pool4").backbone_end == "pool4"
 
 
-@pytest.mark.parametrize("suffix, text", [(".toml", "profile = 'tiny'\n[regressor]\niterations = 3\n"),
-                                          (".yaml", "profile: tiny\nregressor:\n  iterations: 3\n"),
-                                          (".json", '{"profile": "tiny", "regressor": {"iterations": 3}}')])
+@pytest.mark.parametrize(
+    "suffix, text",
+    [
+        (".toml", "profile = 'tiny'\n[regressor]\niterations = 3\n"),
+        (".yaml", "profile: tiny\nregressor:\n  iterations: 3\n"),
+        (".json", '{"profile": "tiny", "regressor": {"iterations": 3}}'),
+    ],
+)
 def test_config_files_in_every_format_give_the_same_settings(tmp_path, suffix, text):
     path = tmp_path / f"run{suffix}"
     path.write_text(text)

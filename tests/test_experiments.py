@@ -57,9 +57,13 @@ def test_parse_shard():
 
 
 def test_thesis28_tiny_runs_to_28_rows_in_two_shards(three_objects, tmp_path, monkeypatch):
-    monkeypatch.setattr(mfpose.regressor.evaluate, "_plots", lambda folder, preds: None)  # speed: plots are tested elsewhere
+    monkeypatch.setattr(
+        mfpose.regressor.evaluate, "_plots", lambda folder, preds: None
+    )  # speed: plots are tested elsewhere
     config = tmp_path / "fast.toml"
-    config.write_text("[labeler]\niterations = 6\n[segmenter]\niterations = 4\n[regressor]\niterations = 5\nthreads = 1\n")
+    config.write_text(
+        "[labeler]\niterations = 6\n[segmenter]\niterations = 4\n[regressor]\niterations = 5\nthreads = 1\n"
+    )
     out = tmp_path / "grid"
     args = ["experiments", "thesis28", str(three_objects.root), str(out), "--profile", "tiny", "--config", str(config)]
     r = runner.invoke(app, [*args, "--shard", "1/2"])

@@ -18,7 +18,9 @@ def test_quat_multiply_agrees_with_scipy_and_roma():
     ours = g.quat_multiply(a, b)
     ref = (Rotation.from_quat(a) * Rotation.from_quat(b)).as_quat()
     assert np.allclose(g.rotation_error_deg(ours, ref), 0, atol=1e-6)
-    assert torch.allclose(g.quat_multiply(torch.tensor(a), torch.tensor(b)), roma.quat_product(torch.tensor(a), torch.tensor(b)))
+    assert torch.allclose(
+        g.quat_multiply(torch.tensor(a), torch.tensor(b)), roma.quat_product(torch.tensor(a), torch.tensor(b))
+    )
 
 
 def test_inverse_round_trips():
@@ -27,7 +29,9 @@ def test_inverse_round_trips():
     assert np.allclose(g.quat_canonical(ident), [0, 0, 0, 1], atol=1e-12)
     a = random_poses(50)
     ident = g.pose_compose(a, g.pose_inverse(a))
-    assert np.allclose(ident[:, :3], 0, atol=1e-12) and np.allclose(g.quat_canonical(ident[:, 3:]), [0, 0, 0, 1], atol=1e-12)
+    assert np.allclose(ident[:, :3], 0, atol=1e-12) and np.allclose(
+        g.quat_canonical(ident[:, 3:]), [0, 0, 0, 1], atol=1e-12
+    )
     assert np.allclose(g.pose_inverse(g.pose_inverse(a)), a)
 
 
@@ -105,7 +109,9 @@ def test_rotation_error_gradient_is_finite_at_zero(sign):
 
 def test_rotation_error_gradient_points_downhill():
     target = torch.tensor(g.random_quaternions(1, RNG))
-    q = (target + 0.3 * torch.randn(1, 4, dtype=torch.float64, generator=torch.Generator().manual_seed(0))).requires_grad_()
+    q = (
+        target + 0.3 * torch.randn(1, 4, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    ).requires_grad_()
     before = g.rotation_error_deg(q, target).sum()
     before.backward()
     with torch.no_grad():
@@ -137,7 +143,9 @@ def test_quat_average_is_sign_invariant():
 
 def test_projection_of_a_point_on_the_axis_is_the_principal_point():
     K = np.array([[300.0, 0, 213.5], [0, 300.0, 120.0], [0, 0, 1]])
-    assert np.allclose(g.project_points(np.array([[0.0, 0.0, 1.5], [0.1, 0.0, 1.0]]), K), [[213.5, 120.0], [243.5, 120.0]])
+    assert np.allclose(
+        g.project_points(np.array([[0.0, 0.0, 1.5], [0.1, 0.0, 1.0]]), K), [[213.5, 120.0], [243.5, 120.0]]
+    )
 
 
 def test_rotvec_round_trips_and_agrees_with_scipy():

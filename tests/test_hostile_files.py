@@ -1,5 +1,6 @@
 """Random bytes or a truncation in any one file of a dataset or a run never give a traceback (issue 17):
 each command that reads it succeeds or exits non-zero with one ``error:`` sentence."""
+
 import json
 import shutil
 
@@ -28,18 +29,20 @@ def victims(tiny_collection, tiny_run, tmp_path_factory):
     track = ["track", str(run), f"{ds}:test", "--out", f"{out}.csv", "--max-frames", "2", "--threads", "1"]
     report = ["report", str(run)]
     dataset_readers = [validate, show, track]
-    return Victims({
-        "frames.csv": (ds / "frames.csv", dataset_readers),
-        "rounds.json": (ds / "rounds.json", dataset_readers),
-        "dataset.json": (ds / "dataset.json", dataset_readers),
-        "truth.csv": (ds / "truth.csv", [validate]),
-        "image": (ds / frame.image, dataset_readers),
-        "gt mask": (ds / "gt_masks" / frame.image.removeprefix("images/").replace(".jpg", ".png"), [validate]),
-        "config.json": (run / "config.json", [track, report]),
-        "metrics.json": (run / "metrics.json", [track, report]),
-        "checkpoint.pt": (run / "checkpoint.pt", [track]),
-        "labeler checkpoint.pt": (run / "labeler" / "checkpoint.pt", [track]),
-    })
+    return Victims(
+        {
+            "frames.csv": (ds / "frames.csv", dataset_readers),
+            "rounds.json": (ds / "rounds.json", dataset_readers),
+            "dataset.json": (ds / "dataset.json", dataset_readers),
+            "truth.csv": (ds / "truth.csv", [validate]),
+            "image": (ds / frame.image, dataset_readers),
+            "gt mask": (ds / "gt_masks" / frame.image.removeprefix("images/").replace(".jpg", ".png"), [validate]),
+            "config.json": (run / "config.json", [track, report]),
+            "metrics.json": (run / "metrics.json", [track, report]),
+            "checkpoint.pt": (run / "checkpoint.pt", [track]),
+            "labeler checkpoint.pt": (run / "labeler" / "checkpoint.pt", [track]),
+        }
+    )
 
 
 class Victims(dict):
@@ -84,9 +87,27 @@ def _damaged(original: bytes, data, suffix: str) -> bytes:
     return original[:cut] + data.draw(st.binary(min_size=1, max_size=40)) + original[cut + 40 :]
 
 
-@pytest.mark.parametrize("name", ["frames.csv", "rounds.json", "dataset.json", "truth.csv", "image", "gt mask",
-                                  "config.json", "metrics.json", "checkpoint.pt", "labeler checkpoint.pt"])  # fmt: skip
-@settings(max_examples=int(__import__("os").environ.get("HOSTILE_EXAMPLES", 3)), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture], derandomize="HOSTILE_EXAMPLES" not in __import__("os").environ)
+@pytest.mark.parametrize(
+    "name",
+    [
+        "frames.csv",
+        "rounds.json",
+        "dataset.json",
+        "truth.csv",
+        "image",
+        "gt mask",
+        "config.json",
+        "metrics.json",
+        "checkpoint.pt",
+        "labeler checkpoint.pt",
+    ],
+)
+@settings(
+    max_examples=int(__import__("os").environ.get("HOSTILE_EXAMPLES", 3)),
+    deadline=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+    derandomize="HOSTILE_EXAMPLES" not in __import__("os").environ,
+)
 @given(data=st.data())
 def test_a_damaged_file_gives_one_sentence_not_a_traceback(victims, name, data):
     path, commands = victims[name]
@@ -109,17 +130,20 @@ def _check(path, damaged: bytes, commands) -> None:
         path.write_bytes(original)
 
 
-@pytest.mark.parametrize(("name", "damaged"), [  # the tracebacks the search above found in the readers
-    ("rounds.json", b'{"rounds": [{"object": [], "round": 1}]}'),
-    ("rounds.json", b'{"rounds": null}'),
-    ("rounds.json", b'{"rounds": [{"object": "mug", "round": Infinity}]}'),
-    ("dataset.json", b'{"classes": ["noclass", "mug"], "image_size": [48, 85], "camera": {"K": []}}'),
-    ("dataset.json", b'{"classes": ["noclass", "mug"], "image_size": "48x85"}'),
-    ("metrics.json", b'{"splits": null}'),
-    ("metrics.json", b'{"splits": {"test": {"n": 2.5}}, "regressor": []}'),
-    ("frames.csv", b"frame_id,image\x00\n"),
-    ("config.json", b"[]"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    ("name", "damaged"),
+    [  # the tracebacks the search above found in the readers
+        ("rounds.json", b'{"rounds": [{"object": [], "round": 1}]}'),
+        ("rounds.json", b'{"rounds": null}'),
+        ("rounds.json", b'{"rounds": [{"object": "mug", "round": Infinity}]}'),
+        ("dataset.json", b'{"classes": ["noclass", "mug"], "image_size": [48, 85], "camera": {"K": []}}'),
+        ("dataset.json", b'{"classes": ["noclass", "mug"], "image_size": "48x85"}'),
+        ("metrics.json", b'{"splits": null}'),
+        ("metrics.json", b'{"splits": {"test": {"n": 2.5}}, "regressor": []}'),
+        ("frames.csv", b"frame_id,image\x00\n"),
+        ("config.json", b"[]"),
+    ],
+)
 def test_known_damage_gives_one_sentence(victims, name, damaged):
     path, commands = victims[name]
     _check(path, damaged, commands)

@@ -1,4 +1,5 @@
 """Atomic writes and the one-sentence errors of the readers."""
+
 import os
 import stat
 

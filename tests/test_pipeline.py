@@ -44,7 +44,9 @@ def test_a_second_run_skips_every_stage(tiny_collection, first_run):
     assert (run / "shared" / "sol-mug" / "masks").is_dir() and (run / "shared" / "sol-mug" / "segmented").is_dir()
 
     # again, from the saved config through the command line: nothing to do, the same numbers
-    r = runner.invoke(app, ["pipeline", "run", str(tiny_collection.root), str(run), "--config", str(run / "config.json")])
+    r = runner.invoke(
+        app, ["pipeline", "run", str(tiny_collection.root), str(run), "--config", str(run / "config.json")]
+    )
     assert r.exit_code == 0, r.output
     assert all(f"{s}: skipped" in r.output for s in STAGES), r.output
     assert json.loads((run / "metrics.json").read_text())["splits"] == m["splits"]
@@ -77,20 +79,30 @@ def test_a_changed_stage_reruns_it_and_the_stages_after_it(tiny_collection, firs
     run, _ = first_run
     copy = tmp_path / "copy"
     shutil.copytree(run, copy)  # stamps hold no paths: a moved run is still up to date
-    assert statuses(run_pipeline(tiny_collection.root, copy, tiny(), show_progress=False)) == dict.fromkeys(STAGES, "skipped")
+    assert statuses(run_pipeline(tiny_collection.root, copy, tiny(), show_progress=False)) == dict.fromkeys(
+        STAGES, "skipped"
+    )
     r = run_pipeline(tiny_collection.root, copy, tiny(regressor={"threads": 1, "iterations": 12}), show_progress=False)
     assert statuses(r) == {"label": "skipped", "segment": "skipped", "regress": "ran", "evaluate": "ran"}
-    r = run_pipeline(tiny_collection.root, copy, tiny(regressor={"threads": 1, "iterations": 12}, segmenter={"seed": 1}),
-                     show_progress=False)  # fmt: skip
+    r = run_pipeline(
+        tiny_collection.root,
+        copy,
+        tiny(regressor={"threads": 1, "iterations": 12}, segmenter={"seed": 1}),
+        show_progress=False,
+    )
     assert statuses(r) == {"label": "skipped", "segment": "ran", "regress": "ran", "evaluate": "ran"}
 
 
 def test_config_file_and_flags(tiny_collection, tmp_path):
     toml = tmp_path / "exp.toml"
-    toml.write_text('profile = "tiny"\nobject = "remote"\ninput = "baseline"\nloss = "mse+quatdif"\n\n'
-                    "[regressor]\niterations = 4\nthreads = 1\n")  # fmt: skip
+    toml.write_text(
+        'profile = "tiny"\nobject = "remote"\ninput = "baseline"\nloss = "mse+quatdif"\n\n'
+        "[regressor]\niterations = 4\nthreads = 1\n"
+    )
     run = tmp_path / "run"
-    r = runner.invoke(app, ["pipeline", "run", str(tiny_collection.root), str(run), "--config", str(toml), "--loss", "mse+mse"])
+    r = runner.invoke(
+        app, ["pipeline", "run", str(tiny_collection.root), str(run), "--config", str(toml), "--loss", "mse+mse"]
+    )
     assert r.exit_code == 0, r.output
     assert "regress: ran" in r.output and "label" not in r.output  # the Baseline has no Labeler or Segmenter
     saved = json.loads((run / "config.json").read_text())
@@ -114,11 +126,20 @@ def test_paste_backgrounds_trains_on_pasted_objects_and_runs_on_raw_images(tiny_
     for name in ("opencv_fruits.jpg", "skimage_grass.jpg"):
         shutil.copy(Path(mfpose.__file__).parent / "data/sim/assets/backgrounds/room" / name, photos)
     run = tmp_path / "run"
-    r = run_pipeline(tiny_collection.root, run, tiny(input="pasted", paste_backgrounds=str(photos)),
-                     shared=first_run[0] / "shared", show_progress=False)  # fmt: skip
+    r = run_pipeline(
+        tiny_collection.root,
+        run,
+        tiny(input="pasted", paste_backgrounds=str(photos)),
+        shared=first_run[0] / "shared",
+        show_progress=False,
+    )
     assert statuses(r) == {"label": "skipped", "segment": "skipped", "regress": "ran", "evaluate": "ran"}  # shared
     cfg = json.loads((run / "regressor" / "config.json").read_text())
-    assert cfg["input"] == "raw" and cfg["paste_backgrounds"] == str(photos) and cfg["paste_masks"].endswith("sol-mug/masks")
+    assert (
+        cfg["input"] == "raw"
+        and cfg["paste_backgrounds"] == str(photos)
+        and cfg["paste_masks"].endswith("sol-mug/masks")
+    )
     assert json.loads((run / "metrics.json").read_text())["experiment"]["input"] == "pasted"
     from mfpose.tracker import Tracker
 

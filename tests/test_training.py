@@ -1,4 +1,5 @@
 """The trainers' shared step loop and progress display."""
+
 import io
 
 from mfpose.training import StageProgress, train_steps
@@ -7,8 +8,16 @@ from mfpose.training import StageProgress, train_steps
 def run(start, iterations, every, stop_after=None):
     steps, saves = [], []
     with StageProgress(show=False) as prog:
-        reached = train_steps(lambda i: steps.append(i) or {"loss": 1.0 / (i + 1)}, start, iterations, every,
-                              lambda n, done: saves.append((n, done)), prog, "training", stop_after)  # fmt: skip
+        reached = train_steps(
+            lambda i: steps.append(i) or {"loss": 1.0 / (i + 1)},
+            start,
+            iterations,
+            every,
+            lambda n, done: saves.append((n, done)),
+            prog,
+            "training",
+            stop_after,
+        )
     return reached, steps, saves
 
 

@@ -1,4 +1,5 @@
 """mfpose: learn to track the 6-DoF pose of an unseen object from RGB, with no 3D model and no labels."""
+
 __version__ = "0.1.0"
 
 _LAZY = {"Tracker": "mfpose.tracker", "PoseEstimate": "mfpose.tracker", "TrackerError": "mfpose.tracker"}

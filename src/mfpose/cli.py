@@ -1,21 +1,42 @@
 """The ``mfpose`` command line: one sub-command group per stage, no logic beyond parsing and printing."""
+
 from __future__ import annotations
 
 import contextlib
 import sys
 from pathlib import Path
-from typing import Literal, Optional
+from typing import Literal
 
 import typer
 from rich.console import Console
 from rich.table import Table
 
-from mfpose.config import (Architecture, Backbone, CamClass, CollectConfig, LabelerConfig, Loss, OrientationInit,
-                           PipelineConfig, PipelineProfile, Profile, RegressorConfig, RegressorInput, RegressorSplit,
-                           RotationHead, SegmenterConfig, SegmenterModel, Setting, parse_image_size)  # fmt: skip
+from mfpose.config import (
+    Architecture,
+    Backbone,
+    CamClass,
+    CollectConfig,
+    LabelerConfig,
+    Loss,
+    OrientationInit,
+    PipelineConfig,
+    PipelineProfile,
+    Profile,
+    RegressorConfig,
+    RegressorInput,
+    RegressorSplit,
+    RotationHead,
+    SegmenterConfig,
+    SegmenterModel,
+    Setting,
+    parse_image_size,
+)
 
-app = typer.Typer(help="Learn to track the 6-DoF pose of an unseen object from RGB, with no 3D model and no labels.",
-                  no_args_is_help=True, pretty_exceptions_enable=False)  # fmt: skip
+app = typer.Typer(
+    help="Learn to track the 6-DoF pose of an unseen object from RGB, with no 3D model and no labels.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+)
 collect_app = typer.Typer(help="Collect a dataset.", no_args_is_help=True)
 data_app = typer.Typer(help="Check and look at datasets.", no_args_is_help=True)
 app.add_typer(collect_app, name="collect")
@@ -90,27 +111,45 @@ def writing(folder: Path):
 @collect_app.command("sim")
 def collect_sim_cmd(
     out: Path = typer.Argument(..., help="Dataset folder to write (or to resume)."),
-    objects: Optional[str] = typer.Option(None, callback=_names, help="Comma-separated objects: mug, pitcher, remote (default: all three)."),
-    image_size: Optional[str] = image_size_option("HEIGHTxWIDTH of the images (default 240x427)."),
-    seed: Optional[int] = typer.Option(None, help="Seed of everything random: grid rotations, splits, textures, noise (default 0)."),
-    grid: Optional[str] = typer.Option(None, help="POSITIONSxROTATIONS of the conical target grid (default 27x9)."),
-    backgrounds: Optional[Path] = typer.Option(None, help="Photos texturing the 'wall' environment (rounds 1-2)."),
-    test2_backgrounds: Optional[Path] = typer.Option(None, help="Photos texturing the 'room' environment (test2)."),
-    rotation_range: Optional[float] = typer.Option(None, help="Bound of each Euler angle of the target rotations (deg, default 40)."),
-    noise_d_mm: Optional[float] = typer.Option(None, help="Std of the object's placement error at O (mm), corrupting D."),
-    noise_d_deg: Optional[float] = typer.Option(None, help="Std of the placement rotation error (deg)."),
-    noise_e_mm: Optional[float] = typer.Option(None, help="Std of the recorded end-effector position noise (mm)."),
-    noise_e_deg: Optional[float] = typer.Option(None, help="Std of the recorded end-effector rotation noise (deg)."),
-    hz: Optional[float] = typer.Option(None, help="Continuous mode: record at this rate while moving (default 0: one frame per target)."),
-    workers: Optional[int] = typer.Option(None, min=1, help="Parallel simulator processes (default: one per CPU core)."),
+    objects: str | None = typer.Option(
+        None, callback=_names, help="Comma-separated objects: mug, pitcher, remote (default: all three)."
+    ),
+    image_size: str | None = image_size_option("HEIGHTxWIDTH of the images (default 240x427)."),
+    seed: int | None = typer.Option(
+        None, help="Seed of everything random: grid rotations, splits, textures, noise (default 0)."
+    ),
+    grid: str | None = typer.Option(None, help="POSITIONSxROTATIONS of the conical target grid (default 27x9)."),
+    backgrounds: Path | None = typer.Option(None, help="Photos texturing the 'wall' environment (rounds 1-2)."),
+    test2_backgrounds: Path | None = typer.Option(None, help="Photos texturing the 'room' environment (test2)."),
+    rotation_range: float | None = typer.Option(
+        None, help="Bound of each Euler angle of the target rotations (deg, default 40)."
+    ),
+    noise_d_mm: float | None = typer.Option(None, help="Std of the object's placement error at O (mm), corrupting D."),
+    noise_d_deg: float | None = typer.Option(None, help="Std of the placement rotation error (deg)."),
+    noise_e_mm: float | None = typer.Option(None, help="Std of the recorded end-effector position noise (mm)."),
+    noise_e_deg: float | None = typer.Option(None, help="Std of the recorded end-effector rotation noise (deg)."),
+    hz: float | None = typer.Option(
+        None, help="Continuous mode: record at this rate while moving (default 0: one frame per target)."
+    ),
+    workers: int | None = typer.Option(None, min=1, help="Parallel simulator processes (default: one per CPU core)."),
 ) -> None:
     """Simulate the thesis' collection protocol with a Panda arm and write a dataset (resumable)."""
     from mfpose.data.sim.collect import CollectionError, collect_sim, collection_summary
 
-    settings = dict(objects=objects, image_size=image_size, seed=seed, grid=grid, rotation_range_deg=rotation_range,
-                    backgrounds=str(backgrounds) if backgrounds else None,
-                    test2_backgrounds=str(test2_backgrounds) if test2_backgrounds else None,
-                    noise_d_mm=noise_d_mm, noise_d_deg=noise_d_deg, noise_e_mm=noise_e_mm, noise_e_deg=noise_e_deg, hz=hz)  # fmt: skip
+    settings = dict(
+        objects=objects,
+        image_size=image_size,
+        seed=seed,
+        grid=grid,
+        rotation_range_deg=rotation_range,
+        backgrounds=str(backgrounds) if backgrounds else None,
+        test2_backgrounds=str(test2_backgrounds) if test2_backgrounds else None,
+        noise_d_mm=noise_d_mm,
+        noise_d_deg=noise_d_deg,
+        noise_e_mm=noise_e_mm,
+        noise_e_deg=noise_e_deg,
+        hz=hz,
+    )
     try:
         cfg = CollectConfig(**{k: v for k, v in settings.items() if v is not None})
         with writing(out):
@@ -153,7 +192,9 @@ def data_validate(
         fail(f"{root}: {len(problems)} problem{'s' if len(problems) > 1 else ''}")
     ds = Dataset.load(root)
     counts = {s: len(ds.select(s)) for s in SPLITS}
-    console.print(f"{root}: valid, {len(ds.frames)} frames (" + ", ".join(f"{k} {v}" for k, v in counts.items() if v) + ")")
+    console.print(
+        f"{root}: valid, {len(ds.frames)} frames (" + ", ".join(f"{k} {v}" for k, v in counts.items() if v) + ")"
+    )
 
 
 @data_app.command("show")
@@ -179,7 +220,9 @@ def data_show(
 def demo(
     out: Path = typer.Option(Path("demo_run"), help="Folder for the demo's dataset, runs and report."),
     seed: int = typer.Option(0, help="Seed of the simulated collection and of training."),
-    profile: PipelineProfile = typer.Option("demo", help="Size profile of the pipeline (demo: minutes on 2 CPU cores)."),
+    profile: PipelineProfile = typer.Option(
+        "demo", help="Size profile of the pipeline (demo: minutes on 2 CPU cores)."
+    ),
     object_name: str = typer.Option("mug", "--object", help="The object to learn (SOL): mug, pitcher or remote."),
     loss: Loss = typer.Option("mse+quatdif", help="The Regressor's loss."),
 ) -> None:
@@ -205,7 +248,9 @@ def demo(
         console.print(f"dataset: {data} ({len(ds.frames)} frames, valid)\ncontact sheet: {sheet}")
         grid = [Experiment("sol", object_name, inp, loss) for inp in ("baseline", "segmented")]
         try:
-            summary = run_experiments(data, out, grid, PipelineConfig(profile=profile, seed=seed), grid="demo", log=_log)
+            summary = run_experiments(
+                data, out, grid, PipelineConfig(profile=profile, seed=seed), grid="demo", log=_log
+            )
             report = write_report(out)
         except stage_errors() as e:
             fail(str(e))
@@ -222,20 +267,31 @@ def _print_headline(summary: dict) -> None:
     from mfpose.evaluation.tables import name
 
     splits = ("test", "test2")
-    t = Table("experiment", *(f"{s} {u}" for s in splits for u in ("cm", "deg")),
-              title="Mean errors next to the mean-pose baseline (predict the training mean pose)")  # fmt: skip
+    t = Table(
+        "experiment",
+        *(f"{s} {u}" for s in splits for u in ("cm", "deg")),
+        title="Mean errors next to the mean-pose baseline (predict the training mean pose)",
+    )
     done = [r for r in summary["experiments"] if r["status"] == "done"]
-    cells = lambda d: [f"{d[s][k]:.2f}" if s in d else "-" for s in splits for k in ("position_cm_mean", "orientation_deg_mean")]  # noqa: E731
+
+    def cells(d: dict) -> list[str]:
+        return [
+            f"{d[s][k]:.2f}" if s in d else "-" for s in splits for k in ("position_cm_mean", "orientation_deg_mean")
+        ]
+
     for r in done:
         t.add_row(f"{name(r['input'])} ({name(r['setting'])} {r['object']}, {name(r['loss'])})", *cells(r["splits"]))
     for obj in dict.fromkeys(r["object"] for r in done):
-        t.add_row(f"mean-pose baseline ({obj})", *cells(next(r for r in done if r["object"] == obj)["mean_pose_baseline"]))
+        t.add_row(
+            f"mean-pose baseline ({obj})", *cells(next(r for r in done if r["object"] == obj)["mean_pose_baseline"])
+        )
     console.print(t)
 
 
 # ----------------------------------------------------------------------------- import (issue 8)
-import_app = typer.Typer(help="Import real data (BOP scenes, ROS bags, a folder of images) as a dataset.",
-                         no_args_is_help=True)  # fmt: skip
+import_app = typer.Typer(
+    help="Import real data (BOP scenes, ROS bags, a folder of images) as a dataset.", no_args_is_help=True
+)
 app.add_typer(import_app, name="import")
 
 
@@ -246,13 +302,19 @@ def _import_report(summary: dict, out: Path) -> None:
 
 @import_app.command("bop")
 def import_bop_cmd(
-    scene_dir: Path = typer.Argument(..., help="A BOP scene folder (scene_gt.json, scene_camera.json, rgb/) or a folder of scenes."),
+    scene_dir: Path = typer.Argument(
+        ..., help="A BOP scene folder (scene_gt.json, scene_camera.json, rgb/) or a folder of scenes."
+    ),
     out: Path = typer.Argument(..., help="New dataset folder to write."),
     object_id: int = typer.Option(..., "--object", help="BOP obj_id of the object to import."),
-    models: Optional[Path] = typer.Option(None, help="BOP models folder (models_info.json, obj_*.ply): diameter, points, masks."),
+    models: Path | None = typer.Option(
+        None, help="BOP models folder (models_info.json, obj_*.ply): diameter, points, masks."
+    ),
     min_visible: float = typer.Option(0.1, min=0, max=1, help="Leave out frames whose visib_fract is below this."),
     seed: int = typer.Option(0, help="Seed of the 75/10/15 split."),
-    split_by: Literal["random", "scene"] = typer.Option("random", help="Split frames at random, or whole scenes ('scene')."),
+    split_by: Literal["random", "scene"] = typer.Option(
+        "random", help="Split frames at random, or whole scenes ('scene')."
+    ),
     rotation_tolerance: float = typer.Option(1e-2, min=0, help="Largest |singular value - 1| of cam_R_m2c accepted."),
 ) -> None:
     """Import one object of a BOP scene: its pose in the camera is the label."""
@@ -260,19 +322,33 @@ def import_bop_cmd(
     from mfpose.data.importers.bop import import_bop
 
     try:
-        s = import_bop(scene_dir, out, object_id, models=models, min_visible=min_visible, seed=seed,
-                       split_by=split_by, rotation_tolerance=rotation_tolerance)  # fmt: skip
+        s = import_bop(
+            scene_dir,
+            out,
+            object_id,
+            models=models,
+            min_visible=min_visible,
+            seed=seed,
+            split_by=split_by,
+            rotation_tolerance=rotation_tolerance,
+        )
     except ImporterError as e:
         fail(str(e))
     for scene, c in s["skipped"].items():
-        console.print(f"scene {scene}: {c['images']} images, left out {c['without_object']} without the object, "
-                      f"{c['several_instances']} with several instances, {c['below_min_visible']} below "
-                      f"--min-visible {min_visible:g}; rotations off orthonormal by up to "
-                      f"{c.get('max_rotation_deviation', 0):.2g}", highlight=False)  # fmt: skip
+        console.print(
+            f"scene {scene}: {c['images']} images, left out {c['without_object']} without the object, "
+            f"{c['several_instances']} with several instances, {c['below_min_visible']} below "
+            f"--min-visible {min_visible:g}; rotations off orthonormal by up to "
+            f"{c.get('max_rotation_deviation', 0):.2g}",
+            highlight=False,
+        )
         fixed = c.get("reorthonormalised", [])
         if fixed:
-            console.print(f"scene {scene}: {len(fixed)} rotations off orthonormal by more than 1e-3 were projected onto "
-                          f"SO(3): images {', '.join(map(str, fixed))}", highlight=False)  # fmt: skip
+            console.print(
+                f"scene {scene}: {len(fixed)} rotations off orthonormal by more than 1e-3 were projected onto "
+                f"SO(3): images {', '.join(map(str, fixed))}",
+                highlight=False,
+            )
     if s["gt_masks"]:
         console.print(f"gt_masks: {s['gt_masks']}", highlight=False)
     _import_report(s, out)
@@ -283,11 +359,13 @@ def import_rosbag_cmd(
     bags: list[Path] = typer.Argument(..., help="Bag files (ROS 1 .bag) or folders (ROS 2), then the output folder."),
     image_topic: str = typer.Option(..., help="sensor_msgs/Image or CompressedImage topic."),
     object_name: str = typer.Option(..., "--object", help="Name of the object held."),
-    pose_topic: Optional[str] = typer.Option(None, help="geometry_msgs/PoseStamped topic of the end effector."),
-    tf_parent: Optional[str] = typer.Option(None, help="TF frame the end effector is expressed in (e.g. base_link)."),
-    tf_child: Optional[str] = typer.Option(None, help="TF frame of the end effector."),
+    pose_topic: str | None = typer.Option(None, help="geometry_msgs/PoseStamped topic of the end effector."),
+    tf_parent: str | None = typer.Option(None, help="TF frame the end effector is expressed in (e.g. base_link)."),
+    tf_child: str | None = typer.Option(None, help="TF frame of the end effector."),
     tolerance: float = typer.Option(0.02, min=0, help="Largest image-to-pose time difference (s)."),
-    rounds: Optional[str] = typer.Option(None, help="Rounds as time ranges 't0-t1,t2-t3' (s since the bag start); default one per bag."),
+    rounds: str | None = typer.Option(
+        None, help="Rounds as time ranges 't0-t1,t2-t3' (s since the bag start); default one per bag."
+    ),
     round_origin: str = typer.Option("first", help="Each round's D: 'first' synchronised pose, or x,y,z,qx,qy,qz,qw."),
     seed: int = typer.Option(0, help="Seed of the 75/10/15 split."),
 ) -> None:
@@ -299,24 +377,40 @@ def import_rosbag_cmd(
         fail("give at least one bag and the output folder")
     *inputs, out = bags
     try:
-        s = import_rosbag(inputs, out, image_topic, object_name, pose_topic=pose_topic, tf_parent=tf_parent,
-                          tf_child=tf_child, tolerance=tolerance, rounds=rounds, round_origin=round_origin,
-                          seed=seed)  # fmt: skip
+        s = import_rosbag(
+            inputs,
+            out,
+            image_topic,
+            object_name,
+            pose_topic=pose_topic,
+            tf_parent=tf_parent,
+            tf_child=tf_child,
+            tolerance=tolerance,
+            rounds=rounds,
+            round_origin=round_origin,
+            seed=seed,
+        )
     except ImporterError as e:
         fail(str(e))
     for rnd, r in s["rounds"].items():
-        console.print(f"round {rnd}: {r['frames']} frames, D = {', '.join(f'{v:.4f}' for v in r['D'])}", highlight=False)
+        console.print(
+            f"round {rnd}: {r['frames']} frames, D = {', '.join(f'{v:.4f}' for v in r['D'])}", highlight=False
+        )
     sk = s["skipped"]
-    console.print(f"left out {sk['no_pose_within_tolerance']} images without a pose within {tolerance:g} s, "
-                  f"{sk['outside_rounds']} outside the rounds, {sk['duplicate_stamp']} with a repeated stamp",
-                  highlight=False)  # fmt: skip
+    console.print(
+        f"left out {sk['no_pose_within_tolerance']} images without a pose within {tolerance:g} s, "
+        f"{sk['outside_rounds']} outside the rounds, {sk['duplicate_stamp']} with a repeated stamp",
+        highlight=False,
+    )
     _import_report(s, out)
 
 
 @import_app.command("folder")
 def import_folder_cmd(
     images: Path = typer.Argument(..., help="Folder of images."),
-    poses: Path = typer.Argument(..., help="CSV (or JSON) with columns image,x,y,z,qx,qy,qz,qw[,round,split,environment]."),
+    poses: Path = typer.Argument(
+        ..., help="CSV (or JSON) with columns image,x,y,z,qx,qy,qz,qw[,round,split,environment]."
+    ),
     out: Path = typer.Argument(..., help="New dataset folder to write."),
     object_name: str = typer.Option("object", "--object", help="Name of the object."),
     seed: int = typer.Option(0, help="Seed of the 75/10/15 split of rows without a split."),
@@ -341,31 +435,65 @@ app.add_typer(regress_app, name="regress")
 def regress_train(
     data: Path = typer.Argument(..., help="Dataset folder."),
     run: Path = typer.Argument(..., help="Run folder (created; an existing one is resumed)."),
-    input: Optional[RegressorInput] = typer.Option(None, case_sensitive=False, help="raw images (the thesis' Baseline, default) or segmented ones."),
-    segmented_dir: Optional[Path] = typer.Option(None, help="With --input segmented: the folder of segmented images."),
-    paste_backgrounds: Optional[Path] = typer.Option(None, help="Train on the segmented images pasted on random crops of these photos; run on raw ones."),
-    paste_masks: Optional[Path] = typer.Option(None, help="With --paste-backgrounds: masks <image path>.png cutting the objects out (default: non-black pixels)."),
-    loss: Optional[Loss] = typer.Option(None, case_sensitive=False, help="The loss (default mse+quatdif)."),
-    object_name: Optional[str] = typer.Option(None, "--object", help="An object of the dataset, or 'all' (default mug)."),
-    backbone: Optional[Backbone] = typer.Option(None, case_sensitive=False, help="The shared base (default: the profile's)."),
-    base_end: Optional[str] = typer.Option(None, help="Layer where the shared base ends (default per backbone)."),
+    input: RegressorInput | None = typer.Option(
+        None, case_sensitive=False, help="raw images (the thesis' Baseline, default) or segmented ones."
+    ),
+    segmented_dir: Path | None = typer.Option(None, help="With --input segmented: the folder of segmented images."),
+    paste_backgrounds: Path | None = typer.Option(
+        None, help="Train on the segmented images pasted on random crops of these photos; run on raw ones."
+    ),
+    paste_masks: Path | None = typer.Option(
+        None,
+        help="With --paste-backgrounds: masks <image path>.png cutting the objects out (default: non-black pixels).",
+    ),
+    loss: Loss | None = typer.Option(None, case_sensitive=False, help="The loss (default mse+quatdif)."),
+    object_name: str | None = typer.Option(None, "--object", help="An object of the dataset, or 'all' (default mug)."),
+    backbone: Backbone | None = typer.Option(
+        None, case_sensitive=False, help="The shared base (default: the profile's)."
+    ),
+    base_end: str | None = typer.Option(None, help="Layer where the shared base ends (default per backbone)."),
     profile: Profile = typer.Option("cpu", help="Size profile."),
-    split: Optional[RegressorSplit] = typer.Option(None, case_sensitive=False, help="thesis (the dataset's random split, default) or positions (hold out grid positions)."),
-    architecture: Optional[Architecture] = typer.Option(None, case_sensitive=False, help="vggsibs (default), or unified (the thesis' preliminary model)."),
-    rotation_head: Optional[RotationHead] = typer.Option(None, case_sensitive=False, help="quat (the thesis, default), 6d or 9d."),
-    iterations: Optional[int] = typer.Option(None, help="Training steps (default: the profile's)."),
-    image_scale: Optional[float] = typer.Option(None, help="Resize images by this factor before the base (default 1)."),
-    weights: Optional[Path] = typer.Option(None, help="A local state dict for the backbone (e.g. VGG16 ImageNet)."),
-    pretrained: Optional[bool] = typer.Option(None, "--pretrained/--no-pretrained", help="Start from ImageNet weights (default), or random ones with a trainable base."),
-    feature_cache: Optional[bool] = typer.Option(None, "--feature-cache/--no-feature-cache", help="Train on cached base features of augmented copies (default: the profile's)."),
-    orientation_crop: Optional[int] = typer.Option(None, help="Feed the orientation sibling an object-centred crop of N x N px (default 0: off)."),
-    crop_extent: Optional[float] = typer.Option(None, help="Width of that crop in metres at the object's depth (default 0.30)."),
-    orientation_end: Optional[str] = typer.Option(None, help="An earlier base layer for the orientation sibling, e.g. stride8."),
-    dropout: Optional[float] = typer.Option(None, help="Dropout probability of both siblings (thesis: 0.25)."),
-    orientation_init: Optional[OrientationInit] = typer.Option(None, case_sensitive=False, help="mean: the rotation head starts at the training "
-                                                  "mean rotation (default); random: the thesis' start."),
-    seed: Optional[int] = typer.Option(None, help="Seed of initialisation, sampling and augmentation (default 0)."),
-    threads: Optional[int] = threads_option(),
+    split: RegressorSplit | None = typer.Option(
+        None,
+        case_sensitive=False,
+        help="thesis (the dataset's random split, default) or positions (hold out grid positions).",
+    ),
+    architecture: Architecture | None = typer.Option(
+        None, case_sensitive=False, help="vggsibs (default), or unified (the thesis' preliminary model)."
+    ),
+    rotation_head: RotationHead | None = typer.Option(
+        None, case_sensitive=False, help="quat (the thesis, default), 6d or 9d."
+    ),
+    iterations: int | None = typer.Option(None, help="Training steps (default: the profile's)."),
+    image_scale: float | None = typer.Option(None, help="Resize images by this factor before the base (default 1)."),
+    weights: Path | None = typer.Option(None, help="A local state dict for the backbone (e.g. VGG16 ImageNet)."),
+    pretrained: bool | None = typer.Option(
+        None,
+        "--pretrained/--no-pretrained",
+        help="Start from ImageNet weights (default), or random ones with a trainable base.",
+    ),
+    feature_cache: bool | None = typer.Option(
+        None,
+        "--feature-cache/--no-feature-cache",
+        help="Train on cached base features of augmented copies (default: the profile's).",
+    ),
+    orientation_crop: int | None = typer.Option(
+        None, help="Feed the orientation sibling an object-centred crop of N x N px (default 0: off)."
+    ),
+    crop_extent: float | None = typer.Option(
+        None, help="Width of that crop in metres at the object's depth (default 0.30)."
+    ),
+    orientation_end: str | None = typer.Option(
+        None, help="An earlier base layer for the orientation sibling, e.g. stride8."
+    ),
+    dropout: float | None = typer.Option(None, help="Dropout probability of both siblings (thesis: 0.25)."),
+    orientation_init: OrientationInit | None = typer.Option(
+        None,
+        case_sensitive=False,
+        help="mean: the rotation head starts at the training mean rotation (default); random: the thesis' start.",
+    ),
+    seed: int | None = typer.Option(None, help="Seed of initialisation, sampling and augmentation (default 0)."),
+    threads: int | None = threads_option(),
 ) -> None:
     """Train the Regressor on one object (or all) and evaluate it; resumes an interrupted run."""
     from mfpose.backbones import WeightsUnavailable
@@ -376,15 +504,31 @@ def regress_train(
 
     try:
         cfg = RegressorConfig.for_profile(
-            profile, objects=object_name, input=input, segmented_dir=str(segmented_dir) if segmented_dir else None,
+            profile,
+            objects=object_name,
+            input=input,
+            segmented_dir=str(segmented_dir) if segmented_dir else None,
             paste_backgrounds=str(paste_backgrounds) if paste_backgrounds else None,
             paste_masks=str(paste_masks) if paste_masks else None,
-            loss=loss, backbone=backbone, base_end=base_end, split=split, architecture=architecture,
-            rotation_head=rotation_head, iterations=iterations, image_scale=image_scale,
-            weights=str(weights) if weights else None, pretrained=pretrained, feature_cache=feature_cache,
-            orientation_crop=orientation_crop, crop_extent=crop_extent, orientation_end=orientation_end,
-            dropout=dropout, orientation_init=orientation_init, seed=seed, threads=threads,
-        )  # fmt: skip
+            loss=loss,
+            backbone=backbone,
+            base_end=base_end,
+            split=split,
+            architecture=architecture,
+            rotation_head=rotation_head,
+            iterations=iterations,
+            image_scale=image_scale,
+            weights=str(weights) if weights else None,
+            pretrained=pretrained,
+            feature_cache=feature_cache,
+            orientation_crop=orientation_crop,
+            crop_extent=crop_extent,
+            orientation_end=orientation_end,
+            dropout=dropout,
+            orientation_init=orientation_init,
+            seed=seed,
+            threads=threads,
+        )
         with writing(run):
             trained = train_regressor(data, run, cfg)
             metrics = evaluate_regressor(trained, data) if trained else None  # DDP: rank 0 evaluates
@@ -396,21 +540,40 @@ def regress_train(
 
 
 def _print_pose_metrics(metrics: dict) -> None:
-    t = Table("split", "n", "cm mean", "cm median", "deg mean", "deg median", "5cm/5°", "10cm/10°", "baseline cm", "baseline deg",
-              title="Pose errors (baseline: predict the training mean pose)")  # fmt: skip
+    t = Table(
+        "split",
+        "n",
+        "cm mean",
+        "cm median",
+        "deg mean",
+        "deg median",
+        "5cm/5°",
+        "10cm/10°",
+        "baseline cm",
+        "baseline deg",
+        title="Pose errors (baseline: predict the training mean pose)",
+    )
     for split, m in metrics["splits"].items():
         b = metrics["mean_pose_baseline"].get(split, {})
-        t.add_row(split, str(m["n"]), f"{m['position_cm_mean']:.2f}", f"{m['position_cm_median']:.2f}",
-                  f"{m['orientation_deg_mean']:.2f}", f"{m['orientation_deg_median']:.2f}", f"{m['acc_5cm_5deg']:.2f}",
-                  f"{m['acc_10cm_10deg']:.2f}", f"{b.get('position_cm_mean', float('nan')):.2f}",
-                  f"{b.get('orientation_deg_mean', float('nan')):.2f}")  # fmt: skip
+        t.add_row(
+            split,
+            str(m["n"]),
+            f"{m['position_cm_mean']:.2f}",
+            f"{m['position_cm_median']:.2f}",
+            f"{m['orientation_deg_mean']:.2f}",
+            f"{m['orientation_deg_median']:.2f}",
+            f"{m['acc_5cm_5deg']:.2f}",
+            f"{m['acc_10cm_10deg']:.2f}",
+            f"{b.get('position_cm_mean', float('nan')):.2f}",
+            f"{b.get('orientation_deg_mean', float('nan')):.2f}",
+        )
     console.print(t)
 
 
 @app.command("evaluate")
 def evaluate_cmd(
     run: Path = typer.Argument(..., help="A run folder with a trained Regressor."),
-    data: Optional[Path] = typer.Option(None, help="Dataset to evaluate on (default: the one it was trained on)."),
+    data: Path | None = typer.Option(None, help="Dataset to evaluate on (default: the one it was trained on)."),
 ) -> None:
     """Per-split pose errors, the mean-pose baseline, predictions.csv, plots; merged into RUN/metrics.json."""
     from mfpose.data.dataset import DatasetError
@@ -427,8 +590,9 @@ def evaluate_cmd(
 
 
 # ----------------------------------------------------------------------------- label (issue 3)
-label_app = typer.Typer(help="The Approximate Labeler: GAP-HiRes classifier, CAM + CSM, GrabCut masks.",
-                        no_args_is_help=True)  # fmt: skip
+label_app = typer.Typer(
+    help="The Approximate Labeler: GAP-HiRes classifier, CAM + CSM, GrabCut masks.", no_args_is_help=True
+)
 app.add_typer(label_app, name="label")
 
 
@@ -436,17 +600,21 @@ app.add_typer(label_app, name="label")
 def label_train_cmd(
     data: Path = typer.Argument(..., help="Dataset folder."),
     run: Path = typer.Argument(..., help="Run folder (the checkpoint goes to RUN/labeler/; resumes when present)."),
-    setting: Optional[Setting] = typer.Option(None, case_sensitive=False, help="sol: the object vs noclass (default); mol: every object + noclass."),
-    object_name: Optional[str] = typer.Option(None, "--object", help="The object of the SOL setting."),
-    backbone: Optional[Backbone] = typer.Option(None, case_sensitive=False, help="The classifier's backbone (default: the profile's)."),
-    backbone_end: Optional[str] = typer.Option(None, help="Layer to cut the backbone at, e.g. stride16, conv5_3_hires."),
-    weights: Optional[Path] = typer.Option(None, help="Local backbone weights file (a torchvision state dict)."),
+    setting: Setting | None = typer.Option(
+        None, case_sensitive=False, help="sol: the object vs noclass (default); mol: every object + noclass."
+    ),
+    object_name: str | None = typer.Option(None, "--object", help="The object of the SOL setting."),
+    backbone: Backbone | None = typer.Option(
+        None, case_sensitive=False, help="The classifier's backbone (default: the profile's)."
+    ),
+    backbone_end: str | None = typer.Option(None, help="Layer to cut the backbone at, e.g. stride16, conv5_3_hires."),
+    weights: Path | None = typer.Option(None, help="Local backbone weights file (a torchvision state dict)."),
     profile: Profile = typer.Option("cpu", help="Size profile: tiny (tests), cpu (this machine), thesis (the paper)."),
-    iterations: Optional[int] = typer.Option(None, help="Training steps (default: the profile's)."),
-    lr: Optional[float] = typer.Option(None, help="Initial SGD learning rate (default: the profile's)."),
-    image_size: Optional[str] = image_size_option("HEIGHTxWIDTH of the classifier's input (default: the profile's)."),
-    seed: Optional[int] = typer.Option(None, help="Seed of sampling and augmentation (default 0)."),
-    threads: Optional[int] = threads_option(),
+    iterations: int | None = typer.Option(None, help="Training steps (default: the profile's)."),
+    lr: float | None = typer.Option(None, help="Initial SGD learning rate (default: the profile's)."),
+    image_size: str | None = image_size_option("HEIGHTxWIDTH of the classifier's input (default: the profile's)."),
+    seed: int | None = typer.Option(None, help="Seed of sampling and augmentation (default 0)."),
+    threads: int | None = threads_option(),
 ) -> None:
     """Train the Labeler's GAP-HiRes classifier (resumes an interrupted run)."""
     from mfpose.backbones import WeightsUnavailable
@@ -456,33 +624,58 @@ def label_train_cmd(
     _set_threads(threads)
     try:
         cfg = LabelerConfig.for_profile(
-            profile, setting=setting, object=object_name, backbone=backbone, backbone_end=backbone_end,
-            weights=str(weights) if weights else None, iterations=iterations, lr=lr, seed=seed, image_size=image_size,
-        )  # fmt: skip
+            profile,
+            setting=setting,
+            object=object_name,
+            backbone=backbone,
+            backbone_end=backbone_end,
+            weights=str(weights) if weights else None,
+            iterations=iterations,
+            lr=lr,
+            seed=seed,
+            image_size=image_size,
+        )
         with writing(run):
             r = train_labeler(data, run, cfg)
     except (LabelerError, DatasetError, WeightsUnavailable, ValueError) as e:
         fail(str(e))
     acc = ", ".join(f"{k} {v:.3f}" for k, v in r.accuracy.items() if v is not None)
     resumed = f" (resumed at step {r.resumed_from})" if r.resumed_from else ""
-    console.print(f"trained {'/'.join(r.classes)} for {r.step} steps{resumed} in {r.seconds:.0f} s; backbone weights: "
-                  f"{r.weights}; accuracy: {acc or '-'}", highlight=False)  # fmt: skip
+    console.print(
+        f"trained {'/'.join(r.classes)} for {r.step} steps{resumed} in {r.seconds:.0f} s; backbone weights: "
+        f"{r.weights}; accuracy: {acc or '-'}",
+        highlight=False,
+    )
 
 
 @label_app.command("run")
 def label_run_cmd(
     data: Path = typer.Argument(..., help="Dataset folder."),
     run: Path = typer.Argument(..., help="Run folder with a trained Labeler; masks go to RUN/masks/."),
-    splits: Optional[str] = typer.Option(None, callback=_names, help="Comma-separated splits to label (default train,val,test)."),
-    cam_class: Optional[CamClass] = typer.Option(None, case_sensitive=False, help="CAM/CSM of the 'top' class (thesis) or the frame's known 'label'."),
-    full_resolution_cams: Optional[bool] = typer.Option(None, "--full-resolution-cams/--training-size-cams",
-                                                        help="Run the classifier on the full image (x --cam-scale)."),
-    cam_scale: Optional[float] = typer.Option(None, help="Scale of the image for full-resolution CAMs."),
-    cam_threshold: Optional[float] = typer.Option(None, help="Share of the CAM's peak that bounds the spotlight (thesis 0.35)."),
-    prior_radius_m: Optional[float] = typer.Option(None, "--prior-radius", help="Kinematic prior: foreground seeds within this many metres of the object's projected origin."),
-    kinematic_prior: Optional[bool] = typer.Option(None, "--kinematic-prior/--no-kinematic-prior",
-                                                   help="Restrict seeds near the object's projected position."),
-    threads: Optional[int] = threads_option(),
+    splits: str | None = typer.Option(
+        None, callback=_names, help="Comma-separated splits to label (default train,val,test)."
+    ),
+    cam_class: CamClass | None = typer.Option(
+        None, case_sensitive=False, help="CAM/CSM of the 'top' class (thesis) or the frame's known 'label'."
+    ),
+    full_resolution_cams: bool | None = typer.Option(
+        None,
+        "--full-resolution-cams/--training-size-cams",
+        help="Run the classifier on the full image (x --cam-scale).",
+    ),
+    cam_scale: float | None = typer.Option(None, help="Scale of the image for full-resolution CAMs."),
+    cam_threshold: float | None = typer.Option(
+        None, help="Share of the CAM's peak that bounds the spotlight (thesis 0.35)."
+    ),
+    prior_radius_m: float | None = typer.Option(
+        None,
+        "--prior-radius",
+        help="Kinematic prior: foreground seeds within this many metres of the object's projected origin.",
+    ),
+    kinematic_prior: bool | None = typer.Option(
+        None, "--kinematic-prior/--no-kinematic-prior", help="Restrict seeds near the object's projected position."
+    ),
+    threads: int | None = threads_option(),
 ) -> None:
     """Write an approximate mask per image (Algorithm 1), resumable."""
     from mfpose.data.dataset import DatasetError
@@ -490,16 +683,24 @@ def label_run_cmd(
     from mfpose.labeler.classifier import LabelerError
 
     _set_threads(threads)
-    overrides = dict(cam_class=cam_class, full_resolution_cams=full_resolution_cams, cam_scale=cam_scale,
-                     cam_threshold=cam_threshold, kinematic_prior=kinematic_prior, prior_radius_m=prior_radius_m)  # fmt: skip
+    overrides = dict(
+        cam_class=cam_class,
+        full_resolution_cams=full_resolution_cams,
+        cam_scale=cam_scale,
+        cam_threshold=cam_threshold,
+        kinematic_prior=kinematic_prior,
+        prior_radius_m=prior_radius_m,
+    )
     try:
         with writing(run):
             s = label_dataset(run, data, splits, overrides)
     except (LabelerError, DatasetError, ValueError) as e:
         fail(str(e))
-    console.print(f"labelled {s['frames']} images of {', '.join(s['splits'])} into {run / 'masks'}: "
-                  f"{s['fallback_to_foreground']} fell back to the foreground model, {s['empty_masks']} empty",
-                  highlight=False)  # fmt: skip
+    console.print(
+        f"labelled {s['frames']} images of {', '.join(s['splits'])} into {run / 'masks'}: "
+        f"{s['fallback_to_foreground']} fell back to the foreground model, {s['empty_masks']} empty",
+        highlight=False,
+    )
 
 
 @label_app.command("figure")
@@ -507,7 +708,7 @@ def label_figure_cmd(
     run: Path = typer.Argument(..., help="Run folder with a trained Labeler."),
     frame_id: str = typer.Argument(..., help="frame_id of the image (see frames.csv)."),
     out: Path = typer.Option(..., "--out", help="Figure to write (PNG, PDF, JPEG)."),
-    data: Optional[Path] = typer.Option(None, help="Dataset folder (default: the one the Labeler was trained on)."),
+    data: Path | None = typer.Option(None, help="Dataset folder (default: the one the Labeler was trained on)."),
 ) -> None:
     """Write the thesis' 12-panel Appendix A figure of Algorithm 1 for one image."""
     from mfpose.data.dataset import Dataset, DatasetError
@@ -555,25 +756,46 @@ def label_evaluate_cmd(
 
 
 # ----------------------------------------------------------------------------- segment (issue 4)
-segment_app = typer.Typer(help="The Segmenter: learns from the Labeler's masks, segments any image fast.",
-                          no_args_is_help=True)  # fmt: skip
+segment_app = typer.Typer(
+    help="The Segmenter: learns from the Labeler's masks, segments any image fast.", no_args_is_help=True
+)
 app.add_typer(segment_app, name="segment")
 
 
 @segment_app.command("train")
 def segment_train_cmd(
     data: Path = typer.Argument(..., help="Dataset folder."),
-    run: Path = typer.Argument(..., help="Run folder with the Labeler's masks (RUN/masks/); the Segmenter goes to RUN/segmenter/."),
-    model: Optional[SegmenterModel] = typer.Option(None, case_sensitive=False, help="fast (EfficientNet-Lite0 + LR-ASPP) or faithful (DeepLabV3-ResNet101); default: the profile's."),
-    setting: Optional[Setting] = typer.Option(None, case_sensitive=False, help="sol (the object vs background) or mol (every object); default: the run's Labeler's."),
-    object_name: Optional[str] = typer.Option(None, "--object", help="The object of the SOL setting (default: the run's Labeler's)."),
+    run: Path = typer.Argument(
+        ..., help="Run folder with the Labeler's masks (RUN/masks/); the Segmenter goes to RUN/segmenter/."
+    ),
+    model: SegmenterModel | None = typer.Option(
+        None,
+        case_sensitive=False,
+        help="fast (EfficientNet-Lite0 + LR-ASPP) or faithful (DeepLabV3-ResNet101); default: the profile's.",
+    ),
+    setting: Setting | None = typer.Option(
+        None,
+        case_sensitive=False,
+        help="sol (the object vs background) or mol (every object); default: the run's Labeler's.",
+    ),
+    object_name: str | None = typer.Option(
+        None, "--object", help="The object of the SOL setting (default: the run's Labeler's)."
+    ),
     profile: Profile = typer.Option("cpu", help="Size profile: tiny (tests), cpu (this machine), thesis (the paper)."),
-    weights: Optional[Path] = typer.Option(None, help="Local weights: faithful, a torchvision deeplabv3_resnet101 state dict (COCO_WITH_VOC_LABELS_V1); fast, an efficientnet-lite0 one."),
-    pretrained: Optional[bool] = typer.Option(None, "--pretrained/--no-pretrained", help="Start from pretrained weights (default), or random ones (for timing)."),
-    iterations: Optional[int] = typer.Option(None, help="Training steps (default: the profile's)."),
-    image_size: Optional[str] = image_size_option("HEIGHTxWIDTH the network runs at (default: the profile's)."),
-    seed: Optional[int] = typer.Option(None, help="Seed of initialisation, sampling and augmentation."),
-    threads: Optional[int] = threads_option(),
+    weights: Path | None = typer.Option(
+        None,
+        help="Local weights: faithful, a torchvision deeplabv3_resnet101 state dict (COCO_WITH_VOC_LABELS_V1); "
+        "fast, an efficientnet-lite0 one.",
+    ),
+    pretrained: bool | None = typer.Option(
+        None,
+        "--pretrained/--no-pretrained",
+        help="Start from pretrained weights (default), or random ones (for timing).",
+    ),
+    iterations: int | None = typer.Option(None, help="Training steps (default: the profile's)."),
+    image_size: str | None = image_size_option("HEIGHTxWIDTH the network runs at (default: the profile's)."),
+    seed: int | None = typer.Option(None, help="Seed of initialisation, sampling and augmentation."),
+    threads: int | None = threads_option(),
 ) -> None:
     """Train the Segmenter on the Labeler's masks (resumes an interrupted run)."""
     from mfpose.backbones import WeightsUnavailable
@@ -583,9 +805,16 @@ def segment_train_cmd(
     _set_threads(threads)
     try:
         cfg = SegmenterConfig.for_profile(
-            profile, model=model, setting=setting, object=object_name, weights=str(weights) if weights else None,
-            pretrained=pretrained, iterations=iterations, seed=seed, image_size=image_size,
-        )  # fmt: skip
+            profile,
+            model=model,
+            setting=setting,
+            object=object_name,
+            weights=str(weights) if weights else None,
+            pretrained=pretrained,
+            iterations=iterations,
+            seed=seed,
+            image_size=image_size,
+        )
         with writing(run):
             r = train_segmenter(data, run, cfg)
     except (SegmenterError, DatasetError, WeightsUnavailable, ValueError) as e:
@@ -593,17 +822,20 @@ def segment_train_cmd(
     fr = r.frames
     resumed = f" (resumed at step {r.resumed_from})" if r.resumed_from else ""
     loss = f"; final loss {r.history[-1]['loss']:.4f}" if r.history else ""
-    console.print(f"trained the Segmenter ({'/'.join(r.classes)}) for {r.step} steps{resumed} in {r.seconds:.0f} s on "
-                  f"{fr.get('images', 0)} images ({fr.get('noclass', 0)} noclass; {len(fr.get('empty_masks_left_out', []))} "
-                  f"with an empty Labeler mask left out){loss}; weights: {r.weights}", highlight=False)  # fmt: skip
+    console.print(
+        f"trained the Segmenter ({'/'.join(r.classes)}) for {r.step} steps{resumed} in {r.seconds:.0f} s on "
+        f"{fr.get('images', 0)} images ({fr.get('noclass', 0)} noclass; {len(fr.get('empty_masks_left_out', []))} "
+        f"with an empty Labeler mask left out){loss}; weights: {r.weights}",
+        highlight=False,
+    )
 
 
 @segment_app.command("run")
 def segment_run_cmd(
     data: Path = typer.Argument(..., help="Dataset folder."),
     run: Path = typer.Argument(..., help="Run folder with a trained Segmenter; images go to RUN/segmented/."),
-    splits: Optional[str] = typer.Option(None, callback=_names, help="Comma-separated splits to segment (default: all)."),
-    threads: Optional[int] = threads_option(),
+    splits: str | None = typer.Option(None, callback=_names, help="Comma-separated splits to segment (default: all)."),
+    threads: int | None = threads_option(),
 ) -> None:
     """Write every image of the Segmenter's objects (and noclass) with its background black to
     RUN/segmented/<image path>; resumable. An unreadable image or one of the wrong size is skipped and
@@ -617,21 +849,27 @@ def segment_run_cmd(
             s = segment_dataset(run, data, splits)
     except (SegmenterError, DatasetError, ValueError) as e:
         fail(str(e))
-    console.print(f"segmented {s['written']} images of {', '.join(s['splits'])} into {s['output']} "
-                  f"({s['kept']} already there)", highlight=False)  # fmt: skip
+    console.print(
+        f"segmented {s['written']} images of {', '.join(s['splits'])} into {s['output']} ({s['kept']} already there)",
+        highlight=False,
+    )
     if s["skipped"]:
         for frame_id, problem in s["skipped"].items():
             err.print(f"- skipped {frame_id}: {problem}", highlight=False)
-        fail(f"{len(s['skipped'])} image{'s' if len(s['skipped']) > 1 else ''} could not be segmented and "
-             f"{'were' if len(s['skipped']) > 1 else 'was'} skipped (listed above); fix and run again")  # fmt: skip
+        fail(
+            f"{len(s['skipped'])} image{'s' if len(s['skipped']) > 1 else ''} could not be segmented and "
+            f"{'were' if len(s['skipped']) > 1 else 'was'} skipped (listed above); fix and run again"
+        )
 
 
 @segment_app.command("evaluate")
 def segment_evaluate_cmd(
     data: Path = typer.Argument(..., help="Dataset folder with gt_masks/ (simulated data)."),
     run: Path = typer.Argument(..., help="Run folder with a trained Segmenter."),
-    overlays: int = typer.Option(0, min=0, help="Write this many overlay pictures of test and test2 frames each to RUN/segmenter/overlays/."),
-    threads: Optional[int] = threads_option(),
+    overlays: int = typer.Option(
+        0, min=0, help="Write this many overlay pictures of test and test2 frames each to RUN/segmenter/overlays/."
+    ),
+    threads: int | None = threads_option(),
 ) -> None:
     """IoU per split against gt_masks/ beside the Labeler's on the same frames, and the latency;
     merges segmenter_iou into RUN/metrics.json."""
@@ -646,25 +884,41 @@ def segment_evaluate_cmd(
         fail(str(e))
     d = m["segmenter"]
     f = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
-    t = Table("split", "object", "n", "Segmenter IoU", "Labeler IoU (same frames)", "Segmenter IoU (same frames)",
-              title=f"Segmenter ({d['model']}; {d['weights']})")  # fmt: skip
+    t = Table(
+        "split",
+        "object",
+        "n",
+        "Segmenter IoU",
+        "Labeler IoU (same frames)",
+        "Segmenter IoU (same frames)",
+        title=f"Segmenter ({d['model']}; {d['weights']})",
+    )
     for split, s in d["splits"].items():
         if len(s["objects"]) > 1:  # MOL: each object, then all of them
             for obj, o in s["objects"].items():
                 t.add_row(split, obj, str(o["n"]), f(o["iou"]), "", "")
         vs = s.get("vs_labeler", {})
-        t.add_row(split, "/".join(s["objects"]) if len(s["objects"]) == 1 else "all", str(s["n"]), f(s["iou"]),
-                  f(vs.get("labeler_iou")), f(vs.get("segmenter_iou")))  # fmt: skip
+        t.add_row(
+            split,
+            "/".join(s["objects"]) if len(s["objects"]) == 1 else "all",
+            str(s["n"]),
+            f(s["iou"]),
+            f(vs.get("labeler_iou")),
+            f(vs.get("segmenter_iou")),
+        )
     console.print(t)
     size = "x".join(map(str, d["latency_size"]))
-    console.print(f"latency {d['latency_ms']:.1f} ms per {size} frame (batch 1, {d['latency_threads']} threads); "
-                  f"{len(d['overlays'])} overlays -> {run / 'segmenter' / 'overlays'}; metrics -> {run / 'metrics.json'}",
-                  highlight=False)  # fmt: skip
+    console.print(
+        f"latency {d['latency_ms']:.1f} ms per {size} frame (batch 1, {d['latency_threads']} threads); "
+        f"{len(d['overlays'])} overlays -> {run / 'segmenter' / 'overlays'}; metrics -> {run / 'metrics.json'}",
+        highlight=False,
+    )
 
 
 # ----------------------------------------------------------------------------- pipeline, experiments, report (issue 6)
-pipeline_app = typer.Typer(help="The whole pipeline for one experiment: label, segment, regress, evaluate.",
-                           no_args_is_help=True)  # fmt: skip
+pipeline_app = typer.Typer(
+    help="The whole pipeline for one experiment: label, segment, regress, evaluate.", no_args_is_help=True
+)
 experiments_app = typer.Typer(help="Grids of pipeline runs (the thesis' 28 experiments).", no_args_is_help=True)
 app.add_typer(pipeline_app, name="pipeline")
 app.add_typer(experiments_app, name="experiments")
@@ -673,26 +927,48 @@ app.add_typer(experiments_app, name="experiments")
 @pipeline_app.command("run")
 def pipeline_run_cmd(
     data: Path = typer.Argument(..., help="Dataset folder."),
-    run: Path = typer.Argument(..., help="Run folder (created; finished stages are skipped, interrupted ones resumed)."),
-    profile: Optional[PipelineProfile] = typer.Option(None, case_sensitive=False, help="Size profile (default cpu)."),
-    object_name: Optional[str] = typer.Option(None, "--object", help="The Regressor's object, or 'all' (MOL)."),
-    setting: Optional[Setting] = typer.Option(None, case_sensitive=False, help="sol (one object vs noclass) or mol (every object): the Labeler and Segmenter's classes."),
-    segmented: Optional[bool] = typer.Option(None, "--segmented/--baseline", help="Regress on segmented images (default) or raw ones."),
-    loss: Optional[Loss] = typer.Option(None, case_sensitive=False, help="The Regressor's loss (default mse+quatdif)."),
-    paste_backgrounds: Optional[Path] = typer.Option(None, help="Segment-and-paste: train on segmented objects pasted on these photos, run on raw images."),
-    config: Optional[Path] = typer.Option(None, help="TOML / YAML / JSON file of settings (a RUN/config.json too); flags override it."),
-    shared: Optional[Path] = typer.Option(None, help="Folder of the shareable Labeler / Segmenter stages (default RUN/shared)."),
-    seed: Optional[int] = typer.Option(None, help="Seed of every stage (default 0)."),
+    run: Path = typer.Argument(
+        ..., help="Run folder (created; finished stages are skipped, interrupted ones resumed)."
+    ),
+    profile: PipelineProfile | None = typer.Option(None, case_sensitive=False, help="Size profile (default cpu)."),
+    object_name: str | None = typer.Option(None, "--object", help="The Regressor's object, or 'all' (MOL)."),
+    setting: Setting | None = typer.Option(
+        None,
+        case_sensitive=False,
+        help="sol (one object vs noclass) or mol (every object): the Labeler and Segmenter's classes.",
+    ),
+    segmented: bool | None = typer.Option(
+        None, "--segmented/--baseline", help="Regress on segmented images (default) or raw ones."
+    ),
+    loss: Loss | None = typer.Option(None, case_sensitive=False, help="The Regressor's loss (default mse+quatdif)."),
+    paste_backgrounds: Path | None = typer.Option(
+        None, help="Segment-and-paste: train on segmented objects pasted on these photos, run on raw images."
+    ),
+    config: Path | None = typer.Option(
+        None, help="TOML / YAML / JSON file of settings (a RUN/config.json too); flags override it."
+    ),
+    shared: Path | None = typer.Option(
+        None, help="Folder of the shareable Labeler / Segmenter stages (default RUN/shared)."
+    ),
+    seed: int | None = typer.Option(None, help="Seed of every stage (default 0)."),
 ) -> None:
     """Train the Labeler, Segmenter and Regressor as needed and evaluate (SPEC §12)."""
     from mfpose.pipeline import load_pipeline_config, run_pipeline, stage_errors
 
     if paste_backgrounds and segmented is False:
-        fail("--paste-backgrounds trains on segmented objects (the Labeler and Segmenter run); it cannot go with --baseline")
+        fail("--paste-backgrounds trains on segmented objects (the Labeler and Segmenter run); not with --baseline")
     inp = "pasted" if paste_backgrounds else None if segmented is None else "segmented" if segmented else "baseline"
     try:
-        cfg = load_pipeline_config(config, profile=profile, object=object_name, setting=setting, input=inp, loss=loss,
-                                   paste_backgrounds=str(paste_backgrounds) if paste_backgrounds else None, seed=seed)  # fmt: skip
+        cfg = load_pipeline_config(
+            config,
+            profile=profile,
+            object=object_name,
+            setting=setting,
+            input=inp,
+            loss=loss,
+            paste_backgrounds=str(paste_backgrounds) if paste_backgrounds else None,
+            seed=seed,
+        )
         result = run_pipeline(data, run, cfg, shared=shared, log=_log)
     except stage_errors() as e:
         fail(str(e))
@@ -702,36 +978,53 @@ def pipeline_run_cmd(
     iou += [f"segmenter_iou {k} {v:.3f}" for k, v in (m.get("segmenter_iou") or {}).items() if isinstance(v, float)]
     if iou:
         console.print(", ".join(iou), highlight=False)
-    console.print(f"ran: {', '.join(result.ran()) or 'nothing (every stage was up to date)'}; metrics: {run / 'metrics.json'}; "
-                  f"config: {run / 'config.json'}; report: mfpose report {run}", highlight=False)  # fmt: skip
+    console.print(
+        f"ran: {', '.join(result.ran()) or 'nothing (every stage was up to date)'}; metrics: {run / 'metrics.json'}; "
+        f"config: {run / 'config.json'}; report: mfpose report {run}",
+        highlight=False,
+    )
 
 
 @experiments_app.command("thesis28")
 def experiments_thesis28_cmd(
     data: Path = typer.Argument(..., help="Dataset folder (with mug, pitcher and remote)."),
     out: Path = typer.Argument(..., help="Folder of the grid: runs/, shared/, experiments.json (resumable)."),
-    profile: Optional[PipelineProfile] = typer.Option(None, case_sensitive=False, help="Size profile (default cpu)."),
-    shard: Optional[str] = typer.Option(None, help="Run only shard i of n (1-based, e.g. 2/4; a SLURM array: $SLURM_ARRAY_TASK_ID/N)."),
+    profile: PipelineProfile | None = typer.Option(None, case_sensitive=False, help="Size profile (default cpu)."),
+    shard: str | None = typer.Option(
+        None, help="Run only shard i of n (1-based, e.g. 2/4; a SLURM array: $SLURM_ARRAY_TASK_ID/N)."
+    ),
     objects: str = typer.Option("mug,pitcher,remote", callback=_names, help="Comma-separated objects of the grid."),
-    paste_backgrounds: Optional[Path] = typer.Option(None, help="Also run every Segmented experiment as Pasted (segment-and-paste on these photos)."),
-    config: Optional[Path] = typer.Option(None, help="TOML / YAML / JSON file of stage settings applied to every experiment."),
-    seed: Optional[int] = typer.Option(None, help="Seed of every stage (default 0)."),
+    paste_backgrounds: Path | None = typer.Option(
+        None, help="Also run every Segmented experiment as Pasted (segment-and-paste on these photos)."
+    ),
+    config: Path | None = typer.Option(
+        None, help="TOML / YAML / JSON file of stage settings applied to every experiment."
+    ),
+    seed: int | None = typer.Option(None, help="Seed of every stage (default 0)."),
 ) -> None:
-    """The thesis' 28 experiments: {Baseline, Segmented} x {MSE+MSE, MSE+QuatDif} x {MOL: 3 objects + all; SOL: 3 objects}."""
+    """The thesis' 28 experiments: {Baseline, Segmented} x {MSE+MSE, MSE+QuatDif} x {MOL: 3 objects + all;
+    SOL: 3 objects}."""
     from mfpose.experiments import parse_shard, run_experiments, thesis_grid
     from mfpose.pipeline import load_pipeline_config, stage_errors
 
     try:
-        base = load_pipeline_config(config, profile=profile, seed=seed,
-                                    input="pasted" if paste_backgrounds else None,
-                                    paste_backgrounds=str(paste_backgrounds) if paste_backgrounds else None)  # fmt: skip
+        base = load_pipeline_config(
+            config,
+            profile=profile,
+            seed=seed,
+            input="pasted" if paste_backgrounds else None,
+            paste_backgrounds=str(paste_backgrounds) if paste_backgrounds else None,
+        )
         inputs = ("baseline", "segmented", "pasted") if paste_backgrounds else ("baseline", "segmented")
         grid = thesis_grid(objects, inputs)
         summary = run_experiments(data, out, grid, base, parse_shard(shard), grid="thesis28", log=_log)
     except stage_errors() as e:
         fail(str(e))
-    console.print(f"{summary['done']} of {summary['total']} experiments finished; summary: {out / 'experiments.json'}; "
-                  f"tables: mfpose report {out}", highlight=False)  # fmt: skip
+    console.print(
+        f"{summary['done']} of {summary['total']} experiments finished; summary: {out / 'experiments.json'}; "
+        f"tables: mfpose report {out}",
+        highlight=False,
+    )
 
 
 @app.command("report")
@@ -747,8 +1040,9 @@ def report_cmd(target: Path = typer.Argument(..., help="A pipeline RUN folder, o
 
 
 # ----------------------------------------------------------------------------- model (issue 13)
-model_app = typer.Typer(help="The self-built object model: a voted visual hull from posed frames and masks.",
-                        no_args_is_help=True)  # fmt: skip
+model_app = typer.Typer(
+    help="The self-built object model: a voted visual hull from posed frames and masks.", no_args_is_help=True
+)
 app.add_typer(model_app, name="model")
 
 
@@ -756,14 +1050,22 @@ app.add_typer(model_app, name="model")
 def model_build_cmd(
     data: Path = typer.Argument(..., help="Dataset folder."),
     run: Path = typer.Argument(..., help="A Labeler run (RUN/masks/) or a pipeline run; the model goes to RUN/model/."),
-    out: Optional[Path] = typer.Option(None, help="Folder of the model (default RUN/model)."),
-    masks: Optional[Path] = typer.Option(None, help="A folder of <image path>.png masks instead of the Labeler's (a real dataset's own)."),
-    object_name: Optional[str] = typer.Option(None, "--object", help="The object (default: the run's Labeler's, or the dataset's only one)."),
+    out: Path | None = typer.Option(None, help="Folder of the model (default RUN/model)."),
+    masks: Path | None = typer.Option(
+        None, help="A folder of <image path>.png masks instead of the Labeler's (a real dataset's own)."
+    ),
+    object_name: str | None = typer.Option(
+        None, "--object", help="The object (default: the run's Labeler's, or the dataset's only one)."
+    ),
     profile: Profile = typer.Option("cpu", help="Size profile."),
-    voxel_mm: Optional[float] = typer.Option(None, help="Side of the voxels (mm, default 2)."),
-    vote: Optional[float] = typer.Option(None, help="Share of the views seeing a voxel that must have it in their mask (default 0.95)."),
-    min_views: Optional[int] = typer.Option(None, help="Views that must see a voxel (default 10)."),
-    max_views: Optional[int] = typer.Option(None, help="Frames used at the most, spread over the training rounds (default 400)."),
+    voxel_mm: float | None = typer.Option(None, help="Side of the voxels (mm, default 2)."),
+    vote: float | None = typer.Option(
+        None, help="Share of the views seeing a voxel that must have it in their mask (default 0.95)."
+    ),
+    min_views: int | None = typer.Option(None, help="Views that must see a voxel (default 10)."),
+    max_views: int | None = typer.Option(
+        None, help="Frames used at the most, spread over the training rounds (default 400)."
+    ),
 ) -> None:
     """Carve the object from its training frames' poses and masks, colour it, write PLY files and a card;
     in simulation, its distance to the simulator's object goes to RUN/metrics.json under 'model'."""
@@ -773,50 +1075,90 @@ def model_build_cmd(
     from mfpose.model.build import build_object_model
 
     try:
-        cfg = ModelConfig.for_profile(profile, object=object_name, voxel_mm=voxel_mm, vote=vote, min_views=min_views,
-                                      max_views=max_views)  # fmt: skip
+        cfg = ModelConfig.for_profile(
+            profile, object=object_name, voxel_mm=voxel_mm, vote=vote, min_views=min_views, max_views=max_views
+        )
         with writing(run):
             card = build_object_model(data, run, cfg, out=out, masks=masks, log=_log)
     except (ModelError, DatasetError, ValueError) as e:
         fail(str(e))
     e = card.get("evaluation")
     extent = " x ".join(f"{v * 100:.1f}" for v in card["extent_m"])
-    console.print(f"model of {card['object']}: {extent} cm, diameter {card['diameter_m'] * 100:.1f} cm, {card['vertices']} vertices "
-                  f"from {card['views']} views in {card['seconds']:.0f} s -> {out or run / 'model'}", highlight=False)  # fmt: skip
+    console.print(
+        f"model of {card['object']}: {extent} cm, diameter {card['diameter_m'] * 100:.1f} cm, "
+        f"{card['vertices']} vertices from {card['views']} views in {card['seconds']:.0f} s -> {out or run / 'model'}",
+        highlight=False,
+    )
     if e:
         truth = "the simulator's object" if e["reference"] == "sim" else "the dataset's CAD model"
-        console.print(f"vs {truth}: model -> mesh {e['model_to_mesh_mm']:.2f} mm, mesh -> model "
-                      f"{e['mesh_to_model_mm']:.2f} mm, chamfer {e['chamfer_mm']:.2f} mm, voxel IoU {e['voxel_iou']:.3f}",
-                      highlight=False)  # fmt: skip
+        console.print(
+            f"vs {truth}: model -> mesh {e['model_to_mesh_mm']:.2f} mm, mesh -> model "
+            f"{e['mesh_to_model_mm']:.2f} mm, chamfer {e['chamfer_mm']:.2f} mm, voxel IoU {e['voxel_iou']:.3f}",
+            highlight=False,
+        )
 
 
 # ----------------------------------------------------------------------------- track, export, bench (issue 7)
-def _load_tracker(run: Path, filter_name: str, segment: Optional[bool], lost_threshold: float, data: Optional[Path],
-                  gate: Optional[tuple[float, float]] = None, on_size_mismatch: str = "resize"):  # fmt: skip
+def _load_tracker(
+    run: Path,
+    filter_name: str,
+    segment: bool | None,
+    lost_threshold: float,
+    data: Path | None,
+    gate: tuple[float, float] | None = None,
+    on_size_mismatch: str = "resize",
+):
     from mfpose.tracker import Tracker, make_filter
 
-    return Tracker.load(run, filter=make_filter(filter_name, gate=gate), segment=segment, lost_threshold=lost_threshold,
-                        data=data, on_size_mismatch=on_size_mismatch)  # fmt: skip
+    return Tracker.load(
+        run,
+        filter=make_filter(filter_name, gate=gate),
+        segment=segment,
+        lost_threshold=lost_threshold,
+        data=data,
+        on_size_mismatch=on_size_mismatch,
+    )
 
 
 @app.command("track")
 def track_cmd(
-    run: Path = typer.Argument(..., help="Run folder (Regressor at RUN/ or RUN/regressor/; RUN/segmenter/, RUN/labeler/ when present)."),
-    source: str = typer.Argument(..., help="Folder of images, video file, camera index, dataset folder (or DATA:SPLIT), or a split with --data."),
+    run: Path = typer.Argument(
+        ..., help="Run folder (Regressor at RUN/ or RUN/regressor/; RUN/segmenter/, RUN/labeler/ when present)."
+    ),
+    source: str = typer.Argument(
+        ..., help="Folder of images, video file, camera index, dataset folder (or DATA:SPLIT), or a split with --data."
+    ),
     out: Path = typer.Option(..., "--out", help="Per-frame CSV to write; the summary goes beside it (.summary.json)."),
-    overlay: Optional[Path] = typer.Option(None, help="Overlays: a folder of images, or a video file (.mp4)."),
-    filter_name: Literal["none", "slerp", "cv"] = typer.Option("none", "--filter", help="Temporal filter: none, slerp or cv (constant velocity)."),
-    gate: Optional[str] = typer.Option(None, callback=_gate, help="CM,DEG: a measurement this far from the filter's prediction restarts it."),
-    data: Optional[Path] = typer.Option(None, help="Dataset for the camera model (and SOURCE may be one of its splits)."),
-    split: Optional[str] = typer.Option(None, help="With a dataset SOURCE: its split (default test2)."),
-    objects: Optional[str] = typer.Option(None, callback=_names, help="With a dataset SOURCE: objects whose frames to track (default: the tracked one + noclass)."),
-    segment: Optional[bool] = typer.Option(None, "--segment/--no-segment", help="Run the Segmenter (default: when the Regressor needs it)."),
-    runtime: Literal["torch", "onnx", "torchscript"] = typer.Option("torch", help="torch, or onnx / torchscript (exported now, beside --out)."),
-    image_size: Optional[str] = image_size_option("HxW of the frames, for an exported runtime (default: the dataset's)."),
+    overlay: Path | None = typer.Option(None, help="Overlays: a folder of images, or a video file (.mp4)."),
+    filter_name: Literal["none", "slerp", "cv"] = typer.Option(
+        "none", "--filter", help="Temporal filter: none, slerp or cv (constant velocity)."
+    ),
+    gate: str | None = typer.Option(
+        None, callback=_gate, help="CM,DEG: a measurement this far from the filter's prediction restarts it."
+    ),
+    data: Path | None = typer.Option(None, help="Dataset for the camera model (and SOURCE may be one of its splits)."),
+    split: str | None = typer.Option(None, help="With a dataset SOURCE: its split (default test2)."),
+    objects: str | None = typer.Option(
+        None,
+        callback=_names,
+        help="With a dataset SOURCE: objects whose frames to track (default: the tracked one + noclass).",
+    ),
+    segment: bool | None = typer.Option(
+        None, "--segment/--no-segment", help="Run the Segmenter (default: when the Regressor needs it)."
+    ),
+    runtime: Literal["torch", "onnx", "torchscript"] = typer.Option(
+        "torch", help="torch, or onnx / torchscript (exported now, beside --out)."
+    ),
+    image_size: str | None = image_size_option("HxW of the frames, for an exported runtime (default: the dataset's)."),
     lost_threshold: float = typer.Option(0.5, min=0, max=1, help="Frames with a lower confidence are flagged lost."),
-    max_frames: Optional[int] = typer.Option(None, min=1, help="Stop after this many frames (a camera runs until Ctrl-C)."),
-    on_size_mismatch: Literal["resize", "refuse"] = typer.Option("resize", help="Frames of another size than the run's "
-                                                                 "training images: resize them as training did (said once) or refuse."),
+    max_frames: int | None = typer.Option(
+        None, min=1, help="Stop after this many frames (a camera runs until Ctrl-C)."
+    ),
+    on_size_mismatch: Literal["resize", "refuse"] = typer.Option(
+        "resize",
+        help="Frames of another size than the run's "
+        "training images: resize them as training did (said once) or refuse.",
+    ),
     threads: int = threads_option(2),
 ) -> None:
     """Track the object through a stream: a pose, confidence, lost flag and stage latencies per frame."""
@@ -840,29 +1182,62 @@ def track_cmd(
             if size is None:
                 fail("an exported runtime is traced at one image size: give --image-size HxW")
             tracker = exported_tracker(tracker, out.parent / f"{out.stem}_{runtime}", size, runtime)
-        s = track(tracker, src, out, overlay, max_frames=max_frames, report=lambda m: err.print(f"warning: {m}", highlight=False))
+        s = track(
+            tracker,
+            src,
+            out,
+            overlay,
+            max_frames=max_frames,
+            report=lambda m: err.print(f"warning: {m}", highlight=False),
+        )
     except (TrackerError, SourceError, ValueError, OSError) as e:
         fail(str(e))
     _print_track_summary(s)
-    console.print(f"poses: {out}; summary: {summary_path(out)}" + (f"; overlay: {overlay}" if overlay else ""), highlight=False)
+    console.print(
+        f"poses: {out}; summary: {summary_path(out)}" + (f"; overlay: {overlay}" if overlay else ""), highlight=False
+    )
 
 
 def _print_track_summary(s: dict) -> None:
     stages = ", ".join(f"{k} {v:.1f}" for k, v in s.get("latency_ms", {}).items())
-    console.print(f"{s['frames']} frames tracked ({len(s['skipped'])} skipped, {s['lost']} lost) at {s.get('fps', 0):.1f} fps "
-                  f"({s['runtime']}; presence: {s['presence_signal']}; filter: {s['filter']}); mean ms: {stages}", highlight=False)  # fmt: skip
+    console.print(
+        f"{s['frames']} frames tracked ({len(s['skipped'])} skipped, {s['lost']} lost) at {s.get('fps', 0):.1f} fps "
+        f"({s['runtime']}; presence: {s['presence_signal']}; filter: {s['filter']}); mean ms: {stages}",
+        highlight=False,
+    )
     if "noclass_frames" in s:
-        console.print(f"noclass frames flagged lost: {s['noclass_flagged_lost']:.0%} of {s['noclass_frames']}; "
-                      f"object frames flagged lost: {s.get('object_frames_lost', 0):.0%}", highlight=False)  # fmt: skip
+        console.print(
+            f"noclass frames flagged lost: {s['noclass_flagged_lost']:.0%} of {s['noclass_frames']}; "
+            f"object frames flagged lost: {s.get('object_frames_lost', 0):.0%}",
+            highlight=False,
+        )
     if "accuracy" in s:
-        t = Table("poses", "n", "cm mean", "deg mean", "5cm/5°", "jitter cm", "jitter deg", "error jitter cm", "error jitter deg",
-                  title="Accuracy vs the labels (jitter: frame-to-frame change; error jitter: of the error)")  # fmt: skip
+        t = Table(
+            "poses",
+            "n",
+            "cm mean",
+            "deg mean",
+            "5cm/5°",
+            "jitter cm",
+            "jitter deg",
+            "error jitter cm",
+            "error jitter deg",
+            title="Accuracy vs the labels (jitter: frame-to-frame change; error jitter: of the error)",
+        )
         nan = float("nan")
         for key, a in s["accuracy"].items():
             j = s["jitter"][key]
-            t.add_row(key, str(a["n"]), f"{a['position_cm_mean']:.2f}", f"{a['orientation_deg_mean']:.2f}", f"{a['acc_5cm_5deg']:.2f}",
-                      f"{j.get('jitter_cm', nan):.2f}", f"{j.get('jitter_deg', nan):.2f}",
-                      f"{a.get('error_jitter_cm', nan):.2f}", f"{a.get('error_jitter_deg', nan):.2f}")  # fmt: skip
+            t.add_row(
+                key,
+                str(a["n"]),
+                f"{a['position_cm_mean']:.2f}",
+                f"{a['orientation_deg_mean']:.2f}",
+                f"{a['acc_5cm_5deg']:.2f}",
+                f"{j.get('jitter_cm', nan):.2f}",
+                f"{j.get('jitter_deg', nan):.2f}",
+                f"{a.get('error_jitter_cm', nan):.2f}",
+                f"{a.get('error_jitter_deg', nan):.2f}",
+            )
         console.print(t)
 
 
@@ -871,8 +1246,12 @@ def export_cmd(
     run: Path = typer.Argument(..., help="Run folder with a trained Regressor."),
     out_dir: Path = typer.Argument(..., help="Folder for the exported networks (posenet.*, segmenter.*)."),
     format: Literal["onnx", "torchscript"] = typer.Option("onnx", help="onnx (onnxruntime) or torchscript."),
-    image_size: Optional[str] = image_size_option("HxW of the camera's frames (default: the run dataset's)."),
-    segment: Optional[bool] = typer.Option(None, "--segment/--no-segment", help="Export the Segmenter too (default: as `mfpose track`: for a segmented or segment-and-paste Regressor)."),
+    image_size: str | None = image_size_option("HxW of the camera's frames (default: the run dataset's)."),
+    segment: bool | None = typer.Option(
+        None,
+        "--segment/--no-segment",
+        help="Export the Segmenter too (default: as `mfpose track`: for a segmented or segment-and-paste Regressor).",
+    ),
 ) -> None:
     """Export a run's runtime networks (Regressor + presence head, Segmenter) for onnxruntime or TorchScript."""
     from mfpose.tracker import Tracker, TrackerError
@@ -887,20 +1266,28 @@ def export_cmd(
             paths = export_tracker(tracker, out_dir, size, format)
     except (TrackerError, ValueError, OSError) as e:
         fail(str(e))
-    console.print(f"exported for {size[0]}x{size[1]} images: " + ", ".join(str(p) for p in paths.values()), highlight=False)
+    console.print(
+        f"exported for {size[0]}x{size[1]} images: " + ", ".join(str(p) for p in paths.values()), highlight=False
+    )
 
 
 @app.command("bench")
 def bench_cmd(
     image_size: str = typer.Option("240x427", callback=_image_size, help="HxW of the frames."),
-    configs: str = typer.Option("thesis,fast,paste", callback=_names, help="Configurations: thesis, fast, paste (random weights)."),
-    run: Optional[Path] = typer.Option(None, help="Time the trained networks of this run instead."),
+    configs: str = typer.Option(
+        "thesis,fast,paste", callback=_names, help="Configurations: thesis, fast, paste (random weights)."
+    ),
+    run: Path | None = typer.Option(None, help="Time the trained networks of this run instead."),
     threads: int = typer.Option(2, min=1, help="torch / onnxruntime threads."),
     warmup: int = typer.Option(3, min=0, help="Untimed frames first."),
     repeats: int = typer.Option(20, min=1, help="Timed frames (the median is reported)."),
-    export: bool = typer.Option(True, "--export/--no-export", help="Also time each configuration exported to ONNX on onnxruntime."),
-    matmul_size: int = typer.Option(2048, min=16, help="N of the N x N float32 matmul that measures the GFLOP/s ceiling."),
-    out: Optional[Path] = typer.Option(None, "--out", help="JSON file to write."),
+    export: bool = typer.Option(
+        True, "--export/--no-export", help="Also time each configuration exported to ONNX on onnxruntime."
+    ),
+    matmul_size: int = typer.Option(
+        2048, min=16, help="N of the N x N float32 matmul that measures the GFLOP/s ceiling."
+    ),
+    out: Path | None = typer.Option(None, "--out", help="JSON file to write."),
 ) -> None:
     """Frames per second, per-stage latency and GFLOP/s (vs a matmul ceiling) of the runtime configurations."""
     from mfpose.io import write_json
@@ -911,19 +1298,45 @@ def bench_cmd(
     if unknown:
         fail(f"--configs: unknown configuration {unknown[0]!r}; choose from {', '.join(CONFIGS)}")
     try:
-        r = bench(image_size, configs, run, threads, warmup, repeats, export, matmul_size,
-                  report=lambda m: err.print(m, highlight=False))  # fmt: skip
+        r = bench(
+            image_size,
+            configs,
+            run,
+            threads,
+            warmup,
+            repeats,
+            export,
+            matmul_size,
+            report=lambda m: err.print(m, highlight=False),
+        )
     except (TrackerError, ValueError, OSError) as e:
         fail(str(e))
     stages = ["preprocess", "segment", "regress", "filter"]
     weights = next(iter(r["configs"].values()))["weights"]
-    t = Table("config", "runtime", "fps", *(f"{s} ms" for s in stages), "total ms", "GFLOPs", "GFLOP/s", "of ceiling",
-              title=f"{image_size[0]}x{image_size[1]}, batch 1, {threads} threads, {weights} weights; matmul ceiling "
-                    f"{r['matmul_gflops_ceiling']:.1f} GFLOP/s")  # fmt: skip
+    t = Table(
+        "config",
+        "runtime",
+        "fps",
+        *(f"{s} ms" for s in stages),
+        "total ms",
+        "GFLOPs",
+        "GFLOP/s",
+        "of ceiling",
+        title=f"{image_size[0]}x{image_size[1]}, batch 1, {threads} threads, {weights} weights; matmul ceiling "
+        f"{r['matmul_gflops_ceiling']:.1f} GFLOP/s",
+    )
     for name, c in r["configs"].items():
         ms = c["latency_ms"]
-        t.add_row(name, c["runtime"], f"{c['fps']:.1f}", *(f"{ms[s]:.1f}" if s in ms else "-" for s in stages), f"{ms['total']:.1f}",
-                  f"{c['gflops']:.2f}", f"{c['achieved_gflops_per_s']:.1f}", f"{c['fraction_of_ceiling']:.0%}")  # fmt: skip
+        t.add_row(
+            name,
+            c["runtime"],
+            f"{c['fps']:.1f}",
+            *(f"{ms[s]:.1f}" if s in ms else "-" for s in stages),
+            f"{ms['total']:.1f}",
+            f"{c['gflops']:.2f}",
+            f"{c['achieved_gflops_per_s']:.1f}",
+            f"{c['fraction_of_ceiling']:.0%}",
+        )
     console.print(t)
     if out:
         write_json(out, r)

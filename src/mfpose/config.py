@@ -1,4 +1,5 @@
 """Typed configuration, declared in one place and saved beside every output so it can be reproduced."""
+
 from __future__ import annotations
 
 import functools
@@ -267,23 +268,38 @@ class LabelerConfig(_Settings):
     MODEL_FIELDS = ("setting", "object", "backbone", "backbone_end", "head_channels")
 
     @classmethod
-    def for_profile(cls, name: str, **overrides) -> "LabelerConfig":
+    def for_profile(cls, name: str, **overrides) -> LabelerConfig:
         """The named size profile (``tiny``, ``cpu``, ``thesis``) with ``overrides`` applied."""
         profiles = {
-            "tiny": dict(head_channels=(32, 32), iterations=30, batch_size=8, lr=2e-2, checkpoint_every=10,
-                         min_mask_pixels=8, augment_copies=2),
+            "tiny": dict(
+                head_channels=(32, 32),
+                iterations=30,
+                batch_size=8,
+                lr=2e-2,
+                checkpoint_every=10,
+                min_mask_pixels=8,
+                augment_copies=2,
+            ),
             # efficientnet's stride-16 CAM spreads wider than the thesis' VGG hi-res one: at 0.35 its spotlight
             # takes in the floor around the object (mug IoU 0.51); 0.75 keeps it on the object (0.84 on 40 mug frames)
             "cpu": dict(cam_threshold=0.75),
-            "thesis": dict(backbone="vgg16", backbone_end="conv5_3_hires", freeze_backbone=False,
-                           head_channels=(1024, 1024), image_size=(240, 427), iterations=4000, batch_size=32,
-                           lr=5e-5, checkpoint_every=250, feature_cache=False),
-        }  # fmt: skip
+            "thesis": dict(
+                backbone="vgg16",
+                backbone_end="conv5_3_hires",
+                freeze_backbone=False,
+                head_channels=(1024, 1024),
+                image_size=(240, 427),
+                iterations=4000,
+                batch_size=32,
+                lr=5e-5,
+                checkpoint_every=250,
+                feature_cache=False,
+            ),
+        }
         if overrides.get("backbone") and not overrides.get("backbone_end"):  # that backbone's sharp-CAM cut
             cut = {"vgg16": "conv5_3_hires", "efficientnet_lite0": "stride16"}.get(overrides["backbone"])
             overrides = {**overrides, "backbone_end": cut}  # None (unknown backbone): the profile's
         return cls._profile(name, profiles, overrides)
-
 
 
 PROFILES = get_args(Profile)
@@ -319,7 +335,9 @@ class RegressorConfig(_Settings):
     rotation_head: RotationHead = "quat"
     orientation_end: str | None = None  # an earlier base layer for the orientation sibling (e.g. stride8)
     dropout: Annotated[float, Range(0, 1, open_high=True)] = 0.25  # the thesis' keep probability 0.75
-    orientation_init: OrientationInit = "mean"  # mean: the rotation head starts at the training mean rotation; random: the thesis
+    orientation_init: OrientationInit = (
+        "mean"  # mean: the rotation head starts at the training mean rotation; random: the thesis
+    )
     width: Count = 128
     split: RegressorSplit = "thesis"
     image_scale: Positive = 1.0
@@ -339,7 +357,7 @@ class RegressorConfig(_Settings):
     KIND = "regressor"
 
     @classmethod
-    def for_profile(cls, profile: str, **overrides) -> "RegressorConfig":
+    def for_profile(cls, profile: str, **overrides) -> RegressorConfig:
         """The named size profile (``tiny``, ``cpu``, ``thesis``) with ``overrides`` (``None`` ignored)."""
         profiles = {
             "tiny": dict(iterations=30, batch_size=8, augment_copies=1, width=16, checkpoint_every=10),
@@ -353,12 +371,16 @@ class RegressorConfig(_Settings):
         return self.base_end or {"vgg16": "pool3", "efficientnet_lite0": "stride16"}[self.backbone]
 
 
-
 PIPELINE_PRESETS = {  # pipeline profiles beyond PROFILES: (stage profile, stage overrides)
-    "demo": ("cpu", {"labeler": dict(iterations=600, image_size=(120, 213), checkpoint_every=100),
-                     "segmenter": dict(iterations=300, image_size=(120, 213), checkpoint_every=100),
-                     "regressor": dict(iterations=600, augment_copies=2, image_scale=0.5)}),
-}  # fmt: skip
+    "demo": (
+        "cpu",
+        {
+            "labeler": dict(iterations=600, image_size=(120, 213), checkpoint_every=100),
+            "segmenter": dict(iterations=300, image_size=(120, 213), checkpoint_every=100),
+            "regressor": dict(iterations=600, augment_copies=2, image_scale=0.5),
+        },
+    ),
+}
 
 
 @dataclass
@@ -394,7 +416,9 @@ class PipelineConfig(_Settings):
         if (self.input == "pasted") != bool(self.paste_backgrounds):
             raise ValueError("input 'pasted' and --paste-backgrounds DIR go together")
         if self.setting == "sol" and self.object == "all" and self.input != "baseline":
-            raise ValueError("the SOL setting trains one object's Labeler and Segmenter; use --setting mol for --object all")
+            raise ValueError(
+                "the SOL setting trains one object's Labeler and Segmenter; use --setting mol for --object all"
+            )
 
     @property
     def stage_profile(self) -> str:
@@ -407,7 +431,7 @@ class PipelineConfig(_Settings):
         return {**preset, **getattr(self, stage)}
 
     @classmethod
-    def from_json(cls, d: dict, where: str = "the pipeline config") -> "PipelineConfig":
+    def from_json(cls, d: dict, where: str = "the pipeline config") -> PipelineConfig:
         names = {f.name for f in fields(cls)}
         unknown = sorted(set(d) - names)
         if unknown:
@@ -497,15 +521,23 @@ class SegmenterConfig(_Settings):
     MODEL_FIELDS = ("model", "setting", "object", "low_end", "high_end", "head_channels", "finetune", "image_size")
 
     @classmethod
-    def for_profile(cls, name: str, **overrides) -> "SegmenterConfig":
+    def for_profile(cls, name: str, **overrides) -> SegmenterConfig:
         """The named size profile (``tiny``, ``cpu``, ``thesis``) with ``overrides`` (``None`` ignored)."""
         profiles = {
-            "tiny": dict(image_size=None, low_end="stride8", head_channels=16, iterations=12, batch_size=4,
-                         checkpoint_every=4),
+            "tiny": dict(
+                image_size=None, low_end="stride8", head_channels=16, iterations=12, batch_size=4, checkpoint_every=4
+            ),
             "cpu": dict(),
-            "thesis": dict(model="faithful", image_size=(240, 427), iterations=15000, batch_size=8,
-                           lr_final_fraction=1.0, scale_range=(0.5, 1.5), checkpoint_every=500),
-        }  # fmt: skip
+            "thesis": dict(
+                model="faithful",
+                image_size=(240, 427),
+                iterations=15000,
+                batch_size=8,
+                lr_final_fraction=1.0,
+                scale_range=(0.5, 1.5),
+                checkpoint_every=500,
+            ),
+        }
         return cls._profile(name, profiles, overrides)
 
 
@@ -534,7 +566,7 @@ class ModelConfig(_Settings):
     KIND = "model"
 
     @classmethod
-    def for_profile(cls, name: str, **overrides) -> "ModelConfig":
+    def for_profile(cls, name: str, **overrides) -> ModelConfig:
         """The named size profile (``tiny``, ``cpu``, ``thesis``) with ``overrides`` (``None`` ignored)."""
         profiles = {"tiny": dict(voxel_mm=5.0, min_views=3, max_views=60), "cpu": dict(), "thesis": dict()}
         return cls._profile(name, profiles, overrides)

@@ -12,11 +12,12 @@ Labeler/Segmenter group, or one Baseline run) always land in the same shard, so 
 the same model; shares are balanced by the number of models to train. Every shard rewrites
 ``OUT/experiments.json`` from what is on disk, so the last one to finish leaves the whole table.
 """
+
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Sequence
 
 from mfpose.config import PipelineConfig
 from mfpose.data.schema import SPLITS
@@ -54,8 +55,16 @@ class Experiment:
             raise PipelineError(f"{self.name}: a Pasted experiment needs --paste-backgrounds DIR")
         setting = "mol" if self.input == "baseline" else self.setting
         paste = base.paste_backgrounds if self.input == "pasted" else None
-        return PipelineConfig.from_json({**base.to_json(), "setting": setting, "object": self.object, "input": self.input,
-                                         "loss": self.loss, "paste_backgrounds": paste})  # fmt: skip
+        return PipelineConfig.from_json(
+            {
+                **base.to_json(),
+                "setting": setting,
+                "object": self.object,
+                "input": self.input,
+                "loss": self.loss,
+                "paste_backgrounds": paste,
+            }
+        )
 
     def shared_key(self) -> str:
         """Experiments with the same key share trained models."""
@@ -64,8 +73,9 @@ class Experiment:
         return group_name(self.setting, self.object)
 
 
-def thesis_grid(objects: Sequence[str] = OBJECTS, inputs: Sequence[str] = ("baseline", "segmented"),
-                losses: Sequence[str] = LOSSES) -> list[Experiment]:  # fmt: skip
+def thesis_grid(
+    objects: Sequence[str] = OBJECTS, inputs: Sequence[str] = ("baseline", "segmented"), losses: Sequence[str] = LOSSES
+) -> list[Experiment]:
     """The thesis' grid (28 experiments for three objects and two inputs), MOL first."""
     out = []
     for setting, objs in (("mol", [*objects, "all"]), ("sol", list(objects))):
@@ -107,9 +117,16 @@ def shard(experiments: Sequence[Experiment], i: int, n: int) -> list[Experiment]
     return [e for e in experiments if owner[e.shared_key()] == i - 1]
 
 
-def run_experiments(data: Path | str, out: Path | str, experiments: Sequence[Experiment], base: PipelineConfig,
-                    shard_of: tuple[int, int] = (1, 1), grid: str = "custom", show_progress: bool = True,
-                    log: Callable[[str], None] | None = None) -> dict:  # fmt: skip
+def run_experiments(
+    data: Path | str,
+    out: Path | str,
+    experiments: Sequence[Experiment],
+    base: PipelineConfig,
+    shard_of: tuple[int, int] = (1, 1),
+    grid: str = "custom",
+    show_progress: bool = True,
+    log: Callable[[str], None] | None = None,
+) -> dict:
     """Run this shard's experiments (each resumes or skips what is done) and write ``OUT/experiments.json``."""
     data, out = Path(data), Path(out)
     mine = shard(experiments, *shard_of)
@@ -128,23 +145,43 @@ def run_experiments(data: Path | str, out: Path | str, experiments: Sequence[Exp
 def write_summary(data: Path, out: Path, experiments: Sequence[Experiment], base: PipelineConfig, grid: str) -> dict:
     """``OUT/experiments.json``: one row per experiment with its headline metrics (``done`` or ``pending``)."""
     rows = [experiment_row(out, e) for e in experiments]
-    summary = {"grid": grid, "data": str(Path(data).resolve()), "config": base.to_json(),
-               "done": sum(r["status"] == "done" for r in rows), "total": len(rows), "experiments": rows}  # fmt: skip
+    summary = {
+        "grid": grid,
+        "data": str(Path(data).resolve()),
+        "config": base.to_json(),
+        "done": sum(r["status"] == "done" for r in rows),
+        "total": len(rows),
+        "experiments": rows,
+    }
     write_json(Path(out) / "experiments.json", summary)
     return summary
 
 
 def experiment_row(out: Path, e: Experiment) -> dict:
-    row = {"name": e.name, "setting": e.setting, "object": e.object, "input": e.input, "loss": e.loss, "run": e.run,
-           "group": None if e.input == "baseline" else f"shared/{e.shared_key()}", "status": "pending"}  # fmt: skip
+    row = {
+        "name": e.name,
+        "setting": e.setting,
+        "object": e.object,
+        "input": e.input,
+        "loss": e.loss,
+        "run": e.run,
+        "group": None if e.input == "baseline" else f"shared/{e.shared_key()}",
+        "status": "pending",
+    }
     run = Path(out) / e.run
     record = run / "stages" / "evaluate.json"
     if not record.is_file() or not read_json_object(record, PipelineError).get("done"):
         return row
     m = read_json_object(run / "metrics.json", PipelineError)
     pick = lambda d: {s: {k: d[s][k] for k in SUMMARY_METRICS if k in d[s]} for s in SPLITS if s in d}  # noqa: E731
-    row.update(status="done", splits=pick(m.get("splits", {})), mean_pose_baseline=pick(m.get("mean_pose_baseline", {})),
-               labeler_iou=m.get("labeler_iou"), cam_iou=m.get("cam_iou"), segmenter_iou=m.get("segmenter_iou"))  # fmt: skip
+    row.update(
+        status="done",
+        splits=pick(m.get("splits", {})),
+        mean_pose_baseline=pick(m.get("mean_pose_baseline", {})),
+        labeler_iou=m.get("labeler_iou"),
+        cam_iou=m.get("cam_iou"),
+        segmenter_iou=m.get("segmenter_iou"),
+    )
     return row
 
 

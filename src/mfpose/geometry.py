@@ -13,6 +13,7 @@ Every function takes batched inputs (``(..., 4)`` quaternions, ``(..., 3)`` vect
 poses), broadcasts leading dimensions, and returns the type it was given (numpy in, numpy out; torch
 in, torch out, differentiable). Torch is imported only when a tensor is passed.
 """
+
 from __future__ import annotations
 
 import math  # noqa: F401  (used by the doctests)

@@ -1,4 +1,5 @@
 """Atomic file writes: a reader never sees a half-written file, an interruption loses nothing written."""
+
 from __future__ import annotations
 
 import contextlib
@@ -6,8 +7,9 @@ import json
 import os
 import sys
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -75,12 +77,29 @@ def load_torch_file(path: str | Path, error: type[Exception], missing: str, unre
         raise error(f"{path}: {unreadable} ({type(e).__name__}: {e})") from None
 
 
-CHECKPOINT_KEYS = ("format", "version", "model", "optimizer", "scheduler", "step", "config", "rng", "history",
-                   "done")  # fmt: skip  (the schema every stage's checkpoint.pt follows; "torch_rng" beside them)
+CHECKPOINT_KEYS = (
+    "format",
+    "version",
+    "model",
+    "optimizer",
+    "scheduler",
+    "step",
+    "config",
+    "rng",
+    "history",
+    "done",
+)  # fmt: skip  (the schema every stage's checkpoint.pt follows; "torch_rng" beside them)
 
 
-def load_stage_checkpoint(path: str | Path, error: type[Exception], stage: str, command: str, format: str,
-                          version: int, upgrades: dict[str, Callable[[dict], dict]] | None = None) -> dict:  # fmt: skip
+def load_stage_checkpoint(
+    path: str | Path,
+    error: type[Exception],
+    stage: str,
+    command: str,
+    format: str,
+    version: int,
+    upgrades: dict[str, Callable[[dict], dict]] | None = None,
+) -> dict:
     """A stage's checkpoint (:func:`save_stage_checkpoint`), loaded with ``weights_only=True`` on the CPU
     and checked to be ``format`` at ``version``; otherwise ``error`` with one sentence naming the file
     (``stage``: e.g. "Labeler"; ``command``: how to make one). Anything that is not a checkpoint of
@@ -99,8 +118,9 @@ def load_stage_checkpoint(path: str | Path, error: type[Exception], stage: str, 
         state = upgrades[state["format"]](state)
     if not isinstance(state, dict) or not set(CHECKPOINT_KEYS) <= set(state):
         if isinstance(state, dict) and str(state.get("format", "")).startswith("mfpose-"):  # before this schema
-            raise error(f"{path}: a {stage} checkpoint of an older mfpose ({state['format']}); run `{command}` "
-                        "in a new folder")  # fmt: skip
+            raise error(
+                f"{path}: a {stage} checkpoint of an older mfpose ({state['format']}); run `{command}` in a new folder"
+            )
         raise error(f"not an mfpose checkpoint ({path})")
     if state["format"] != format:
         raise error(f"{path}: not a {stage} checkpoint (it comes from another model)")
@@ -109,18 +129,40 @@ def load_stage_checkpoint(path: str | Path, error: type[Exception], stage: str, 
     return state
 
 
-def save_stage_checkpoint(path: str | Path, format: str, version: int, model, optimizer, scheduler, step: int,
-                          config: dict, gen, history: list, done: bool, **extra) -> None:  # fmt: skip
+def save_stage_checkpoint(
+    path: str | Path,
+    format: str,
+    version: int,
+    model,
+    optimizer,
+    scheduler,
+    step: int,
+    config: dict,
+    gen,
+    history: list,
+    done: bool,
+    **extra,
+) -> None:
     """Write a trainer's checkpoint atomically, readable by :func:`load_stage_checkpoint`: the model,
     optimiser, scheduler (``None``: constant rates), step, config (JSON), the RNG states (``gen`` and
     torch's global one, which dropout draws from), history (JSON), whether training finished, and
     ``extra`` entries (tensors, strings, lists: what ``torch.load(weights_only=True)`` accepts)."""
     import torch
 
-    state = {"format": format, "version": version, "model": model.state_dict(), "optimizer": optimizer.state_dict(),
-             "scheduler": None if scheduler is None else scheduler.state_dict(), "step": int(step),
-             "config": json.dumps(config), "rng": gen.get_state(), "torch_rng": torch.get_rng_state(),
-             "history": json.dumps(history), "done": bool(done), **extra}  # fmt: skip
+    state = {
+        "format": format,
+        "version": version,
+        "model": model.state_dict(),
+        "optimizer": optimizer.state_dict(),
+        "scheduler": None if scheduler is None else scheduler.state_dict(),
+        "step": int(step),
+        "config": json.dumps(config),
+        "rng": gen.get_state(),
+        "torch_rng": torch.get_rng_state(),
+        "history": json.dumps(history),
+        "done": bool(done),
+        **extra,
+    }
     atomic_write(path, lambda p: torch.save(state, p))
 
 
@@ -246,8 +288,9 @@ def folder_lock(folder: str | Path):
         fh = lock.__enter__()
     except BlockingIOError:
         holder = (folder / LOCK_NAME).read_text().strip() or "pid unknown"
-        raise FolderInUse(f"{folder} is being written by another mfpose process ({holder}); wait for it or use "
-                          "another folder") from None
+        raise FolderInUse(
+            f"{folder} is being written by another mfpose process ({holder}); wait for it or use another folder"
+        ) from None
     try:
         fh.seek(0)
         fh.truncate()

@@ -3,6 +3,7 @@
 Poses follow :mod:`mfpose.geometry`: position ``(B, 3)`` and unit xyzw quaternion ``(B, 4)``. Every
 rotation term is zero for ``q`` and ``-q`` and has a finite gradient at zero error.
 """
+
 from __future__ import annotations
 
 import torch

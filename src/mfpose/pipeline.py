@@ -22,6 +22,7 @@ interrupted part-way keeps its stamp marked unfinished and the next run resumes 
 on from their checkpoints); a stage whose stamp changed starts over in emptied folders. Shared stages
 run under a lock file, so that concurrent experiments (shards of a grid) never train one twice.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -29,9 +30,9 @@ import hashlib
 import json
 import shutil
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Callable
 
 from mfpose.config import LabelerConfig, PipelineConfig, RegressorConfig
 from mfpose.data.dataset import NOCLASS, Dataset
@@ -118,21 +119,30 @@ def _stage_config(cls, stage: str, profile: str, defaults: dict, overrides: dict
 
 def labeler_config(cfg: PipelineConfig) -> LabelerConfig:
     owned = {"setting": cfg.setting, "object": cfg.object if cfg.setting == "sol" else None}
-    return _stage_config(LabelerConfig, "labeler", cfg.stage_profile, {"seed": cfg.seed}, cfg.overrides("labeler"), owned)
+    return _stage_config(
+        LabelerConfig, "labeler", cfg.stage_profile, {"seed": cfg.seed}, cfg.overrides("labeler"), owned
+    )
 
 
 def segmenter_config(cfg: PipelineConfig):
     seg = _segmenter()
-    return _stage_config(seg.SegmenterConfig, "segmenter", cfg.stage_profile, {"seed": cfg.seed},
-                         cfg.overrides("segmenter"), {})  # fmt: skip
+    return _stage_config(
+        seg.SegmenterConfig, "segmenter", cfg.stage_profile, {"seed": cfg.seed}, cfg.overrides("segmenter"), {}
+    )
 
 
 def regressor_config(cfg: PipelineConfig, group: Path | None) -> RegressorConfig:
-    owned = {"objects": cfg.object, "loss": cfg.loss, "input": "segmented" if cfg.input == "segmented" else "raw",
-             "segmented_dir": str(group / "segmented") if group is not None else None,
-             "paste_backgrounds": cfg.paste_backgrounds,
-             "paste_masks": str(group / "masks") if cfg.input == "pasted" else None}  # fmt: skip
-    return _stage_config(RegressorConfig, "regressor", cfg.stage_profile, {"seed": cfg.seed}, cfg.overrides("regressor"), owned)
+    owned = {
+        "objects": cfg.object,
+        "loss": cfg.loss,
+        "input": "segmented" if cfg.input == "segmented" else "raw",
+        "segmented_dir": str(group / "segmented") if group is not None else None,
+        "paste_backgrounds": cfg.paste_backgrounds,
+        "paste_masks": str(group / "masks") if cfg.input == "pasted" else None,
+    }
+    return _stage_config(
+        RegressorConfig, "regressor", cfg.stage_profile, {"seed": cfg.seed}, cfg.overrides("regressor"), owned
+    )
 
 
 def _segmenter():
@@ -140,8 +150,14 @@ def _segmenter():
     try:
         import mfpose.segmenter as seg
     except ImportError as e:
-        raise PipelineError(f"the Segmenter cannot be imported ({e}); the Baseline (--baseline) runs without it") from None
-    missing = [n for n in ("SegmenterConfig", "train_segmenter", "segment_dataset", "evaluate_segmenter") if not hasattr(seg, n)]
+        raise PipelineError(
+            f"the Segmenter cannot be imported ({e}); the Baseline (--baseline) runs without it"
+        ) from None
+    missing = [
+        n
+        for n in ("SegmenterConfig", "train_segmenter", "segment_dataset", "evaluate_segmenter")
+        if not hasattr(seg, n)
+    ]
     if missing:
         raise PipelineError(f"mfpose.segmenter has no {missing[0]}; the Baseline (--baseline) runs without it")
     return seg
@@ -155,8 +171,15 @@ def stage_errors() -> tuple[type[Exception], ...]:
     from mfpose.labeler.classifier import LabelerError
     from mfpose.regressor.predict import RegressorError
 
-    errors = [PipelineError, RunFolderError, DatasetError, LabelerError, RegressorError, WeightsUnavailable,
-              MetricsFileError]
+    errors = [
+        PipelineError,
+        RunFolderError,
+        DatasetError,
+        LabelerError,
+        RegressorError,
+        WeightsUnavailable,
+        MetricsFileError,
+    ]
     with contextlib.suppress(PipelineError, AttributeError):
         errors.append(_segmenter().SegmenterError)
     return tuple(errors)
@@ -203,7 +226,12 @@ def _labeler_figures(data: Path, folder: Path) -> None:
     for f in _figure_frames(ds, [c for c in model.classes if c != NOCLASS], ("test",)):
         lab = label_frame(model, cfg, ds, f)
         title = f"{f.frame_id}: top class {model.classes[lab.saliency.top]} ({lab.saliency.probs.max():.2f})"
-        write_figure(inside(folder / "figures", f"labeler_{f.frame_id}.png", f"frame_id {f.frame_id!r}"), lab.image, lab.result, title)
+        write_figure(
+            inside(folder / "figures", f"labeler_{f.frame_id}.png", f"frame_id {f.frame_id!r}"),
+            lab.image,
+            lab.result,
+            title,
+        )
 
 
 def _segment(data: Path, folder: Path, scfg, show_progress: bool) -> None:
@@ -232,7 +260,10 @@ def _segmented_figure(data: Path, folder: Path) -> None:
             rows.append(np.concatenate([raw, np.full((raw.shape[0], 4, 3), 255, np.uint8), seg], 1))
     if rows:
         gap = np.full((4, rows[0].shape[1], 3), 255, np.uint8)
-        write_image(folder / "figures" / "segmenter_test_test2.png", np.concatenate([r for row in rows for r in (row, gap)][:-1]))
+        write_image(
+            folder / "figures" / "segmenter_test_test2.png",
+            np.concatenate([r for row in rows for r in (row, gap)][:-1]),
+        )
 
 
 def _regress(data: Path, folder: Path, rcfg: RegressorConfig, show_progress: bool) -> None:
@@ -262,20 +293,49 @@ def plan(data: Path, run: Path, cfg: PipelineConfig, shared: Path, show_progress
     if group is not None:
         lcfg, scfg = labeler_config(cfg), segmenter_config(cfg)
         stages += [
-            Stage("label", group, lcfg.to_json(), (), ("labeler", "masks", "figures/labeler_*"),
-                  ("labeler_iou", "cam_iou", "labeler"), lambda: _label(data, group, lcfg, show_progress)),
-            Stage("segment", group, scfg.to_json(), ("label",), ("segmenter", "segmented", "figures/segmenter_*"),
-                  ("segmenter_iou", "segmenter"), lambda: _segment(data, group, scfg, show_progress)),
-        ]  # fmt: skip
+            Stage(
+                "label",
+                group,
+                lcfg.to_json(),
+                (),
+                ("labeler", "masks", "figures/labeler_*"),
+                ("labeler_iou", "cam_iou", "labeler"),
+                lambda: _label(data, group, lcfg, show_progress),
+            ),
+            Stage(
+                "segment",
+                group,
+                scfg.to_json(),
+                ("label",),
+                ("segmenter", "segmented", "figures/segmenter_*"),
+                ("segmenter_iou", "segmenter"),
+                lambda: _segment(data, group, scfg, show_progress),
+            ),
+        ]
     rcfg = regressor_config(cfg, group)
     photos = {"paste_photos": _folder_listing(Path(cfg.paste_backgrounds))} if cfg.paste_backgrounds else {}
     upstream = ("segment",) if group is not None else ()
     stages += [
-        Stage("regress", run, rcfg.to_json(), upstream, ("regressor",), (),
-              lambda: _regress(data, run / "regressor", rcfg, show_progress), photos),
-        Stage("evaluate", run, {}, ("regress", *upstream), ("metrics.json",), (),
-              lambda: _evaluate(run, run / "regressor", group, cfg)),
-    ]  # fmt: skip
+        Stage(
+            "regress",
+            run,
+            rcfg.to_json(),
+            upstream,
+            ("regressor",),
+            (),
+            lambda: _regress(data, run / "regressor", rcfg, show_progress),
+            photos,
+        ),
+        Stage(
+            "evaluate",
+            run,
+            {},
+            ("regress", *upstream),
+            ("metrics.json",),
+            (),
+            lambda: _evaluate(run, run / "regressor", group, cfg),
+        ),
+    ]
     return stages
 
 
@@ -301,8 +361,14 @@ def dataset_stamp(root: Path) -> str:
 def stage_stamp(stage: Stage, upstream: list[str], data_stamp: str) -> str:
     """A hash of the stage's config (less ``NOT_STAMPED``), ``stamped``, its inputs' stamps and the dataset's."""
     config = {k: v for k, v in stage.config.items() if k not in NOT_STAMPED.get(stage.name, ())}
-    doc = {"stage": stage.name, "version": STAGE_VERSION, "config": config, "stamped": stage.stamped, "inputs": upstream,
-           "data": data_stamp}  # fmt: skip
+    doc = {
+        "stage": stage.name,
+        "version": STAGE_VERSION,
+        "config": config,
+        "stamped": stage.stamped,
+        "inputs": upstream,
+        "data": data_stamp,
+    }
     return hashlib.sha1(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
@@ -335,13 +401,21 @@ def run_stage(stage: Stage, stamp: str) -> tuple[str, float]:
         t0 = time.time()
         stage.run()
         seconds = time.time() - t0
-        write_json(record_path, {"stage": stage.name, "stamp": stamp, "done": True, "seconds": round(seconds, 2),
-                                 "config": stage.config})  # fmt: skip
+        write_json(
+            record_path,
+            {"stage": stage.name, "stamp": stamp, "done": True, "seconds": round(seconds, 2), "config": stage.config},
+        )
     return ("resumed" if resumed else "ran"), seconds
 
 
-def run_pipeline(data: Path | str, run: Path | str, cfg: PipelineConfig, shared: Path | str | None = None,
-                 show_progress: bool = True, log: Callable[[str], None] | None = None) -> PipelineResult:  # fmt: skip
+def run_pipeline(
+    data: Path | str,
+    run: Path | str,
+    cfg: PipelineConfig,
+    shared: Path | str | None = None,
+    show_progress: bool = True,
+    log: Callable[[str], None] | None = None,
+) -> PipelineResult:
     """Run the stages of one experiment, skipping those already done; returns what happened and the metrics.
 
     ``log`` receives one line per stage as it starts and ends.
@@ -349,27 +423,39 @@ def run_pipeline(data: Path | str, run: Path | str, cfg: PipelineConfig, shared:
     data, run = Path(data), Path(run)
     try:
         with folder_lock(run):
-            return _run_pipeline(data, run, cfg, Path(shared) if shared is not None else run / "shared", show_progress, log)
+            return _run_pipeline(
+                data, run, cfg, Path(shared) if shared is not None else run / "shared", show_progress, log
+            )
     except FolderInUse as e:
         raise PipelineError(str(e)) from None
 
 
-def _run_pipeline(data: Path, run: Path, cfg: PipelineConfig, shared: Path, show_progress: bool,
-                  log: Callable[[str], None] | None) -> PipelineResult:  # fmt: skip
+def _run_pipeline(
+    data: Path, run: Path, cfg: PipelineConfig, shared: Path, show_progress: bool, log: Callable[[str], None] | None
+) -> PipelineResult:
     ds = Dataset.load(data)
     cfg = resolve(ds, cfg)
     stages = plan(data, run, cfg, shared, show_progress)
     resolved = {s.name: s.config for s in stages if s.config}
-    write_json(run / "config.json", {"pipeline": cfg.to_json(), "data": str(data.resolve()), "shared": str(shared.resolve()),
-                                     "resolved": resolved})  # fmt: skip
+    write_json(
+        run / "config.json",
+        {"pipeline": cfg.to_json(), "data": str(data.resolve()), "shared": str(shared.resolve()), "resolved": resolved},
+    )
     data_stamp, stamps, report = dataset_stamp(data), {}, []
     for st in stages:
         stamps[st.name] = stamp = stage_stamp(st, [stamps[i] for i in st.inputs], data_stamp)
         if log:
             log(f"{st.name}: {st.folder}")
         status, seconds = run_stage(st, stamp)
-        report.append({"name": st.name, "status": status, "seconds": round(seconds, 2), "folder": str(st.folder.resolve()),
-                       "stamp": stamp})  # fmt: skip
+        report.append(
+            {
+                "name": st.name,
+                "status": status,
+                "seconds": round(seconds, 2),
+                "folder": str(st.folder.resolve()),
+                "stamp": stamp,
+            }
+        )
         if log:
             log(f"{st.name}: {status}" + (f" in {seconds:.0f} s" if status != "skipped" else " (unchanged)"))
         write_json(run / "pipeline.json", {"data": str(data.resolve()), "config": cfg.to_json(), "stages": report})
@@ -395,5 +481,14 @@ def load_pipeline_config(config_file: Path | str | None = None, **overrides) -> 
         raise PipelineError(str(e)) from None
 
 
-__all__ = ["run_pipeline", "load_pipeline_config", "PipelineError", "PipelineResult", "plan", "group_name",
-           "stage_folder", "dataset_stamp", "stage_errors"]  # fmt: skip
+__all__ = [
+    "run_pipeline",
+    "load_pipeline_config",
+    "PipelineError",
+    "PipelineResult",
+    "plan",
+    "group_name",
+    "stage_folder",
+    "dataset_stamp",
+    "stage_errors",
+]

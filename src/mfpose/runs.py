@@ -4,6 +4,7 @@ A pipeline run keeps its Labeler and Segmenter in a shared group folder, ``SHARE
 ``SHARED/mol/``, named in ``RUN/config.json``; a run of ``mfpose label`` / ``segment`` keeps them in
 ``RUN/`` itself.
 """
+
 from __future__ import annotations
 
 from pathlib import Path

@@ -8,12 +8,13 @@ a resumed run is exact because every random draw comes from generators saved in 
 :class:`StageProgress` is a rich bar on a terminal and, elsewhere (a log file, CI), one plain line
 every ``log_every_s`` seconds, so that a long run shows it is alive without filling the log.
 """
+
 from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 
 class StageProgress:
@@ -27,14 +28,26 @@ class StageProgress:
         self.bar, self.task = None, None
         self.description, self.total, self.completed, self.last_log = "", 0, 0, 0.0
 
-    def __enter__(self) -> "StageProgress":
+    def __enter__(self) -> StageProgress:
         if self.show and self.stream.isatty():
             from rich.console import Console
-            from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
-                                       TimeRemainingColumn)  # fmt: skip
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
 
-            self.bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                                TimeRemainingColumn(), console=Console(file=self.stream)).__enter__()  # fmt: skip
+            self.bar = Progress(
+                TextColumn("{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeElapsedColumn(),
+                TimeRemainingColumn(),
+                console=Console(file=self.stream),
+            ).__enter__()
         return self
 
     def __exit__(self, *exc) -> bool:
@@ -67,8 +80,15 @@ class StageProgress:
         self.last_log = time.monotonic()
 
 
-def checkpoint_to_resume(path: Path, load: Callable[[Path], dict], cfg, classes: list[str], error: type[Exception],
-                         stage: str, describe: Callable) -> tuple[dict | None, object]:  # fmt: skip
+def checkpoint_to_resume(
+    path: Path,
+    load: Callable[[Path], dict],
+    cfg,
+    classes: list[str],
+    error: type[Exception],
+    stage: str,
+    describe: Callable,
+) -> tuple[dict | None, object]:
     """``(checkpoint or None, config to train with)`` for a run whose checkpoint may be at ``path``.
 
     A run resumes with the settings it was started with (the checkpoint's config); a checkpoint of
@@ -80,8 +100,10 @@ def checkpoint_to_resume(path: Path, load: Callable[[Path], dict], cfg, classes:
     state = load(path)
     old = state["config"]
     if old.model_key() != cfg.model_key() or state["classes"] != classes:
-        raise error(f"{path}: a checkpoint of another {stage} ({describe(old)}) is in this run; use another RUN "
-                    f"folder or delete {path} to train {describe(cfg)}")  # fmt: skip
+        raise error(
+            f"{path}: a checkpoint of another {stage} ({describe(old)}) is in this run; use another RUN "
+            f"folder or delete {path} to train {describe(cfg)}"
+        )
     return state, old
 
 
@@ -98,9 +120,16 @@ def check_finite(loss, step: int, error: type[Exception], hint: str) -> None:
         raise error(f"training diverged at step {step} (loss {loss.item()}); {hint}")
 
 
-def train_steps(step: Callable[[int], dict[str, float]], start: int, iterations: int, checkpoint_every: int,
-                save: Callable[[int, bool], None], progress: StageProgress, description: str,
-                stop_after: int | None = None) -> int:  # fmt: skip
+def train_steps(
+    step: Callable[[int], dict[str, float]],
+    start: int,
+    iterations: int,
+    checkpoint_every: int,
+    save: Callable[[int, bool], None],
+    progress: StageProgress,
+    description: str,
+    stop_after: int | None = None,
+) -> int:
     """Run ``step(i)`` for ``i`` from ``start`` to ``iterations - 1``; returns the step reached.
 
     ``step`` takes one optimiser step and returns the values to show (``{"loss": 0.12, ...}``, shown

@@ -1,4 +1,5 @@
 """The one scale / pad-crop / mirror augmentation of the three trainers."""
+
 import torch
 
 from mfpose.data.augment import scale_pad_crop

@@ -48,7 +48,9 @@ def test_tiny_collection_is_valid(tiny_collection):
 def test_load_round_trips_the_manifest(tiny_collection):
     ds = Dataset.load(tiny_collection.root)
     assert [f.frame_id for f in ds.frames] == [f.frame_id for f in tiny_collection.frames]
-    assert np.allclose(ds.poses(ds.select("train", ["mug"])), tiny_collection.poses(tiny_collection.select("train", ["mug"])))
+    assert np.allclose(
+        ds.poses(ds.select("train", ["mug"])), tiny_collection.poses(tiny_collection.select("train", ["mug"]))
+    )
     assert ds.classes == ["noclass", "mug", "remote"]
     assert all(f.pose is None for f in ds.select(objects=["noclass"]))
 
@@ -132,7 +134,9 @@ def test_contact_sheet_draws_axes(tiny_collection, tmp_path):
     import cv2
 
     out = tmp_path / "sheet.png"
-    result = runner.invoke(app, ["data", "show", str(tiny_collection.root), "--out", str(out), "--n", "8", "--columns", "4"])
+    result = runner.invoke(
+        app, ["data", "show", str(tiny_collection.root), "--out", str(out), "--n", "8", "--columns", "4"]
+    )
     assert result.exit_code == 0, result.output
     sheet = cv2.imread(str(out))[..., ::-1]
     assert sheet.shape[0] > 48 and sheet.shape[1] == 4 * 214

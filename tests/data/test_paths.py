@@ -1,4 +1,5 @@
 """Paths a dataset names stay inside it; per-frame outputs stay inside their run (issue 17)."""
+
 import csv
 import shutil
 

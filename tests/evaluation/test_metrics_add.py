@@ -1,4 +1,5 @@
 """ADD, ADD-S and the BOP rotation / translation errors (mfpose.evaluation.metrics)."""
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation

@@ -16,32 +16,63 @@ runner = CliRunner()
 
 def picture(path: Path, seed: int) -> None:
     rng = np.random.default_rng(seed)
-    write_image(path, cv2.resize(rng.integers(0, 255, (8, 12, 3), dtype=np.uint8), (240, 160), interpolation=cv2.INTER_NEAREST))
+    write_image(
+        path, cv2.resize(rng.integers(0, 255, (8, 12, 3), dtype=np.uint8), (240, 160), interpolation=cv2.INTER_NEAREST)
+    )
 
 
 @pytest.fixture
 def grid(tmp_path, grid_rows):
     """A finished grid's OUT folder: experiments.json, a shared group with figures, runs with error plots."""
     out = tmp_path / "grid"
-    write_json(out / "experiments.json", {"grid": "thesis28", "data": "sim", "config": {"profile": "tiny"}, "done": 28,
-                                          "total": 28, "experiments": grid_rows})  # fmt: skip
-    write_json(out / "shared" / "sol-mug" / "metrics.json", {"labeler_iou": 0.61, "cam_iou": 0.4, "segmenter_iou": {"test": 0.7, "test2": 0.5}})
+    write_json(
+        out / "experiments.json",
+        {
+            "grid": "thesis28",
+            "data": "sim",
+            "config": {"profile": "tiny"},
+            "done": 28,
+            "total": 28,
+            "experiments": grid_rows,
+        },
+    )
+    write_json(
+        out / "shared" / "sol-mug" / "metrics.json",
+        {"labeler_iou": 0.61, "cam_iou": 0.4, "segmenter_iou": {"test": 0.7, "test2": 0.5}},
+    )
     picture(out / "shared" / "sol-mug" / "figures" / "labeler_mug-r1-00003.png", 1)
     picture(out / "shared" / "sol-mug" / "segmenter" / "overlays" / "test2" / "mug-r3-00001.png", 2)
     for k, row in enumerate(grid_rows[:3]):
         picture(out / row["run"] / "regressor" / "plots" / "error_histograms.png", 3 + k)
-    write_json(out / "shared" / "sol-mug" / "stages" / "label.json", {"stage": "label", "done": True, "seconds": 1800.0})
-    write_json(out / "shared" / "sol-mug" / "stages" / "segment.json", {"stage": "segment", "done": False, "config": {}})
+    write_json(
+        out / "shared" / "sol-mug" / "stages" / "label.json", {"stage": "label", "done": True, "seconds": 1800.0}
+    )
+    write_json(
+        out / "shared" / "sol-mug" / "stages" / "segment.json", {"stage": "segment", "done": False, "config": {}}
+    )
     for k, row in enumerate(grid_rows[:2]):
-        write_json(out / row["run"] / "stages" / "regress.json", {"stage": "regress", "done": True, "seconds": 300.0 * (k + 1)})
+        write_json(
+            out / row["run"] / "stages" / "regress.json", {"stage": "regress", "done": True, "seconds": 300.0 * (k + 1)}
+        )
     return out
 
 
 def screenshot(page: Path, tmp_path: Path) -> np.ndarray:
     shot = tmp_path / "shot.png"
-    cmd = [str(CHROMIUM), "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-           "--disable-component-update", "--disable-sync", "--no-first-run", f"--user-data-dir={tmp_path / 'profile'}",
-           f"--screenshot={shot}", "--window-size=1200,2000", page.resolve().as_uri()]  # fmt: skip
+    cmd = [
+        str(CHROMIUM),
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--no-first-run",
+        f"--user-data-dir={tmp_path / 'profile'}",
+        f"--screenshot={shot}",
+        "--window-size=1200,2000",
+        page.resolve().as_uri(),
+    ]
     subprocess.run(cmd, check=True, capture_output=True, timeout=60)
     return cv2.imread(str(shot))
 
@@ -69,12 +100,26 @@ def test_html_report_renders_in_headless_chromium(grid, tmp_path):
 
 def test_run_report_shows_the_mean_pose_baseline(tmp_path):
     run = tmp_path / "run"
-    split = {"n": 12, "position_cm_mean": 3.5, "position_cm_median": 3.0, "orientation_deg_mean": 11.0,
-             "orientation_deg_median": 9.0, "acc_5cm_5deg": 0.2, "acc_10cm_10deg": 0.6}  # fmt: skip
+    split = {
+        "n": 12,
+        "position_cm_mean": 3.5,
+        "position_cm_median": 3.0,
+        "orientation_deg_mean": 11.0,
+        "orientation_deg_median": 9.0,
+        "acc_5cm_5deg": 0.2,
+        "acc_10cm_10deg": 0.6,
+    }
     base = {**split, "position_cm_mean": 17.25, "orientation_deg_mean": 36.5}
-    write_json(run / "metrics.json", {"splits": {"test": split, "test2": split}, "mean_pose_baseline": {"test": base, "test2": base},
-                                      "labeler_iou": 0.5, "segmenter_iou": {"test": 0.75},
-                                      "experiment": {"setting": "sol", "object": "mug", "input": "segmented", "loss": "mse+mse"}})  # fmt: skip
+    write_json(
+        run / "metrics.json",
+        {
+            "splits": {"test": split, "test2": split},
+            "mean_pose_baseline": {"test": base, "test2": base},
+            "labeler_iou": 0.5,
+            "segmenter_iou": {"test": 0.75},
+            "experiment": {"setting": "sol", "object": "mug", "input": "segmented", "loss": "mse+mse"},
+        },
+    )
     picture(run / "regressor" / "plots" / "error_histograms.png", 0)
     r = runner.invoke(app, ["report", str(run)])
     assert r.exit_code == 0, r.output
@@ -89,13 +134,19 @@ def test_run_report_shows_the_mean_pose_baseline(tmp_path):
 
 def test_run_report_shows_the_object_model(tmp_path):
     run = tmp_path / "run"
-    write_json(run / "metrics.json", {"splits": {}, "model": {"evaluation": {"model_to_mesh_mm": 3.25, "mesh_to_model_mm": 4.5,
-                                                                             "voxel_iou": 0.8}}})  # fmt: skip
+    write_json(
+        run / "metrics.json",
+        {"splits": {}, "model": {"evaluation": {"model_to_mesh_mm": 3.25, "mesh_to_model_mm": 4.5, "voxel_iou": 0.8}}},
+    )
     picture(run / "model" / "turntable.png", 1)
     r = runner.invoke(app, ["report", str(run)])
     assert r.exit_code == 0, r.output
     page = (run / "report.html").read_text()
-    assert "model to mesh 3.25 mm" in page and "object model: turntable" in page and page.count("data:image/png;base64,") == 1
+    assert (
+        "model to mesh 3.25 mm" in page
+        and "object model: turntable" in page
+        and page.count("data:image/png;base64,") == 1
+    )
 
 
 def test_grid_report_sums_the_wall_time_of_finished_stages(grid):

@@ -16,7 +16,15 @@ def test_thesis_tables_are_figures_4_4_to_4_9(grid_rows):
     assert tables[-1].value_columns == ["test2 cm", "test2 deg"]
     # averages: overall, per input, per loss, per setting; one mean-pose reference row per object
     labels = [r.labels[3] for r in all_.rows if r.kind == "average"]
-    assert labels == ["28 experiments", "Baseline (14)", "Segmented (14)", "MSE+MSE (14)", "MSE+QuatDif (14)", "MOL (16)", "SOL (12)"]
+    assert labels == [
+        "28 experiments",
+        "Baseline (14)",
+        "Segmented (14)",
+        "MSE+MSE (14)",
+        "MSE+QuatDif (14)",
+        "MOL (16)",
+        "SOL (12)",
+    ]
     assert sum(r.kind == "reference" for r in all_.rows) == 4
     exp = [r for r in all_.rows if r.kind == "experiment"]
     avg = next(r for r in all_.rows if r.kind == "average")
@@ -32,7 +40,9 @@ def test_best_is_the_lowest_and_worst_the_highest_experiment_per_column(grid_row
     best, worst = t.ranks()[col]
     assert (best, worst) == (2, 3)
     html = to_html(t)
-    assert html.count('class="num best"') == len(t.value_columns) and html.count('class="num worst"') == len(t.value_columns)
+    assert html.count('class="num best"') == len(t.value_columns) and html.count('class="num worst"') == len(
+        t.value_columns
+    )
     assert 'id="table-x"' in html and '<tr class="average">' in html and '<tr class="reference">' in html
     md = to_markdown(t)
     assert "**0.50**" in md and "*99.00*" in md and md.count("\n| ") == len(t.rows) + 1

@@ -11,8 +11,15 @@ def _iou(a, b):
 
 def test_thesis_constants_are_the_defaults():
     c = LabelerConfig()
-    assert (c.cam_threshold, c.csm_std_factor, c.csm_blur_kernel, c.close_kernel, c.close_iterations,
-            c.bg_threshold, c.min_mask_pixels) == (0.35, 4.0, 5, 3, 2, 0.20, 200)  # fmt: skip
+    assert (
+        c.cam_threshold,
+        c.csm_std_factor,
+        c.csm_blur_kernel,
+        c.close_kernel,
+        c.close_iterations,
+        c.bg_threshold,
+        c.min_mask_pixels,
+    ) == (0.35, 4.0, 5, 3, 2, 0.20, 200)
     assert LabelerConfig.for_profile("thesis").min_mask_pixels == 200
 
 

@@ -6,17 +6,35 @@ import torch
 from mfpose.config import LabelerConfig
 from mfpose.data.dataset import NOCLASS, Dataset
 from mfpose.labeler.classifier import (
-    GapHiRes, LabelerError, augment, checkpoint_path, frozen_features, labeler_classes, load_checkpoint, load_model, lr_at,
+    GapHiRes,
+    LabelerError,
+    augment,
+    checkpoint_path,
+    frozen_features,
+    labeler_classes,
+    load_checkpoint,
+    load_model,
+    lr_at,
     train_labeler,
-)  # fmt: skip
+)
 
 torch.set_num_threads(1)
 
 
 def test_gap_hires_head_on_vgg16_is_the_thesis_head():
     m = GapHiRes(["noclass", "mug"], "vgg16", "conv5_3_hires", (1024, 1024), pretrained=False)
-    assert (m.fc6.in_channels, m.fc6.out_channels, m.fc6.kernel_size, m.fc6.bias is not None) == (512, 1024, (3, 3), True)
-    assert (m.fc7.in_channels, m.fc7.out_channels, m.fc7.kernel_size, m.fc7.bias is not None) == (1024, 1024, (3, 3), True)
+    assert (m.fc6.in_channels, m.fc6.out_channels, m.fc6.kernel_size, m.fc6.bias is not None) == (
+        512,
+        1024,
+        (3, 3),
+        True,
+    )
+    assert (m.fc7.in_channels, m.fc7.out_channels, m.fc7.kernel_size, m.fc7.bias is not None) == (
+        1024,
+        1024,
+        (3, 3),
+        True,
+    )
     assert (m.fc8.in_channels, m.fc8.out_channels, m.fc8.kernel_size, m.fc8.bias is not None) == (1024, 2, (1, 1), True)
     assert not any(isinstance(x, torch.nn.MaxPool2d) for x in list(m.backbone.body)[-8:])  # no pool4/pool5
     with torch.no_grad():
@@ -28,7 +46,13 @@ def test_gap_hires_head_on_vgg16_is_the_thesis_head():
 def test_profiles():
     t = LabelerConfig.for_profile("thesis")
     assert (t.backbone, t.backbone_end, t.lr, t.batch_size, t.image_size, t.head_channels) == (
-        "vgg16", "conv5_3_hires", 5e-5, 32, (240, 427), (1024, 1024))  # fmt: skip
+        "vgg16",
+        "conv5_3_hires",
+        5e-5,
+        32,
+        (240, 427),
+        (1024, 1024),
+    )
     assert 3000 <= t.iterations <= 5000 and t.weight_decay == 1e-4 and not t.freeze_backbone
     assert LabelerConfig.for_profile("cpu").backbone == "efficientnet_lite0"
     assert LabelerConfig.for_profile("cpu", backbone="vgg16").backbone_end == "conv5_3_hires"

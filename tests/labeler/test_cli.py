@@ -19,7 +19,9 @@ def test_tiny_profile_end_to_end(tiny_collection, tmp_path, monkeypatch):
     # training and labelling must not touch the ground truth: make it unimportable meanwhile
     with monkeypatch.context() as m:
         m.setitem(sys.modules, "mfpose.data.ground_truth", None)
-        r = runner.invoke(app, ["label", "train", data, str(run), "--setting", "sol", "--object", "mug", "--profile", "tiny"])
+        r = runner.invoke(
+            app, ["label", "train", data, str(run), "--setting", "sol", "--object", "mug", "--profile", "tiny"]
+        )
         assert r.exit_code == 0, r.output
         assert "trained noclass/mug for 30 steps" in r.output
         r = runner.invoke(app, ["label", "run", data, str(run)])
@@ -57,7 +59,9 @@ def test_tiny_profile_end_to_end(tiny_collection, tmp_path, monkeypatch):
     assert metrics["splits"] == {"test": {"n": 3}}  # merged, not overwritten
     assert 0 <= metrics["labeler_iou"] <= 1 and 0 <= metrics["cam_iou"] <= 1
     d = metrics["labeler"]
-    assert d["splits"]["train"]["objects"]["mug"]["environments"]["wall"]["n"] == len(tiny_collection.select("train", ["mug"]))
+    assert d["splits"]["train"]["objects"]["mug"]["environments"]["wall"]["n"] == len(
+        tiny_collection.select("train", ["mug"])
+    )
     assert set(d["classifier_accuracy"]) == {"val", "test", "test2"}
 
 

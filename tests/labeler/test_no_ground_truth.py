@@ -1,4 +1,5 @@
 """No Labeler training or labelling code may read the simulator's ground truth (SPEC §3)."""
+
 import ast
 import importlib
 import sys
@@ -12,15 +13,28 @@ ALLOWED = {"evaluate.py"}  # evaluation is the one place that compares with grou
 
 def test_labeler_modules_do_not_import_ground_truth(imported_modules):
     files = [p for p in LABELER.glob("*.py") if p.name not in ALLOWED]
-    assert {p.name for p in files} >= {"__init__.py", "classifier.py", "saliency.py", "approximate_mask.py", "label.py", "figure.py"}
+    assert {p.name for p in files} >= {
+        "__init__.py",
+        "classifier.py",
+        "saliency.py",
+        "approximate_mask.py",
+        "label.py",
+        "figure.py",
+    }
     for p in files:
         bad = {n for n in imported_modules(ast.parse(p.read_text())) if "ground_truth" in n}
         assert not bad, f"{p.name} imports {bad}"
 
 
 def test_labeler_modules_import_with_ground_truth_blocked(monkeypatch):
-    names = ["mfpose.labeler", "mfpose.labeler.classifier", "mfpose.labeler.saliency",
-             "mfpose.labeler.approximate_mask", "mfpose.labeler.label", "mfpose.labeler.figure"]  # fmt: skip
+    names = [
+        "mfpose.labeler",
+        "mfpose.labeler.classifier",
+        "mfpose.labeler.saliency",
+        "mfpose.labeler.approximate_mask",
+        "mfpose.labeler.label",
+        "mfpose.labeler.figure",
+    ]
     for n in names:
         monkeypatch.delitem(sys.modules, n, raising=False)
     monkeypatch.setitem(sys.modules, "mfpose.data.ground_truth", None)

@@ -24,7 +24,9 @@ def _labeler_run(tiny_collection, tmp_path):
 
 def test_model_build_writes_a_model_near_the_simulated_object(tiny_collection, tmp_path):
     run = _labeler_run(tiny_collection, tmp_path)
-    r = runner.invoke(app, ["model", "build", str(tiny_collection.root), str(run), "--object", "mug", "--profile", "tiny"])
+    r = runner.invoke(
+        app, ["model", "build", str(tiny_collection.root), str(run), "--object", "mug", "--profile", "tiny"]
+    )
     assert r.exit_code == 0, r.output
     model = ObjectModel.load(run / "model")
     assert model.card["object"] == "mug" and model.card["views"] > 3
@@ -60,7 +62,9 @@ def test_model_build_on_real_bop_frames_is_near_the_cad_model(tmp_path):
     data = tmp_path / "lmo8"
     import_bop(LMO / "test" / "000002", data, 8, models=LMO / "models")
     run = tmp_path / "run"
-    r = runner.invoke(app, ["model", "build", str(data), str(run), "--masks", str(data / "gt_masks"), "--profile", "tiny"])
+    r = runner.invoke(
+        app, ["model", "build", str(data), str(run), "--masks", str(data / "gt_masks"), "--profile", "tiny"]
+    )
     assert r.exit_code == 0, r.output
     e = json.loads((run / "metrics.json").read_text())["model"]["evaluation"]
     assert e["reference"] == "cad" and e["model_to_mesh_mm"] < 6, e  # 34 real posed views of the LM-O driller

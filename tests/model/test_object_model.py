@@ -6,6 +6,7 @@ import pytest
 from mfpose.config import ModelConfig
 from mfpose.model import ModelError, ObjectModel
 
+
 def _cfg(**kw) -> ModelConfig:
     return ModelConfig.for_profile("tiny", **{"voxel_mm": 2.0, "search_half_extent_m": 0.08, **kw})
 
@@ -13,7 +14,9 @@ def _cfg(**kw) -> ModelConfig:
 def test_a_carved_box_matches_the_box(box):
     model = ObjectModel.build(box.views(40), _cfg())
     extent = np.array(model.card["extent_m"])
-    assert np.all(np.abs(extent - 2 * box.HALF) < 0.008), extent  # the hull of 40 views is a little larger at the corners
+    assert np.all(np.abs(extent - 2 * box.HALF) < 0.008), (
+        extent
+    )  # the hull of 40 views is a little larger at the corners
     inside = np.abs(model.vertices) - box.HALF  # distance of each vertex to the box's surface
     to_surface = np.where(inside.max(1) > 0, np.linalg.norm(np.maximum(inside, 0), axis=1), -inside.max(1))
     assert np.mean(to_surface) < 0.002, np.mean(to_surface)

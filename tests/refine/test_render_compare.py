@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
+from mfpose.config import ModelConfig
 from mfpose.geometry import pose_compose, rotation_error_deg, rotvec_to_quat
 from mfpose.model import ObjectModel
-from mfpose.config import ModelConfig
 from mfpose.model.figure import look_at
 from mfpose.refine import refine_pose, silhouette_iou
 

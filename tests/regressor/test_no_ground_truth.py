@@ -1,4 +1,5 @@
 """No Regressor code may read the simulator's ground truth (SPEC §3): it learns from the robot's labels."""
+
 import ast
 import importlib
 import shutil
@@ -8,8 +9,14 @@ from pathlib import Path
 import mfpose.regressor
 
 REGRESSOR = Path(mfpose.regressor.__file__).parent
-MODULES = ["mfpose.regressor", "mfpose.regressor.siblings", "mfpose.regressor.crop", "mfpose.regressor.predict",
-           "mfpose.regressor.train", "mfpose.regressor.evaluate"]  # fmt: skip
+MODULES = [
+    "mfpose.regressor",
+    "mfpose.regressor.siblings",
+    "mfpose.regressor.crop",
+    "mfpose.regressor.predict",
+    "mfpose.regressor.train",
+    "mfpose.regressor.evaluate",
+]
 
 
 def test_regressor_modules_do_not_import_ground_truth(imported_modules):

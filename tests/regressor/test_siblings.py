@@ -63,8 +63,11 @@ def test_rotation_head_can_start_at_a_given_rotation(base, head):
     m = VGGSibs(base, rotation_head=head, width=16).eval()
     m.orientation.start_at(-q, weight_scale=0.0)  # the sign of q does not matter
     _, out = m(torch.rand(2, 3, 48, 85))
-    assert torch.allclose(roma.rotmat_geodesic_distance(roma.unitquat_to_rotmat(out), roma.unitquat_to_rotmat(q)),
-                          torch.zeros(2), atol=1e-3)  # fmt: skip
+    assert torch.allclose(
+        roma.rotmat_geodesic_distance(roma.unitquat_to_rotmat(out), roma.unitquat_to_rotmat(q)),
+        torch.zeros(2),
+        atol=1e-3,
+    )
     m2 = VGGSibs(base, rotation_head=head, width=16).eval()
     m2.orientation.start_at(q)  # the default keeps a tenth of the random weights: outputs near q, not equal
     _, out2 = m2(torch.rand(2, 3, 48, 85))

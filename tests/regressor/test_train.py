@@ -24,13 +24,23 @@ def tiny(**kw):
 
 def test_train_evaluate_and_metrics_json(tiny_collection, tmp_path):
     run = tmp_path / "run"
-    result = runner.invoke(app, ["regress", "train", str(tiny_collection.root), str(run), "--profile", "tiny", "--threads", "1"])
+    result = runner.invoke(
+        app, ["regress", "train", str(tiny_collection.root), str(run), "--profile", "tiny", "--threads", "1"]
+    )
     assert result.exit_code == 0, result.output
     m = json.loads((run / "metrics.json").read_text())
     for split in ("train", "test", "test2", "test2_bg"):
         s = m["splits"][split]
-        assert {"n", "position_cm_mean", "orientation_deg_mean", "position_cm_median", "orientation_deg_median",
-                "acc_5cm_5deg", "acc_10cm_10deg", "roll_deg_mean"} <= set(s)  # fmt: skip
+        assert {
+            "n",
+            "position_cm_mean",
+            "orientation_deg_mean",
+            "position_cm_median",
+            "orientation_deg_median",
+            "acc_5cm_5deg",
+            "acc_10cm_10deg",
+            "roll_deg_mean",
+        } <= set(s)
         assert m["mean_pose_baseline"][split]["n"] == s["n"]
     assert {"labeler_iou", "cam_iou", "segmenter_iou"} <= set(m)
     n = sum(s["n"] for s in m["splits"].values())
@@ -82,9 +92,27 @@ def test_empty_split_and_foreign_checkpoint_fail_clearly(tiny_collection, tmp_pa
 
 def test_ddp_with_two_cpu_processes(tiny_collection, tmp_path):
     run = tmp_path / "ddp"
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", "29533",
-           "-m", "mfpose.cli", "regress", "train", str(tiny_collection.root), str(run), "--profile", "tiny",
-           "--threads", "1", "--iterations", "4"]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--nproc-per-node",
+        "2",
+        "--master-port",
+        "29533",
+        "-m",
+        "mfpose.cli",
+        "regress",
+        "train",
+        str(tiny_collection.root),
+        str(run),
+        "--profile",
+        "tiny",
+        "--threads",
+        "1",
+        "--iterations",
+        "4",
+    ]
     env = {"PYTHONPATH": str(Path(__file__).parents[2] / "src"), "PATH": "/usr/bin:/bin", "OMP_NUM_THREADS": "1"}
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -104,7 +132,12 @@ def test_orientation_crop_is_centred_on_the_object(tiny_collection, tmp_path):
         ys, xs = np.nonzero(load_gt_mask(ds.root, f))
         assert x1 < xs.mean() < x2 and y1 < ys.mean() < y2  # the object is inside its window
         assert (x2 - x1) > np.ptp(xs)  # and the window holds all of it across
-    run = train_regressor(tiny_collection.root, tmp_path / "crop", tiny(orientation_crop=24, orientation_end="stride8"), show_progress=False)
+    run = train_regressor(
+        tiny_collection.root,
+        tmp_path / "crop",
+        tiny(orientation_crop=24, orientation_end="stride8"),
+        show_progress=False,
+    )
     m = evaluate_regressor(run)
     assert m["regressor"]["orientation_crop"] == 24 and np.isfinite(m["splits"]["test2"]["orientation_deg_mean"])
 
@@ -127,7 +160,10 @@ def test_paste_on_backgrounds_keeps_the_object_and_replaces_the_rest(tiny_collec
     pasted = paste_on_backgrounds(images, masks, backgrounds, torch.Generator().manual_seed(0))
     assert torch.equal(pasted[:, :, 10:20, 30:50], images[:, :, 10:20, 30:50])
     outside = masks.expand_as(images) == 0
-    assert torch.allclose(pasted[:, 1][outside[:, 1]], torch.tensor(200 / 255)) and (pasted[:, 0][outside[:, 0]] == 0).all()
+    assert (
+        torch.allclose(pasted[:, 1][outside[:, 1]], torch.tensor(200 / 255))
+        and (pasted[:, 0][outside[:, 0]] == 0).all()
+    )
     again = paste_on_backgrounds(images, masks, backgrounds, torch.Generator().manual_seed(0))
     assert torch.equal(pasted, again)  # seeded
 
@@ -181,10 +217,21 @@ def test_a_checkpoint_of_the_older_layout_still_predicts_the_same(tiny_collectio
     new = torch.load(run / "checkpoint.pt", weights_only=True)
     old = tmp_path / "old"  # what mfpose wrote before the shared schema (the thesis28 grid's runs)
     old.mkdir()
-    torch.save({"crop": new["crop"], "format": "mfpose-regressor-1", "model": new["model"], "optimizer": new["optimizer"],
-                "step": new["step"], "generator": new["rng"], "torch_rng": new["torch_rng"],
-                "config": json.loads(new["config"]), "position_mean": new["position_mean"],
-                "position_std": new["position_std"]}, old / "checkpoint.pt")  # fmt: skip
+    torch.save(
+        {
+            "crop": new["crop"],
+            "format": "mfpose-regressor-1",
+            "model": new["model"],
+            "optimizer": new["optimizer"],
+            "step": new["step"],
+            "generator": new["rng"],
+            "torch_rng": new["torch_rng"],
+            "config": json.loads(new["config"]),
+            "position_mean": new["position_mean"],
+            "position_std": new["position_std"],
+        },
+        old / "checkpoint.pt",
+    )
     images = torch.rand(2, 3, *tiny_collection.image_size)
     from mfpose.regressor.predict import predict_poses
 

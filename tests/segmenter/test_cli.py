@@ -17,9 +17,13 @@ def test_train_run_evaluate(tiny_collection, new_run, monkeypatch, tmp_path):
     data, run = str(tiny_collection.root), str(new_run)
     with monkeypatch.context() as m:  # training and segmenting must not touch the ground truth
         m.setitem(sys.modules, "mfpose.data.ground_truth", None)
-        r = runner.invoke(app, ["segment", "train", data, run, "--object", "mug", "--profile", "tiny", "--iterations", "3"])
+        r = runner.invoke(
+            app, ["segment", "train", data, run, "--object", "mug", "--profile", "tiny", "--iterations", "3"]
+        )
         assert r.exit_code == 0, r.output
-        assert "trained the Segmenter (background/mug) for 3 steps" in _text(r) and "weights: backbone imagenet" in _text(r)
+        assert "trained the Segmenter (background/mug) for 3 steps" in _text(
+            r
+        ) and "weights: backbone imagenet" in _text(r)
         r = runner.invoke(app, ["segment", "run", data, run, "--splits", "test,test2"])
         assert r.exit_code == 0, r.output
     n = len([f for f in tiny_collection.select(["test", "test2"]) if f.object in ("mug", "noclass")])
@@ -46,8 +50,23 @@ def test_errors_are_one_sentence(tiny_collection, new_run, tmp_path):
     assert "Traceback" not in r.output
     r = runner.invoke(app, ["segment", "run", data, str(tmp_path / "empty")])
     assert r.exit_code == 1 and "no Segmenter checkpoint; run `mfpose segment train` first" in _text(r)
-    r = runner.invoke(app, ["segment", "train", data, str(new_run), "--model", "faithful", "--profile", "tiny",
-                            "--weights", str(tmp_path / "missing.pth"), "--object", "mug"])  # fmt: skip
+    r = runner.invoke(
+        app,
+        [
+            "segment",
+            "train",
+            data,
+            str(new_run),
+            "--model",
+            "faithful",
+            "--profile",
+            "tiny",
+            "--weights",
+            str(tmp_path / "missing.pth"),
+            "--object",
+            "mug",
+        ],
+    )
     assert r.exit_code == 1 and "missing.pth: weights file does not exist" in _text(r)
 
 

@@ -58,8 +58,11 @@ def test_faithful_model_loads_a_local_state_dict_freezes_bn_and_trains_layer4_an
 def test_faithful_model_is_never_silently_random(tmp_path, monkeypatch):
     from torchvision.models.segmentation import DeepLabV3_ResNet101_Weights
 
-    monkeypatch.setattr(type(DeepLabV3_ResNet101_Weights.COCO_WITH_VOC_LABELS_V1), "get_state_dict",
-                        lambda *a, **k: (_ for _ in ()).throw(OSError("no network")))  # fmt: skip
+    monkeypatch.setattr(
+        type(DeepLabV3_ResNet101_Weights.COCO_WITH_VOC_LABELS_V1),
+        "get_state_dict",
+        lambda *a, **k: (_ for _ in ()).throw(OSError("no network")),
+    )
     with pytest.raises(WeightsUnavailable, match="pass a local copy of that state dict with --weights FILE"):
         FaithfulSegmenter(2)
     torch.save({"conv1.weight": torch.zeros(64, 3, 7, 7)}, tmp_path / "resnet.pth")

@@ -1,4 +1,5 @@
 """No Segmenter training, prediction or segmenting code may read the simulator's ground truth (SPEC §3)."""
+
 import ast
 import importlib
 import sys
@@ -18,7 +19,10 @@ def test_segmenter_modules_do_not_import_ground_truth(imported_modules):
         tree = ast.parse(p.read_text())
         on_demand = [f for f in tree.body if isinstance(f, ast.FunctionDef) and f.name == "__getattr__"]
         if p.name == "__init__.py":  # the package hands out evaluate_segmenter when asked for it, and nothing else
-            assert imported_modules(on_demand[0]) == {"mfpose.segmenter.evaluate", "mfpose.segmenter.evaluate.evaluate_segmenter"}
+            assert imported_modules(on_demand[0]) == {
+                "mfpose.segmenter.evaluate",
+                "mfpose.segmenter.evaluate.evaluate_segmenter",
+            }
             tree.body = [n for n in tree.body if n not in on_demand]
         evaluation = ("mfpose.segmenter.evaluate", "mfpose.labeler.evaluate")
         bad = {n for n in imported_modules(tree) if "ground_truth" in n or n.startswith(evaluation)}
@@ -40,7 +44,11 @@ def test_training_and_segmenting_run_with_ground_truth_blocked(tiny_collection, 
         monkeypatch.delitem(sys.modules, n, raising=False)
     monkeypatch.setitem(sys.modules, "mfpose.data.ground_truth", None)
     seg = importlib.import_module("mfpose.segmenter")
-    seg.train_segmenter(tiny_collection.root, new_run, SegmenterConfig.for_profile("tiny", object="mug", iterations=2),
-                        show_progress=False)  # fmt: skip
+    seg.train_segmenter(
+        tiny_collection.root,
+        new_run,
+        SegmenterConfig.for_profile("tiny", object="mug", iterations=2),
+        show_progress=False,
+    )
     assert seg.segment_dataset(new_run, tiny_collection.root, ["test"], show_progress=False)["skipped"] == {}
     assert seg.Segmenter.load(new_run).classes == ["background", "mug"]

@@ -11,13 +11,37 @@ TINY = dict(image_size=(48, 85), threads=1, warmup=0, repeats=1, matmul_n=128)
 
 def test_cli_bench_writes_the_json_document(tmp_path):
     out = tmp_path / "bench.json"
-    r = CliRunner().invoke(app, ["bench", "--image-size", "48x85", "--configs", "fast,paste", "--threads", "1", "--warmup", "0",
-                                 "--repeats", "1", "--matmul-size", "128", "--no-export", "--out", str(out)])  # fmt: skip
+    r = CliRunner().invoke(
+        app,
+        [
+            "bench",
+            "--image-size",
+            "48x85",
+            "--configs",
+            "fast,paste",
+            "--threads",
+            "1",
+            "--warmup",
+            "0",
+            "--repeats",
+            "1",
+            "--matmul-size",
+            "128",
+            "--no-export",
+            "--out",
+            str(out),
+        ],
+    )
     assert r.exit_code == 0, r.output
     doc = json.loads(out.read_text())
-    assert set(doc["configs"]) == {"fast", "paste"} and doc["matmul_gflops_ceiling"] > 0 and doc["image_size"] == [48, 85]
+    assert (
+        set(doc["configs"]) == {"fast", "paste"} and doc["matmul_gflops_ceiling"] > 0 and doc["image_size"] == [48, 85]
+    )
     fast, paste = doc["configs"]["fast"], doc["configs"]["paste"]
-    assert set(fast["latency_ms"]) == {"preprocess", "segment", "regress", "filter", "total"} and "segment" not in paste["latency_ms"]
+    assert (
+        set(fast["latency_ms"]) == {"preprocess", "segment", "regress", "filter", "total"}
+        and "segment" not in paste["latency_ms"]
+    )
     for c in (fast, paste):
         assert c["fps"] > 0 and c["gflops"] > 0 and c["weights"] == "random"
         assert c["achieved_gflops_per_s"] == pytest.approx(c["gflops"] * c["fps"])

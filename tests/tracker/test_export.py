@@ -10,7 +10,9 @@ from mfpose.tracker.tracker import SegmenterNet
 
 
 def frames(ds, n=3):
-    return [read_image_checked(ds.image_path(f)) for f in ds.select("test2")[:: max(1, len(ds.select("test2")) // n)][:n]]
+    return [
+        read_image_checked(ds.image_path(f)) for f in ds.select("test2")[:: max(1, len(ds.select("test2")) // n)][:n]
+    ]
 
 
 @pytest.mark.parametrize("format", [pytest.param("onnx", marks=pytest.mark.slow), "torchscript"])

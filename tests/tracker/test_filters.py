@@ -32,7 +32,9 @@ def test_filters_reduce_the_jitter_of_a_noisy_constant_pose(name):
 
 def test_constant_velocity_filter_follows_a_constant_motion_without_lag():
     v, w = np.array([0.01, 0.0, -0.005]), np.array([0.0, 0.02, 0.01])  # per frame: 1 cm, 1.3 deg
-    truth = np.stack([np.concatenate([POSE[:3] + k * v, quat_multiply(rotvec_to_quat(k * w), POSE[3:])]) for k in range(120)])
+    truth = np.stack(
+        [np.concatenate([POSE[:3] + k * v, quat_multiply(rotvec_to_quat(k * w), POSE[3:])]) for k in range(120)]
+    )
     cv, slerp = run(ConstantVelocityFilter(), truth)[60:], run(SlerpFilter(), truth)[60:]
     assert position_error_cm(cv[:, :3], truth[60:, :3]).max() < 1e-3
     assert rotation_error_deg(cv[:, 3:], truth[60:, 3:]).max() < 1e-3

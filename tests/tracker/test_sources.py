@@ -19,7 +19,9 @@ def test_folder_in_natural_order_reports_unreadable_and_missing_frames(tmp_path)
     frames = list(open_source(tmp_path))
     assert [f.name for f in frames] == ["frame1.png", "frame2.png", "frame3.png", "frame4.png", "frame10.png"]
     assert [f.image is None for f in frames] == [False, False, True, True, False]
-    assert "frame3.png: image cannot be read" in frames[2].error and "frame4.png: image file is missing" in frames[3].error
+    assert (
+        "frame3.png: image cannot be read" in frames[2].error and "frame4.png: image file is missing" in frames[3].error
+    )
     assert frames[4].image[0, 0, 0] == 100 and frames[0].truth is None
     empty = tmp_path / "empty"
     empty.mkdir()
@@ -32,7 +34,7 @@ def test_video_file_frames_come_out_rgb(tmp_path):
 
     path = tmp_path / "clip.mp4"
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 12, (24, 16))
-    for i in range(4):
+    for _ in range(4):
         writer.write(np.ascontiguousarray(np.broadcast_to([0, 0, 200], (16, 24, 3)).astype(np.uint8)))  # BGR red
     writer.release()
     src = open_source(path)

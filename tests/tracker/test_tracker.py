@@ -29,16 +29,27 @@ def test_tracker_gives_the_regressors_poses_with_one_shared_base(tiny_run, tiny_
 
 def test_noclass_frames_are_flagged_lost(tiny_run, tiny_collection):
     tracker = Tracker.load(tiny_run, filter="slerp")
-    records = [(f, tracker.update(f.image)) for f in DatasetSource(Dataset.load(tiny_collection.root), "test2", ["mug", NOCLASS])]
+    records = [
+        (f, tracker.update(f.image))
+        for f in DatasetSource(Dataset.load(tiny_collection.root), "test2", ["mug", NOCLASS])
+    ]
     s = summarise(records, tracker.stages(), 1.0)
     assert s["noclass_frames"] >= 5 and s["noclass_flagged_lost"] >= 0.8  # absent object: lost, not a confident pose
     assert s["object_frames_lost"] <= 0.2
-    assert {"filtered", "raw"} == set(s["accuracy"]) and s["accuracy"]["raw"]["n"] == sum(f.object == "mug" for f, _ in records)
+    assert {"filtered", "raw"} == set(s["accuracy"]) and s["accuracy"]["raw"]["n"] == sum(
+        f.object == "mug" for f, _ in records
+    )
 
 
 def test_segment_stage_gives_the_mask_confidence_and_the_pasted_input(random_posenet, stand_in_segmenter):
-    tracker = Tracker(random_posenet, SegmenterNet(stand_in_segmenter), stand_in_segmenter.classes, "mug", "slerp",
-                      mask_reference=0.05)  # fmt: skip
+    tracker = Tracker(
+        random_posenet,
+        SegmenterNet(stand_in_segmenter),
+        stand_in_segmenter.classes,
+        "mug",
+        "slerp",
+        mask_reference=0.05,
+    )
     assert tracker.presence_signal == "mask" and tracker.stages() == ["preprocess", "segment", "regress", "filter"]
     image = np.zeros((48, 85, 3), np.uint8)
     image[10:30, 20:50] = (255, 40, 40)  # the "object": 600 px, 15 % of the image
@@ -46,7 +57,9 @@ def test_segment_stage_gives_the_mask_confidence_and_the_pasted_input(random_pos
     est = tracker.update(image)
     assert est.mask.sum() == 600 and est.confidence == 1.0 and not est.lost
     pasted = torch.tensor(image * est.mask[..., None]).permute(2, 0, 1)[None].float() / 255
-    assert np.allclose(est.raw_pose, random_posenet(pasted)[0][0].detach().numpy(), atol=1e-6)  # the Regressor saw the object on black
+    assert np.allclose(
+        est.raw_pose, random_posenet(pasted)[0][0].detach().numpy(), atol=1e-6
+    )  # the Regressor saw the object on black
     empty = tracker.update(np.full((48, 85, 3), 30, np.uint8))
     assert empty.lost and empty.confidence == 0.0 and tracker.filter.state is None
 
@@ -88,8 +101,12 @@ def test_load_runs_the_runs_segmenter(tiny_run, tiny_collection, tmp_path):
     run = tmp_path / "run"
     shutil.copytree(tiny_run, run)
     for f in tiny_collection.select(["train"], ["mug"]):  # stand-ins for the Labeler's masks
-        write_image(mask_path(run, f), cv2.erode(load_gt_mask(tiny_collection.root, f).astype(np.uint8), np.ones((3, 3))) * 255)
-    train_segmenter(tiny_collection.root, run, SegmenterConfig.for_profile("tiny", setting="sol", object="mug"), show_progress=False)
+        write_image(
+            mask_path(run, f), cv2.erode(load_gt_mask(tiny_collection.root, f).astype(np.uint8), np.ones((3, 3))) * 255
+        )
+    train_segmenter(
+        tiny_collection.root, run, SegmenterConfig.for_profile("tiny", setting="sol", object="mug"), show_progress=False
+    )
     tracker = Tracker.load(run, segment=True)
     assert tracker.presence_signal == "mask" and tracker.mask_class == 1 and tracker.net.classifier is None
     frame = tiny_collection.select("test", ["mug"])[0]
@@ -121,8 +138,14 @@ def test_an_image_of_another_size_is_resized_once_said_or_refused(tiny_run, tiny
 
 
 def test_a_resized_input_gets_its_mask_at_its_own_size(random_posenet, stand_in_segmenter):
-    tracker = Tracker(random_posenet, SegmenterNet(stand_in_segmenter), stand_in_segmenter.classes, "mug",
-                      image_size=(48, 85), report=lambda m: None)  # fmt: skip
+    tracker = Tracker(
+        random_posenet,
+        SegmenterNet(stand_in_segmenter),
+        stand_in_segmenter.classes,
+        "mug",
+        image_size=(48, 85),
+        report=lambda m: None,
+    )
     image = np.zeros((96, 170, 3), np.uint8)
     image[20:60, 40:100] = (255, 40, 40)
     est = tracker.update(image)
@@ -133,6 +156,8 @@ def test_the_tracker_is_importable_from_the_package_which_stays_light():
     import subprocess
     import sys
 
-    code = "import sys, mfpose; assert 'torch' not in sys.modules; from mfpose import Tracker; print(Tracker.__module__)"
+    code = (
+        "import sys, mfpose; assert 'torch' not in sys.modules; from mfpose import Tracker; print(Tracker.__module__)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "mfpose.tracker.tracker"

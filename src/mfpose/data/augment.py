@@ -4,14 +4,21 @@ Images are float tensors in ``[0, 1]``, ``(B, 3, H, W)``. Every random transform
 ``torch.Generator`` so that a run is reproducible from its seed, and a resumed run continues the
 same sequence of draws.
 """
+
 from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
 
 
-def colour_jitter(x: torch.Tensor, gen: torch.Generator, brightness: float = 0.25, contrast: float = 0.25,
-                  saturation: float = 0.25, hue: float = 0.04) -> torch.Tensor:  # fmt: skip
+def colour_jitter(
+    x: torch.Tensor,
+    gen: torch.Generator,
+    brightness: float = 0.25,
+    contrast: float = 0.25,
+    saturation: float = 0.25,
+    hue: float = 0.04,
+) -> torch.Tensor:
     """Random brightness, contrast, saturation and hue per image (thesis §4.3.3), ``(B, 3, H, W)``."""
     from torchvision.transforms.v2 import functional as TF
 
@@ -26,10 +33,17 @@ def colour_jitter(x: torch.Tensor, gen: torch.Generator, brightness: float = 0.2
     return torch.stack(out) if out else x
 
 
-def scale_pad_crop(images: torch.Tensor, gen: torch.Generator, scale: tuple[float, float], pad: float,
-                   fill: float = 0.5, mirror: bool = False, masks: torch.Tensor | None = None,
-                   antialias: bool = False,
-                   centre_shrunk: bool = False) -> tuple[torch.Tensor, torch.Tensor | None]:  # fmt: skip
+def scale_pad_crop(
+    images: torch.Tensor,
+    gen: torch.Generator,
+    scale: tuple[float, float],
+    pad: float,
+    fill: float = 0.5,
+    mirror: bool = False,
+    masks: torch.Tensor | None = None,
+    antialias: bool = False,
+    centre_shrunk: bool = False,
+) -> tuple[torch.Tensor, torch.Tensor | None]:
     """Random scale in ``scale``, pad and crop back to ``(H, W)`` at a random place, random mirror.
 
     ``images`` ``(B, 3, H, W)`` float; ``masks`` ``(B, H, W)`` class indices move with them (resized
@@ -66,8 +80,9 @@ def scale_pad_crop(images: torch.Tensor, gen: torch.Generator, scale: tuple[floa
     return torch.stack(xs), (torch.stack(ys) if masks is not None else None)
 
 
-def paste_on_backgrounds(images: torch.Tensor, masks: torch.Tensor, backgrounds: list[torch.Tensor],
-                         gen: torch.Generator) -> torch.Tensor:  # fmt: skip
+def paste_on_backgrounds(
+    images: torch.Tensor, masks: torch.Tensor, backgrounds: list[torch.Tensor], gen: torch.Generator
+) -> torch.Tensor:
     """Objects pasted on photos: ``images * masks + crop * (1 - masks)``, ``(B, 3, H, W)``.
 
     ``masks`` ``(B, 1, H, W)`` in ``[0, 1]``; each crop is a random window of a random photo of
@@ -82,7 +97,9 @@ def paste_on_backgrounds(images: torch.Tensor, masks: torch.Tensor, backgrounds:
         ch, cw = min(photo.shape[1], round(h * z)), min(photo.shape[2], round(w * z))
         y0 = int(torch.randint(0, photo.shape[1] - ch + 1, (1,), generator=gen))
         x0 = int(torch.randint(0, photo.shape[2] - cw + 1, (1,), generator=gen))
-        crop = F.interpolate(photo[None, :, y0 : y0 + ch, x0 : x0 + cw], size=(h, w), mode="bilinear", align_corners=False)[0]
+        crop = F.interpolate(
+            photo[None, :, y0 : y0 + ch, x0 : x0 + cw], size=(h, w), mode="bilinear", align_corners=False
+        )[0]
         crops[i] = crop.flip(-1) if torch.rand(1, generator=gen).item() < 0.5 else crop
     return images * masks + crops * (1 - masks)
 

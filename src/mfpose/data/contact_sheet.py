@@ -1,4 +1,5 @@
 """Contact sheets of a dataset: thumbnails with each label's pose axes drawn through the camera model."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -23,12 +24,16 @@ def label_in_camera(ds: Dataset, frame: Frame) -> np.ndarray | None:
     return pose_compose(pose_compose(pose_inverse(cam), O), frame.pose)
 
 
-def draw_axes(image: np.ndarray, pose_cam: np.ndarray, K: np.ndarray, length: float = 0.05, thickness: int = 2) -> np.ndarray:
+def draw_axes(
+    image: np.ndarray, pose_cam: np.ndarray, K: np.ndarray, length: float = 0.05, thickness: int = 2
+) -> np.ndarray:
     """Draw the x/y/z axes (red/green/blue, ``length`` metres) of a camera-frame pose on an RGB image."""
     import cv2
 
     out = image.copy()
-    ends = np.concatenate([pose_cam[None, :3], pose_cam[:3] + quat_rotate(np.broadcast_to(pose_cam[3:], (3, 4)), length * np.eye(3))])
+    ends = np.concatenate(
+        [pose_cam[None, :3], pose_cam[:3] + quat_rotate(np.broadcast_to(pose_cam[3:], (3, 4)), length * np.eye(3))]
+    )
     if np.any(ends[:, 2] <= 1e-3):
         return out  # behind the camera
     px = np.round(project_points(ends, K)).astype(int)

@@ -16,21 +16,30 @@ OpenCV camera frame (x right, y down, z forward) in the robot frame. An object's
 frame is then ``inverse(camera_to_robot) ∘ O ∘ label``. Readers of ``truth.csv`` and ``gt_masks/``
 live in :mod:`mfpose.data.ground_truth`, apart, so that no training code can reach them by accident.
 """
+
 from __future__ import annotations
 
 import csv
 import io
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Sequence
 
 import numpy as np
 
 from mfpose.data.paths import inside, path_problem
 from mfpose.data.schema import (  # noqa: F401  (TRAINING_SPLITS: still imported from here by regressor.train)
-    EE_COLUMNS, FORMAT_VERSION, FRAME_COLUMNS, NOCLASS, POSE_COLUMNS, REQUIRED_COLUMNS, SPLITS, TRAINING_SPLITS,
-    DatasetError, parse_pose,
-)  # fmt: skip
+    EE_COLUMNS,
+    FORMAT_VERSION,
+    FRAME_COLUMNS,
+    NOCLASS,
+    POSE_COLUMNS,
+    REQUIRED_COLUMNS,
+    SPLITS,
+    TRAINING_SPLITS,
+    DatasetError,
+    parse_pose,
+)
 from mfpose.io import read_json_object, write_json, write_text
 
 
@@ -57,13 +66,21 @@ class Frame:
 
     def row(self) -> dict[str, str]:
         out = {
-            "frame_id": self.frame_id, "image": self.image, "object": self.object,
-            "class_id": str(self.class_id), "round": str(self.round), "environment": self.environment,
-            "split": self.split, "position_index": str(self.position_index),
-            "rotation_index": str(self.rotation_index), "t": f"{self.t:.4f}",
-        }  # fmt: skip
+            "frame_id": self.frame_id,
+            "image": self.image,
+            "object": self.object,
+            "class_id": str(self.class_id),
+            "round": str(self.round),
+            "environment": self.environment,
+            "split": self.split,
+            "position_index": str(self.position_index),
+            "rotation_index": str(self.rotation_index),
+            "t": f"{self.t:.4f}",
+        }
         out.update({c: repr(float(v)) for c, v in zip(EE_COLUMNS, self.ee_pose)})
-        out.update({c: ("" if self.pose is None else repr(float(v))) for c, v in zip(POSE_COLUMNS, _pose_or_none(self.pose))})
+        out.update(
+            {c: ("" if self.pose is None else repr(float(v))) for c, v in zip(POSE_COLUMNS, _pose_or_none(self.pose))}
+        )
         return out
 
 
@@ -88,13 +105,20 @@ class Round:
 
     def to_json(self) -> dict:
         return {
-            "object": self.object, "round": self.round, "environment": self.environment, "grasp": self.grasp,
-            "D": self.D, "targets": self.targets, "reached": self.reached, "ik_failures": self.ik_failures,
-            **({} if self.frames is None else {"frames": self.frames}), **self.extra,
-        }  # fmt: skip
+            "object": self.object,
+            "round": self.round,
+            "environment": self.environment,
+            "grasp": self.grasp,
+            "D": self.D,
+            "targets": self.targets,
+            "reached": self.reached,
+            "ik_failures": self.ik_failures,
+            **({} if self.frames is None else {"frames": self.frames}),
+            **self.extra,
+        }
 
     @classmethod
-    def from_json(cls, d: dict) -> "Round":
+    def from_json(cls, d: dict) -> Round:
         """A ``rounds.json`` entry; ``TypeError`` / ``ValueError`` / ``KeyError`` saying what is wrong with it."""
         bad = [k for k in ("object", "environment", "grasp") if not isinstance(d.get(k, ""), str)]
         if bad:
@@ -103,12 +127,17 @@ class Round:
             raise ValueError(f"D must be a pose of 7 numbers, not {d['D']!r}")
         known = {"object", "round", "environment", "grasp", "D", "targets", "reached", "ik_failures", "frames"}
         return cls(
-            object=d["object"], round=int(d["round"]), environment=d.get("environment", ""),
-            grasp=d.get("grasp", ""), D=d.get("D"), targets=int(d.get("targets", 0)),
-            reached=int(d.get("reached", 0)), ik_failures=int(d.get("ik_failures", 0)),
+            object=d["object"],
+            round=int(d["round"]),
+            environment=d.get("environment", ""),
+            grasp=d.get("grasp", ""),
+            D=d.get("D"),
+            targets=int(d.get("targets", 0)),
+            reached=int(d.get("reached", 0)),
+            ik_failures=int(d.get("ik_failures", 0)),
             frames=None if d.get("frames") is None else int(d["frames"]),
             extra={k: v for k, v in d.items() if k not in known},
-        )  # fmt: skip
+        )
 
 
 @dataclass
@@ -169,7 +198,7 @@ class Dataset:
         return np.stack([f.pose for f in frames]) if frames else np.zeros((0, 7))
 
     @classmethod
-    def load(cls, root: str | Path) -> "Dataset":
+    def load(cls, root: str | Path) -> Dataset:
         """Read a dataset folder; one clear :class:`DatasetError` if it cannot be read at all."""
         root = Path(root)
         if not root.is_dir():
@@ -188,9 +217,15 @@ class Dataset:
         write_frames_csv(self.root / "frames.csv", self.frames)
 
 
-def new_info(classes: Sequence[str], image_size: tuple[int, int], K: np.ndarray | None,
-             camera_to_robot: np.ndarray | None, origin_poses: dict[str, np.ndarray | None],
-             source: str, **extra) -> dict:  # fmt: skip
+def new_info(
+    classes: Sequence[str],
+    image_size: tuple[int, int],
+    K: np.ndarray | None,
+    camera_to_robot: np.ndarray | None,
+    origin_poses: dict[str, np.ndarray | None],
+    source: str,
+    **extra,
+) -> dict:
     """The ``dataset.json`` document; ``classes[0]`` should be ``noclass`` when the dataset has one."""
     return {
         "format_version": FORMAT_VERSION,
@@ -226,7 +261,11 @@ def read_info(path: Path) -> dict:
     if not (isinstance(size, list) and len(size) == 2 and all(type(v) is int and v > 0 for v in size)):
         raise DatasetError(f"{path}: 'image_size' must be [height, width] in pixels, not {size!r}")
     camera, objects = info.get("camera") or {}, info.get("objects") or {}
-    if not isinstance(camera, dict) or not isinstance(objects, dict) or not all(isinstance(o, dict) for o in objects.values()):
+    if (
+        not isinstance(camera, dict)
+        or not isinstance(objects, dict)
+        or not all(isinstance(o, dict) for o in objects.values())
+    ):
         raise DatasetError(f"{path}: 'camera' and 'objects' must be JSON objects")
     arrays = [("camera K", camera.get("K"), (3, 3)), ("camera_to_robot", camera.get("camera_to_robot"), (7,))]
     arrays += [(f"origin_pose of {o!r}", d.get("origin_pose"), (7,)) for o, d in objects.items()]
@@ -293,7 +332,9 @@ def _parse_frames(path: Path, reader: csv.DictReader, classes: Sequence[str]) ->
         for col in ("frame_id", "image"):  # both name files: the image, and per-frame outputs of the stages
             problem = path_problem(row[col])
             if problem:
-                problems.append(f"{where}: column {col} {row[col]!r} {problem}; a dataset names files inside its folder")
+                problems.append(
+                    f"{where}: column {col} {row[col]!r} {problem}; a dataset names files inside its folder"
+                )
         if obj not in classes:
             problems.append(f"{where}: object {obj!r} is not one of the classes {list(classes)} of dataset.json")
         elif classes.index(obj) != class_id:
@@ -304,11 +345,20 @@ def _parse_frames(path: Path, reader: csv.DictReader, classes: Sequence[str]) ->
             continue
         frames.append(
             Frame(
-                frame_id=row["frame_id"], image=row["image"], object=obj, class_id=class_id, round=rnd,
-                environment=row["environment"], split=row["split"], ee_pose=ee, pose=pose,
-                position_index=position, rotation_index=rotation, t=t,
+                frame_id=row["frame_id"],
+                image=row["image"],
+                object=obj,
+                class_id=class_id,
+                round=rnd,
+                environment=row["environment"],
+                split=row["split"],
+                ee_pose=ee,
+                pose=pose,
+                position_index=position,
+                rotation_index=rotation,
+                t=t,
             )
-        )  # fmt: skip
+        )
     return frames, problems
 
 

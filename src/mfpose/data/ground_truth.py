@@ -3,12 +3,14 @@
 The method is self-supervised: no Labeler, Segmenter or Regressor training code may import this
 module (a test checks it). Evaluation and validation use it.
 """
+
 from __future__ import annotations
 
 import csv
 import io
+from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -23,15 +25,17 @@ if TYPE_CHECKING:
 TRUTH_COLUMNS = ("frame_id", *POSE_COLUMNS)
 
 
-def gt_mask_path(root: Path, frame: "Frame") -> Path:
+def gt_mask_path(root: Path, frame: Frame) -> Path:
     """``gt_masks/<same relative path and stem as the image>.png``, inside the dataset folder."""
     rel = Path(frame.image)
     if len(rel.parts) > 1 and rel.parts[0] == "images":
         rel = Path(*rel.parts[1:])
-    return inside(Path(root) / "gt_masks", rel.as_posix(), f"{Path(root) / 'frames.csv'} (frame_id {frame.frame_id!r})", ".png")
+    return inside(
+        Path(root) / "gt_masks", rel.as_posix(), f"{Path(root) / 'frames.csv'} (frame_id {frame.frame_id!r})", ".png"
+    )
 
 
-def load_gt_mask(root: Path, frame: "Frame") -> np.ndarray:
+def load_gt_mask(root: Path, frame: Frame) -> np.ndarray:
     """The ground-truth mask ``(H, W)`` bool of a frame (all False for a frame without the object)."""
     return read_mask(gt_mask_path(root, frame), what="ground-truth mask", hint=f"frame_id {frame.frame_id!r}")
 
@@ -74,7 +78,7 @@ def write_truth(path: Path, truth: Sequence[tuple[str, np.ndarray]]) -> None:
     write_text(path, buf.getvalue())
 
 
-def validate_ground_truth(root: Path, frames: Sequence["Frame"], size: tuple[int, int], check_images: bool) -> list[str]:
+def validate_ground_truth(root: Path, frames: Sequence[Frame], size: tuple[int, int], check_images: bool) -> list[str]:
     """Problems of ``truth.csv`` and ``gt_masks/`` where the dataset has them."""
     root = Path(root)
     problems: list[str] = []

@@ -1,9 +1,10 @@
 """A dataset's images as tensors, two ways: uint8 (the Labeler and Segmenter keep thousands in memory
 and augment each batch) and float in ``[0, 1]`` (the Regressor and its evaluation, resized by area)."""
+
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 import torch
@@ -12,8 +13,12 @@ import torch.nn.functional as F
 from mfpose.data.dataset import Dataset, DatasetError, Frame, read_image_checked
 
 
-def load_uint8_images(ds: Dataset, frames: Sequence[Frame], size: tuple[int, int] | None = None,
-                      progress: Callable[[int], None] | None = None) -> torch.Tensor:  # fmt: skip
+def load_uint8_images(
+    ds: Dataset,
+    frames: Sequence[Frame],
+    size: tuple[int, int] | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> torch.Tensor:
     """``(N, 3, H, W)`` uint8 images of ``frames``, resized to ``size`` (H, W; OpenCV area) when given;
     ``progress(1)`` after each."""
     import cv2
@@ -33,7 +38,9 @@ def load_uint8_images(ds: Dataset, frames: Sequence[Frame], size: tuple[int, int
     return out
 
 
-def load_float_images(paths: Sequence[Path], size: tuple[int, int], out_size: tuple[int, int] | None = None) -> torch.Tensor:
+def load_float_images(
+    paths: Sequence[Path], size: tuple[int, int], out_size: tuple[int, int] | None = None
+) -> torch.Tensor:
     """Read RGB images (checked: present, decodable, ``size``) into ``(N, 3, h, w)`` floats in ``[0, 1]``.
 
     ``out_size`` resizes them (area interpolation) for a smaller training profile.

@@ -1,4 +1,5 @@
 """The one reader of mask files: PNG, object = 255 (anything above 127), background = 0."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -8,8 +9,13 @@ import numpy as np
 from mfpose.data.schema import DatasetError
 
 
-def read_mask(path: Path | str, size: tuple[int, int] | None = None, error: type[Exception] = DatasetError,
-              what: str = "mask", hint: str = "") -> np.ndarray:  # fmt: skip
+def read_mask(
+    path: Path | str,
+    size: tuple[int, int] | None = None,
+    error: type[Exception] = DatasetError,
+    what: str = "mask",
+    hint: str = "",
+) -> np.ndarray:
     """The mask in ``path`` as ``(H, W)`` bool; ``error`` with one sentence naming the file (and ``what``
     it is) when it is missing, unreadable or not ``size`` ``(H, W)``; ``hint`` ends it (what to do)."""
     import cv2

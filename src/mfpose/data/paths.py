@@ -5,6 +5,7 @@ absolute path, a ``..`` or a symbolic link out would make a read or a write land
 is the one place such a path becomes a file: it refuses, with a :class:`DatasetError` naming the
 row, anything that resolves outside the folder.
 """
+
 from __future__ import annotations
 
 from pathlib import Path, PurePosixPath, PureWindowsPath
@@ -37,7 +38,9 @@ def path_problem(relative: str) -> str | None:
     return None
 
 
-def inside(folder: Path | str, relative: str, where: str, suffix: str | None = None, root: Path | str | None = None) -> Path:
+def inside(
+    folder: Path | str, relative: str, where: str, suffix: str | None = None, root: Path | str | None = None
+) -> Path:
     """``folder / relative`` (its suffix replaced by ``suffix``, if given), after checking that it
     resolves inside ``root`` (default: ``folder``), symbolic links followed; else a :class:`DatasetError`
     naming ``where``.

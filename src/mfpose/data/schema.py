@@ -3,10 +3,11 @@
 Poses follow ``mfpose.geometry``: ``[x, y, z, qx, qy, qz, qw]``, metres, xyzw; a quaternion cell group
 must have unit norm within ``QUAT_TOLERANCE``.
 """
+
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -18,12 +19,30 @@ NEW_ENVIRONMENT_SPLITS = ("test2", "test2_bg")  # rounds of an environment train
 EE_COLUMNS = ("ee_x", "ee_y", "ee_z", "ee_qx", "ee_qy", "ee_qz", "ee_qw")
 POSE_COLUMNS = ("x", "y", "z", "qx", "qy", "qz", "qw")
 FRAME_COLUMNS = (
-    "frame_id", "image", "object", "class_id", "round", "environment", "split",
-    "position_index", "rotation_index", "t", *EE_COLUMNS, *POSE_COLUMNS,
-)  # fmt: skip
+    "frame_id",
+    "image",
+    "object",
+    "class_id",
+    "round",
+    "environment",
+    "split",
+    "position_index",
+    "rotation_index",
+    "t",
+    *EE_COLUMNS,
+    *POSE_COLUMNS,
+)
 REQUIRED_COLUMNS = (
-    "frame_id", "image", "object", "class_id", "round", "environment", "split", *EE_COLUMNS, *POSE_COLUMNS,
-)  # fmt: skip
+    "frame_id",
+    "image",
+    "object",
+    "class_id",
+    "round",
+    "environment",
+    "split",
+    *EE_COLUMNS,
+    *POSE_COLUMNS,
+)
 QUAT_TOLERANCE = 1e-3
 
 

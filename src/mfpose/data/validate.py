@@ -1,4 +1,5 @@
 """``mfpose data validate``: every problem of a dataset folder, one sentence each."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -55,13 +56,17 @@ def validate_dataset(root: str | Path, check_images: bool = True) -> list[str]:
             expected = r.frames if r.frames is not None else r.reached if r.targets > 0 else None
             present = len(round_frames.get((r.object, r.round), []))
             if expected is not None and present != expected:
-                problems.append(f"{root / 'frames.csv'}: round {r.round} of {r.object!r} has {present} frames, "
-                                f"rounds.json says {expected} (a cut or edited frames.csv?)")  # fmt: skip
+                problems.append(
+                    f"{root / 'frames.csv'}: round {r.round} of {r.object!r} has {present} frames, "
+                    f"rounds.json says {expected} (a cut or edited frames.csv?)"
+                )
     train_envs = {f.environment for f in frames if f.split in TRAINING_SPLITS}
     for split in NEW_ENVIRONMENT_SPLITS:
         leaked = train_envs & {f.environment for f in frames if f.split == split}
         if leaked:
-            problems.append(f"{root / 'frames.csv'}: environment {sorted(leaked)} appears in training splits and in {split}")
+            problems.append(
+                f"{root / 'frames.csv'}: environment {sorted(leaked)} appears in training splits and in {split}"
+            )
 
     if check_images:
         ds = Dataset(root=root, info=info, frames=frames, rounds=rounds)

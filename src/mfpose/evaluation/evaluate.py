@@ -1,5 +1,6 @@
 """A run's ``metrics.json`` (SPEC §7, §12), which every stage merges its own keys into, and the pose
 errors of one split (the Regressor's evaluation, :mod:`mfpose.regressor.evaluate`, writes them)."""
+
 from __future__ import annotations
 
 from pathlib import Path

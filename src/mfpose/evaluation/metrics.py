@@ -1,4 +1,5 @@
 """Pose-error metrics (SPEC §7) and the mean-pose baseline."""
+
 from __future__ import annotations
 
 from pathlib import Path

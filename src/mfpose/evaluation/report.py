@@ -7,6 +7,7 @@ errors per split next to the mean-pose baseline, the IoUs, the stages, the plots
 inlines every image as base64, so it is one file to mail or archive; the Markdown links them.
 Reads files only: it imports no stage.
 """
+
 from __future__ import annotations
 
 import base64
@@ -19,9 +20,26 @@ from mfpose.evaluation.metrics import read_metrics
 from mfpose.evaluation.tables import TABLE_CSS, Row, Table, beats, beats_sentence, thesis_tables, to_html, to_markdown
 from mfpose.io import read_json_object, write_text
 
-RUN_COLUMNS = ("n", "position_cm_mean", "position_cm_median", "orientation_deg_mean", "orientation_deg_median",
-               "acc_5cm_5deg", "acc_10cm_10deg")  # fmt: skip
-RUN_HEADERS = ["n", "cm mean", "cm median", "deg mean", "deg median", "5cm/5°", "10cm/10°", "mean-pose cm", "mean-pose deg"]
+RUN_COLUMNS = (
+    "n",
+    "position_cm_mean",
+    "position_cm_median",
+    "orientation_deg_mean",
+    "orientation_deg_median",
+    "acc_5cm_5deg",
+    "acc_10cm_10deg",
+)
+RUN_HEADERS = [
+    "n",
+    "cm mean",
+    "cm median",
+    "deg mean",
+    "deg median",
+    "5cm/5°",
+    "10cm/10°",
+    "mean-pose cm",
+    "mean-pose deg",
+]
 
 
 class ReportError(ValueError):
@@ -30,7 +48,8 @@ class ReportError(ValueError):
 
 @dataclass
 class Block:
-    """One piece of a report: ``h1``/``h2``/``p`` (text), ``table``, or ``images`` (``[(path, caption)]``, folded when ``fold``)."""
+    """One piece of a report: ``h1``/``h2``/``p`` (text), ``table``, or ``images`` (``[(path, caption)]``,
+    folded when ``fold``)."""
 
     kind: str
     text: str = ""
@@ -46,18 +65,28 @@ def grid_blocks(out: Path) -> list[Block]:
     s = read_json_object(out / "experiments.json", ReportError)
     rows = s.get("experiments", [])
     cfg = s.get("config", {})
-    blocks = [Block("h1", f"mfpose results: {out.name}"),
-              Block("p", f"Grid {s.get('grid', '?')} on {s.get('data', '?')}, profile {cfg.get('profile', '?')}: "
-                         f"{s.get('done', 0)} of {s.get('total', len(rows))} experiments finished. Errors are means "
-                         "over each split: position in cm, orientation in degrees. Green: best in its column, red: "
-                         "worst, blue: averages, grey: the mean-pose baseline (predict the training mean).")]  # fmt: skip
+    blocks = [
+        Block("h1", f"mfpose results: {out.name}"),
+        Block(
+            "p",
+            f"Grid {s.get('grid', '?')} on {s.get('data', '?')}, profile {cfg.get('profile', '?')}: "
+            f"{s.get('done', 0)} of {s.get('total', len(rows))} experiments finished. Errors are means "
+            "over each split: position in cm, orientation in degrees. Green: best in its column, red: "
+            "worst, blue: averages, grey: the mean-pose baseline (predict the training mean).",
+        ),
+    ]
     inputs = {r["input"] for r in rows if r.get("status") == "done"}
     for challenger, against in (("segmented", "baseline"), ("pasted", "baseline"), ("pasted", "segmented")):
         if {challenger, against} <= inputs:
             blocks.append(Block("p", beats_sentence(beats(rows, challenger, against))))
     if {r["setting"] for r in rows if r["input"] == "baseline"} == {"sol", "mol"}:
-        blocks.append(Block("p", "A Baseline reads no Labeler or Segmenter, so its SOL and MOL rows of an object are "
-                                 "one run (same data, config and seed)."))  # fmt: skip
+        blocks.append(
+            Block(
+                "p",
+                "A Baseline reads no Labeler or Segmenter, so its SOL and MOL rows of an object are "
+                "one run (same data, config and seed).",
+            )
+        )
     blocks += [Block("table", table=t) for t in thesis_tables(rows)]
     groups = sorted({r["group"] for r in rows if r.get("group")})
     if groups:
@@ -73,7 +102,10 @@ def grid_blocks(out: Path) -> list[Block]:
     runs = list(dict.fromkeys(r["run"] for r in rows if r.get("status") == "done"))
     plots = [(p, run) for run in runs for p in sorted((out / run / "regressor" / "plots").glob("error_histograms.png"))]
     if plots:
-        blocks += [Block("h2", "Error plots"), Block("images", text="error histograms per run", images=plots, fold=True)]
+        blocks += [
+            Block("h2", "Error plots"),
+            Block("images", text="error histograms per run", images=plots, fold=True),
+        ]
     return blocks
 
 
@@ -83,9 +115,15 @@ def _group_table(out: Path, groups: list[str]) -> Table:
         m = read_metrics(out / g / "metrics.json", ReportError) if (out / g / "metrics.json").is_file() else {}
         seg = m.get("segmenter_iou") or {}
         rows.append(Row([g], [m.get("labeler_iou"), m.get("cam_iou"), seg.get("test"), seg.get("test2")]))
-    return Table("groups", "Mask IoU against the simulator's masks (Labeler: train split)", ["shared stages"],
-                 ["Labeler IoU", "CAM-only IoU", "Segmenter IoU test", "Segmenter IoU test2"], rows, highlight=False,
-                 formats=["{:.3f}"] * 4)  # fmt: skip
+    return Table(
+        "groups",
+        "Mask IoU against the simulator's masks (Labeler: train split)",
+        ["shared stages"],
+        ["Labeler IoU", "CAM-only IoU", "Segmenter IoU test", "Segmenter IoU test2"],
+        rows,
+        highlight=False,
+        formats=["{:.3f}"] * 4,
+    )
 
 
 def _stage_time_table(out: Path) -> Table | None:
@@ -107,45 +145,90 @@ def _stage_time_table(out: Path) -> Table | None:
     stages = sorted(per_stage, key=lambda st: (order.index(st) if st in order else len(order), st))
     row = lambda label, t, kind="experiment": Row([label], [len(t), sum(t) / len(t), sum(t) / 3600], kind)  # noqa: E731
     rows = [row(st, per_stage[st]) for st in stages] + [row("all stages", sum(per_stage.values(), []), "average")]
-    return Table("compute", "Wall time of the finished stages (a resumed stage counts its last, finishing session)",
-                 ["stage"], ["finished", "mean s", "hours"], rows, highlight=False, formats=["{:d}", "{:.0f}", "{:.2f}"])
+    return Table(
+        "compute",
+        "Wall time of the finished stages (a resumed stage counts its last, finishing session)",
+        ["stage"],
+        ["finished", "mean s", "hours"],
+        rows,
+        highlight=False,
+        formats=["{:d}", "{:.0f}", "{:.2f}"],
+    )
 
 
 def _figures(folder: Path) -> list[tuple[Path, str]]:
     """The Labeler figures and Segmenter overlays of a shared folder (those the Segmenter writes too)."""
     found = sorted((folder / "figures").glob("*.png")) + sorted((folder / "segmenter" / "overlays").glob("*/*.png"))
-    return [(p, f"{p.parent.name} {p.stem}" if p.parent.parent.name == "overlays" else p.stem.replace("_", " ")) for p in found]
+    return [
+        (p, f"{p.parent.name} {p.stem}" if p.parent.parent.name == "overlays" else p.stem.replace("_", " "))
+        for p in found
+    ]
 
 
 def run_blocks(run: Path) -> list[Block]:
     m = read_metrics(run / "metrics.json", ReportError)
     exp = m.get("experiment") or {}
     title = " ".join(str(exp[k]) for k in ("setting", "object", "input", "loss") if exp.get(k)) or run.name
-    blocks = [Block("h1", f"mfpose run: {title}"),
-              Block("p", f"{run}; profile {exp.get('profile', (m.get('regressor') or {}).get('profile', '?'))}. Errors per "
-                         "split next to the mean-pose baseline (predict the training mean pose).")]  # fmt: skip
+    blocks = [
+        Block("h1", f"mfpose run: {title}"),
+        Block(
+            "p",
+            f"{run}; profile {exp.get('profile', (m.get('regressor') or {}).get('profile', '?'))}. Errors per "
+            "split next to the mean-pose baseline (predict the training mean pose).",
+        ),
+    ]
     rows = []
     for split, s in (m.get("splits") or {}).items():  # null: not evaluated yet
         b = (m.get("mean_pose_baseline") or {}).get(split, {})
-        rows.append(Row([split], [s.get(k) for k in RUN_COLUMNS] + [b.get("position_cm_mean"), b.get("orientation_deg_mean")]))
-    blocks.append(Block("table", table=Table("run", "Pose errors", ["split"], RUN_HEADERS, rows, highlight=False,
-                                             formats=["{:d}"] + ["{:.2f}"] * 8)))  # fmt: skip
+        rows.append(
+            Row([split], [s.get(k) for k in RUN_COLUMNS] + [b.get("position_cm_mean"), b.get("orientation_deg_mean")])
+        )
+    blocks.append(
+        Block(
+            "table",
+            table=Table(
+                "run", "Pose errors", ["split"], RUN_HEADERS, rows, highlight=False, formats=["{:d}"] + ["{:.2f}"] * 8
+            ),
+        )
+    )
     iou = [f"{k} {m[k]:.3f}" for k in ("labeler_iou", "cam_iou") if isinstance(m.get(k), (int, float))]
-    iou += [f"segmenter_iou {s} {v:.3f}" for s, v in (m.get("segmenter_iou") or {}).items() if isinstance(v, (int, float))]
+    iou += [
+        f"segmenter_iou {s} {v:.3f}" for s, v in (m.get("segmenter_iou") or {}).items() if isinstance(v, (int, float))
+    ]
     if iou:
         blocks.append(Block("p", "Mask IoU against the simulator's masks: " + ", ".join(iou) + "."))
     e = (m.get("model") or {}).get("evaluation") if isinstance(m.get("model"), dict) else None
-    if isinstance(e, dict) and all(isinstance(e.get(k), (int, float)) for k in ("model_to_mesh_mm", "mesh_to_model_mm", "voxel_iou")):
-        blocks.append(Block("p", f"Object model (mfpose model build) against the true surface: model to mesh "
-                                 f"{e['model_to_mesh_mm']:.2f} mm, mesh to model {e['mesh_to_model_mm']:.2f} mm, "
-                                 f"voxel IoU {e['voxel_iou']:.3f}."))  # fmt: skip
-    images = [(p, "object model: turntable (the true object below)") for p in [run / "model" / "turntable.png"] if p.is_file()]
+    if isinstance(e, dict) and all(
+        isinstance(e.get(k), (int, float)) for k in ("model_to_mesh_mm", "mesh_to_model_mm", "voxel_iou")
+    ):
+        blocks.append(
+            Block(
+                "p",
+                f"Object model (mfpose model build) against the true surface: model to mesh "
+                f"{e['model_to_mesh_mm']:.2f} mm, mesh to model {e['mesh_to_model_mm']:.2f} mm, "
+                f"voxel IoU {e['voxel_iou']:.3f}.",
+            )
+        )
+    images = [
+        (p, "object model: turntable (the true object below)") for p in [run / "model" / "turntable.png"] if p.is_file()
+    ]
     folders = [run / "regressor" / "plots", run / "plots"]
     state = read_json_object(run / "pipeline.json", ReportError) if (run / "pipeline.json").is_file() else {}
     if state.get("stages"):
-        blocks.append(Block("table", table=Table("stages", "Stages", ["stage", "status", "folder"], ["seconds"],
-                                                 [Row([s["name"], s["status"], s["folder"]], [s["seconds"]]) for s in state["stages"]],
-                                                 highlight=False, formats=["{:.0f}"])))  # fmt: skip
+        blocks.append(
+            Block(
+                "table",
+                table=Table(
+                    "stages",
+                    "Stages",
+                    ["stage", "status", "folder"],
+                    ["seconds"],
+                    [Row([s["name"], s["status"], s["folder"]], [s["seconds"]]) for s in state["stages"]],
+                    highlight=False,
+                    formats=["{:.0f}"],
+                ),
+            )
+        )
         folders += [Path(s["folder"]) for s in state["stages"] if s["name"] == "segment"]
     for f in folders:
         if f.name == "plots":
@@ -193,18 +276,29 @@ def to_html_doc(blocks: list[Block]) -> str:
         elif b.kind == "table":
             body.append(to_html(b.table))
         elif b.kind == "images":
-            figs = "".join(f'<figure><img src="{_data_uri(p)}" alt="{e(c)}"><figcaption>{e(c)}</figcaption></figure>'
-                           for p, c in b.images)  # fmt: skip
+            figs = "".join(
+                f'<figure><img src="{_data_uri(p)}" alt="{e(c)}"><figcaption>{e(c)}</figcaption></figure>'
+                for p, c in b.images
+            )
             inner = f'<div class="figures">{figs}</div>'
-            body.append(f"<details><summary>{e(b.text)}</summary>{inner}</details>" if b.fold else f"<h3>{e(b.text)}</h3>{inner}")
-    css = TABLE_CSS + """
+            body.append(
+                f"<details><summary>{e(b.text)}</summary>{inner}</details>"
+                if b.fold
+                else f"<h3>{e(b.text)}</h3>{inner}"
+            )
+    css = (
+        TABLE_CSS
+        + """
 body { font-family: sans-serif; margin: 1.5em; color: #222; max-width: 1400px; }
 .figures { display: flex; flex-wrap: wrap; gap: 12px; }
 figure { margin: 0; } figure img { max-width: 640px; border: 1px solid #ddd; }
 figcaption { font-size: 12px; color: #555; }
 """
-    return (f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>{e(title)}</title>'
-            f"<style>{css}</style></head><body>\n" + "\n".join(body) + "\n</body></html>\n")  # fmt: skip
+    )
+    return (
+        f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>{e(title)}</title>'
+        f"<style>{css}</style></head><body>\n" + "\n".join(body) + "\n</body></html>\n"
+    )
 
 
 def write_report(target: Path | str) -> dict:

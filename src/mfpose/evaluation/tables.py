@@ -7,16 +7,24 @@ best (lowest) experiment is green, the worst red, averages over subsets blue (HT
 italic, and rows named "average ..."). Reference rows (the mean-pose baseline) are grey and neither
 ranked nor averaged.
 """
+
 from __future__ import annotations
 
 import html
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 SPLITS = ("train", "val", "test", "test2")
-NAMES = {"mol": "MOL", "sol": "SOL", "baseline": "Baseline", "segmented": "Segmented", "pasted": "Pasted",
-         "mse+mse": "MSE+MSE", "mse+quatdif": "MSE+QuatDif"}  # fmt: skip
+NAMES = {
+    "mol": "MOL",
+    "sol": "SOL",
+    "baseline": "Baseline",
+    "segmented": "Segmented",
+    "pasted": "Pasted",
+    "mse+mse": "MSE+MSE",
+    "mse+quatdif": "MSE+QuatDif",
+}
 LABEL_COLUMNS = ("setting", "object", "input", "loss")
 
 
@@ -91,19 +99,33 @@ def results_table(key: str, title: str, rows: Sequence[dict], splits: Sequence[s
     body = [Row([name(r[c]) for c in LABEL_COLUMNS], _values(r["splits"], columns)) for r in rows]
     averages = []
     if body:
-        averages.append(Row(["average", "", "", f"{len(body)} experiments"], [_mean(c) for c in zip(*(b.values for b in body))], "average"))
+        averages.append(
+            Row(
+                ["average", "", "", f"{len(body)} experiments"],
+                [_mean(c) for c in zip(*(b.values for b in body))],
+                "average",
+            )
+        )
     for col in ("input", "loss", "setting"):
         kinds = list(dict.fromkeys(r[col] for r in rows))
         if len(kinds) < 2:
             continue
         for k in kinds:
             sub = [b for b, r in zip(body, rows) if r[col] == k]
-            averages.append(Row(["average", "", "", f"{name(k)} ({len(sub)})"], [_mean(c) for c in zip(*(b.values for b in sub))], "average"))
+            averages.append(
+                Row(
+                    ["average", "", "", f"{name(k)} ({len(sub)})"],
+                    [_mean(c) for c in zip(*(b.values for b in sub))],
+                    "average",
+                )
+            )
     reference = []
     for obj in dict.fromkeys(r["object"] for r in rows):
         r = next(r for r in rows if r["object"] == obj)
         if r.get("mean_pose_baseline"):
-            reference.append(Row(["mean-pose baseline", obj, "", ""], _values(r["mean_pose_baseline"], columns), "reference"))
+            reference.append(
+                Row(["mean-pose baseline", obj, "", ""], _values(r["mean_pose_baseline"], columns), "reference")
+            )
     headers = [f"{s} {'cm' if m.startswith('position') else 'deg'}" for s, m in columns]
     return Table(key, title, list(LABEL_COLUMNS), headers, body + averages + reference)
 
@@ -139,17 +161,26 @@ def beats(rows: Sequence[dict], challenger: str = "segmented", against: str = "b
                 per_metric[m][0] += a < b
                 per_metric[m][1] += 1
     wins, total = sum(w for w, _ in per_metric.values()), sum(t for _, t in per_metric.values())
-    return {"challenger": challenger, "against": against, "split": split, "wins": wins, "total": total,
-            "share": wins / total if total else None,
-            "position": per_metric["position_cm_mean"], "orientation": per_metric["orientation_deg_mean"]}  # fmt: skip
+    return {
+        "challenger": challenger,
+        "against": against,
+        "split": split,
+        "wins": wins,
+        "total": total,
+        "share": wins / total if total else None,
+        "position": per_metric["position_cm_mean"],
+        "orientation": per_metric["orientation_deg_mean"],
+    }
 
 
 def beats_sentence(b: dict) -> str:
     if not b["total"]:
         return f"No {name(b['challenger'])} / {name(b['against'])} pairs with {b['split']} results yet."
-    return (f"{name(b['challenger'])} beats {name(b['against'])} on {b['wins']} of {b['total']} {b['split']} metrics "
-            f"({100 * b['share']:.1f} %): position {b['position'][0]}/{b['position'][1]}, orientation "
-            f"{b['orientation'][0]}/{b['orientation'][1]} (thesis, Segmented vs Baseline: 82.1 %).")  # fmt: skip
+    return (
+        f"{name(b['challenger'])} beats {name(b['against'])} on {b['wins']} of {b['total']} {b['split']} metrics "
+        f"({100 * b['share']:.1f} %): position {b['position'][0]}/{b['position'][1]}, orientation "
+        f"{b['orientation'][0]}/{b['orientation'][1]} (thesis, Segmented vs Baseline: 82.1 %)."
+    )
 
 
 # ----------------------------------------------------------------------------- rendering
@@ -158,8 +189,12 @@ def beats_sentence(b: dict) -> str:
 def to_markdown(t: Table) -> str:
     """A GitHub Markdown table: best per column **bold**, worst *italic*."""
     ranks = t.ranks()
-    lines = [f"**{t.title}**", "", "| " + " | ".join(t.label_columns + t.value_columns) + " |",
-             "|" + "---|" * len(t.label_columns) + "---:|" * len(t.value_columns)]  # fmt: skip
+    lines = [
+        f"**{t.title}**",
+        "",
+        "| " + " | ".join(t.label_columns + t.value_columns) + " |",
+        "|" + "---|" * len(t.label_columns) + "---:|" * len(t.value_columns),
+    ]
     for i, r in enumerate(t.rows):
         cells = []
         for j, v in enumerate(r.values):
@@ -204,4 +239,14 @@ def to_html(t: Table) -> str:
     return "\n".join(out)
 
 
-__all__ = ["Table", "Row", "results_table", "thesis_tables", "beats", "beats_sentence", "to_markdown", "to_html", "TABLE_CSS"]
+__all__ = [
+    "Table",
+    "Row",
+    "results_table",
+    "thesis_tables",
+    "beats",
+    "beats_sentence",
+    "to_markdown",
+    "to_html",
+    "TABLE_CSS",
+]

@@ -19,8 +19,27 @@ Run layout::
     RUN/labeler/cam_masks/...     CAM-only masks (the baseline)
     RUN/masks/<image path>.png    the approximate masks, same relative path as the image
 """
-from mfpose.labeler.label import (ALGORITHM_FIELDS, FrameLabel, apply_overrides, cam_mask_path, classifier_input,
-                                  kinematic_prior, label_dataset, label_frame, mask_path)  # fmt: skip
 
-__all__ = ["ALGORITHM_FIELDS", "FrameLabel", "apply_overrides", "cam_mask_path", "classifier_input", "kinematic_prior",
-           "label_dataset", "label_frame", "mask_path"]  # fmt: skip
+from mfpose.labeler.label import (
+    ALGORITHM_FIELDS,
+    FrameLabel,
+    apply_overrides,
+    cam_mask_path,
+    classifier_input,
+    kinematic_prior,
+    label_dataset,
+    label_frame,
+    mask_path,
+)
+
+__all__ = [
+    "ALGORITHM_FIELDS",
+    "FrameLabel",
+    "apply_overrides",
+    "cam_mask_path",
+    "classifier_input",
+    "kinematic_prior",
+    "label_dataset",
+    "label_frame",
+    "mask_path",
+]

@@ -39,6 +39,7 @@ image from the robot's pose (pixel ``(u, v)`` and a radius in pixels), the CAM c
 overlaps the disc is chosen over a larger one elsewhere, foreground seeds outside the disc are dropped,
 and every pixel farther than ``prior_bg_factor`` radii becomes ``GC_BGD``.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -117,8 +118,12 @@ def _grabcut_box(keep: np.ndarray, margin: int | None) -> tuple[int, int, int, i
     if margin is None or not keep.any():
         return 0, h, 0, w
     ys, xs = np.nonzero(keep)
-    return (max(0, ys.min() - margin), min(h, ys.max() + 1 + margin),
-            max(0, xs.min() - margin), min(w, xs.max() + 1 + margin))  # fmt: skip
+    return (
+        max(0, ys.min() - margin),
+        min(h, ys.max() + 1 + margin),
+        max(0, xs.min() - margin),
+        min(w, xs.max() + 1 + margin),
+    )
 
 
 def _resize(a: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -157,8 +162,9 @@ def process_csm(csm: np.ndarray, shape: tuple[int, int], cfg: LabelerConfig) -> 
     return minmax(filled)
 
 
-def approximate_mask(image: np.ndarray, cam: np.ndarray, csm: np.ndarray, cfg: LabelerConfig | None = None,
-                     prior: Prior | None = None) -> ApproxMask:  # fmt: skip
+def approximate_mask(
+    image: np.ndarray, cam: np.ndarray, csm: np.ndarray, cfg: LabelerConfig | None = None, prior: Prior | None = None
+) -> ApproxMask:
     """Algorithm 1 on an RGB ``image`` ``(H, W, 3)`` uint8 with a raw ``cam`` (any resolution) and a
     raw ``csm`` gradient (any resolution, 3 channels or 1)."""
     import cv2
@@ -208,7 +214,16 @@ def approximate_mask(image: np.ndarray, cam: np.ndarray, csm: np.ndarray, cfg: L
     else:
         final, source = fg.copy(), "foreground"
     return ApproxMask(
-        mask=final, source=source, cam_raw=cam_raw, cam_norm=cam_norm, cam_thresh=cam_thresh, cam_mask=cam_cc,
-        csm=csm_star, foreground=foreground, foreground_mask=fg, foreground_largest_cc=largest_component(fg),
-        background=background, grabcut_pixels=gc_pixels,
-    )  # fmt: skip
+        mask=final,
+        source=source,
+        cam_raw=cam_raw,
+        cam_norm=cam_norm,
+        cam_thresh=cam_thresh,
+        cam_mask=cam_cc,
+        csm=csm_star,
+        foreground=foreground,
+        foreground_mask=fg,
+        foreground_largest_cc=largest_component(fg),
+        background=background,
+        grabcut_pixels=gc_pixels,
+    )

@@ -20,13 +20,14 @@ continues the same sequence. Checkpoints load with ``torch.load(weights_only=Tru
 This module never reads ground truth (``mfpose.data.ground_truth``); class labels are implicit in
 which object was held.
 """
+
 from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Sequence
 
 import torch
 import torch.nn.functional as F
@@ -60,8 +61,15 @@ class GapHiRes(nn.Module):
     ((2, 2), (2, 2, 3, 6))
     """
 
-    def __init__(self, classes: Sequence[str], backbone: str, end: str, head_channels: Sequence[int] = (1024, 1024),
-                 pretrained: bool = True, weights: str | None = None):  # fmt: skip
+    def __init__(
+        self,
+        classes: Sequence[str],
+        backbone: str,
+        end: str,
+        head_channels: Sequence[int] = (1024, 1024),
+        pretrained: bool = True,
+        weights: str | None = None,
+    ):
         super().__init__()
         self.classes = list(classes)
         self.backbone = load_backbone(backbone, end, pretrained=pretrained, weights=weights)
@@ -123,8 +131,10 @@ def check_training_frames(ds: Dataset, classes: Sequence[str], frames: Sequence[
     for c in classes:
         if not any(f.object == c for f in frames):
             if c == NOCLASS:
-                raise LabelerError(f"{ds.root}: the dataset has no noclass images in split {where}; the Labeler's "
-                                   "classifier needs images of the empty gripper to learn what the object is")  # fmt: skip
+                raise LabelerError(
+                    f"{ds.root}: the dataset has no noclass images in split {where}; the Labeler's "
+                    "classifier needs images of the empty gripper to learn what the object is"
+                )
             raise LabelerError(f"{ds.root}: class {c!r} has no images in split {where}")
 
 
@@ -135,8 +145,13 @@ def augment(images: torch.Tensor, cfg: LabelerConfig, gen: torch.Generator) -> t
 
 
 @torch.no_grad()
-def frozen_features(backbone: nn.Module, images: torch.Tensor, cfg: LabelerConfig,
-                    progress: Callable[[int], None] | None = None, batch: int = 16) -> torch.Tensor:  # fmt: skip
+def frozen_features(
+    backbone: nn.Module,
+    images: torch.Tensor,
+    cfg: LabelerConfig,
+    progress: Callable[[int], None] | None = None,
+    batch: int = 16,
+) -> torch.Tensor:
     """A frozen backbone's features of ``cfg.augment_copies`` augmented copies of every image.
 
     ``images`` ``(N, 3, H, W)`` uint8 -> ``(V * N, C, h, w)`` float16, copy ``v`` of image ``i`` at row
@@ -178,17 +193,43 @@ def checkpoint_path(run: Path) -> Path:
     return labeler_dir(run) / "checkpoint.pt"
 
 
-def save_checkpoint(path: Path, model: GapHiRes, optimizer, scheduler, step: int, cfg: LabelerConfig,
-                    gen: torch.Generator, history: list, done: bool, data: str) -> None:  # fmt: skip
-    save_stage_checkpoint(path, CHECKPOINT_FORMAT, CHECKPOINT_VERSION, model, optimizer, scheduler, step, cfg.to_json(),
-                          gen, history, done, classes=list(model.classes), data=data, weights=model.weights)  # fmt: skip
+def save_checkpoint(
+    path: Path,
+    model: GapHiRes,
+    optimizer,
+    scheduler,
+    step: int,
+    cfg: LabelerConfig,
+    gen: torch.Generator,
+    history: list,
+    done: bool,
+    data: str,
+) -> None:
+    save_stage_checkpoint(
+        path,
+        CHECKPOINT_FORMAT,
+        CHECKPOINT_VERSION,
+        model,
+        optimizer,
+        scheduler,
+        step,
+        cfg.to_json(),
+        gen,
+        history,
+        done,
+        classes=list(model.classes),
+        data=data,
+        weights=model.weights,
+    )
 
 
 def load_checkpoint(path: Path) -> dict:
     """The checkpoint's contents; a :class:`LabelerError` for a missing, corrupt or foreign file."""
     from mfpose.io import load_stage_checkpoint
 
-    state = load_stage_checkpoint(path, LabelerError, "Labeler", "mfpose label train", CHECKPOINT_FORMAT, CHECKPOINT_VERSION)
+    state = load_stage_checkpoint(
+        path, LabelerError, "Labeler", "mfpose label train", CHECKPOINT_FORMAT, CHECKPOINT_VERSION
+    )
     state["config"] = LabelerConfig.from_json(json.loads(state["config"]))
     state["history"] = json.loads(state["history"])
     return state
@@ -199,8 +240,10 @@ def load_model(run: Path) -> tuple[GapHiRes, LabelerConfig, dict]:
     state = load_checkpoint(checkpoint_path(run))
     cfg: LabelerConfig = state["config"]
     if not state["done"]:
-        raise LabelerError(f"{checkpoint_path(run)}: training stopped at step {state['step']} of "
-                           f"{cfg.iterations}; run `mfpose label train` again to finish it")  # fmt: skip
+        raise LabelerError(
+            f"{checkpoint_path(run)}: training stopped at step {state['step']} of "
+            f"{cfg.iterations}; run `mfpose label train` again to finish it"
+        )
     model = build_model(_no_download(cfg), state["classes"])
     model.load_state_dict(state["model"])
     model.eval()
@@ -223,8 +266,13 @@ def make_optimizer(model: GapHiRes, cfg: LabelerConfig):
     return optimizer, exponential_decay(optimizer, cfg.lr_final_fraction, cfg.iterations)
 
 
-def batch_logits(model: GapHiRes, cfg: LabelerConfig, gen: torch.Generator, features: torch.Tensor | None = None,
-                 images: torch.Tensor | None = None) -> torch.Tensor:  # fmt: skip
+def batch_logits(
+    model: GapHiRes,
+    cfg: LabelerConfig,
+    gen: torch.Generator,
+    features: torch.Tensor | None = None,
+    images: torch.Tensor | None = None,
+) -> torch.Tensor:
     """Logits ``(B, K)`` of one training batch: the head on cached ``features`` of augmented copies, or
     on augmented ``images`` ``(B, 3, H, W)`` uint8 (through the backbone, without its gradient when frozen)."""
     if features is not None:
@@ -249,8 +297,9 @@ class TrainResult:
     seconds: float
 
 
-def train_labeler(data: Path | str, run: Path | str, cfg: LabelerConfig, show_progress: bool = True,
-                  stop_after: int | None = None) -> TrainResult:  # fmt: skip
+def train_labeler(
+    data: Path | str, run: Path | str, cfg: LabelerConfig, show_progress: bool = True, stop_after: int | None = None
+) -> TrainResult:
     """Train (or resume) the GAP-HiRes classifier of a run; evaluate its accuracy when done.
 
     ``stop_after`` stops after that many steps of this call (tests use it to simulate an interruption).
@@ -298,8 +347,13 @@ def train_labeler(data: Path | str, run: Path | str, cfg: LabelerConfig, show_pr
             def train_step(i: int) -> dict[str, float]:
                 idx = sample_batch(labels, cfg, gen, len(classes))
                 y = labels[idx]
-                logits = batch_logits(model, cfg, gen, cached[idx].float() if cached is not None else None,
-                                      images[idx] if cached is None else None)  # fmt: skip
+                logits = batch_logits(
+                    model,
+                    cfg,
+                    gen,
+                    cached[idx].float() if cached is not None else None,
+                    images[idx] if cached is None else None,
+                )
                 loss = F.cross_entropy(logits, y)
                 check_finite(loss, i, LabelerError, "lower the learning rate")
                 optimizer.zero_grad(set_to_none=True)
@@ -307,22 +361,37 @@ def train_labeler(data: Path | str, run: Path | str, cfg: LabelerConfig, show_pr
                 optimizer.step()
                 scheduler.step()
                 acc = float((logits.argmax(1) == y).float().mean())
-                history.append({"step": i + 1, "loss": round(loss.item(), 5), "acc": round(acc, 4),
-                                "lr": scheduler.get_last_lr()[0]})  # fmt: skip
+                history.append(
+                    {
+                        "step": i + 1,
+                        "loss": round(loss.item(), 5),
+                        "acc": round(acc, 4),
+                        "lr": scheduler.get_last_lr()[0],
+                    }
+                )
                 return {"loss": loss.item(), "acc": acc}
 
             model.train()
-            step = train_steps(train_step, step, cfg.iterations, cfg.checkpoint_every, save, prog, "training GAP-HiRes",
-                               stop_after)  # fmt: skip
+            step = train_steps(
+                train_step, step, cfg.iterations, cfg.checkpoint_every, save, prog, "training GAP-HiRes", stop_after
+            )
             if step < cfg.iterations:
                 return TrainResult(run, step, classes, {}, history, weights, resumed_from, time.time() - t0)
 
     model.eval()
     accuracy = evaluate_accuracy(model, ds, classes, cfg)
-    write_json(labeler_dir(run) / "train_log.json", {
-        "classes": classes, "steps": step, "weights": weights, "accuracy": accuracy, "config": cfg.to_json(),
-        "data": data_str, "history": history,
-    })  # fmt: skip
+    write_json(
+        labeler_dir(run) / "train_log.json",
+        {
+            "classes": classes,
+            "steps": step,
+            "weights": weights,
+            "accuracy": accuracy,
+            "config": cfg.to_json(),
+            "data": data_str,
+            "history": history,
+        },
+    )
     return TrainResult(run, step, classes, accuracy, history, weights, resumed_from, time.time() - t0)
 
 
@@ -332,8 +401,9 @@ def _describe(cfg: LabelerConfig) -> str:
 
 
 @torch.no_grad()
-def evaluate_accuracy(model: GapHiRes, ds: Dataset, classes: Sequence[str], cfg: LabelerConfig,
-                      batch: int = 16) -> dict[str, float | None]:  # fmt: skip
+def evaluate_accuracy(
+    model: GapHiRes, ds: Dataset, classes: Sequence[str], cfg: LabelerConfig, batch: int = 16
+) -> dict[str, float | None]:
     """Classification accuracy per split of ``cfg.eval_splits`` (``None`` for an empty split)."""
     out: dict[str, float | None] = {}
     for split in cfg.eval_splits:
@@ -356,5 +426,18 @@ def lr_at(cfg: LabelerConfig, step: int) -> float:
     return cfg.lr * cfg.lr_final_fraction ** (step / max(1, cfg.iterations))
 
 
-__all__ = ["GapHiRes", "LabelerError", "build_model", "train_labeler", "load_model", "load_checkpoint",
-           "labeler_classes", "augment", "frozen_features", "checkpoint_path", "labeler_dir", "evaluate_accuracy", "lr_at"]  # fmt: skip
+__all__ = [
+    "GapHiRes",
+    "LabelerError",
+    "build_model",
+    "train_labeler",
+    "load_model",
+    "load_checkpoint",
+    "labeler_classes",
+    "augment",
+    "frozen_features",
+    "checkpoint_path",
+    "labeler_dir",
+    "evaluate_accuracy",
+    "lr_at",
+]

@@ -8,11 +8,12 @@ images the Segmenter learns from) of the approximate masks and of the CAM-only m
 CAM's largest component); ``labeler`` beside them holds the details: per split, object and
 environment, the classifier's accuracy, the GrabCut fallback count. The IoU of two empty masks is 1.
 """
+
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -66,24 +67,37 @@ def evaluate_labeler(data: Path | str, run: Path | str) -> dict:
             raise LabelerError(str(e)) from None
         m, c = _read_mask(mask_path(run, f)), _read_mask(cam_mask_path(run, f))
         if m.shape != gt.shape:
-            raise LabelerError(f"{mask_path(run, f)}: mask is {m.shape[0]}x{m.shape[1]}, the ground truth "
-                               f"{gt.shape[0]}x{gt.shape[1]}")  # fmt: skip
+            raise LabelerError(
+                f"{mask_path(run, f)}: mask is {m.shape[0]}x{m.shape[1]}, the ground truth {gt.shape[0]}x{gt.shape[1]}"
+            )
         rows.append((f, iou(m, gt), iou(c, gt), log["frames"][f.frame_id].get("source")))
 
     details: dict = {"splits": {}}
     for split in sorted({r[0].split for r in rows}):
         srows = [r for r in rows if r[0].split == split]
-        entry = {"n": len(srows), "iou": _mean([r[1] for r in srows]), "cam_iou": _mean([r[2] for r in srows]),
-                 "fallback_to_foreground": sum(r[3] == "foreground" for r in srows), "objects": {}}  # fmt: skip
+        entry = {
+            "n": len(srows),
+            "iou": _mean([r[1] for r in srows]),
+            "cam_iou": _mean([r[2] for r in srows]),
+            "fallback_to_foreground": sum(r[3] == "foreground" for r in srows),
+            "objects": {},
+        }
         for obj in sorted({r[0].object for r in srows}):
             orows = [r for r in srows if r[0].object == obj]
             envs = {}
             for env in sorted({r[0].environment for r in orows}):
                 erows = [r for r in orows if r[0].environment == env]
-                envs[env] = {"n": len(erows), "iou": _mean([r[1] for r in erows]),
-                             "cam_iou": _mean([r[2] for r in erows])}  # fmt: skip
-            entry["objects"][obj] = {"n": len(orows), "iou": _mean([r[1] for r in orows]),
-                                     "cam_iou": _mean([r[2] for r in orows]), "environments": envs}  # fmt: skip
+                envs[env] = {
+                    "n": len(erows),
+                    "iou": _mean([r[1] for r in erows]),
+                    "cam_iou": _mean([r[2] for r in erows]),
+                }
+            entry["objects"][obj] = {
+                "n": len(orows),
+                "iou": _mean([r[1] for r in orows]),
+                "cam_iou": _mean([r[2] for r in orows]),
+                "environments": envs,
+            }
         details["splits"][split] = entry
     head = details["splits"].get(HEADLINE_SPLIT)
     train_log = labeler_dir(run) / "train_log.json"
@@ -94,8 +108,11 @@ def evaluate_labeler(data: Path | str, run: Path | str) -> dict:
         details["weights"] = tl.get("weights")
     details["headline_split"] = HEADLINE_SPLIT
     details["algorithm"] = log.get("algorithm")
-    merged = {"labeler_iou": head["iou"] if head else None, "cam_iou": head["cam_iou"] if head else None,
-              "labeler": details}  # fmt: skip
+    merged = {
+        "labeler_iou": head["iou"] if head else None,
+        "cam_iou": head["cam_iou"] if head else None,
+        "labeler": details,
+    }
     try:
         merge_metrics(run, merged)
     except MetricsFileError as e:

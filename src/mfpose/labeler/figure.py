@@ -7,6 +7,7 @@ Rows, left to right::
     CSM*                  foreground model      foreground image
     largest-component fg  background model      background image
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -17,11 +18,19 @@ from mfpose.io import atomic_write
 from mfpose.labeler.approximate_mask import ApproxMask
 
 PANELS = (
-    "original", "final mask", "masked image",
-    "raw CAM", "thresholded CAM", "CAM image",
-    "CSM*", "foreground model", "foreground image",
-    "largest fg component", "background model", "background image",
-)  # fmt: skip
+    "original",
+    "final mask",
+    "masked image",
+    "raw CAM",
+    "thresholded CAM",
+    "CAM image",
+    "CSM*",
+    "foreground model",
+    "foreground image",
+    "largest fg component",
+    "background model",
+    "background image",
+)
 
 
 def _masked(image: np.ndarray, mask: np.ndarray) -> np.ndarray:

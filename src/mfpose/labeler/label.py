@@ -2,13 +2,15 @@
 approximate mask of every object frame, written to ``RUN/masks/<image path>.png`` (object = 255) with
 the CAM-only mask under ``RUN/labeler/cam_masks/``; resumable (``RUN/labeler/label_log.json``).
 """
+
 from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -23,25 +25,37 @@ if TYPE_CHECKING:
     from mfpose.labeler.saliency import Saliency
 
 ALGORITHM_FIELDS = (
-    "cam_class", "cam_threshold", "csm_std_factor", "csm_blur_kernel", "csm_blur_before_threshold", "close_kernel",
+    "cam_class",
+    "cam_threshold",
+    "csm_std_factor",
+    "csm_blur_kernel",
+    "csm_blur_before_threshold",
+    "close_kernel",
     "close_iterations",
-    "bg_threshold", "fg_seed_erode", "grabcut_iterations", "grabcut_margin", "min_mask_pixels",
-    "full_resolution_cams", "cam_scale",
-    "kinematic_prior", "prior_radius_m", "prior_bg_factor",
+    "bg_threshold",
+    "fg_seed_erode",
+    "grabcut_iterations",
+    "grabcut_margin",
+    "min_mask_pixels",
+    "full_resolution_cams",
+    "cam_scale",
+    "kinematic_prior",
+    "prior_radius_m",
+    "prior_bg_factor",
 )  # fmt: skip  (the LabelerConfig fields that change masks without retraining)
 
 
-def mask_path(run: Path | str, frame: "Frame") -> Path:
+def mask_path(run: Path | str, frame: Frame) -> Path:
     """``RUN/masks/<the image's path relative to the dataset, suffix .png>`` (object = 255)."""
     return frame_output(run, "masks", frame, ".png")
 
 
-def cam_mask_path(run: Path | str, frame: "Frame") -> Path:
+def cam_mask_path(run: Path | str, frame: Frame) -> Path:
     """The CAM-only mask of a frame: ``RUN/labeler/cam_masks/<image path>.png``."""
     return frame_output(run, "labeler/cam_masks", frame, ".png")
 
 
-def kinematic_prior(ds: "Dataset", frame: "Frame", cfg: "LabelerConfig") -> "Prior | None":
+def kinematic_prior(ds: Dataset, frame: Frame, cfg: LabelerConfig) -> Prior | None:
     """Where the robot's pose says the object is in the image, or ``None`` without a camera model.
 
     The object's position in the camera is ``inverse(camera_to_robot) ∘ O ∘ label`` (the label is
@@ -65,7 +79,7 @@ def kinematic_prior(ds: "Dataset", frame: "Frame", cfg: "LabelerConfig") -> "Pri
     return Prior(float(u), float(v), float(cfg.prior_radius_m * K[0, 0] / z))
 
 
-def classifier_input(image: np.ndarray, cfg: "LabelerConfig"):
+def classifier_input(image: np.ndarray, cfg: LabelerConfig):
     """The classifier's input ``(3, h, w)`` float in [0, 1] for an RGB image: at ``cfg.image_size``
     (the training size), or at the image's own size x ``cam_scale`` with ``full_resolution_cams``."""
     import cv2
@@ -85,12 +99,12 @@ def classifier_input(image: np.ndarray, cfg: "LabelerConfig"):
 @dataclass
 class FrameLabel:
     image: np.ndarray
-    saliency: "Saliency"
-    result: "ApproxMask"
-    prior: "Prior | None"
+    saliency: Saliency
+    result: ApproxMask
+    prior: Prior | None
 
 
-def label_frame(model, cfg: "LabelerConfig", ds: "Dataset", frame: "Frame") -> FrameLabel:
+def label_frame(model, cfg: LabelerConfig, ds: Dataset, frame: Frame) -> FrameLabel:
     """Algorithm 1 on one frame: CAM + CSM from the classifier, then the approximate mask."""
     from mfpose.data.dataset import read_image_checked
     from mfpose.labeler.approximate_mask import approximate_mask
@@ -105,7 +119,7 @@ def label_frame(model, cfg: "LabelerConfig", ds: "Dataset", frame: "Frame") -> F
     return FrameLabel(image, sal, approximate_mask(image, sal.cam, sal.csm, cfg, prior), prior)
 
 
-def apply_overrides(cfg: "LabelerConfig", overrides: dict | None) -> "LabelerConfig":
+def apply_overrides(cfg: LabelerConfig, overrides: dict | None) -> LabelerConfig:
     """A copy of ``cfg`` with Algorithm 1 settings replaced (``None`` values are ignored)."""
     from mfpose.config import LabelerConfig
 
@@ -121,8 +135,13 @@ def apply_overrides(cfg: "LabelerConfig", overrides: dict | None) -> "LabelerCon
     return c
 
 
-def label_dataset(run: Path | str, data: Path | str | None = None, splits: Sequence[str] | None = None,
-                  overrides: dict | None = None, show_progress: bool = True) -> dict:  # fmt: skip
+def label_dataset(
+    run: Path | str,
+    data: Path | str | None = None,
+    splits: Sequence[str] | None = None,
+    overrides: dict | None = None,
+    show_progress: bool = True,
+) -> dict:
     """Write the approximate mask of every object frame of ``splits`` (default the config's
     ``label_splits``); resumes where an interrupted run stopped, redoes everything when the classifier
     or an Algorithm 1 setting changed. Returns the summary written to ``RUN/labeler/label_log.json``.
@@ -149,7 +168,7 @@ def label_dataset(run: Path | str, data: Path | str | None = None, splits: Seque
     algorithm = {k: getattr(cfg, k) for k in ALGORITHM_FIELDS}
     log.update({"data": str(data.resolve()), "classes": model.classes, "algorithm": algorithm})
 
-    def finished(f: "Frame") -> bool:
+    def finished(f: Frame) -> bool:
         return f.frame_id in log["frames"] and mask_path(run, f).is_file() and cam_mask_path(run, f).is_file()
 
     todo = [f for f in frames if not finished(f)]
@@ -162,26 +181,33 @@ def label_dataset(run: Path | str, data: Path | str | None = None, splits: Seque
             write_image(mask_path(run, f), r.mask.astype(np.uint8) * 255)
             write_image(cam_mask_path(run, f), r.cam_mask.astype(np.uint8) * 255)
             log["frames"][f.frame_id] = {
-                "split": f.split, "object": f.object, "environment": f.environment,
-                "top": model.classes[lab.saliency.top], "cam_class": model.classes[lab.saliency.cls],
-                "probs": [round(float(p), 4) for p in lab.saliency.probs], "source": r.source,
-                "pixels": int(r.mask.sum()), "cam_pixels": int(r.cam_mask.sum()), "grabcut_pixels": r.grabcut_pixels,
-            }  # fmt: skip
+                "split": f.split,
+                "object": f.object,
+                "environment": f.environment,
+                "top": model.classes[lab.saliency.top],
+                "cam_class": model.classes[lab.saliency.cls],
+                "probs": [round(float(p), 4) for p in lab.saliency.probs],
+                "source": r.source,
+                "pixels": int(r.mask.sum()),
+                "cam_pixels": int(r.cam_mask.sum()),
+                "grabcut_pixels": r.grabcut_pixels,
+            }
             prog.advance()
             if (i + 1) % 25 == 0:
                 write_json(log_path, log)
     done = [log["frames"][f.frame_id] for f in frames]
     log["summary"] = {
-        "frames": len(frames), "splits": list(splits),
+        "frames": len(frames),
+        "splits": list(splits),
         "fallback_to_foreground": sum(d["source"] == "foreground" for d in done),
         "empty_masks": sum(d["pixels"] == 0 for d in done),
         "top_class_is_label": sum(d["top"] == d["object"] for d in done) / len(done),
-    }  # fmt: skip
+    }
     write_json(log_path, log)
     return log["summary"]
 
 
-def _stamp(ckpt: Path, cfg: "LabelerConfig") -> str:
+def _stamp(ckpt: Path, cfg: LabelerConfig) -> str:
     h = hash_file(ckpt, hashlib.sha1())
     h.update(json.dumps({k: getattr(cfg, k) for k in ALGORITHM_FIELDS}, sort_keys=True).encode())
     return h.hexdigest()[:16]

@@ -11,6 +11,7 @@ Guided backprop is done by swapping every ``nn.ReLU`` / ``nn.ReLU6`` module of a
 :class:`GuidedReLU` for the duration of a ``with guided_relus(model):`` block (the forward pass is
 unchanged). Networks that call ``F.relu`` directly are not covered; ours use modules throughout.
 """
+
 from __future__ import annotations
 
 from contextlib import contextmanager

@@ -8,6 +8,7 @@ poses and the Labeler's masks, coloured from the images, written as PLY with a c
 - :mod:`~mfpose.model.evaluate`: distances to the simulator's object (simulation only).
 - :mod:`~mfpose.model.figure`: the turntable contact sheet.
 """
+
 from mfpose.model.carve import View, VoxelGrid
 from mfpose.model.object_model import ModelError, ObjectModel
 

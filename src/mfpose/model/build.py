@@ -1,8 +1,9 @@
 """``mfpose model build DATA RUN``: the object model from a dataset's posed frames and the Labeler's masks."""
+
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -34,7 +35,9 @@ def run_object(run: Path) -> str | None:
     return read_json_object(path, ModelError).get("object")
 
 
-def dataset_views(ds: Dataset, frames: list[Frame], mask_of: Callable[[Frame], Path], images: bool = True) -> tuple[list[View], int]:
+def dataset_views(
+    ds: Dataset, frames: list[Frame], mask_of: Callable[[Frame], Path], images: bool = True
+) -> tuple[list[View], int]:
     """The posed, masked views of ``frames`` and how many had no mask (skipped)."""
     views, missing = [], 0
     for frame in frames:
@@ -50,7 +53,8 @@ def dataset_views(ds: Dataset, frames: list[Frame], mask_of: Callable[[Frame], P
 
 
 def mask_in(folder: Path, frame: Frame) -> Path:
-    """``folder/<image path>.png`` (a Labeler's layout), else ``folder/<image path less images/>.png`` (``gt_masks/``'s)."""
+    """``folder/<image path>.png`` (a Labeler's layout), else ``folder/<image path less images/>.png``
+    (``gt_masks/``'s)."""
     rel = Path(frame.image).with_suffix(".png")
     path = folder / rel
     if not path.is_file() and rel.parts[:1] == ("images",):
@@ -65,8 +69,14 @@ def spread(frames: list[Frame], n: int) -> list[Frame]:
     return [frames[i] for i in np.linspace(0, len(frames) - 1, n).round().astype(int)]
 
 
-def build_object_model(data: Path | str, run: Path | str, cfg: ModelConfig, out: Path | str | None = None,
-                       masks: Path | str | None = None, log: Callable[[str], None] | None = None) -> dict:  # fmt: skip
+def build_object_model(
+    data: Path | str,
+    run: Path | str,
+    cfg: ModelConfig,
+    out: Path | str | None = None,
+    masks: Path | str | None = None,
+    log: Callable[[str], None] | None = None,
+) -> dict:
     """Build, save and evaluate (against the simulator's object or a stored CAD model) the model of one
     object; returns the card.
 
@@ -81,7 +91,9 @@ def build_object_model(data: Path | str, run: Path | str, cfg: ModelConfig, out:
         raise ModelError(f"{ds.root / 'dataset.json'}: no camera matrix K; the model needs the images' intrinsics")
     folder = Path(masks) if masks is not None else labeler_masks(run)
     if ds.info.get("source") == "sim" and folder.resolve() == (ds.root / "gt_masks").resolve():
-        raise ModelError(f"{folder}: the simulator's ground-truth masks are for evaluation only; build from a Labeler run")
+        raise ModelError(
+            f"{folder}: the simulator's ground-truth masks are for evaluation only; build from a Labeler run"
+        )
     if not folder.is_dir():
         raise ModelError(f"{folder}: no masks here; give a Labeler run (mfpose label run) or --masks DIR")
     objects = [c for c in ds.classes if c != NOCLASS]
@@ -91,8 +103,10 @@ def build_object_model(data: Path | str, run: Path | str, cfg: ModelConfig, out:
     frames = spread([f for f in ds.select(cfg.splits, [name]) if f.pose is not None], cfg.max_views)
     views, missing = dataset_views(ds, frames, lambda f: mask_in(folder, f))
     if len(views) < cfg.min_views:
-        raise ModelError(f"{folder}: {len(views)} of {len(frames)} {name} frames of {', '.join(cfg.splits)} have a mask "
-                         f"and a pose in the camera; the model needs at least {cfg.min_views}")  # fmt: skip
+        raise ModelError(
+            f"{folder}: {len(views)} of {len(frames)} {name} frames of {', '.join(cfg.splits)} have a mask "
+            f"and a pose in the camera; the model needs at least {cfg.min_views}"
+        )
     model = ObjectModel.build(views, cfg, log)
     model.card.update(object=name, masks=str(folder), frames_without_mask=missing, data=str(ds.root.resolve()))
     truth = reference(ds, name)
@@ -103,8 +117,10 @@ def build_object_model(data: Path | str, run: Path | str, cfg: ModelConfig, out:
     save_config(out / "config.json", cfg)
     model.card["turntable"] = str(write_turntable(model, out / "turntable.png", truth))
     write_json(out / "model.json", model.card)
-    _merge_metrics(run / "metrics.json", {k: model.card[k] for k in ("evaluation", "diameter_m", "extent_m", "views", "seconds")
-                                          if k in model.card})  # fmt: skip
+    _merge_metrics(
+        run / "metrics.json",
+        {k: model.card[k] for k in ("evaluation", "diameter_m", "extent_m", "views", "seconds") if k in model.card},
+    )
     return model.card
 
 

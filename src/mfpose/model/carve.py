@@ -6,6 +6,7 @@ intrinsics and ``mask`` ``(H, W)`` bool the object's pixels. Intersecting the ma
 loses the object wherever one mask misses it; voting keeps a voxel that most views agree on, so a few
 bad masks, and the gripper (elsewhere on the object in each grasp), are carved away.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -41,14 +42,15 @@ class View:
 
 @dataclass
 class VoxelGrid:
-    """An axis-aligned grid of ``shape`` (nx, ny, nz) cubes of side ``voxel`` (m) whose first centre is ``origin`` (3,)."""
+    """An axis-aligned grid of ``shape`` (nx, ny, nz) cubes of side ``voxel`` (m); the first centre is at
+    ``origin`` (3,)."""
 
     origin: np.ndarray
     voxel: float
     shape: tuple[int, int, int]
 
     @classmethod
-    def around(cls, low: np.ndarray, high: np.ndarray, voxel: float) -> "VoxelGrid":
+    def around(cls, low: np.ndarray, high: np.ndarray, voxel: float) -> VoxelGrid:
         """The grid of side ``voxel`` covering the box ``[low, high]``."""
         shape = tuple(int(n) for n in np.maximum(np.ceil((np.asarray(high) - low) / voxel), 1))
         return cls(np.asarray(low, dtype=np.float64) + voxel / 2, float(voxel), shape)
@@ -72,8 +74,14 @@ def vote(points: np.ndarray, views: list[View]) -> tuple[np.ndarray, np.ndarray]
         return np.where(seen > 0, covered / np.maximum(seen, 1), 0.0), seen
 
 
-def carve(views: list[View], voxel: float, threshold: float, min_views: int, search_half_extent: float,
-          coarse_voxels: int = 48) -> tuple[VoxelGrid, np.ndarray]:  # fmt: skip
+def carve(
+    views: list[View],
+    voxel: float,
+    threshold: float,
+    min_views: int,
+    search_half_extent: float,
+    coarse_voxels: int = 48,
+) -> tuple[VoxelGrid, np.ndarray]:
     """The vote field of the object on a grid of side ``voxel`` around it: ``(grid, field)``, ``field``
     of ``grid.shape`` in [0, 1] (0 where fewer than ``min_views`` views see a voxel).
 
@@ -97,8 +105,10 @@ def carve(views: list[View], voxel: float, threshold: float, min_views: int, sea
     fraction, seen = vote(centres, views)
     kept = centres[(fraction >= threshold) & (seen >= min_views)]
     if not len(kept):
-        raise ValueError(f"no voxel within {search_half_extent:g} m of the object's origin is inside "
-                         f"{threshold:.0%} of the masks that see it")  # fmt: skip
+        raise ValueError(
+            f"no voxel within {search_half_extent:g} m of the object's origin is inside "
+            f"{threshold:.0%} of the masks that see it"
+        )
     grid = VoxelGrid.around(kept.min(0) - 2 * step, kept.max(0) + 2 * step, voxel)
     fraction, seen = vote(grid.centres(), views)
     return grid, np.where(seen >= min_views, fraction, 0.0).reshape(grid.shape)

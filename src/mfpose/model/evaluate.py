@@ -1,4 +1,5 @@
 """How far a built model is from the true surface: the simulator's parts, or a dataset's CAD model (evaluation only)."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -61,7 +62,9 @@ def reference(ds: Dataset, object_name: str) -> Reference | None:
         return None
     path = (ds.root / info["model"]).resolve()
     if not path.is_relative_to(ds.root.resolve()) or not path.is_file():
-        raise ModelError(f"{ds.root / 'dataset.json'}: the model of {object_name} ({info['model']}) is not a file of the dataset")
+        raise ModelError(
+            f"{ds.root / 'dataset.json'}: the model of {object_name} ({info['model']}) is not a file of the dataset"
+        )
     try:
         mesh = trimesh.load(path, force="mesh", process=False)
     except Exception as e:  # noqa: BLE001  (trimesh's loaders raise many kinds)
@@ -94,12 +97,13 @@ def compare_to_reference(model: ObjectModel, truth: Reference, voxel_mm: float, 
     to_truth = cKDTree(points).query(built)[0] * 1000  # accuracy: is what we built there?
     to_model = cKDTree(built).query(points)[0] * 1000  # completeness: sides never seen cannot be carved
     return {
-        "model_to_mesh_mm": round(float(to_truth.mean()), 2), "mesh_to_model_mm": round(float(to_model.mean()), 2),
+        "model_to_mesh_mm": round(float(to_truth.mean()), 2),
+        "mesh_to_model_mm": round(float(to_model.mean()), 2),
         "chamfer_mm": round(float((to_truth.mean() + to_model.mean()) / 2), 2),
         "model_to_mesh_median_mm": round(float(np.median(to_truth)), 2),
         "mesh_to_model_median_mm": round(float(np.median(to_model)), 2),
         "voxel_iou": round(_solid_iou(mesh, truth.meshes, voxel_mm / 1000), 4),
-    }  # fmt: skip
+    }
 
 
 def _solid_iou(mesh, parts: list, pitch: float) -> float:

@@ -1,4 +1,5 @@
 """Pictures of a model: a turntable contact sheet of its renders (beside the simulator's object)."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -23,8 +24,9 @@ def look_at(eye: np.ndarray) -> np.ndarray:
     return np.concatenate([-R @ eye, matrix_to_quat(R)])
 
 
-def turntable(points: np.ndarray, colours: np.ndarray, radius: float, views: int = 8, size: int = 160,
-              elevation_deg: float = 25.0) -> list[np.ndarray]:  # fmt: skip
+def turntable(
+    points: np.ndarray, colours: np.ndarray, radius: float, views: int = 8, size: int = 160, elevation_deg: float = 25.0
+) -> list[np.ndarray]:
     """``views`` renders of ``points`` / ``colours`` around the z axis, the object filling the picture."""
     distance = 3.0 * radius
     f = size / 2 / (1.1 * radius / distance)

@@ -4,6 +4,7 @@
 normals and colours), ``MODEL/model.json`` (the card: extent, diameter, voxels, views, seconds, and the
 config it was built with). Coordinates are metres in the object's frame (the label's).
 """
+
 from __future__ import annotations
 
 import time
@@ -47,7 +48,7 @@ class ObjectModel:
         return float(pdist(hull).max())
 
     @classmethod
-    def build(cls, views: list[View], cfg: ModelConfig, log=None) -> "ObjectModel":
+    def build(cls, views: list[View], cfg: ModelConfig, log=None) -> ObjectModel:
         """Carve, mesh and colour the object from ``views`` (poses in the camera, masks, images)."""
         from skimage.measure import marching_cubes
 
@@ -60,18 +61,25 @@ class ObjectModel:
         if padded.max() < cfg.vote:
             raise ModelError(f"no voxel is inside {cfg.vote:.0%} of the masks that see it; the masks do not agree")
         # the vote rises inwards; "ascent" orients the faces (and skimage's normals) outwards then
-        verts, faces, normals, _ = marching_cubes(padded, level=min(cfg.vote, 1 - 1e-6), spacing=(grid.voxel,) * 3,
-                                                  gradient_direction="ascent")  # fmt: skip
+        verts, faces, normals, _ = marching_cubes(
+            padded, level=min(cfg.vote, 1 - 1e-6), spacing=(grid.voxel,) * 3, gradient_direction="ascent"
+        )
         verts = verts + grid.origin - grid.voxel  # index space (one voxel of padding) -> object frame
         colours, coloured = surface_colours(verts, normals, views, cfg)
         model = cls(verts, faces.astype(np.int64), normals, colours)
         model.card = {
-            "extent_m": (verts.max(0) - verts.min(0)).round(4).tolist(), "diameter_m": round(model.diameter, 4),
-            "voxel_mm": cfg.voxel_mm, "voxels": list(grid.shape), "occupied_voxels": int((fraction >= cfg.vote).sum()),
-            "vertices": len(verts), "faces": len(faces), "views": len(views),
-            "coloured_vertices": round(float(coloured.mean()), 4), "seconds": round(time.time() - t0, 2),
+            "extent_m": (verts.max(0) - verts.min(0)).round(4).tolist(),
+            "diameter_m": round(model.diameter, 4),
+            "voxel_mm": cfg.voxel_mm,
+            "voxels": list(grid.shape),
+            "occupied_voxels": int((fraction >= cfg.vote).sum()),
+            "vertices": len(verts),
+            "faces": len(faces),
+            "views": len(views),
+            "coloured_vertices": round(float(coloured.mean()), 4),
+            "seconds": round(time.time() - t0, 2),
             "config": cfg.to_json(),
-        }  # fmt: skip
+        }
         if log:
             log(f"model: {len(verts)} vertices from {len(views)} views in {model.card['seconds']:.1f} s")
         return model
@@ -81,15 +89,16 @@ class ObjectModel:
         import trimesh
 
         folder = Path(folder)
-        mesh = trimesh.Trimesh(self.vertices, self.faces, vertex_normals=self.normals,
-                               vertex_colors=self.colours, process=False)  # fmt: skip
+        mesh = trimesh.Trimesh(
+            self.vertices, self.faces, vertex_normals=self.normals, vertex_colors=self.colours, process=False
+        )
         cloud = trimesh.PointCloud(self.vertices, colors=self.colours)
         atomic_write(folder / MESH, lambda p: p.write_bytes(mesh.export(file_type="ply")))
         atomic_write(folder / POINTS, lambda p: p.write_bytes(_points_ply(cloud, self.normals)))
         return write_json(folder / CARD, self.card)
 
     @classmethod
-    def load(cls, folder: Path | str) -> "ObjectModel":
+    def load(cls, folder: Path | str) -> ObjectModel:
         """The model in ``folder`` (``mesh.ply`` + ``model.json``); a :class:`ModelError` names what is wrong."""
         import trimesh
 
@@ -110,7 +119,9 @@ class ObjectModel:
         return cls(vertices, faces, normals, colours, card)
 
 
-def surface_colours(verts: np.ndarray, normals: np.ndarray, views: list[View], cfg: ModelConfig) -> tuple[np.ndarray, np.ndarray]:
+def surface_colours(
+    verts: np.ndarray, normals: np.ndarray, views: list[View], cfg: ModelConfig
+) -> tuple[np.ndarray, np.ndarray]:
     """``(colours (V, 3) uint8, coloured (V,) bool)``: per vertex, the median colour over the views in
     which it is visible (in front of the surface's depth there, facing the camera, inside the mask).
     Vertices seen by no view get the median of all colours."""
@@ -150,6 +161,7 @@ def _points_ply(cloud, normals: np.ndarray) -> bytes:
     """A binary PLY of the point cloud with ``nx ny nz`` and colours (trimesh's PointCloud writes no normals)."""
     import trimesh
 
-    mesh = trimesh.Trimesh(cloud.vertices, np.zeros((0, 3), np.int64), vertex_normals=normals,
-                           vertex_colors=cloud.colors, process=False)  # fmt: skip
+    mesh = trimesh.Trimesh(
+        cloud.vertices, np.zeros((0, 3), np.int64), vertex_normals=normals, vertex_colors=cloud.colors, process=False
+    )
     return mesh.export(file_type="ply", include_attributes=True)

@@ -1,4 +1,5 @@
 """Point splatting with a z-buffer (numpy): the model seen by a camera, for depth tests and pictures."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -22,8 +23,15 @@ def depth_map(points: np.ndarray, K: np.ndarray, pose: np.ndarray, size: tuple[i
     return depth
 
 
-def render_points(points: np.ndarray, colours: np.ndarray, K: np.ndarray, pose: np.ndarray, size: tuple[int, int],
-                  background: tuple[int, int, int] = (255, 255, 255), splat: int = 2) -> np.ndarray:  # fmt: skip
+def render_points(
+    points: np.ndarray,
+    colours: np.ndarray,
+    K: np.ndarray,
+    pose: np.ndarray,
+    size: tuple[int, int],
+    background: tuple[int, int, int] = (255, 255, 255),
+    splat: int = 2,
+) -> np.ndarray:
     """``(H, W, 3)`` uint8 picture of coloured ``points`` (N, 3) / ``colours`` (N, 3) uint8, nearest first."""
     view = View(K, pose, np.zeros(size, bool))
     u, v, z, inside = view.project(points)

@@ -6,6 +6,7 @@ The pose is updated on the tangent space: ``T = exp(xi) ∘ T0`` with ``xi`` = (
 vector) in the camera frame, by Adam. Conventions: poses ``(7,)`` = object in the OpenCV camera,
 ``[x, y, z, qx, qy, qz, qw]``; ``K`` (3, 3); masks ``(H, W)`` bool; images ``(H, W, 3)`` uint8.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -44,9 +45,19 @@ def silhouette_iou(model: ObjectModel, pose: np.ndarray, K: np.ndarray, mask: np
     return float((rendered & mask).sum() / union) if union else 0.0
 
 
-def refine_pose(model: ObjectModel, image: np.ndarray | None, mask: np.ndarray, K: np.ndarray, pose: np.ndarray,
-                steps: int = 60, points: int = 800, crop: int = 64, colour_weight: float = 0.5, lr: float = 0.02,
-                seed: int = 0) -> Refined:  # fmt: skip
+def refine_pose(
+    model: ObjectModel,
+    image: np.ndarray | None,
+    mask: np.ndarray,
+    K: np.ndarray,
+    pose: np.ndarray,
+    steps: int = 60,
+    points: int = 800,
+    crop: int = 64,
+    colour_weight: float = 0.5,
+    lr: float = 0.02,
+    seed: int = 0,
+) -> Refined:
     """Refine ``pose`` so that the model's silhouette matches ``mask`` (and its colours ``image``, when given).
 
     ``points`` surface points are used, on a ``crop`` x ``crop`` grid over the mask's box (and the
@@ -126,11 +137,15 @@ def _bilinear(image: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
     """``image`` (H, W, 3) at ``uv`` (N, 2) pixel coordinates, bilinear and differentiable in ``uv``."""
     h, w = image.shape[:2]
     grid = torch.stack([2 * uv[:, 0] / w - 1, 2 * uv[:, 1] / h - 1], -1)[None, None]  # pixel i spans [i, i + 1)
-    out = torch.nn.functional.grid_sample(image.permute(2, 0, 1)[None], grid, align_corners=False, padding_mode="border")
+    out = torch.nn.functional.grid_sample(
+        image.permute(2, 0, 1)[None], grid, align_corners=False, padding_mode="border"
+    )
     return out[0, :, 0].T
 
 
-def _visible(model: ObjectModel, R: torch.Tensor, t: torch.Tensor, K: np.ndarray, size, pick: np.ndarray) -> torch.Tensor:
+def _visible(
+    model: ObjectModel, R: torch.Tensor, t: torch.Tensor, K: np.ndarray, size, pick: np.ndarray
+) -> torch.Tensor:
     """Which of the picked points face the camera and pass a depth test against the whole surface."""
     pose = np.concatenate([t.numpy().astype(np.float64), matrix_to_quat(R.numpy().astype(np.float64))])
     depth = depth_map(model.vertices, K, pose, size)

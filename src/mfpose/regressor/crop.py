@@ -7,6 +7,7 @@ depth, centred on the object's projection through the camera model. In training 
 from the label (jittered, which is also the sibling's spatial augmentation); at inference from the
 position sibling's own prediction, so no mask, CAM or robot state is needed.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -30,14 +31,21 @@ class ObjectCropper:
         self.extent, self.size = float(extent), int(size)
 
     def to_json(self) -> dict:
-        return {"K": self.K.tolist(), "camera_to_robot": pose_inverse(self.inv_cam).tolist(),
-                "origins": {k: v.tolist() for k, v in self.origins.items()}, "extent": self.extent, "size": self.size}  # fmt: skip
+        return {
+            "K": self.K.tolist(),
+            "camera_to_robot": pose_inverse(self.inv_cam).tolist(),
+            "origins": {k: v.tolist() for k, v in self.origins.items()},
+            "extent": self.extent,
+            "size": self.size,
+        }
 
     @classmethod
-    def from_json(cls, d: dict) -> "ObjectCropper":
+    def from_json(cls, d: dict) -> ObjectCropper:
         return cls(d["K"], d["camera_to_robot"], d["origins"], d["extent"], d["size"])
 
-    def boxes(self, positions: np.ndarray, objects: list[str], jitter: float = 0.0, gen: torch.Generator | None = None) -> torch.Tensor:
+    def boxes(
+        self, positions: np.ndarray, objects: list[str], jitter: float = 0.0, gen: torch.Generator | None = None
+    ) -> torch.Tensor:
         """``(B, 5)`` roi boxes ``[index, x1, y1, x2, y2]`` around label positions ``(B, 3)`` of ``objects``.
 
         ``jitter`` shifts each centre by up to that fraction of the window and scales it by up to ``1 ± jitter``.
@@ -53,7 +61,16 @@ class ObjectCropper:
             r = torch.rand(len(positions), 3, generator=gen).numpy() * 2 - 1
             centre = centre + r[:, :2] * jitter * 2 * half[:, None]
             half = half * (1 + jitter * r[:, 2])
-        b = np.stack([np.arange(len(positions)), centre[:, 0] - half, centre[:, 1] - half, centre[:, 0] + half, centre[:, 1] + half], 1)
+        b = np.stack(
+            [
+                np.arange(len(positions)),
+                centre[:, 0] - half,
+                centre[:, 1] - half,
+                centre[:, 0] + half,
+                centre[:, 1] + half,
+            ],
+            1,
+        )
         return torch.tensor(b, dtype=torch.float32)
 
     def crop(self, images: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:

@@ -1,5 +1,6 @@
 """``mfpose evaluate RUN``: per-split pose errors of a trained Regressor, the mean-pose baseline beside
 them, ``predictions.csv``, plots, and the run's ``metrics.json`` (SPEC §7, §12)."""
+
 from __future__ import annotations
 
 import csv
@@ -39,22 +40,45 @@ def evaluate_regressor(run: Path, data: Path | None = None) -> dict:
         rows += [(f, split, p, t, pc, rd) for f, p, t, pc, rd in zip(frames, pred, true, pos, rot)]
     _write_predictions(run / "predictions.csv", rows)
     _plots(run / "plots", preds)
-    return merge_metrics(run, {
-        "splits": results, "mean_pose_baseline": baseline,
-        "regressor": {"data": str(data), "objects": cfg.objects, "input": cfg.input, "loss": cfg.loss,
-                      "backbone": cfg.backbone, "base_end": cfg.end, "split": cfg.split, "profile": cfg.profile,
-                      "orientation_crop": cfg.orientation_crop},
-    })  # fmt: skip
+    return merge_metrics(
+        run,
+        {
+            "splits": results,
+            "mean_pose_baseline": baseline,
+            "regressor": {
+                "data": str(data),
+                "objects": cfg.objects,
+                "input": cfg.input,
+                "loss": cfg.loss,
+                "backbone": cfg.backbone,
+                "base_end": cfg.end,
+                "split": cfg.split,
+                "profile": cfg.profile,
+                "orientation_crop": cfg.orientation_crop,
+            },
+        },
+    )
 
 
 def _write_predictions(path: Path, rows) -> None:
     cols = ["x", "y", "z", "qx", "qy", "qz", "qw"]
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["frame_id", "split", "object", *(f"true_{c}" for c in cols), *(f"pred_{c}" for c in cols),
-                "position_cm", "orientation_deg"])  # fmt: skip
+    w.writerow(
+        [
+            "frame_id",
+            "split",
+            "object",
+            *(f"true_{c}" for c in cols),
+            *(f"pred_{c}" for c in cols),
+            "position_cm",
+            "orientation_deg",
+        ]
+    )
     for f, split, p, t, pc, rd in rows:
-        w.writerow([f.frame_id, split, f.object, *(f"{v:.6f}" for v in t), *(f"{v:.6f}" for v in p), f"{pc:.4f}", f"{rd:.4f}"])
+        w.writerow(
+            [f.frame_id, split, f.object, *(f"{v:.6f}" for v in t), *(f"{v:.6f}" for v in p), f"{pc:.4f}", f"{rd:.4f}"]
+        )
     write_text(path, buf.getvalue())
 
 
@@ -80,7 +104,10 @@ def _plots(folder: Path, preds: dict) -> None:
     if "test" not in preds:
         return
     pred, true = preds["test"]
-    ep, et = Rotation.from_quat(pred[:, 3:]).as_euler("xyz", degrees=True), Rotation.from_quat(true[:, 3:]).as_euler("xyz", degrees=True)
+    ep, et = (
+        Rotation.from_quat(pred[:, 3:]).as_euler("xyz", degrees=True),
+        Rotation.from_quat(true[:, 3:]).as_euler("xyz", degrees=True),
+    )
     fig, axes = plt.subplots(2, 3, figsize=(11, 6.5))
     series = [(true[:, i] * 100, pred[:, i] * 100, f"{a} (cm)") for i, a in enumerate("xyz")]
     series += [(et[:, i], ep[:, i], f"{a} (deg)") for i, a in enumerate(("roll", "pitch", "yaw"))]

@@ -5,6 +5,7 @@ Everything here serves both training (:mod:`mfpose.regressor.train`) and its use
 the one schema of :func:`mfpose.io.save_stage_checkpoint` (model, optimiser, step, RNG states,
 config), plus the label normalisation (``position_mean``, ``position_std``) and the object cropper.
 """
+
 from __future__ import annotations
 
 import json
@@ -37,7 +38,9 @@ def select_frames(ds: Dataset, cfg: RegressorConfig) -> dict[str, list[Frame]]:
     objects = [c for c in ds.classes if c != NOCLASS] if cfg.objects == "all" else [cfg.objects]
     missing = [o for o in objects if o not in ds.classes]
     if missing:
-        raise RegressorError(f"{ds.root}: no object {missing[0]!r}; it has {', '.join(c for c in ds.classes if c != NOCLASS)}")
+        raise RegressorError(
+            f"{ds.root}: no object {missing[0]!r}; it has {', '.join(c for c in ds.classes if c != NOCLASS)}"
+        )
     frames = [f for f in ds.select(objects=objects) if f.pose is not None]
     if cfg.split == "positions":
         frames = _resplit_by_position(frames, cfg.seed)
@@ -66,7 +69,9 @@ def image_paths(ds: Dataset, frames: list[Frame], cfg: RegressorConfig, training
     if cfg.input not in ("raw", "segmented"):
         raise RegressorError(f"unknown input {cfg.input!r}; choose raw or segmented")
     if cfg.paste_backgrounds and cfg.input != "raw":
-        raise RegressorError("--paste-backgrounds trains on pasted segmented images to run on raw ones; use it with --input raw")
+        raise RegressorError(
+            "--paste-backgrounds trains on pasted segmented images to run on raw ones; use it with --input raw"
+        )
     if cfg.input == "raw" and not (training and cfg.paste_backgrounds):
         return [ds.image_path(f) for f in frames]
     if not cfg.segmented_dir:
@@ -92,8 +97,13 @@ def build_model(cfg: RegressorConfig) -> nn.Module:
     if cfg.pretrained or cfg.weights:
         base.freeze()
     if cfg.architecture == "vggsibs":
-        return VGGSibs(base, rotation_head=cfg.rotation_head, width=cfg.width, dropout=cfg.dropout,
-                       orientation_end=cfg.orientation_end)  # fmt: skip
+        return VGGSibs(
+            base,
+            rotation_head=cfg.rotation_head,
+            width=cfg.width,
+            dropout=cfg.dropout,
+            orientation_end=cfg.orientation_end,
+        )
     if cfg.architecture == "unified":
         return UnifiedRegressor(base, width=cfg.width, dropout=cfg.dropout)
     raise RegressorError(f"unknown architecture {cfg.architecture!r}; choose vggsibs or unified")
@@ -102,8 +112,15 @@ def build_model(cfg: RegressorConfig) -> nn.Module:
 def load_checkpoint(path: Path) -> dict:
     """A Regressor checkpoint, its ``config`` a :class:`RegressorConfig`; one clear :class:`RegressorError`
     when it is missing, not an mfpose checkpoint, or another stage's."""
-    state = load_stage_checkpoint(path, RegressorError, "Regressor", "mfpose regress train", CHECKPOINT_FORMAT,
-                                  CHECKPOINT_VERSION, upgrades={"mfpose-regressor-1": _from_regressor_1})  # fmt: skip
+    state = load_stage_checkpoint(
+        path,
+        RegressorError,
+        "Regressor",
+        "mfpose regress train",
+        CHECKPOINT_FORMAT,
+        CHECKPOINT_VERSION,
+        upgrades={"mfpose-regressor-1": _from_regressor_1},
+    )
     state["config"] = RegressorConfig.from_json(json.loads(state["config"]))
     state["history"] = json.loads(state["history"])
     return state
@@ -112,12 +129,22 @@ def load_checkpoint(path: Path) -> dict:
 def _from_regressor_1(old: dict) -> dict:
     """A checkpoint of the layout before the stages shared one schema (runs of the thesis28 grid) in this one;
     an incomplete one is returned as it is (and refused as an older layout)."""
-    if not {"model", "optimizer", "step", "generator", "torch_rng", "config", "position_mean", "position_std"} <= set(old):
+    if not {"model", "optimizer", "step", "generator", "torch_rng", "config", "position_mean", "position_std"} <= set(
+        old
+    ):
         return old
     config = old.get("config") if isinstance(old.get("config"), dict) else {}
     done = int(old.get("step", 0)) >= int(config.get("iterations", 0))
-    return {**{k: v for k, v in old.items() if k != "generator"}, "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
-            "scheduler": None, "config": json.dumps(config), "rng": old.get("generator"), "history": "[]", "done": done}  # fmt: skip
+    return {
+        **{k: v for k, v in old.items() if k != "generator"},
+        "format": CHECKPOINT_FORMAT,
+        "version": CHECKPOINT_VERSION,
+        "scheduler": None,
+        "config": json.dumps(config),
+        "rng": old.get("generator"),
+        "history": "[]",
+        "done": done,
+    }
 
 
 def load_regressor(run: Path):
@@ -132,14 +159,17 @@ def load_regressor(run: Path):
     try:
         model.load_state_dict(ck["model"])
     except RuntimeError as e:
-        raise RegressorError(f"{run}/checkpoint.pt does not fit a {cfg.architecture} on {cfg.backbone}: {str(e)[:120]}") from None
+        raise RegressorError(
+            f"{run}/checkpoint.pt does not fit a {cfg.architecture} on {cfg.backbone}: {str(e)[:120]}"
+        ) from None
     cropper = None if ck["crop"] is None else ObjectCropper.from_json(ck["crop"])
     return model.eval(), cfg, (ck["position_mean"], ck["position_std"]), cropper
 
 
 @torch.no_grad()
-def predict_poses(model: nn.Module, norm, images: torch.Tensor, cropper=None, objects: list[str] | None = None,
-                  batch: int = 16) -> np.ndarray:  # fmt: skip
+def predict_poses(
+    model: nn.Module, norm, images: torch.Tensor, cropper=None, objects: list[str] | None = None, batch: int = 16
+) -> np.ndarray:
     """Poses ``(N, 7)`` of images ``(N, 3, H, W)`` in ``[0, 1]``.
 
     One pass through the base feeds both siblings; with a ``cropper``, a second pass on the crop around
@@ -160,5 +190,13 @@ def predict_poses(model: nn.Module, norm, images: torch.Tensor, cropper=None, ob
     return torch.cat(out).double().numpy() if out else np.zeros((0, 7))
 
 
-__all__ = ["RegressorError", "select_frames", "image_paths", "input_size", "build_model", "load_checkpoint",
-           "load_regressor", "predict_poses"]  # fmt: skip
+__all__ = [
+    "RegressorError",
+    "select_frames",
+    "image_paths",
+    "input_size",
+    "build_model",
+    "load_checkpoint",
+    "load_regressor",
+    "predict_poses",
+]

@@ -12,6 +12,7 @@ Both use batch-norm and dropout (keep 0.75). Adaptive pooling makes the model in
 Positions are predicted in the units of the training labels after standardisation; the caller keeps
 the mean and scale (see :mod:`mfpose.regressor.train`).
 """
+
 from __future__ import annotations
 
 import torch
@@ -25,7 +26,11 @@ DROPOUT = 0.25  # the thesis' keep probability 0.75
 def _conv_block(c_in: int, c_out: int, n_convs: int) -> nn.Sequential:
     layers: list[nn.Module] = []
     for i in range(n_convs):
-        layers += [nn.Conv2d(c_in if i == 0 else c_out, c_out, 3, padding=1, bias=False), nn.BatchNorm2d(c_out), nn.ReLU(inplace=True)]
+        layers += [
+            nn.Conv2d(c_in if i == 0 else c_out, c_out, 3, padding=1, bias=False),
+            nn.BatchNorm2d(c_out),
+            nn.ReLU(inplace=True),
+        ]
     layers.append(nn.MaxPool2d(2, ceil_mode=True))
     return nn.Sequential(*layers)
 
@@ -33,17 +38,30 @@ def _conv_block(c_in: int, c_out: int, n_convs: int) -> nn.Sequential:
 class PositionSibling(nn.Module):
     """One conv/pool block, then four FC layers to a linear ``(B, 3)`` position."""
 
-    def __init__(self, in_channels: int, width: int = 128, grid: tuple[int, int] = (4, 6), fc: int = 512,
-                 dropout: float = DROPOUT):  # fmt: skip
+    def __init__(
+        self,
+        in_channels: int,
+        width: int = 128,
+        grid: tuple[int, int] = (4, 6),
+        fc: int = 512,
+        dropout: float = DROPOUT,
+    ):
         super().__init__()
         self.features = nn.Sequential(_conv_block(in_channels, width, 2), nn.AdaptiveAvgPool2d(grid), nn.Flatten())
         n = width * grid[0] * grid[1]
         self.head = nn.Sequential(
-            nn.Linear(n, fc), nn.BatchNorm1d(fc), nn.ReLU(inplace=True), nn.Dropout(dropout),
-            nn.Linear(fc, fc // 2), nn.BatchNorm1d(fc // 2), nn.ReLU(inplace=True), nn.Dropout(dropout),
-            nn.Linear(fc // 2, fc // 4), nn.ReLU(inplace=True),
+            nn.Linear(n, fc),
+            nn.BatchNorm1d(fc),
+            nn.ReLU(inplace=True),
+            nn.Dropout(dropout),
+            nn.Linear(fc, fc // 2),
+            nn.BatchNorm1d(fc // 2),
+            nn.ReLU(inplace=True),
+            nn.Dropout(dropout),
+            nn.Linear(fc // 2, fc // 4),
+            nn.ReLU(inplace=True),
             nn.Linear(fc // 4, 3),
-        )  # fmt: skip
+        )
 
     def forward(self, f: torch.Tensor) -> torch.Tensor:
         return self.head(self.features(f))
@@ -52,22 +70,35 @@ class PositionSibling(nn.Module):
 class OrientationSibling(nn.Module):
     """Two conv/pool blocks (twice the position sibling's), then FC and the rotation head -> ``(B, 4)``."""
 
-    def __init__(self, in_channels: int, width: int = 128, grid: tuple[int, int] = (2, 3), fc: int = 256,
-                 rotation_head: str = "quat", dropout: float = DROPOUT):  # fmt: skip
+    def __init__(
+        self,
+        in_channels: int,
+        width: int = 128,
+        grid: tuple[int, int] = (2, 3),
+        fc: int = 256,
+        rotation_head: str = "quat",
+        dropout: float = DROPOUT,
+    ):
         super().__init__()
         if rotation_head not in ROTATION_HEADS:
             raise ValueError(f"unknown rotation head {rotation_head!r}; choose from {', '.join(ROTATION_HEADS)}")
         self.rotation_head = rotation_head
         self.features = nn.Sequential(
-            _conv_block(in_channels, width, 2), _conv_block(width, 2 * width, 2),
-            nn.AdaptiveAvgPool2d(grid), nn.Flatten(),
-        )  # fmt: skip
+            _conv_block(in_channels, width, 2),
+            _conv_block(width, 2 * width, 2),
+            nn.AdaptiveAvgPool2d(grid),
+            nn.Flatten(),
+        )
         n = 2 * width * grid[0] * grid[1]
         out = {"quat": 4, "6d": 6, "9d": 9}[rotation_head]
         self.head = nn.Sequential(
-            nn.Linear(n, fc), nn.BatchNorm1d(fc), nn.ReLU(inplace=True), nn.Dropout(dropout),
-            nn.BatchNorm1d(fc), nn.Linear(fc, out),
-        )  # fmt: skip
+            nn.Linear(n, fc),
+            nn.BatchNorm1d(fc),
+            nn.ReLU(inplace=True),
+            nn.Dropout(dropout),
+            nn.BatchNorm1d(fc),
+            nn.Linear(fc, out),
+        )
 
     def forward(self, f: torch.Tensor) -> torch.Tensor:
         z = self.head(self.features(f))
@@ -121,14 +152,21 @@ class VGGSibs(nn.Module):
     [torch.Size([2, 3]), torch.Size([2, 4])]
     """
 
-    def __init__(self, base: nn.Module, rotation_head: str = "quat", width: int = 128, dropout: float = DROPOUT,
-                 orientation_end: str | None = None):  # fmt: skip
+    def __init__(
+        self,
+        base: nn.Module,
+        rotation_head: str = "quat",
+        width: int = 128,
+        dropout: float = DROPOUT,
+        orientation_end: str | None = None,
+    ):
         super().__init__()
         self.base = base
         self.orientation_end = orientation_end  # None: both siblings read the base's last layer
         self.position = PositionSibling(base.channels, width, dropout=dropout)
-        self.orientation = OrientationSibling(base.channels_at(orientation_end), width, rotation_head=rotation_head,
-                                              dropout=dropout)  # fmt: skip
+        self.orientation = OrientationSibling(
+            base.channels_at(orientation_end), width, rotation_head=rotation_head, dropout=dropout
+        )
 
     def orientation_features(self, images: torch.Tensor) -> torch.Tensor:
         return self.base(images, self.orientation_end)
@@ -150,8 +188,12 @@ class UnifiedRegressor(nn.Module):
         super().__init__()
         self.base = base
         self.orientation_end = None
-        self.features = nn.Sequential(nn.Conv2d(base.channels, width, 3, padding=1), nn.ReLU(inplace=True),
-                                      nn.AdaptiveAvgPool2d((4, 6)), nn.Flatten())  # fmt: skip
+        self.features = nn.Sequential(
+            nn.Conv2d(base.channels, width, 3, padding=1),
+            nn.ReLU(inplace=True),
+            nn.AdaptiveAvgPool2d((4, 6)),
+            nn.Flatten(),
+        )
         dims = [width * 24, fc, fc, fc // 2, fc // 2, fc // 4]
         layers: list[nn.Module] = []
         for a, b in zip(dims[:-1], dims[1:]):

@@ -9,6 +9,7 @@ The run folder holds ``config.json`` (everything needed to repeat the run) and `
 (:mod:`mfpose.regressor.predict`; written atomically every ``checkpoint_every`` steps, loaded with
 ``weights_only=True``), then ``predictions.csv``, ``metrics.json`` and ``plots/`` from the evaluation.
 """
+
 from __future__ import annotations
 
 import json
@@ -27,8 +28,16 @@ from mfpose.data.masks import read_mask
 from mfpose.data.paths import frame_output
 from mfpose.io import restore_stage_checkpoint, save_stage_checkpoint, write_json
 from mfpose.losses import pose_loss
-from mfpose.regressor.predict import (CHECKPOINT_FORMAT, CHECKPOINT_VERSION, RegressorError, build_model, image_paths,
-                                      input_size, load_checkpoint, select_frames)  # fmt: skip
+from mfpose.regressor.predict import (
+    CHECKPOINT_FORMAT,
+    CHECKPOINT_VERSION,
+    RegressorError,
+    build_model,
+    image_paths,
+    input_size,
+    load_checkpoint,
+    select_frames,
+)
 from mfpose.training import StageProgress, train_steps
 
 ORIENTATION_SCALE, ORIENTATION_PAD = (0.85, 1.15), 0.1  # the orientation sibling's spatial augmentation
@@ -50,7 +59,9 @@ def load_backgrounds(folder: Path | str, size: tuple[int, int]) -> list[torch.Te
         if img is None:
             raise RegressorError(f"{p}: not a readable image")
         s = max(2 * size[0] / img.shape[0], 2 * size[1] / img.shape[1])
-        img = cv2.resize(img, (max(1, round(img.shape[1] * s)), max(1, round(img.shape[0] * s))), interpolation=cv2.INTER_AREA)
+        img = cv2.resize(
+            img, (max(1, round(img.shape[1] * s)), max(1, round(img.shape[0] * s))), interpolation=cv2.INTER_AREA
+        )
         out.append(torch.from_numpy(np.ascontiguousarray(img[..., ::-1].transpose(2, 0, 1))).float().div_(255))
     return out
 
@@ -65,7 +76,11 @@ def object_masks(frames: list[Frame], images: torch.Tensor, cfg: RegressorConfig
     h, w = images.shape[-2:]
     out = torch.empty(len(frames), 1, h, w)
     for i, f in enumerate(frames):
-        m = read_mask(frame_output(cfg.paste_masks, ".", f, ".png"), error=RegressorError, hint="--paste-masks needs one per training image")
+        m = read_mask(
+            frame_output(cfg.paste_masks, ".", f, ".png"),
+            error=RegressorError,
+            hint="--paste-masks needs one per training image",
+        )
         out[i, 0] = torch.from_numpy(cv2.resize(m.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA))
     return out
 
@@ -81,7 +96,9 @@ def make_cropper(ds: Dataset, cfg: RegressorConfig):
     objects = [c for c in ds.classes if c != NOCLASS]
     origins = {o: ds.origin_pose(o) for o in objects}
     if ds.K is None or ds.camera_to_robot is None or any(v is None for v in origins.values()):
-        raise RegressorError(f"{ds.root}: --orientation-crop needs the camera model and every object's origin pose in dataset.json")
+        raise RegressorError(
+            f"{ds.root}: --orientation-crop needs the camera model and every object's origin pose in dataset.json"
+        )
     (h, w), (h2, w2) = ds.image_size, input_size(ds, cfg)
     K = np.diag([w2 / w, h2 / h, 1.0]) @ ds.K
     return ObjectCropper(K, ds.camera_to_robot, origins, cfg.crop_extent, cfg.orientation_crop)
@@ -123,8 +140,9 @@ class _Siblings(nn.Module):
 # ----------------------------------------------------------------------------- augmented base features
 
 
-def augmented_features(model, images: torch.Tensor, gen: torch.Generator, crop=None, paste=None,
-                       batch: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
+def augmented_features(
+    model, images: torch.Tensor, gen: torch.Generator, crop=None, paste=None, batch: int | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Base features of one augmented copy of ``images``, for the position and the orientation sibling.
 
     Pasted on a photo when ``paste = (masks, backgrounds)`` (:func:`paste_on_backgrounds`), colour
@@ -154,8 +172,9 @@ def orientation_view(images: torch.Tensor, gen: torch.Generator, crop: tuple | N
     return cropper.crop(images, cropper.boxes(positions, objects, jitter=cropper.jitter, gen=gen))
 
 
-def augmented_feature_cache(model, images: torch.Tensor, copies: int, gen: torch.Generator, crop=None, progress=None,
-                            paste=None):  # fmt: skip
+def augmented_feature_cache(
+    model, images: torch.Tensor, copies: int, gen: torch.Generator, crop=None, progress=None, paste=None
+):
     """Base features of ``copies`` augmented versions of each image (:func:`augmented_features`):
     ``(copies, N, C, h, w)`` twice, float16."""
     f_pos, f_ori = [], []
@@ -173,9 +192,22 @@ def augmented_feature_cache(model, images: torch.Tensor, copies: int, gen: torch
 
 
 def _save_checkpoint(path: Path, model, opt, step, gen, cfg, norm, cropper) -> None:
-    save_stage_checkpoint(path, CHECKPOINT_FORMAT, CHECKPOINT_VERSION, model, opt, None, step, cfg.to_json(), gen, [],
-                          step >= cfg.iterations, position_mean=norm[0], position_std=norm[1],
-                          crop=None if cropper is None else cropper.to_json())  # fmt: skip
+    save_stage_checkpoint(
+        path,
+        CHECKPOINT_FORMAT,
+        CHECKPOINT_VERSION,
+        model,
+        opt,
+        None,
+        step,
+        cfg.to_json(),
+        gen,
+        [],
+        step >= cfg.iterations,
+        position_mean=norm[0],
+        position_std=norm[1],
+        crop=None if cropper is None else cropper.to_json(),
+    )
 
 
 def _dist():
@@ -208,7 +240,9 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
     splits = select_frames(ds, cfg)
     _check_run_folder(run, cfg)
     if rank == 0:
-        write_json(run / "config.json", {**cfg.to_json(), "data": str(data), "image_size": list(ds.image_size)})  # the tracker checks it
+        write_json(
+            run / "config.json", {**cfg.to_json(), "data": str(data), "image_size": list(ds.image_size)}
+        )  # the tracker checks it
 
     torch.manual_seed(cfg.seed)
     model = build_model(cfg)
@@ -234,7 +268,11 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
     cropper = make_cropper(ds, cfg)
     if cropper is not None:
         cropper.jitter = cfg.crop_jitter
-    crop_of = (lambda i: None) if cropper is None else (lambda i: (cropper, targets[i, :3].numpy(), [train[shard[j]].object for j in i]))
+    crop_of = (
+        (lambda i: None)
+        if cropper is None
+        else (lambda i: (cropper, targets[i, :3].numpy(), [train[shard[j]].object for j in i]))
+    )
     siblings = _Siblings(model)
     trainer = torch.nn.parallel.DistributedDataParallel(siblings) if world > 1 else siblings
     with StageProgress(show_progress and rank == 0) as prog:
@@ -244,8 +282,9 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
                 raise RegressorError("the feature cache needs a frozen pretrained base; use --no-feature-cache")
             prog.stage("caching base features", cfg.augment_copies)
             cache_gen = torch.Generator().manual_seed(cfg.seed + 2)  # the same cache on every resume
-            cache = augmented_feature_cache(model, images, cfg.augment_copies, cache_gen, crop_of(torch.arange(len(shard))),
-                                            prog.advance, paste)  # fmt: skip
+            cache = augmented_feature_cache(
+                model, images, cfg.augment_copies, cache_gen, crop_of(torch.arange(len(shard))), prog.advance, paste
+            )
 
         def train_step(i: int) -> dict[str, float]:
             idx = torch.randint(0, len(shard), (min(cfg.batch_size, len(shard)),), generator=gen)
@@ -253,8 +292,9 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
                 k = torch.randint(0, cfg.augment_copies, (len(idx),), generator=gen)
                 f_pos, f_ori = cache[0][k, idx].float(), cache[1][k, idx].float()
             else:
-                f_pos, f_ori = augmented_features(model, images[idx], gen, crop_of(idx),
-                                                  None if paste is None else (paste[0][idx], paste[1]))
+                f_pos, f_ori = augmented_features(
+                    model, images[idx], gen, crop_of(idx), None if paste is None else (paste[0][idx], paste[1])
+                )
             pred_p, pred_q = trainer(f_pos, f_ori)
             lp, lq = pose_loss(cfg.loss, pred_p, pred_q, targets_p[idx], targets[idx, 3:])
             opt.zero_grad(set_to_none=True)
@@ -273,5 +313,12 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
     return run if rank == 0 else None
 
 
-__all__ = ["train_regressor", "load_backgrounds", "object_masks", "make_cropper", "augmented_features",
-           "augmented_feature_cache", "orientation_view"]  # fmt: skip
+__all__ = [
+    "train_regressor",
+    "load_backgrounds",
+    "object_masks",
+    "make_cropper",
+    "augmented_features",
+    "augmented_feature_cache",
+    "orientation_view",
+]

@@ -18,6 +18,7 @@ Run layout::
     RUN/segmenter/overlays/...      on request: Appendix B pictures of test and test2 frames
     RUN/segmented/<image path>      the segmented images; segment_log.json beside them
 """
+
 from mfpose.config import SegmenterConfig
 from mfpose.segmenter.models import BACKGROUND, FaithfulSegmenter, FastSegmenter, build_model
 from mfpose.segmenter.predict import Segmenter, apply_mask, latency_ms, segment_dataset, segmented_path
@@ -32,6 +33,19 @@ def __getattr__(name: str):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["BACKGROUND", "SegmenterConfig", "Segmenter", "SegmenterError", "FastSegmenter", "FaithfulSegmenter",
-           "build_model", "train_segmenter", "load_model", "segment_dataset", "segmented_path", "apply_mask",
-           "latency_ms", "evaluate_segmenter"]  # fmt: skip
+__all__ = [
+    "BACKGROUND",
+    "SegmenterConfig",
+    "Segmenter",
+    "SegmenterError",
+    "FastSegmenter",
+    "FaithfulSegmenter",
+    "build_model",
+    "train_segmenter",
+    "load_model",
+    "segment_dataset",
+    "segmented_path",
+    "apply_mask",
+    "latency_ms",
+    "evaluate_segmenter",
+]

@@ -13,10 +13,11 @@ started from. On request, overlays of test and test2 frames (thesis Appendix B) 
 ``RUN/segmenter/overlays/<split>/<frame_id>.png``: the image with the predicted mask tinted and
 outlined and the ground truth outlined in white, and the predicted mask beside it.
 """
+
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 import torch
@@ -60,8 +61,15 @@ def overlay_picture(image: np.ndarray, pred: np.ndarray, gt: np.ndarray) -> np.n
     return np.concatenate([left, gap, colour_mask(pred)], 1)
 
 
-def evaluate_segmenter(data: Path | str, run: Path | str, overlays: int = 0, splits: Sequence[str] | None = None,
-                       latency_repeats: int = 20, show_progress: bool = True, batch: int = 8) -> dict:  # fmt: skip
+def evaluate_segmenter(
+    data: Path | str,
+    run: Path | str,
+    overlays: int = 0,
+    splits: Sequence[str] | None = None,
+    latency_repeats: int = 20,
+    show_progress: bool = True,
+    batch: int = 8,
+) -> dict:
     """Mean IoU per split and object of the Segmenter of ``run`` on ``data`` (every split by default),
     the Labeler's IoU on the same frames, the latency, ``overlays`` pictures of test and test2 frames;
     merges ``segmenter_iou`` and ``segmenter`` into ``RUN/metrics.json`` and returns what it merged."""
@@ -74,7 +82,9 @@ def evaluate_segmenter(data: Path | str, run: Path | str, overlays: int = 0, spl
     frames = segment_frames(ds, seg.classes, splits)
     if not any(f.object != NOCLASS for f in frames):
         raise SegmenterError(f"{data}: no images of {', '.join(seg.classes[1:])} to evaluate the Segmenter on")
-    pictures = overlay_frames(ds, seg.classes, overlays) if splits is None or set(OVERLAY_SPLITS) & set(splits) else set()
+    pictures = (
+        overlay_frames(ds, seg.classes, overlays) if splits is None or set(OVERLAY_SPLITS) & set(splits) else set()
+    )
     rows = []  # (frame, Segmenter IoU | None for noclass, Labeler IoU | None, prediction empty)
     with StageProgress(show_progress) as prog:
         prog.stage("evaluating the Segmenter", len(frames))
@@ -92,7 +102,12 @@ def evaluate_segmenter(data: Path | str, run: Path | str, overlays: int = 0, spl
                 rows.append((f, iou(own, gt), lab_iou, not own.any()))
                 if f.frame_id in pictures:
                     picture = overlay_picture(image, pred, gt)
-                    write_image(inside(segmenter_dir(run) / "overlays" / f.split, f"{f.frame_id}.png", f"frame_id {f.frame_id!r}"), picture)
+                    write_image(
+                        inside(
+                            segmenter_dir(run) / "overlays" / f.split, f"{f.frame_id}.png", f"frame_id {f.frame_id!r}"
+                        ),
+                        picture,
+                    )
             prog.advance(len(chunk))
 
     details: dict = {"splits": {}}
@@ -101,23 +116,38 @@ def evaluate_segmenter(data: Path | str, run: Path | str, overlays: int = 0, spl
         entry: dict = {"n": len(srows), "iou": _mean([r[1] for r in srows]), "objects": {}}
         for obj in sorted({r[0].object for r in srows}):
             orows = [r for r in srows if r[0].object == obj]
-            entry["objects"][obj] = {"n": len(orows), "iou": _mean([r[1] for r in orows]),
-                                     "empty_predictions": sum(r[3] for r in orows)}  # fmt: skip
+            entry["objects"][obj] = {
+                "n": len(orows),
+                "iou": _mean([r[1] for r in orows]),
+                "empty_predictions": sum(r[3] for r in orows),
+            }
         lrows = [r for r in srows if r[2] is not None]
         if lrows:
-            entry["vs_labeler"] = {"n": len(lrows), "segmenter_iou": _mean([r[1] for r in lrows]),
-                                   "labeler_iou": _mean([r[2] for r in lrows])}  # fmt: skip
+            entry["vs_labeler"] = {
+                "n": len(lrows),
+                "segmenter_iou": _mean([r[1] for r in lrows]),
+                "labeler_iou": _mean([r[2] for r in lrows]),
+            }
         nrows = [r for r in rows if r[0].split == split and r[1] is None]
         if nrows:
             entry["noclass"] = {"n": len(nrows), "predicted_empty": sum(r[3] for r in nrows) / len(nrows)}
         details["splits"][split] = entry
-    details.update({
-        "model": cfg.model, "classes": seg.classes, "weights": seg.weights, "image_size": cfg.image_size,
-        "latency_ms": latency_ms(seg, ds.image_size, latency_repeats), "latency_size": list(ds.image_size),
-        "latency_threads": torch.get_num_threads(), "overlays": sorted(pictures),
-    })  # fmt: skip
-    merged = {"segmenter_iou": {s: e["iou"] for s, e in details["splits"].items() if e["iou"] is not None},
-              "segmenter": details}  # fmt: skip
+    details.update(
+        {
+            "model": cfg.model,
+            "classes": seg.classes,
+            "weights": seg.weights,
+            "image_size": cfg.image_size,
+            "latency_ms": latency_ms(seg, ds.image_size, latency_repeats),
+            "latency_size": list(ds.image_size),
+            "latency_threads": torch.get_num_threads(),
+            "overlays": sorted(pictures),
+        }
+    )
+    merged = {
+        "segmenter_iou": {s: e["iou"] for s, e in details["splits"].items() if e["iou"] is not None},
+        "segmenter": details,
+    }
     try:
         merge_metrics(run, merged)
     except MetricsFileError as e:

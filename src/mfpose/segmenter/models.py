@@ -14,9 +14,10 @@ which weights were loaded.
   replaced for the library's classes (new), ``layer4`` and the ASPP fine-tuned, the rest frozen;
   torchvision's ``COCO_WITH_VOC_LABELS_V1`` weights when they can be had, else a local file.
 """
+
 from __future__ import annotations
 
-from typing import Iterator
+from collections.abc import Iterator
 
 import torch
 import torch.nn.functional as F
@@ -36,15 +37,25 @@ class FastSegmenter(nn.Module):
     torch.Size([1, 2, 48, 85])
     """
 
-    def __init__(self, num_classes: int, low_end: str = "stride8", high_end: str = "stride32", head_channels: int = 128,
-                 finetune: bool = True, pretrained: bool = True, weights: str | None = None):  # fmt: skip
+    def __init__(
+        self,
+        num_classes: int,
+        low_end: str = "stride8",
+        high_end: str = "stride32",
+        head_channels: int = 128,
+        finetune: bool = True,
+        pretrained: bool = True,
+        weights: str | None = None,
+    ):
         from torchvision.models.segmentation.lraspp import LRASPPHead
 
         super().__init__()
         ends = list(ENDS["efficientnet_lite0"])
         if low_end not in ends or high_end not in ends or ends.index(low_end) >= ends.index(high_end):
-            raise ValueError(f"the fast Segmenter needs a low_end before its high_end among {', '.join(ends)}; "
-                             f"got {low_end!r} and {high_end!r}")  # fmt: skip
+            raise ValueError(
+                f"the fast Segmenter needs a low_end before its high_end among {', '.join(ends)}; "
+                f"got {low_end!r} and {high_end!r}"
+            )
         self.low_end, self.high_end = low_end, high_end
         self.backbone = load_backbone("efficientnet_lite0", high_end, pretrained=pretrained, weights=weights)
         self.backbone.freeze()  # weights and statistics; a frozen backbone stays in eval mode
@@ -52,7 +63,9 @@ class FastSegmenter(nn.Module):
             first = self.backbone.prefixes[ends[ends.index(high_end) - 1]]
             for p in self.backbone.body.blocks[first:].parameters():
                 p.requires_grad_(True)
-        self.head = LRASPPHead(ENDS["efficientnet_lite0"][low_end][0], self.backbone.channels, num_classes, head_channels)
+        self.head = LRASPPHead(
+            ENDS["efficientnet_lite0"][low_end][0], self.backbone.channels, num_classes, head_channels
+        )
         for conv in (self.head.low_classifier, self.head.high_classifier):
             # start from even odds: EfficientNet's unnormalised block outputs are large, and a randomly
             # initialised classifier on them starts at logits of several units (a cross-entropy of ~6)
@@ -102,7 +115,8 @@ class FaithfulSegmenter(nn.Module):
                 raise WeightsUnavailable(
                     f"torchvision's COCO-VOC DeepLabV3-ResNet101 weights cannot be loaded here ({type(e).__name__}); "
                     "pass a local copy of that state dict with --weights FILE, use --model fast, or ask for random "
-                    "weights explicitly (--no-pretrained)") from None  # fmt: skip
+                    "weights explicitly (--no-pretrained)"
+                ) from None
             _load_deeplab(net, sd, "torchvision DeepLabV3_ResNet101_Weights.COCO_WITH_VOC_LABELS_V1")
             self.weights = "coco-voc (torchvision DeepLabV3_ResNet101_Weights.COCO_WITH_VOC_LABELS_V1)"
         else:
@@ -117,7 +131,7 @@ class FaithfulSegmenter(nn.Module):
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
 
-    def train(self, mode: bool = True) -> "FaithfulSegmenter":
+    def train(self, mode: bool = True) -> FaithfulSegmenter:
         super().train(mode)
         for m in self.net.modules():  # frozen statistics, also in the fine-tuned layers
             if isinstance(m, nn.modules.batchnorm._BatchNorm):
@@ -143,16 +157,19 @@ def _load_deeplab(net: nn.Module, sd: dict, what: str) -> None:
     missing = [k for k in result.missing_keys if not k.startswith("classifier.4.")]
     if missing or result.unexpected_keys:
         bad = missing[0] if missing else result.unexpected_keys[0]
-        raise WeightsUnavailable(f"{what}: not a torchvision deeplabv3_resnet101 state dict "
-                                 f"({len(missing)} tensors missing, {len(result.unexpected_keys)} unexpected, "
-                                 f"such as {bad!r})")  # fmt: skip
+        raise WeightsUnavailable(
+            f"{what}: not a torchvision deeplabv3_resnet101 state dict "
+            f"({len(missing)} tensors missing, {len(result.unexpected_keys)} unexpected, "
+            f"such as {bad!r})"
+        )
 
 
 def build_model(cfg, num_classes: int) -> nn.Module:
     """The network a :class:`~mfpose.config.SegmenterConfig` names, with ``num_classes`` outputs."""
     if cfg.model == "fast":
-        return FastSegmenter(num_classes, cfg.low_end, cfg.high_end, cfg.head_channels, cfg.finetune,
-                             cfg.pretrained, cfg.weights)  # fmt: skip
+        return FastSegmenter(
+            num_classes, cfg.low_end, cfg.high_end, cfg.head_channels, cfg.finetune, cfg.pretrained, cfg.weights
+        )
     if cfg.model == "faithful":
         return FaithfulSegmenter(num_classes, cfg.finetune, cfg.pretrained, cfg.weights)
     raise ValueError(f"unknown Segmenter model {cfg.model!r}; choose from {', '.join(MODELS)}")

@@ -15,12 +15,13 @@ that is missing, unreadable or of the wrong size is skipped and named (one sente
 summary and in ``RUN/segmented/segment_log.json``; everything else is written (the CLI then exits
 1, so that scripts notice), and a rerun after fixing them does only those.
 """
+
 from __future__ import annotations
 
 import hashlib
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 import torch
@@ -49,7 +50,7 @@ class Segmenter:
         self.model, self.classes, self.config, self.weights = model.eval(), list(classes), config, weights
 
     @classmethod
-    def load(cls, run: Path | str, device: str | torch.device = "cpu") -> "Segmenter":
+    def load(cls, run: Path | str, device: str | torch.device = "cpu") -> Segmenter:
         """The Segmenter trained in ``RUN/segmenter/`` (a :class:`SegmenterError` when there is none)."""
         model, cfg, state = load_model(run)
         return cls(model.to(device), state["classes"], cfg, state["weights"])
@@ -107,7 +108,9 @@ def colour_mask(mask: np.ndarray) -> np.ndarray:
 
 def _palette(n: int) -> np.ndarray:
     """``(n, 3)`` uint8 colours: black for the background, then the class colours in turn."""
-    return np.array([CLASS_COLOURS[0]] + [CLASS_COLOURS[1 + i % (len(CLASS_COLOURS) - 1)] for i in range(n - 1)], np.uint8)
+    return np.array(
+        [CLASS_COLOURS[0]] + [CLASS_COLOURS[1 + i % (len(CLASS_COLOURS) - 1)] for i in range(n - 1)], np.uint8
+    )
 
 
 def latency_ms(segmenter: Segmenter, size: tuple[int, int] = (240, 427), repeats: int = 20, warmup: int = 3) -> float:
@@ -139,8 +142,13 @@ def segment_frames(ds: Dataset, classes: Sequence[str], splits: Sequence[str] | 
     return [f for f in frames if f.object in classes[1:] or f.object == NOCLASS]
 
 
-def segment_dataset(run: Path | str, data: Path | str | None = None, splits: Sequence[str] | None = None,
-                    show_progress: bool = True, batch: int = 8) -> dict:  # fmt: skip
+def segment_dataset(
+    run: Path | str,
+    data: Path | str | None = None,
+    splits: Sequence[str] | None = None,
+    show_progress: bool = True,
+    batch: int = 8,
+) -> dict:
     """Write the segmented image of every frame of ``splits`` (default: all, noclass frames included)
     of the Segmenter's objects to ``RUN/segmented/``; resumable; bad images skipped and named (see
     the module's docstring). Returns the summary written to ``RUN/segmented/segment_log.json``:
@@ -180,12 +188,24 @@ def segment_dataset(run: Path | str, data: Path | str | None = None, splits: Seq
             if (i // batch + 1) % 10 == 0:
                 write_json(log_path, log)
     log["summary"] = {
-        "frames": len(frames), "written": len(todo) - len(skipped), "kept": len(frames) - len(todo),
-        "skipped": skipped, "splits": sorted({f.split for f in frames}), "output": str(segmented_dir(run)),
-    }  # fmt: skip
+        "frames": len(frames),
+        "written": len(todo) - len(skipped),
+        "kept": len(frames) - len(todo),
+        "skipped": skipped,
+        "splits": sorted({f.split for f in frames}),
+        "output": str(segmented_dir(run)),
+    }
     write_json(log_path, log)
     return log["summary"]
 
 
-__all__ = ["Segmenter", "apply_mask", "overlay", "colour_mask", "latency_ms", "segment_dataset", "segmented_path",
-           "segment_frames"]  # fmt: skip
+__all__ = [
+    "Segmenter",
+    "apply_mask",
+    "overlay",
+    "colour_mask",
+    "latency_ms",
+    "segment_dataset",
+    "segmented_path",
+    "segment_frames",
+]

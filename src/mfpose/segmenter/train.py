@@ -15,13 +15,14 @@ interrupted run resumes from it and continues the same random sequence), ``confi
 
 This module never reads ground truth (``mfpose.data.ground_truth``): a test checks it.
 """
+
 from __future__ import annotations
 
 import json
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 import torch
@@ -88,19 +89,27 @@ def read_label(run: Path | str, frame: Frame, classes: Sequence[str], size: tupl
     the frame's class where the mask is set, 0 elsewhere; all 0 for a noclass frame."""
     if frame.object == NOCLASS:
         return np.zeros(size, np.uint8)
-    mask = read_mask(mask_path(run, frame), size, SegmenterError, f"the Labeler's mask of frame {frame.frame_id!r}",
-                     f"run `mfpose label run` on split {frame.split}")  # fmt: skip
+    mask = read_mask(
+        mask_path(run, frame),
+        size,
+        SegmenterError,
+        f"the Labeler's mask of frame {frame.frame_id!r}",
+        f"run `mfpose label run` on split {frame.split}",
+    )
     return (mask * classes.index(frame.object)).astype(np.uint8)
 
 
-def read_labels(run: Path, ds: Dataset, frames: Sequence[Frame], classes: Sequence[str],
-                size: tuple[int, int]) -> tuple[torch.Tensor, list[Frame], list[str]]:  # fmt: skip
+def read_labels(
+    run: Path, ds: Dataset, frames: Sequence[Frame], classes: Sequence[str], size: tuple[int, int]
+) -> tuple[torch.Tensor, list[Frame], list[str]]:
     """``(labels (N, h, w) uint8 at the network's input size, frames used, ids of empty masks left out)``."""
     import cv2
 
     if not (Path(run) / "masks").is_dir():
-        raise SegmenterError(f"{run}: no Labeler masks ({Path(run) / 'masks'} is missing); run `mfpose label train` "
-                             "and `mfpose label run` first")  # fmt: skip
+        raise SegmenterError(
+            f"{run}: no Labeler masks ({Path(run) / 'masks'} is missing); run `mfpose label train` "
+            "and `mfpose label run` first"
+        )
     labels, used, empty = [], [], []
     for f in frames:
         lab = read_label(run, f, classes, ds.image_size)
@@ -112,19 +121,23 @@ def read_labels(run: Path, ds: Dataset, frames: Sequence[Frame], classes: Sequen
         labels.append(lab)
         used.append(f)
     if not any(f.object != NOCLASS for f in used):
-        raise SegmenterError(f"{run / 'masks'}: every Labeler mask of the training frames is empty; nothing to learn from")
+        raise SegmenterError(
+            f"{run / 'masks'}: every Labeler mask of the training frames is empty; nothing to learn from"
+        )
     return torch.from_numpy(np.stack(labels)), used, empty
 
 
-def augment(images: torch.Tensor, labels: torch.Tensor, cfg: SegmenterConfig,
-            gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
+def augment(
+    images: torch.Tensor, labels: torch.Tensor, cfg: SegmenterConfig, gen: torch.Generator
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Random scale, pad-and-crop back to the input size and mirror, applied to each image and its
     mask together (:func:`mfpose.data.augment.scale_pad_crop`: masks resized nearest and padded with
     background, images antialiased and padded mid-grey), then colour jitter on the images.
     ``(B, 3, H, W)`` uint8 and ``(B, H, W)`` -> float in [0, 1] and long.
     """
-    x, y = scale_pad_crop(images.float() / 255.0, gen, cfg.scale_range, cfg.pad_fraction, mirror=cfg.mirror,
-                          masks=labels, antialias=True)  # fmt: skip
+    x, y = scale_pad_crop(
+        images.float() / 255.0, gen, cfg.scale_range, cfg.pad_fraction, mirror=cfg.mirror, masks=labels, antialias=True
+    )
     if cfg.colour_jitter > 0:
         j = cfg.colour_jitter
         x = colour_jitter(x, gen, brightness=j, contrast=j, saturation=j)
@@ -132,18 +145,47 @@ def augment(images: torch.Tensor, labels: torch.Tensor, cfg: SegmenterConfig,
 
 
 # ------------------------------------------------------------------------------------- checkpoints
-def save_checkpoint(path: Path, model, optimizer, scheduler, step: int, cfg: SegmenterConfig, classes: Sequence[str],
-                    gen: torch.Generator, history: list, done: bool, data: str, weights: str, frames: dict) -> None:  # fmt: skip
-    save_stage_checkpoint(path, CHECKPOINT_FORMAT, CHECKPOINT_VERSION, model, optimizer, scheduler, step, cfg.to_json(),
-                          gen, history, done, classes=list(classes), data=data, weights=weights, frames=json.dumps(frames))  # fmt: skip
+def save_checkpoint(
+    path: Path,
+    model,
+    optimizer,
+    scheduler,
+    step: int,
+    cfg: SegmenterConfig,
+    classes: Sequence[str],
+    gen: torch.Generator,
+    history: list,
+    done: bool,
+    data: str,
+    weights: str,
+    frames: dict,
+) -> None:
+    save_stage_checkpoint(
+        path,
+        CHECKPOINT_FORMAT,
+        CHECKPOINT_VERSION,
+        model,
+        optimizer,
+        scheduler,
+        step,
+        cfg.to_json(),
+        gen,
+        history,
+        done,
+        classes=list(classes),
+        data=data,
+        weights=weights,
+        frames=json.dumps(frames),
+    )
 
 
 def load_checkpoint(path: Path) -> dict:
     """The checkpoint's contents; a :class:`SegmenterError` for a missing, corrupt or foreign file."""
     from mfpose.io import load_stage_checkpoint
 
-    state = load_stage_checkpoint(path, SegmenterError, "Segmenter", "mfpose segment train", CHECKPOINT_FORMAT,
-                                  CHECKPOINT_VERSION)  # fmt: skip
+    state = load_stage_checkpoint(
+        path, SegmenterError, "Segmenter", "mfpose segment train", CHECKPOINT_FORMAT, CHECKPOINT_VERSION
+    )
     state["config"] = SegmenterConfig.from_json(json.loads(state["config"]))
     for k in ("history", "frames"):
         state[k] = json.loads(state[k])
@@ -156,8 +198,10 @@ def load_model(run: Path | str) -> tuple[torch.nn.Module, SegmenterConfig, dict]
     state = load_checkpoint(path)
     cfg: SegmenterConfig = state["config"]
     if not state["done"]:
-        raise SegmenterError(f"{path}: training stopped at step {state['step']} of {cfg.iterations}; run "
-                             "`mfpose segment train` again to finish it")  # fmt: skip
+        raise SegmenterError(
+            f"{path}: training stopped at step {state['step']} of {cfg.iterations}; run "
+            "`mfpose segment train` again to finish it"
+        )
     # no download and no weights file: the checkpoint holds every weight
     blank = SegmenterConfig.from_json({**cfg.to_json(), "pretrained": False, "weights": None})
     model = build_model(blank, len(state["classes"]))
@@ -190,14 +234,17 @@ def _describe(cfg: SegmenterConfig) -> str:
 def make_optimizer(model, cfg: SegmenterConfig):
     """Adam with the new layers at ``lr_new`` and the fine-tuned ones at ``lr_finetune``, both decayed
     exponentially to ``lr_final_fraction`` of themselves over ``iterations``."""
-    groups = [{"params": list(model.new_parameters()), "lr": cfg.lr_new},
-              {"params": list(model.finetuned_parameters()), "lr": cfg.lr_finetune}]  # fmt: skip
+    groups = [
+        {"params": list(model.new_parameters()), "lr": cfg.lr_new},
+        {"params": list(model.finetuned_parameters()), "lr": cfg.lr_finetune},
+    ]
     optimizer = torch.optim.Adam([g for g in groups if g["params"]])
     return optimizer, exponential_decay(optimizer, cfg.lr_final_fraction, cfg.iterations)
 
 
-def train_segmenter(data: Path | str, run: Path | str, cfg: SegmenterConfig, show_progress: bool = True,
-                    stop_after: int | None = None) -> TrainResult:  # fmt: skip
+def train_segmenter(
+    data: Path | str, run: Path | str, cfg: SegmenterConfig, show_progress: bool = True, stop_after: int | None = None
+) -> TrainResult:
     """Train (or resume) the Segmenter of a run on the run's Labeler masks.
 
     ``stop_after`` stops after that many steps of this call (tests use it to simulate an interruption).
@@ -230,8 +277,12 @@ def train_segmenter(data: Path | str, run: Path | str, cfg: SegmenterConfig, sho
         with StageProgress(show_progress) as prog:
             prog.stage("loading images", len(used))
             images = load_uint8_images(ds, used, size, prog.advance)
-            frames_info = {"splits": list(cfg.train_splits), "images": len(used),
-                           "noclass": sum(f.object == NOCLASS for f in used), "empty_masks_left_out": empty}  # fmt: skip
+            frames_info = {
+                "splits": list(cfg.train_splits),
+                "images": len(used),
+                "noclass": sum(f.object == NOCLASS for f in used),
+                "empty_masks_left_out": empty,
+            }
 
             def train_step(i: int) -> dict[str, float]:
                 idx = torch.randint(0, len(used), (cfg.batch_size,), generator=gen)
@@ -246,21 +297,54 @@ def train_segmenter(data: Path | str, run: Path | str, cfg: SegmenterConfig, sho
                 return {"loss": loss.item()}
 
             def save(steps: int, finished: bool) -> None:
-                save_checkpoint(ckpt, model, optimizer, scheduler, steps, cfg, classes, gen, history, finished, data_str,
-                                weights, frames_info)  # fmt: skip
+                save_checkpoint(
+                    ckpt,
+                    model,
+                    optimizer,
+                    scheduler,
+                    steps,
+                    cfg,
+                    classes,
+                    gen,
+                    history,
+                    finished,
+                    data_str,
+                    weights,
+                    frames_info,
+                )
 
             model.train()
-            step = train_steps(train_step, step, cfg.iterations, cfg.checkpoint_every, save, prog,
-                               "training the Segmenter", stop_after)  # fmt: skip
+            step = train_steps(
+                train_step, step, cfg.iterations, cfg.checkpoint_every, save, prog, "training the Segmenter", stop_after
+            )
             if step < cfg.iterations:
                 return TrainResult(run, step, classes, history, weights, frames_info, resumed_from, time.time() - t0)
 
-    write_json(segmenter_dir(run) / "train_log.json", {
-        "classes": classes, "steps": step, "weights": weights, "frames": frames_info, "config": cfg.to_json(),
-        "data": data_str, "history": history,
-    })  # fmt: skip
+    write_json(
+        segmenter_dir(run) / "train_log.json",
+        {
+            "classes": classes,
+            "steps": step,
+            "weights": weights,
+            "frames": frames_info,
+            "config": cfg.to_json(),
+            "data": data_str,
+            "history": history,
+        },
+    )
     return TrainResult(run, step, classes, history, weights, frames_info, resumed_from, time.time() - t0)
 
 
-__all__ = ["SegmenterError", "train_segmenter", "load_model", "load_checkpoint", "checkpoint_path", "segmenter_dir",
-           "segmenter_classes", "augment", "read_label", "read_labels", "training_frames"]  # fmt: skip
+__all__ = [
+    "SegmenterError",
+    "train_segmenter",
+    "load_model",
+    "load_checkpoint",
+    "checkpoint_path",
+    "segmenter_dir",
+    "segmenter_classes",
+    "augment",
+    "read_label",
+    "read_labels",
+    "training_frames",
+]

@@ -8,7 +8,16 @@
 - :mod:`~mfpose.tracker.track`: ``mfpose track``: a source through a tracker into CSV, overlays, summary.
 - :mod:`~mfpose.tracker.bench`: ``mfpose bench``: speed of the runtime configurations on this machine.
 """
+
 from mfpose.tracker.filters import ConstantVelocityFilter, PoseFilter, SlerpFilter, make_filter
 from mfpose.tracker.tracker import PoseEstimate, Tracker, TrackerError
 
-__all__ = ["Tracker", "PoseEstimate", "TrackerError", "PoseFilter", "SlerpFilter", "ConstantVelocityFilter", "make_filter"]
+__all__ = [
+    "Tracker",
+    "PoseEstimate",
+    "TrackerError",
+    "PoseFilter",
+    "SlerpFilter",
+    "ConstantVelocityFilter",
+    "make_filter",
+]

@@ -17,12 +17,13 @@ then the median of ``repeats`` frames per stage. FLOPs per frame come from
 products only), and the achieved GFLOP/s is set against a float32 ``torch.mm`` ceiling measured in
 the same run, so the table says how close each configuration gets to this machine's limit.
 """
+
 from __future__ import annotations
 
 import tempfile
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 import torch
@@ -51,11 +52,15 @@ def build_config(name: str) -> Tracker:
         width = RegressorConfig.for_profile("thesis").width
         net = PoseNet(VGGSibs(load_backbone("vgg16", "pool3", pretrained=False), width=width), norm)
         return Tracker(net.eval(), segmenter("thesis"), classes, "object")
-    regressor = VGGSibs(load_backbone("efficientnet_lite0", "stride16", pretrained=False), width=RegressorConfig().width)
+    regressor = VGGSibs(
+        load_backbone("efficientnet_lite0", "stride16", pretrained=False), width=RegressorConfig().width
+    )
     if name == "fast":
         return Tracker(PoseNet(regressor, norm).eval(), segmenter("cpu"), classes, "object")
     if name == "paste":
-        head = GapHiRes(["noclass", "object"], "efficientnet_lite0", "stride16", LabelerConfig().head_channels, pretrained=False)
+        head = GapHiRes(
+            ["noclass", "object"], "efficientnet_lite0", "stride16", LabelerConfig().head_channels, pretrained=False
+        )
         net = PoseNet(regressor, norm, classifier=head, presence_index=1, share_base=True)
         return Tracker(net.eval(), object_name="object", has_presence=True)
     raise ValueError(f"unknown configuration {name!r}; choose from {', '.join(CONFIGS)}")
@@ -95,9 +100,17 @@ def time_tracker(tracker: Tracker, image: np.ndarray, warmup: int, repeats: int)
     return {"fps": 1000.0 / latency["total"], "latency_ms": latency}
 
 
-def bench(image_size: tuple[int, int] = (240, 427), configs: Sequence[str] = CONFIGS, run: Path | None = None,
-          threads: int = 2, warmup: int = 3, repeats: int = 20, export: bool = True, matmul_n: int = 2048,
-          report: Callable[[str], None] = lambda s: None) -> dict:  # fmt: skip
+def bench(
+    image_size: tuple[int, int] = (240, 427),
+    configs: Sequence[str] = CONFIGS,
+    run: Path | None = None,
+    threads: int = 2,
+    warmup: int = 3,
+    repeats: int = 20,
+    export: bool = True,
+    matmul_n: int = 2048,
+    report: Callable[[str], None] = lambda s: None,
+) -> dict:
     """Time every configuration (or the trained networks of ``run``); the JSON document of ``mfpose bench``."""
     from mfpose.tracker.export import exported_tracker
 
@@ -106,7 +119,9 @@ def bench(image_size: tuple[int, int] = (240, 427), configs: Sequence[str] = CON
     image = np.random.default_rng(0).integers(0, 256, (*image_size, 3), dtype=np.uint8)
     ceiling = matmul_ceiling(matmul_n)
     report(f"matmul ceiling: {ceiling:.1f} GFLOP/s ({threads} threads)")
-    builders = {"run": lambda: Tracker.load(run)} if run is not None else {c: (lambda c=c: build_config(c)) for c in configs}
+    builders = (
+        {"run": lambda: Tracker.load(run)} if run is not None else {c: (lambda c=c: build_config(c)) for c in configs}
+    )
     out: dict = {}
     with tempfile.TemporaryDirectory(prefix="mfpose-bench-") as tmp:
         for name, build in builders.items():
@@ -122,12 +137,26 @@ def bench(image_size: tuple[int, int] = (240, 427), configs: Sequence[str] = CON
                 report(f"timing {key}")
                 r = time_tracker(t, image, warmup, repeats)
                 achieved = gflops * r["fps"]
-                out[key] = {**r, "gflops": gflops, "achieved_gflops_per_s": achieved, "fraction_of_ceiling": achieved / ceiling,
-                            "runtime": "onnxruntime" if t.runtime == "onnx" else "pytorch",
-                            "weights": f"trained ({run})" if run is not None else "random"}  # fmt: skip
-    return {"configs": out, "matmul_gflops_ceiling": ceiling, "image_size": list(image_size), "batch": 1, "threads": threads,
-            "warmup": warmup, "repeats": repeats, "torch": torch.__version__, "onnxruntime": _version("onnxruntime"),
-            "stages": list(STAGES)}  # fmt: skip
+                out[key] = {
+                    **r,
+                    "gflops": gflops,
+                    "achieved_gflops_per_s": achieved,
+                    "fraction_of_ceiling": achieved / ceiling,
+                    "runtime": "onnxruntime" if t.runtime == "onnx" else "pytorch",
+                    "weights": f"trained ({run})" if run is not None else "random",
+                }
+    return {
+        "configs": out,
+        "matmul_gflops_ceiling": ceiling,
+        "image_size": list(image_size),
+        "batch": 1,
+        "threads": threads,
+        "warmup": warmup,
+        "repeats": repeats,
+        "torch": torch.__version__,
+        "onnxruntime": _version("onnxruntime"),
+        "stages": list(STAGES),
+    }
 
 
 def _version(package: str) -> str | None:

@@ -8,6 +8,7 @@ object-centred crop computes its crop box in numpy between the siblings and cann
 Usage: ``exported_tracker(Tracker.load(RUN), OUT_DIR, (240, 427), "onnx").update(image)``: the same
 tracker (filter, thresholds) running the exported networks.
 """
+
 from __future__ import annotations
 
 import copy
@@ -32,7 +33,9 @@ def export_module(module: nn.Module, example: torch.Tensor, path: Path | str, fo
     if format not in FORMATS:
         raise TrackerError(f"unknown export format {format!r}; choose from {', '.join(FORMATS)}")
     if getattr(module, "cropper", None) is not None:
-        raise TrackerError("a Regressor with an object-centred orientation crop cannot be exported (its crop box is computed in numpy)")
+        raise TrackerError(
+            "a Regressor with an object-centred orientation crop cannot be exported (its crop box is computed in numpy)"
+        )
     module = module.eval()
     quiet = logging.getLogger("onnx_ir")  # its graph passes log notes about constant outputs
     level = quiet.level
@@ -47,9 +50,17 @@ def _export(module: nn.Module, example: torch.Tensor, path: Path, format: str) -
     with warnings.catch_warnings(), torch.no_grad(), redirect_stdout(io.StringIO()):
         warnings.simplefilter("ignore")  # tracer and deprecation chatter; the test compares the outputs instead
         if format == "onnx":
+
             def write(tmp: Path) -> None:
-                torch.onnx.export(module, (example,), str(tmp), input_names=["images"], dynamo=True, verbose=False,
-                                  external_data=False)  # fmt: skip
+                torch.onnx.export(
+                    module,
+                    (example,),
+                    str(tmp),
+                    input_names=["images"],
+                    dynamo=True,
+                    verbose=False,
+                    external_data=False,
+                )
         else:
             traced = torch.jit.trace(module, (example,), check_trace=False)
 
@@ -68,7 +79,9 @@ class OnnxModule:
         options = ort.SessionOptions()
         options.intra_op_num_threads = threads or torch.get_num_threads()
         options.inter_op_num_threads = 1
-        options.add_session_config_entry("session.intra_op.allow_spinning", "0")  # idle threads must not steal the CPU from torch
+        options.add_session_config_entry(
+            "session.intra_op.allow_spinning", "0"
+        )  # idle threads must not steal the CPU from torch
         self.path = Path(path)
         self.session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
         self.input = self.session.get_inputs()[0]
@@ -92,16 +105,22 @@ def load_exported(path: Path | str):
         return torch.jit.load(str(path)).eval()
 
 
-def export_tracker(tracker: Tracker, out_dir: Path | str, image_size: tuple[int, int], format: str = "onnx") -> dict[str, Path]:
+def export_tracker(
+    tracker: Tracker, out_dir: Path | str, image_size: tuple[int, int], format: str = "onnx"
+) -> dict[str, Path]:
     """Export a tracker's networks for images of ``image_size`` (H, W): ``{"net": path, "segment_net": path}``."""
     out_dir, example = Path(out_dir), torch.rand(1, 3, *image_size)
     paths = {"net": export_module(tracker.net, example, out_dir / f"posenet{SUFFIX[format]}", format)}
     if tracker.segment_net is not None:
-        paths["segment_net"] = export_module(tracker.segment_net, example, out_dir / f"segmenter{SUFFIX[format]}", format)
+        paths["segment_net"] = export_module(
+            tracker.segment_net, example, out_dir / f"segmenter{SUFFIX[format]}", format
+        )
     return paths
 
 
-def exported_tracker(tracker: Tracker, out_dir: Path | str, image_size: tuple[int, int], format: str = "onnx") -> Tracker:
+def exported_tracker(
+    tracker: Tracker, out_dir: Path | str, image_size: tuple[int, int], format: str = "onnx"
+) -> Tracker:
     """A copy of ``tracker`` running its exported networks (exported now into ``out_dir``)."""
     paths = export_tracker(tracker, out_dir, image_size, format)
     out = copy.copy(tracker)

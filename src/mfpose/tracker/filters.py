@@ -10,12 +10,20 @@ re-detection starts the filter afresh from its measurement instead of dragging a
 ``gate = (cm, deg)``: a measurement that far from the prediction also restarts the filter (a real jump,
 e.g. between the discrete targets of a collection, rather than noise).
 """
+
 from __future__ import annotations
 
 import numpy as np
 
-from mfpose.geometry import (position_error_cm, quat_inverse, quat_multiply, quat_normalize, quat_to_rotvec,
-                             rotation_error_deg, rotvec_to_quat)  # fmt: skip
+from mfpose.geometry import (
+    position_error_cm,
+    quat_inverse,
+    quat_multiply,
+    quat_normalize,
+    quat_to_rotvec,
+    rotation_error_deg,
+    rotvec_to_quat,
+)
 
 FILTERS = ("none", "slerp", "cv")
 
@@ -112,8 +120,9 @@ def _turn(q: np.ndarray, rotvec: np.ndarray) -> np.ndarray:
     return quat_normalize(quat_multiply(rotvec_to_quat(rotvec), q))
 
 
-def make_filter(name: str, alpha: float | None = None, beta: float | None = None,
-                gate: tuple[float, float] | None = None) -> PoseFilter:  # fmt: skip
+def make_filter(
+    name: str, alpha: float | None = None, beta: float | None = None, gate: tuple[float, float] | None = None
+) -> PoseFilter:
     """The filter called ``name`` (``none``, ``slerp``, ``cv``) with its defaults unless given."""
     if name == "none":
         return PoseFilter(gate)

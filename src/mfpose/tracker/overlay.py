@@ -1,5 +1,6 @@
 """Overlays of tracked frames: the mask tinted, the pose's axes drawn through the dataset's camera model,
 the confidence (or LOST) written in the corner; saved as images in a folder or as an mp4 video."""
+
 from __future__ import annotations
 
 import os
@@ -27,7 +28,7 @@ class CameraModel:
     origins: dict[str, np.ndarray]
 
     @classmethod
-    def from_dataset(cls, ds) -> "CameraModel | None":
+    def from_dataset(cls, ds) -> CameraModel | None:
         """The camera model in ``dataset.json``; ``None`` when it lacks ``K``, ``camera_to_robot`` or every origin."""
         origins = {c: ds.origin_pose(c) for c in ds.classes}
         origins = {c: o for c, o in origins.items() if o is not None}
@@ -36,7 +37,8 @@ class CameraModel:
         return cls(ds.K, ds.image_size, ds.camera_to_robot, origins)
 
     def in_camera(self, pose: np.ndarray, object_name: str | None = None) -> np.ndarray | None:
-        """A label pose ``(7,)`` as the object's pose in the OpenCV camera frame: ``inverse(camera_to_robot) ∘ O ∘ pose``."""
+        """A label pose ``(7,)`` as the object's pose in the OpenCV camera frame:
+        ``inverse(camera_to_robot) ∘ O ∘ pose``."""
         O = self.origins.get(object_name) if object_name else next(iter(self.origins.values()))
         return None if O is None else pose_compose(pose_compose(pose_inverse(self.camera_to_robot), O), pose)
 
@@ -45,8 +47,9 @@ class CameraModel:
         return np.diag([w / self.image_size[1], h / self.image_size[0], 1.0]) @ self.K
 
 
-def draw_estimate(image: np.ndarray, estimate, camera: CameraModel | None = None, object_name: str | None = None,
-                  caption: str = "") -> np.ndarray:  # fmt: skip
+def draw_estimate(
+    image: np.ndarray, estimate, camera: CameraModel | None = None, object_name: str | None = None, caption: str = ""
+) -> np.ndarray:
     """RGB ``(H, W, 3)``: ``image`` with the estimate's mask tinted, its pose axes (not when lost) and a caption."""
     import cv2
 
@@ -60,8 +63,16 @@ def draw_estimate(image: np.ndarray, estimate, camera: CameraModel | None = None
             out = draw_axes(out, pose_cam, camera.K_for(h, w), thickness=max(1, w // 200))
     text = ("LOST" if estimate.lost else f"conf {estimate.confidence:.2f}") + (f"  {caption}" if caption else "")
     scale = max(0.25, w / 900)
-    cv2.putText(out, text, (4, int(14 * scale / 0.4)), cv2.FONT_HERSHEY_SIMPLEX, scale,
-                (255, 60, 60) if estimate.lost else (255, 255, 255), 1, cv2.LINE_AA)  # fmt: skip
+    cv2.putText(
+        out,
+        text,
+        (4, int(14 * scale / 0.4)),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        scale,
+        (255, 60, 60) if estimate.lost else (255, 255, 255),
+        1,
+        cv2.LINE_AA,
+    )
     return out
 
 
@@ -107,7 +118,7 @@ class OverlayWriter:
             os.replace(self._tmp, self.target)
             self._writer = None
 
-    def __enter__(self) -> "OverlayWriter":
+    def __enter__(self) -> OverlayWriter:
         return self
 
     def __exit__(self, *exc) -> None:

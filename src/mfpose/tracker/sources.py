@@ -11,12 +11,13 @@
 Each yields :class:`SourceFrame` s with RGB ``(H, W, 3)`` uint8 images. A frame that cannot be read
 (missing, corrupt) comes with ``image=None`` and ``error`` naming it, so the caller reports and skips it.
 """
+
 from __future__ import annotations
 
 import re
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator, Sequence
 
 import numpy as np
 

@@ -9,13 +9,14 @@ and, for a dataset split, the accuracy and the frame-to-frame jitter of the filt
 Jitter is the mean change of the pose between consecutive tracked frames; with labels, ``error_jitter``
 is the mean change of the error (the true motion taken out), the part a filter should remove.
 """
+
 from __future__ import annotations
 
 import csv
 import io
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -27,15 +28,24 @@ from mfpose.tracker.overlay import CameraModel, OverlayWriter, draw_estimate
 from mfpose.tracker.tracker import Tracker
 
 
-def track(tracker: Tracker, source, out: Path | str, overlay: Path | str | None = None, camera: CameraModel | None = None,
-          max_frames: int | None = None, report: Callable[[str], None] = print,
-          progress: bool = True) -> dict:  # fmt: skip
+def track(
+    tracker: Tracker,
+    source,
+    out: Path | str,
+    overlay: Path | str | None = None,
+    camera: CameraModel | None = None,
+    max_frames: int | None = None,
+    report: Callable[[str], None] = print,
+    progress: bool = True,
+) -> dict:
     """Track every frame of ``source`` (:mod:`mfpose.tracker.sources`); write ``out`` (CSV) and its
     summary JSON, and overlays to ``overlay`` (a folder, or a ``.mp4``); returns the summary."""
     from rich.progress import Progress
 
     out = Path(out)
-    camera = camera or (CameraModel.from_dataset(source.dataset) if source.dataset is not None else None) or tracker.camera
+    camera = (
+        camera or (CameraModel.from_dataset(source.dataset) if source.dataset is not None else None) or tracker.camera
+    )
     stages = tracker.stages()
     rows, records, skipped = [], [], []
     writer = OverlayWriter(overlay, fps=source.fps or 10.0) if overlay else None
@@ -56,8 +66,17 @@ def track(tracker: Tracker, source, out: Path | str, overlay: Path | str | None 
                     continue
                 est = tracker.update(frame.image, dt=1.0 if last is None else float(frame.index - last))
                 last = frame.index
-                rows.append([frame.index, frame.name, *(f"{v:.6f}" for v in est.pose), f"{est.confidence:.4f}", int(est.lost),
-                             *(f"{est.latency_ms.get(s, 0.0):.3f}" for s in stages), f"{est.latency_ms['total']:.3f}"])  # fmt: skip
+                rows.append(
+                    [
+                        frame.index,
+                        frame.name,
+                        *(f"{v:.6f}" for v in est.pose),
+                        f"{est.confidence:.4f}",
+                        int(est.lost),
+                        *(f"{est.latency_ms.get(s, 0.0):.3f}" for s in stages),
+                        f"{est.latency_ms['total']:.3f}",
+                    ]
+                )
                 records.append((frame, est))
                 if writer is not None:
                     obj = frame.object if frame.object not in (None, NOCLASS) else tracker.object_name
@@ -74,9 +93,17 @@ def track(tracker: Tracker, source, out: Path | str, overlay: Path | str | None 
     w.writerows(rows)
     write_text(out, buf.getvalue())
     summary = summarise(records, stages, wall)
-    summary.update({"skipped": skipped, "interrupted": interrupted, "runtime": tracker.runtime,
-                    "presence_signal": tracker.presence_signal, "filter": tracker.filter.name,
-                    "csv": str(out), "overlay": None if overlay is None else str(overlay)})  # fmt: skip
+    summary.update(
+        {
+            "skipped": skipped,
+            "interrupted": interrupted,
+            "runtime": tracker.runtime,
+            "presence_signal": tracker.presence_signal,
+            "filter": tracker.filter.name,
+            "csv": str(out),
+            "overlay": None if overlay is None else str(overlay),
+        }
+    )
     write_json(summary_path(out), summary)
     return summary
 
@@ -118,8 +145,10 @@ def jitter(poses: list) -> dict:
     if len(poses) < 2:
         return {}
     p = np.stack(poses)
-    return {"jitter_cm": float(position_error_cm(p[1:, :3], p[:-1, :3]).mean()),
-            "jitter_deg": float(rotation_error_deg(p[1:, 3:], p[:-1, 3:]).mean())}  # fmt: skip
+    return {
+        "jitter_cm": float(position_error_cm(p[1:, :3], p[:-1, :3]).mean()),
+        "jitter_deg": float(rotation_error_deg(p[1:, 3:], p[:-1, 3:]).mean()),
+    }
 
 
 def error_jitter(pred: np.ndarray, truth: np.ndarray) -> dict:
@@ -129,5 +158,7 @@ def error_jitter(pred: np.ndarray, truth: np.ndarray) -> dict:
         return {}
     dp = pred[:, :3] - truth[:, :3]
     dq = quat_multiply(quat_inverse(truth[:, 3:]), pred[:, 3:])
-    return {"error_jitter_cm": float(position_error_cm(dp[1:], dp[:-1]).mean()),
-            "error_jitter_deg": float(rotation_error_deg(dq[1:], dq[:-1]).mean())}  # fmt: skip
+    return {
+        "error_jitter_cm": float(position_error_cm(dp[1:], dp[:-1]).mean()),
+        "error_jitter_deg": float(rotation_error_deg(dq[1:], dq[:-1]).mean()),
+    }

@@ -11,22 +11,23 @@ Confidence in [0, 1] comes from a cheap presence signal: with a Segmenter, the m
 ``mask_reference`` of the image up; at the default 1 %, with ``lost_threshold`` 0.5, a mask under
 0.5 % of the image is lost: on sim0's test2 that flags 98-100 % of the room's noclass frames, whose
 false positives on the floor stay below it, and at most 1 % of the mug's); without one, the Labeler
-classifier's probability of the object (its noclass probability is the "absent" signal). When both frozen bases are the same pretrained
-network at the same input size, the classifier's head reads the Regressor's base features: no second
-pass. ``lost`` is ``confidence < lost_threshold``; a lost frame keeps its raw pose but restarts the
-filter, so re-detection starts from a fresh measurement. Without any presence signal the confidence
-is 1 and nothing is ever lost (``presence_signal == "none"``).
+classifier's probability of the object (its noclass probability is the "absent" signal). When both
+frozen bases are the same pretrained network at the same input size, the classifier's head reads the
+Regressor's base features: no second pass. ``lost`` is ``confidence < lost_threshold``; a lost frame
+keeps its raw pose but restarts the filter, so re-detection starts from a fresh measurement. Without
+any presence signal the confidence is 1 and nothing is ever lost (``presence_signal == "none"``).
 
 Poses are the Regressor's: the object's pose relative to its origin pose O (the dataset's labels,
 ``[x, y, z, qx, qy, qz, qw]``, metres, xyzw).
 """
+
 from __future__ import annotations
 
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import torch
@@ -67,9 +68,18 @@ class PoseNet(nn.Module):
     base features when ``share_base`` and both sizes agree.
     """
 
-    def __init__(self, regressor: nn.Module, norm, image_scale: float = 1.0, classifier: nn.Module | None = None,
-                 classifier_size: tuple[int, int] | None = None, presence_index: int | None = None,
-                 share_base: bool = False, cropper=None, object_name: str | None = None):  # fmt: skip
+    def __init__(
+        self,
+        regressor: nn.Module,
+        norm,
+        image_scale: float = 1.0,
+        classifier: nn.Module | None = None,
+        classifier_size: tuple[int, int] | None = None,
+        presence_index: int | None = None,
+        share_base: bool = False,
+        cropper=None,
+        object_name: str | None = None,
+    ):
         super().__init__()
         self.regressor, self.image_scale, self.cropper, self.object_name = regressor, image_scale, cropper, object_name
         self.register_buffer("position_mean", torch.as_tensor(norm[0], dtype=torch.float32).reshape(1, 3))
@@ -85,7 +95,11 @@ class PoseNet(nn.Module):
 
     def shares(self, h: int, w: int) -> bool:
         """Whether the classifier reads the Regressor's base features for images of ``h`` x ``w``."""
-        return self.classifier is not None and self.share_base and (self.classifier_size or (h, w)) == self.regressor_size(h, w)
+        return (
+            self.classifier is not None
+            and self.share_base
+            and (self.classifier_size or (h, w)) == self.regressor_size(h, w)
+        )
 
     def forward(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         h, w = int(images.shape[-2]), int(images.shape[-1])  # plain ints, also while TorchScript traces
@@ -115,7 +129,8 @@ class PoseNet(nn.Module):
 
 
 class SegmenterNet(nn.Module):
-    """A Segmenter (``.logits``, ``.model``) as a module: images ``(B, 3, H, W)`` in [0, 1] -> class map ``(B, H, W)``."""
+    """A Segmenter (``.logits``, ``.model``) as a module: images ``(B, 3, H, W)`` in [0, 1] -> class map
+    ``(B, H, W)``."""
 
     def __init__(self, segmenter):
         super().__init__()
@@ -139,11 +154,23 @@ class Tracker:
     fed another scale return other poses without a word.
     """
 
-    def __init__(self, net, segment_net=None, segmenter_classes: list[str] | None = None, object_name: str | None = None,
-                 filter: PoseFilter | str = "none", lost_threshold: float = 0.5, mask_reference: float = 0.01,
-                 has_presence: bool = False, segment_input: bool = True, camera=None, runtime: str = "torch",
-                 image_size: tuple[int, int] | None = None, on_size_mismatch: str = "resize",
-                 report: Callable[[str], None] | None = None):  # fmt: skip
+    def __init__(
+        self,
+        net,
+        segment_net=None,
+        segmenter_classes: list[str] | None = None,
+        object_name: str | None = None,
+        filter: PoseFilter | str = "none",
+        lost_threshold: float = 0.5,
+        mask_reference: float = 0.01,
+        has_presence: bool = False,
+        segment_input: bool = True,
+        camera=None,
+        runtime: str = "torch",
+        image_size: tuple[int, int] | None = None,
+        on_size_mismatch: str = "resize",
+        report: Callable[[str], None] | None = None,
+    ):
         if on_size_mismatch not in SIZE_MISMATCH:
             raise TrackerError(f"on_size_mismatch is {on_size_mismatch!r}; choose {' or '.join(SIZE_MISMATCH)}")
         self.image_size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
@@ -153,7 +180,9 @@ class Tracker:
         self.lost_threshold, self.mask_reference = lost_threshold, mask_reference
         self.has_presence, self.segment_input, self.camera, self.runtime = has_presence, segment_input, camera, runtime
         classes = segmenter_classes or []
-        self.mask_class = classes.index(object_name) if object_name in classes else None  # None: any non-background class
+        self.mask_class = (
+            classes.index(object_name) if object_name in classes else None
+        )  # None: any non-background class
         self.segmenter_classes = classes
 
     @property
@@ -161,10 +190,18 @@ class Tracker:
         return "mask" if self.segment_net is not None else "classifier" if self.has_presence else "none"
 
     @classmethod
-    def load(cls, run: Path | str, filter: PoseFilter | str = "none", segment: bool | None = None,
-             presence: bool = True, lost_threshold: float = 0.5, mask_reference: float = 0.01,
-             data: Path | str | None = None, on_size_mismatch: str = "resize",
-             report: Callable[[str], None] | None = None) -> "Tracker":  # fmt: skip
+    def load(
+        cls,
+        run: Path | str,
+        filter: PoseFilter | str = "none",
+        segment: bool | None = None,
+        presence: bool = True,
+        lost_threshold: float = 0.5,
+        mask_reference: float = 0.01,
+        data: Path | str | None = None,
+        on_size_mismatch: str = "resize",
+        report: Callable[[str], None] | None = None,
+    ) -> Tracker:
         """The tracker of a run folder: the Regressor at ``RUN/regressor/`` (a pipeline run) or ``RUN/``,
         the Segmenter at ``RUN/segmenter/``, the Labeler's classifier at ``RUN/labeler/`` (for a
         pipeline run, both in its shared group, :func:`mfpose.runs.stage_folder`).
@@ -182,8 +219,10 @@ class Tracker:
         run = Path(run)
         reg_dir = run / "regressor" if (run / "regressor" / "checkpoint.pt").is_file() else run
         if not (reg_dir / "checkpoint.pt").is_file():
-            raise TrackerError(f"{run}: no Regressor to track with (neither regressor/checkpoint.pt nor checkpoint.pt); "
-                               f"train one with `mfpose regress train` or `mfpose pipeline run`")  # fmt: skip
+            raise TrackerError(
+                f"{run}: no Regressor to track with (neither regressor/checkpoint.pt nor checkpoint.pt); "
+                f"train one with `mfpose regress train` or `mfpose pipeline run`"
+            )
         try:
             model, cfg, norm, cropper = load_regressor(reg_dir)
         except RegressorError as e:
@@ -205,7 +244,9 @@ class Tracker:
         if segment is None:
             # segment-and-paste needs no Segmenter to regress, but its mask is the presence signal that holds in
             # a new room (sim0 test2: 98 % of noclass frames lost vs 0 % by the classifier, which saw one room)
-            segment = cfg.input == "segmented" or bool(cfg.paste_backgrounds and (stages / "segmenter" / "checkpoint.pt").is_file())
+            segment = cfg.input == "segmented" or bool(
+                cfg.paste_backgrounds and (stages / "segmenter" / "checkpoint.pt").is_file()
+            )
         segmenter = _load_segmenter(stages) if segment else None
         classifier, classifier_size, index, share = None, None, None, False
         if presence and segmenter is None and (stages / "labeler" / "checkpoint.pt").is_file():
@@ -218,14 +259,27 @@ class Tracker:
             classifier_size = tuple(lab_cfg.image_size) if lab_cfg.image_size else None
             index = classifier.classes.index(object_name) if object_name in classifier.classes else None
             share = _same_base(classifier.backbone, model.base)
-        net = PoseNet(model, norm, cfg.image_scale, classifier, classifier_size, index, share, cropper, object_name).eval()
-        seg_net, seg_classes = (None, None) if segmenter is None else (SegmenterNet(segmenter).eval(), list(segmenter.classes))
-        return cls(net, seg_net, seg_classes,
-                   object_name, filter, lost_threshold, mask_reference, has_presence=classifier is not None,
-                   segment_input=cfg.input == "segmented", camera=camera,
-                   image_size=run_config.get("image_size") or (trained_on and trained_on.image_size),
-                   on_size_mismatch=on_size_mismatch,
-                   report=report)  # fmt: skip
+        net = PoseNet(
+            model, norm, cfg.image_scale, classifier, classifier_size, index, share, cropper, object_name
+        ).eval()
+        seg_net, seg_classes = (
+            (None, None) if segmenter is None else (SegmenterNet(segmenter).eval(), list(segmenter.classes))
+        )
+        return cls(
+            net,
+            seg_net,
+            seg_classes,
+            object_name,
+            filter,
+            lost_threshold,
+            mask_reference,
+            has_presence=classifier is not None,
+            segment_input=cfg.input == "segmented",
+            camera=camera,
+            image_size=run_config.get("image_size") or (trained_on and trained_on.image_size),
+            on_size_mismatch=on_size_mismatch,
+            report=report,
+        )
 
     def reset(self) -> None:
         """Forget the temporal state (a new sequence)."""
@@ -235,8 +289,10 @@ class Tracker:
     def update(self, image: np.ndarray, dt: float = 1.0) -> PoseEstimate:
         """Track one RGB uint8 image ``(H, W, 3)``; ``dt``: frames since the previous call."""
         if not (isinstance(image, np.ndarray) and image.ndim == 3 and image.shape[2] == 3 and image.dtype == np.uint8):
-            raise TrackerError(f"an image must be RGB uint8 (H, W, 3), got {getattr(image, 'dtype', type(image))} "
-                               f"{getattr(image, 'shape', '')}")  # fmt: skip
+            raise TrackerError(
+                f"an image must be RGB uint8 (H, W, 3), got {getattr(image, 'dtype', type(image))} "
+                f"{getattr(image, 'shape', '')}"
+            )
         ms: dict[str, float] = {}
         t0 = t = time.perf_counter()
         size = image.shape[:2]
@@ -279,8 +335,10 @@ class Tracker:
 
         (h, w), (th, tw) = image.shape[:2], self.image_size
         if self.on_size_mismatch == "refuse":
-            raise TrackerError(f"the image is {h}x{w} but this run was trained on {th}x{tw} images; "
-                               f"resize the input or let the tracker resize it (on_size_mismatch='resize')")  # fmt: skip
+            raise TrackerError(
+                f"the image is {h}x{w} but this run was trained on {th}x{tw} images; "
+                f"resize the input or let the tracker resize it (on_size_mismatch='resize')"
+            )
         if self._resized_from != (h, w):
             self._resized_from = (h, w)
             message = f"the images are {h}x{w}, this run was trained on {th}x{tw}: resizing them to {th}x{tw}"
@@ -304,7 +362,9 @@ def _load_segmenter(run: Path):
     try:
         from mfpose.segmenter import Segmenter
     except ImportError:
-        raise TrackerError("this installation of mfpose has no mfpose.segmenter module to load the Segmenter with") from None
+        raise TrackerError(
+            "this installation of mfpose has no mfpose.segmenter module to load the Segmenter with"
+        ) from None
     try:
         segmenter = Segmenter.load(run)
     except (ValueError, RuntimeError, OSError) as e:  # the Segmenter's own one-sentence errors

@@ -1,4 +1,5 @@
 """The BOP importer on 40 real LM-O frames (shared/data/lmo-sample, scene test/000002, objects 8 and 9)."""
+
 import csv
 import json
 import re
@@ -113,8 +114,11 @@ def test_models_give_diameter_and_points_in_metres(driller):
 
 def test_min_visible_drops_occluded_frames(tmp_path):
     info, gt = _json("scene_gt_info.json"), _json("scene_gt.json")
-    expected = sum(info[k][[g["obj_id"] for g in gt[k]].index(9)]["visib_fract"] >= 0.8
-                   for k in gt if 9 in [g["obj_id"] for g in gt[k]])  # fmt: skip
+    expected = sum(
+        info[k][[g["obj_id"] for g in gt[k]].index(9)]["visib_fract"] >= 0.8
+        for k in gt
+        if 9 in [g["obj_id"] for g in gt[k]]
+    )
     s = import_bop(SCENE, tmp_path / "duck", 9, min_visible=0.8)
     assert s["frames"] == expected < 40
     assert s["skipped"]["000002"]["without_object"] == 40 - sum(9 in [g["obj_id"] for g in v] for v in gt.values())
@@ -172,11 +176,19 @@ def test_scene_split_over_a_folder_of_scenes(tmp_path):
 
 
 def _ply_bytes(fmt):
-    verts = [(0.0, 0.0, 0.0, 0.1), (1.0, 0.0, 0.0, 0.2), (1.0, 1.0, 0.0, 0.3), (0.0, 1.0, 0.0, 0.4), (0.5, 0.5, 1.0, 0.5)]
+    verts = [
+        (0.0, 0.0, 0.0, 0.1),
+        (1.0, 0.0, 0.0, 0.2),
+        (1.0, 1.0, 0.0, 0.3),
+        (0.0, 1.0, 0.0, 0.4),
+        (0.5, 0.5, 1.0, 0.5),
+    ]
     faces = [(0, 1, 2, 3), (0, 1, 4), (1, 2, 4)]
-    head = (f"ply\nformat {fmt} 1.0\ncomment test\nelement vertex 5\nproperty float x\nproperty float y\n"
-            "property float z\nproperty float confidence\nelement face 3\nproperty list uchar int vertex_indices\n"
-            "property uchar flags\nend_header\n")  # fmt: skip
+    head = (
+        f"ply\nformat {fmt} 1.0\ncomment test\nelement vertex 5\nproperty float x\nproperty float y\n"
+        "property float z\nproperty float confidence\nelement face 3\nproperty list uchar int vertex_indices\n"
+        "property uchar flags\nend_header\n"
+    )
     if fmt == "ascii":
         body = "".join(" ".join(map(str, v)) + "\n" for v in verts)
         body += "".join(f"{len(f)} {' '.join(map(str, f))} 7\n" for f in faces)

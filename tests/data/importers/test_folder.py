@@ -1,4 +1,5 @@
 """The folder importer: images plus a CSV / JSON of label poses."""
+
 import json
 
 import numpy as np
@@ -79,8 +80,11 @@ def test_json_table(tmp_path):
         (["cam/009.png,0,0,0,0,0,0,1"], HEADER, "009.png: image file is missing"),
         (["../x.png,0,0,0,0,0,0,1"], HEADER, "must be a path relative to"),
         (["cam/000.png,0,0,0,0,0,0,1", "cam/000.png,0,0,0,0,0,0,1"], HEADER, "listed twice"),
-        (["cam/000.png,0,0,0,0,0,0,1,1,test2", "cam/001.png,0,0,0,0,0,0,1,1,train"], HEADER + ",round,split",
-         "round 1 mixes training splits"),
+        (
+            ["cam/000.png,0,0,0,0,0,0,1,1,test2", "cam/001.png,0,0,0,0,0,0,1,1,train"],
+            HEADER + ",round,split",
+            "round 1 mixes training splits",
+        ),
         (["cam/000.png,0,0,0,0,0,0,1,1,nope"], HEADER + ",round,split", "split 'nope' is not one of"),
         ([], HEADER, "no rows"),
     ],
@@ -105,8 +109,12 @@ def test_cli_import_folder(tmp_path):
     names = _images(tmp_path / "imgs", n=4)
     poses = _csv(tmp_path / "poses.csv", [_row(n, i) for i, n in enumerate(names)])
     runner = CliRunner()
-    res = runner.invoke(app, ["import", "folder", str(tmp_path / "imgs"), str(poses), str(tmp_path / "out"), "--object", "box"])
+    res = runner.invoke(
+        app, ["import", "folder", str(tmp_path / "imgs"), str(poses), str(tmp_path / "out"), "--object", "box"]
+    )
     assert res.exit_code == 0, res.output
     assert "wrote 4 frames of box" in " ".join(res.output.split())
-    res = runner.invoke(app, ["import", "folder", str(tmp_path / "imgs"), str(tmp_path / "nope.csv"), str(tmp_path / "o2")])
+    res = runner.invoke(
+        app, ["import", "folder", str(tmp_path / "imgs"), str(tmp_path / "nope.csv"), str(tmp_path / "o2")]
+    )
     assert res.exit_code == 1 and "nope.csv: pose table is missing" in " ".join(res.output.split())

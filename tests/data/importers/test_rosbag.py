@@ -1,4 +1,5 @@
 """The ROS bag importer on small ROS 1 and ROS 2 bags written here with rosbags itself."""
+
 import cv2
 import numpy as np
 import pytest
@@ -36,7 +37,9 @@ class Bag:
             from rosbags.rosbag1 import Writer
 
             self.ts = get_typestore(Stores.ROS1_NOETIC)
-            self.ts.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
+            self.ts.register(
+                get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage")
+            )
             self.w = Writer(path)
         self.w.open()
         self.conns = {}
@@ -59,8 +62,9 @@ class Bag:
         px = {"rgb8": rgb, "bgr8": rgb[..., ::-1], "mono8": rgb[..., :1]}[encoding]
         ch = px.shape[2]
         data = np.ascontiguousarray(px).reshape(-1) if data is None else data
-        msg = self.T["sensor_msgs/msg/Image"](header=self.header(t), height=h, width=w, encoding=encoding,
-                                              is_bigendian=0, step=w * ch, data=data)  # fmt: skip
+        msg = self.T["sensor_msgs/msg/Image"](
+            header=self.header(t), height=h, width=w, encoding=encoding, is_bigendian=0, step=w * ch, data=data
+        )
         self.write(topic, "sensor_msgs/msg/Image", msg, t)
 
     def compressed(self, t, rgb, topic="/camera/compressed", data=None):
@@ -71,21 +75,31 @@ class Bag:
 
     def _geom(self, pose):
         T = self.T
-        return (T["geometry_msgs/msg/Point"](x=pose[0], y=pose[1], z=pose[2]),
-                T["geometry_msgs/msg/Quaternion"](x=pose[3], y=pose[4], z=pose[5], w=pose[6]))  # fmt: skip
+        return (
+            T["geometry_msgs/msg/Point"](x=pose[0], y=pose[1], z=pose[2]),
+            T["geometry_msgs/msg/Quaternion"](x=pose[3], y=pose[4], z=pose[5], w=pose[6]),
+        )
 
     def pose(self, t, pose, topic="/ee_pose"):
         p, q = self._geom(pose)
-        msg = self.T["geometry_msgs/msg/PoseStamped"](header=self.header(t, "base"),
-                                                      pose=self.T["geometry_msgs/msg/Pose"](position=p, orientation=q))
+        msg = self.T["geometry_msgs/msg/PoseStamped"](
+            header=self.header(t, "base"), pose=self.T["geometry_msgs/msg/Pose"](position=p, orientation=q)
+        )
         self.write(topic, "geometry_msgs/msg/PoseStamped", msg, t)
 
     def tf(self, t, parent, child, pose, static=False):
         T = self.T
         p, q = self._geom(pose)
-        tr = T["geometry_msgs/msg/Transform"](translation=T["geometry_msgs/msg/Vector3"](x=p.x, y=p.y, z=p.z), rotation=q)
-        msg = T["tf2_msgs/msg/TFMessage"](transforms=[T["geometry_msgs/msg/TransformStamped"](
-            header=self.header(t, parent), child_frame_id=child, transform=tr)])  # fmt: skip
+        tr = T["geometry_msgs/msg/Transform"](
+            translation=T["geometry_msgs/msg/Vector3"](x=p.x, y=p.y, z=p.z), rotation=q
+        )
+        msg = T["tf2_msgs/msg/TFMessage"](
+            transforms=[
+                T["geometry_msgs/msg/TransformStamped"](
+                    header=self.header(t, parent), child_frame_id=child, transform=tr
+                )
+            ]
+        )
         self.write("/tf_static" if static else "/tf", "tf2_msgs/msg/TFMessage", msg, t)
 
     def close(self):
@@ -149,16 +163,21 @@ def test_compressed_images_and_tf_chain_ros1(tmp_path):
     assert validate_dataset(tmp_path / "out") == [] and len(ds.frames) == 5
     for i, f in enumerate(ds.frames):
         np.testing.assert_allclose(f.ee_pose, pose_compose(E_of(0.2 * i), tool), atol=1e-9)
-    assert np.abs(read_image_checked(ds.image_path(ds.frames[2])).astype(int) - [200, 20, 50]).max() <= 4  # RGB order kept (JPEG)
-    with pytest.raises(ImporterError, match="connect no frame 'gripper' to 'base'; their frames are base, camera_link, ee, tool"):
+    assert (
+        np.abs(read_image_checked(ds.image_path(ds.frames[2])).astype(int) - [200, 20, 50]).max() <= 4
+    )  # RGB order kept (JPEG)
+    with pytest.raises(
+        ImporterError, match="connect no frame 'gripper' to 'base'; their frames are base, camera_link, ee, tool"
+    ):
         import_rosbag([bag], tmp_path / "o2", "/camera/compressed", "cup", tf_parent="base", tf_child="gripper")
 
 
 def test_rounds_from_separate_bags_and_from_time_ranges(tmp_path):
     simple_bag(tmp_path / "r1.bag", ros2=False, n=8)
     simple_bag(tmp_path / "r2.bag", ros2=False, n=8, start=5.0)
-    s = import_rosbag([tmp_path / "r1.bag", tmp_path / "r2.bag"], tmp_path / "two", "/camera/image", "cup",
-                      pose_topic="/ee_pose")  # fmt: skip
+    s = import_rosbag(
+        [tmp_path / "r1.bag", tmp_path / "r2.bag"], tmp_path / "two", "/camera/image", "cup", pose_topic="/ee_pose"
+    )
     ds = Dataset.load(tmp_path / "two")
     assert validate_dataset(tmp_path / "two") == [] and sorted(s["rounds"]) == [1, 2]
     for r in (1, 2):
@@ -168,29 +187,41 @@ def test_rounds_from_separate_bags_and_from_time_ranges(tmp_path):
 
     simple_bag(tmp_path / "long", ros2=True, n=30)  # images at 0.0 .. 2.9 s, first message at -0.1 s
     given = "0.1,0,0,0,0,0,1"
-    s = import_rosbag([tmp_path / "long"], tmp_path / "ranges", "/camera/image", "cup", pose_topic="/ee_pose",
-                      rounds="0-1.05,2.05-3.5", round_origin=given)  # fmt: skip
+    s = import_rosbag(
+        [tmp_path / "long"],
+        tmp_path / "ranges",
+        "/camera/image",
+        "cup",
+        pose_topic="/ee_pose",
+        rounds="0-1.05,2.05-3.5",
+        round_origin=given,
+    )
     ds = Dataset.load(tmp_path / "ranges")
     assert validate_dataset(tmp_path / "ranges") == []
     assert {r: v["frames"] for r, v in s["rounds"].items()} == {1: 10, 2: 10} and s["skipped"]["outside_rounds"] == 10
     assert all(r.D == [0.1, 0, 0, 0, 0, 0, 1] for r in ds.rounds)
     with pytest.raises(ImporterError, match="--rounds range 10-12 hold no synchronised image"):
-        import_rosbag([tmp_path / "long"], tmp_path / "bad", "/camera/image", "cup", pose_topic="/ee_pose",
-                      rounds="0-1,10-12")  # fmt: skip
+        import_rosbag(
+            [tmp_path / "long"], tmp_path / "bad", "/camera/image", "cup", pose_topic="/ee_pose", rounds="0-1,10-12"
+        )
 
 
 def test_images_without_a_pose_in_tolerance_are_left_out(tmp_path):
     simple_bag(tmp_path / "sparse.bag", ros2=False, n=20, hz=20.0, pose_hz=5.0)
-    s = import_rosbag([tmp_path / "sparse.bag"], tmp_path / "out", "/camera/image", "cup", pose_topic="/ee_pose",
-                      tolerance=0.02)  # fmt: skip
+    s = import_rosbag(
+        [tmp_path / "sparse.bag"], tmp_path / "out", "/camera/image", "cup", pose_topic="/ee_pose", tolerance=0.02
+    )
     assert 0 < s["frames"] < 20 and s["frames"] + s["skipped"]["no_pose_within_tolerance"] == 20
     assert validate_dataset(tmp_path / "out") == []
 
 
 def test_missing_topic_names_the_topics_present(tmp_path):
     simple_bag(tmp_path / "a.bag", ros2=False, n=3)
-    with pytest.raises(ImporterError, match=r"a\.bag: no topic /rgb; its topics are /camera/image \(sensor_msgs/msg/Image\), "
-                                            r"/ee_pose \(geometry_msgs/msg/PoseStamped\)"):  # fmt: skip
+    with pytest.raises(
+        ImporterError,
+        match=r"a\.bag: no topic /rgb; its topics are /camera/image \(sensor_msgs/msg/Image\), "
+        r"/ee_pose \(geometry_msgs/msg/PoseStamped\)",
+    ):
         import_rosbag([tmp_path / "a.bag"], tmp_path / "out", "/rgb", "cup", pose_topic="/ee_pose")
     with pytest.raises(ImporterError, match="no topic /pose; the topics are"):
         import_rosbag([tmp_path / "a.bag"], tmp_path / "out", "/camera/image", "cup", pose_topic="/pose")
@@ -214,7 +245,9 @@ def test_corrupt_image_names_bag_and_time(tmp_path, ros2):
     b.compressed(0.2, colour(0))
     b.compressed(0.6, colour(1), data=np.frombuffer(b"\x89PNG garbage", np.uint8))
     b.close()
-    with pytest.raises(ImporterError, match=r"topic /camera/image at t=0\.400 s \(stamp 1700000000\.400000000\): corrupt image"):
+    with pytest.raises(
+        ImporterError, match=r"topic /camera/image at t=0\.400 s \(stamp 1700000000\.400000000\): corrupt image"
+    ):
         import_rosbag([bag], tmp_path / "out", "/camera/image", "cup", pose_topic="/ee_pose")
     assert not any((tmp_path / "out").iterdir())  # what was written is removed again
     with pytest.raises(ImporterError, match=rf"{bag.name} topic /camera/compressed at t=0\.600 s .*cannot be decoded"):
@@ -231,8 +264,18 @@ def test_parse_rounds_rejects_bad_ranges():
 def test_cli_import_rosbag(tmp_path):
     simple_bag(tmp_path / "a.bag", ros2=False, n=6, encoding="mono8")
     runner = CliRunner()
-    args = ["import", "rosbag", str(tmp_path / "a.bag"), str(tmp_path / "out"), "--image-topic", "/camera/image",
-            "--pose-topic", "/ee_pose", "--object", "cup"]  # fmt: skip
+    args = [
+        "import",
+        "rosbag",
+        str(tmp_path / "a.bag"),
+        str(tmp_path / "out"),
+        "--image-topic",
+        "/camera/image",
+        "--pose-topic",
+        "/ee_pose",
+        "--object",
+        "cup",
+    ]
     res = runner.invoke(app, args)
     assert res.exit_code == 0, res.output
     assert "wrote 6 frames of cup" in " ".join(res.output.split())

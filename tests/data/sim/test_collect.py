@@ -30,7 +30,11 @@ def test_labels_from_E_and_D_equal_the_simulators_truth(tiny_collection):
     """Recompute every label from frames.csv (E), rounds.json (D) and dataset.json (O) with plain matrices."""
     root = tiny_collection.root
     info = json.loads((root / "dataset.json").read_text())
-    D = {(r["object"], r["round"]): np.array(r["D"]) for r in json.loads((root / "rounds.json").read_text())["rounds"] if r["D"]}
+    D = {
+        (r["object"], r["round"]): np.array(r["D"])
+        for r in json.loads((root / "rounds.json").read_text())["rounds"]
+        if r["D"]
+    }
     truth = read_truth(root)
     frames = [f for f in Dataset.load(root).frames if f.object != "noclass"]
     assert len(frames) > 50 and len(truth) == len(frames)
@@ -124,8 +128,22 @@ def _digest(root: Path) -> dict[str, str]:
 
 
 def _collect_cmd(out: Path) -> list[str]:
-    return [sys.executable, "-m", "mfpose.cli", "collect", "sim", str(out), "--objects", "mug",
-            "--image-size", "40x71", "--grid", "4x3", "--workers", "1"]  # fmt: skip
+    return [
+        sys.executable,
+        "-m",
+        "mfpose.cli",
+        "collect",
+        "sim",
+        str(out),
+        "--objects",
+        "mug",
+        "--image-size",
+        "40x71",
+        "--grid",
+        "4x3",
+        "--workers",
+        "1",
+    ]
 
 
 def test_killed_collection_resumes_without_duplicates_or_gaps(tmp_path):
@@ -133,8 +151,9 @@ def test_killed_collection_resumes_without_duplicates_or_gaps(tmp_path):
     clean = tmp_path / "clean"
     subprocess.run(_collect_cmd(clean), check=True, env=env, capture_output=True)
     killed = tmp_path / "killed"
-    proc = subprocess.Popen(_collect_cmd(killed), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)  # fmt: skip
+    proc = subprocess.Popen(
+        _collect_cmd(killed), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
     deadline = time.time() + 120
     while not (killed / ".rounds" / "mug-r2.json").exists() and time.time() < deadline:
         time.sleep(0.05)
@@ -220,8 +239,22 @@ def test_workers_die_with_a_killed_collection(tmp_path):
     """``kill -9`` of ``collect sim`` left its PyBullet workers writing for seconds (issue 17)."""
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[3] / "src")}
     out = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "mfpose.cli", "collect", "sim", str(out), "--objects", "mug", "--image-size", "40x71",
-           "--grid", "27x9", "--workers", "2"]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "mfpose.cli",
+        "collect",
+        "sim",
+        str(out),
+        "--objects",
+        "mug",
+        "--image-size",
+        "40x71",
+        "--grid",
+        "27x9",
+        "--workers",
+        "2",
+    ]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 60
     while not (out / "images").is_dir() and time.time() < deadline:  # a worker is rendering

@@ -9,11 +9,12 @@ with one sentence naming the file and the problem; it writes the images first an
 (``dataset.json`` last of all), atomically, so ``mfpose data validate OUT`` passes on what it wrote.
 ``OUT`` must be a new or empty folder.
 """
+
 from __future__ import annotations
 
 import shutil
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -98,6 +99,13 @@ def format_list(items: Sequence, limit: int = 10) -> str:
 
 
 __all__ = [
-    "ImporterError", "IDENTITY_POSE", "SPLIT_FRACTIONS", "prepare_out", "random_splits", "copy_file",
-    "image_size_of", "parse_pose_text", "format_list",
-]  # fmt: skip
+    "ImporterError",
+    "IDENTITY_POSE",
+    "SPLIT_FRACTIONS",
+    "prepare_out",
+    "random_splits",
+    "copy_file",
+    "image_size_of",
+    "parse_pose_text",
+    "format_list",
+]

@@ -27,6 +27,7 @@ of every scene folder under a split folder (e.g. ``test/``). Conventions of what
   scene's own ``mask_visib/`` masks when it has them (visible part), else the mesh's silhouette rendered
   from the label (the whole object: occluders are not modelled); ``dataset.json`` ``gt_masks`` says which.
 """
+
 from __future__ import annotations
 
 import csv
@@ -39,8 +40,14 @@ import numpy as np
 
 from mfpose.data.dataset import NOCLASS, Dataset, DatasetError, Frame, Round, new_info, write_frames_csv
 from mfpose.data.importers import (
-    IDENTITY_POSE, ImporterError, copy_file, format_list, image_size_of, prepare_out, random_splits,
-)  # fmt: skip
+    IDENTITY_POSE,
+    ImporterError,
+    copy_file,
+    format_list,
+    image_size_of,
+    prepare_out,
+    random_splits,
+)
 from mfpose.data.masks import read_mask
 from mfpose.geometry import matrix_to_quat, quat_rotate
 from mfpose.io import read_json_object, write_image, write_json, write_text
@@ -75,10 +82,23 @@ class BopFrame:
 # ----------------------------------------------------------------------------- PLY meshes
 
 _PLY_TYPES = {
-    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
-    "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
-}  # fmt: skip
+    "char": "i1",
+    "int8": "i1",
+    "uchar": "u1",
+    "uint8": "u1",
+    "short": "i2",
+    "int16": "i2",
+    "ushort": "u2",
+    "uint16": "u2",
+    "int": "i4",
+    "int32": "i4",
+    "uint": "u4",
+    "uint32": "u4",
+    "float": "f4",
+    "float32": "f4",
+    "double": "f8",
+    "float64": "f8",
+}
 
 
 def read_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
@@ -139,7 +159,12 @@ def _triangulate(polys) -> np.ndarray:
         for p in polys:
             by_len.setdefault(len(p), []).append(np.asarray(p))
         blocks = [np.stack(v) for k, v in by_len.items() if k >= 3]
-    tris = [np.stack([b[:, 0], b[:, i], b[:, i + 1]], -1) for b in blocks if b.shape[1] >= 3 for i in range(1, b.shape[1] - 1)]
+    tris = [
+        np.stack([b[:, 0], b[:, i], b[:, i + 1]], -1)
+        for b in blocks
+        if b.shape[1] >= 3
+        for i in range(1, b.shape[1] - 1)
+    ]
     return np.concatenate(tris).astype(np.int64) if tris else np.zeros((0, 3), np.int64)
 
 
@@ -180,7 +205,7 @@ def _ply_body(body: bytes, fmt: str, elements: list) -> dict[str, dict]:
             continue
         # Fast path: every list as long as the first row's (triangle meshes); checked, else row by row.
         sizes, probe = [], offset
-        for p, t in props:
+        for _, t in props:
             if isinstance(t, tuple):
                 k = int(np.frombuffer(body, endian + t[0], 1, probe)[0])
                 sizes.append(k)
@@ -217,8 +242,9 @@ def _ply_body(body: bytes, fmt: str, elements: list) -> dict[str, dict]:
     return out
 
 
-def render_silhouette(vertices: np.ndarray, faces: np.ndarray, pose_cam: np.ndarray, K: np.ndarray,
-                      size: tuple[int, int]) -> np.ndarray:  # fmt: skip
+def render_silhouette(
+    vertices: np.ndarray, faces: np.ndarray, pose_cam: np.ndarray, K: np.ndarray, size: tuple[int, int]
+) -> np.ndarray:
     """Mask ``(H, W)`` uint8 (object = 255) of a mesh (vertices in metres) at ``pose_cam`` seen through ``K``.
 
     Each triangle in front of the camera is projected and filled (``cv2.fillConvexPoly``, 1/16 px precision).
@@ -252,8 +278,9 @@ def load_model_points(root: str | Path, obj: str) -> np.ndarray:
 
 
 def _read_json(path: Path) -> dict:
-    return read_json_object(path, ImporterError,
-                            "missing (a BOP scene needs scene_gt.json, scene_camera.json, scene_gt_info.json)")  # fmt: skip
+    return read_json_object(
+        path, ImporterError, "missing (a BOP scene needs scene_gt.json, scene_camera.json, scene_gt_info.json)"
+    )
 
 
 def find_scenes(scene_dir: str | Path) -> list[Path]:
@@ -289,7 +316,9 @@ def _rotation(R: np.ndarray) -> tuple[np.ndarray, float]:
 REPORT_DEVIATION = 1e-3  # rotations further than this from orthonormal are named in the import report
 
 
-def read_scene(scene: Path, obj_id: int, min_visible: float, rotation_tolerance: float) -> tuple[list[BopFrame], np.ndarray | None, dict]:
+def read_scene(
+    scene: Path, obj_id: int, min_visible: float, rotation_tolerance: float
+) -> tuple[list[BopFrame], np.ndarray | None, dict]:
     """Frames of object ``obj_id`` in one BOP scene, the scene's ``K`` (3x3) and counts of frames left out.
 
     Raises :class:`ImporterError` for missing or malformed files, differing ``cam_K``, and (listing every
@@ -325,7 +354,9 @@ def read_scene(scene: Path, obj_id: int, min_visible: float, rotation_tolerance:
             gi = info[key][i]
             visib, bbox_obj, bbox_visib = float(gi["visib_fract"]), list(gi["bbox_obj"]), list(gi["bbox_visib"])
         except (KeyError, IndexError, TypeError, ValueError):
-            raise ImporterError(f"{scene / 'scene_gt_info.json'}: no visib_fract / bbox_visib for image {im_id}, instance {i}") from None
+            raise ImporterError(
+                f"{scene / 'scene_gt_info.json'}: no visib_fract / bbox_visib for image {im_id}, instance {i}"
+            ) from None
         if visib < min_visible:
             counts["below_min_visible"] += 1
             continue
@@ -336,8 +367,10 @@ def read_scene(scene: Path, obj_id: int, min_visible: float, rotation_tolerance:
         if K0 is None:
             K0, K0_id = K, im_id
         elif not np.allclose(K, K0, rtol=1e-6, atol=1e-6):
-            raise ImporterError(f"{scene / 'scene_camera.json'}: cam_K of image {im_id} differs from that of image {K0_id}; "
-                                "an mfpose dataset has one camera, import such images separately")  # fmt: skip
+            raise ImporterError(
+                f"{scene / 'scene_camera.json'}: cam_K of image {im_id} differs from that of image {K0_id}; "
+                "an mfpose dataset has one camera, import such images separately"
+            )
         try:
             R = np.asarray(gt[key][i]["cam_R_m2c"], np.float64).reshape(3, 3)
             t = np.asarray(gt[key][i]["cam_t_m2c"], np.float64).reshape(3) / 1000.0
@@ -352,13 +385,24 @@ def read_scene(scene: Path, obj_id: int, min_visible: float, rotation_tolerance:
         if dev > rotation_tolerance:
             bad_rot.append(f"{im_id} ({'det < 0' if dev == float('inf') else f'off by {dev:.3g}'})")
             continue
-        frames.append(BopFrame(scene=scene.name, im_id=im_id, gt_index=i, pose=np.concatenate([t, matrix_to_quat(R_proj)]),
-                               image=_find_image(scene, im_id), visib_fract=visib, bbox_obj=bbox_obj,
-                               bbox_visib=bbox_visib))  # fmt: skip
+        frames.append(
+            BopFrame(
+                scene=scene.name,
+                im_id=im_id,
+                gt_index=i,
+                pose=np.concatenate([t, matrix_to_quat(R_proj)]),
+                image=_find_image(scene, im_id),
+                visib_fract=visib,
+                bbox_obj=bbox_obj,
+                bbox_visib=bbox_visib,
+            )
+        )
     if bad_rot:
-        raise ImporterError(f"{scene / 'scene_gt.json'}: cam_R_m2c of object {obj_id} is not a rotation (singular values "
-                            f"further than {rotation_tolerance:g} from 1) in image{'s' if len(bad_rot) > 1 else ''} "
-                            f"{format_list(bad_rot, 20)}")  # fmt: skip
+        raise ImporterError(
+            f"{scene / 'scene_gt.json'}: cam_R_m2c of object {obj_id} is not a rotation (singular values "
+            f"further than {rotation_tolerance:g} from 1) in image{'s' if len(bad_rot) > 1 else ''} "
+            f"{format_list(bad_rot, 20)}"
+        )
     counts["max_rotation_deviation"] = worst
     return frames, K0, counts
 
@@ -366,9 +410,16 @@ def read_scene(scene: Path, obj_id: int, min_visible: float, rotation_tolerance:
 # ----------------------------------------------------------------------------- the import
 
 
-def import_bop(scene_dir: str | Path, out: str | Path, obj_id: int, models: str | Path | None = None,
-               min_visible: float = 0.1, seed: int = 0, split_by: str = "random",
-               rotation_tolerance: float = ROTATION_TOLERANCE) -> dict:  # fmt: skip
+def import_bop(
+    scene_dir: str | Path,
+    out: str | Path,
+    obj_id: int,
+    models: str | Path | None = None,
+    min_visible: float = 0.1,
+    seed: int = 0,
+    split_by: str = "random",
+    rotation_tolerance: float = ROTATION_TOLERANCE,
+) -> dict:
     """Import object ``obj_id`` of the BOP scene(s) under ``scene_dir`` into the new dataset folder ``out``.
 
     Returns a summary: ``frames`` written, ``splits`` counts, per-scene ``skipped`` counts, ``object`` name.
@@ -392,13 +443,17 @@ def import_bop(scene_dir: str | Path, out: str | Path, obj_id: int, models: str 
             if K is None:
                 K, K_from = K_s, scene
             elif not np.allclose(K_s, K, rtol=1e-6, atol=1e-6):
-                raise ImporterError(f"{scene / 'scene_camera.json'}: cam_K differs from that of {K_from}; "
-                                    "an mfpose dataset has one camera, import the scenes separately")  # fmt: skip
+                raise ImporterError(
+                    f"{scene / 'scene_camera.json'}: cam_K differs from that of {K_from}; "
+                    "an mfpose dataset has one camera, import the scenes separately"
+                )
         per_scene.append((scene, frames))
     all_frames = [f for _, fs in per_scene for f in fs]
     if not present:
         ids = sorted({int(g["obj_id"]) for s in scenes for v in _read_json(s / "scene_gt.json").values() for g in v})
-        raise ImporterError(f"{scene_dir}: object {obj_id} is in no scene_gt.json here; its objects are {format_list(ids, 30)}")
+        raise ImporterError(
+            f"{scene_dir}: object {obj_id} is in no scene_gt.json here; its objects are {format_list(ids, 30)}"
+        )
     if not all_frames:
         raise ImporterError(f"{scene_dir}: no image shows object {obj_id} alone with visib_fract >= {min_visible:g}")
 
@@ -430,19 +485,52 @@ def import_bop(scene_dir: str | Path, out: str | Path, obj_id: int, models: str 
         if not fs:
             continue
         env = f"scene_{scene.name}"
-        rounds.append(Round(object=name, round=r, environment=env, grasp="", D=IDENTITY_POSE.tolist(),
-                            targets=skipped[scene.name]["images"], reached=len(fs),
-                            extra={"bop_scene": str(scene), "skipped": skipped[scene.name]}))  # fmt: skip
+        rounds.append(
+            Round(
+                object=name,
+                round=r,
+                environment=env,
+                grasp="",
+                D=IDENTITY_POSE.tolist(),
+                targets=skipped[scene.name]["images"],
+                reached=len(fs),
+                extra={"bop_scene": str(scene), "skipped": skipped[scene.name]},
+            )
+        )
         for f, split in zip(fs, splits_r):
-            frames.append(Frame(frame_id=f.frame_id, image=f.rel_image, object=name, class_id=1, round=r,
-                                environment=env, split=split, ee_pose=f.pose, pose=f.pose))  # fmt: skip
+            frames.append(
+                Frame(
+                    frame_id=f.frame_id,
+                    image=f.rel_image,
+                    object=name,
+                    class_id=1,
+                    round=r,
+                    environment=env,
+                    split=split,
+                    ee_pose=f.pose,
+                    pose=f.pose,
+                )
+            )
 
     for f in all_frames:
         copy_file(f.image, out / f.rel_image)
-    info = new_info([NOCLASS, name], size, K, IDENTITY_POSE, {name: IDENTITY_POSE}, source="bop",
-                    bop={"scenes": [str(s) for s in scenes], "obj_id": obj_id, "min_visible": min_visible,
-                         "seed": seed, "split_by": split_by, "rotation_tolerance": rotation_tolerance},
-                    ee_convention="static camera, no gripper: ee_* repeat the label and D is the identity")  # fmt: skip
+    info = new_info(
+        [NOCLASS, name],
+        size,
+        K,
+        IDENTITY_POSE,
+        {name: IDENTITY_POSE},
+        source="bop",
+        bop={
+            "scenes": [str(s) for s in scenes],
+            "obj_id": obj_id,
+            "min_visible": min_visible,
+            "seed": seed,
+            "split_by": split_by,
+            "rotation_tolerance": rotation_tolerance,
+        },
+        ee_convention="static camera, no gripper: ee_* repeat the label and D is the identity",
+    )
     gt_masks = None
     if mesh is not None:
         vertices, faces, diameter, ply = mesh
@@ -462,8 +550,15 @@ def import_bop(scene_dir: str | Path, out: str | Path, obj_id: int, models: str 
     write_frames_csv(out / "frames.csv", frames)
     write_json(out / "dataset.json", info)  # last
     counts = {s: sum(f.split == s for f in frames) for s in ("train", "val", "test")}
-    return {"object": name, "frames": len(frames), "splits": counts, "skipped": skipped, "dataset": ds,
-            "gt_masks": gt_masks, "image_size": size}  # fmt: skip
+    return {
+        "object": name,
+        "frames": len(frames),
+        "splits": counts,
+        "skipped": skipped,
+        "dataset": ds,
+        "gt_masks": gt_masks,
+        "image_size": size,
+    }
 
 
 def _write_bytes(path: Path, data: bytes) -> Path:
@@ -514,8 +609,17 @@ def _write_gt_info(path: Path, frames: list[BopFrame]) -> None:
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["frame_id", "scene", "im_id", "gt_index", "visib_fract", "bbox_obj", "bbox_visib"])
     for f in frames:
-        w.writerow([f.frame_id, f.scene, f.im_id, f.gt_index, f"{f.visib_fract:.6f}",
-                    " ".join(map(str, f.bbox_obj)), " ".join(map(str, f.bbox_visib))])  # fmt: skip
+        w.writerow(
+            [
+                f.frame_id,
+                f.scene,
+                f.im_id,
+                f.gt_index,
+                f"{f.visib_fract:.6f}",
+                " ".join(map(str, f.bbox_obj)),
+                " ".join(map(str, f.bbox_visib)),
+            ]
+        )
     write_text(path, buf.getvalue())
 
 

@@ -13,6 +13,7 @@ optionally, ``round``, ``split`` and ``environment``. Conventions:
   rows without it get a seeded 75/10/15 % train/val/test split per round. ``environment`` defaults to
   ``default`` for training splits and to the split's name for test2 / test2_bg rows.
 """
+
 from __future__ import annotations
 
 import csv
@@ -55,15 +56,18 @@ def read_pose_table(path: str | Path) -> list[dict[str, str]]:
             raise ImporterError(f"{path}: not a readable CSV ({e})") from None
     missing = [c for c in REQUIRED if c not in header]
     if missing:
-        raise ImporterError(f"{path}: missing column{'s' if len(missing) > 1 else ''} {', '.join(missing)} "
-                            f"(needs {', '.join(REQUIRED)}; optional round, split, environment)")  # fmt: skip
+        raise ImporterError(
+            f"{path}: missing column{'s' if len(missing) > 1 else ''} {', '.join(missing)} "
+            f"(needs {', '.join(REQUIRED)}; optional round, split, environment)"
+        )
     if not rows:
         raise ImporterError(f"{path}: no rows")
     return rows
 
 
-def import_folder(images: str | Path, poses: str | Path, out: str | Path, object_name: str = "object",
-                  seed: int = 0) -> dict:  # fmt: skip
+def import_folder(
+    images: str | Path, poses: str | Path, out: str | Path, object_name: str = "object", seed: int = 0
+) -> dict:
     """Import the images under ``images`` listed with their poses in ``poses`` into the new dataset ``out``.
 
     Returns a summary (``object``, ``frames``, ``splits``, ``rounds``). Every row is checked before anything
@@ -116,8 +120,10 @@ def import_folder(images: str | Path, poses: str | Path, out: str | Path, object
         if size0 is None:
             size0, first = size, e["path"]
         elif size != size0:
-            raise ImporterError(f"{images / e['path']}: image is {size[0]}x{size[1]} but {images / first} is "
-                                f"{size0[0]}x{size0[1]}; every image must be one size")  # fmt: skip
+            raise ImporterError(
+                f"{images / e['path']}: image is {size[0]}x{size[1]} but {images / first} is "
+                f"{size0[0]}x{size0[1]}; every image must be one size"
+            )
 
     rng = np.random.default_rng(seed)
     by_round: dict[int, list[dict]] = {}
@@ -126,8 +132,10 @@ def import_folder(images: str | Path, poses: str | Path, out: str | Path, object
     for rnd, es in sorted(by_round.items()):
         kinds = {"train" if (e["split"] or "train") in TRAINING_SPLITS else e["split"] for e in es}
         if len(kinds) > 1:
-            raise ImporterError(f"{poses}: round {rnd} mixes training splits with {sorted(kinds - {'train'})}; "
-                                "give test2 / test2_bg frames their own round")  # fmt: skip
+            raise ImporterError(
+                f"{poses}: round {rnd} mixes training splits with {sorted(kinds - {'train'})}; "
+                "give test2 / test2_bg frames their own round"
+            )
         todo = [e for e in es if not e["split"]]
         for e, s in zip(todo, random_splits(len(todo), rng)):
             e["split"] = s
@@ -141,22 +149,52 @@ def import_folder(images: str | Path, poses: str | Path, out: str | Path, object
     frames, rounds = [], []
     for rnd, es in sorted(by_round.items()):
         envs = sorted({e["env"] for e in es})
-        rounds.append(Round(object=object_name, round=rnd, environment=envs[0] if len(envs) == 1 else ",".join(envs),
-                            grasp="", D=IDENTITY_POSE.tolist(), targets=len(es), reached=len(es)))  # fmt: skip
+        rounds.append(
+            Round(
+                object=object_name,
+                round=rnd,
+                environment=envs[0] if len(envs) == 1 else ",".join(envs),
+                grasp="",
+                D=IDENTITY_POSE.tolist(),
+                targets=len(es),
+                reached=len(es),
+            )
+        )
     for e in entries:
         rel = "images/" + str(e["path"])
         copy_file(images / e["path"], out / rel)
-        frames.append(Frame(frame_id=str(e["path"].with_suffix("")), image=rel, object=object_name, class_id=1,
-                            round=e["round"], environment=e["env"], split=e["split"], ee_pose=e["pose"],
-                            pose=e["pose"]))  # fmt: skip
-    info = new_info([NOCLASS, object_name], size0, None, None, {object_name: None}, source="folder",
-                    folder={"images": str(images), "poses": str(poses), "seed": seed},
-                    ee_convention="no robot: ee_* repeat the label and D is the identity")  # fmt: skip
+        frames.append(
+            Frame(
+                frame_id=str(e["path"].with_suffix("")),
+                image=rel,
+                object=object_name,
+                class_id=1,
+                round=e["round"],
+                environment=e["env"],
+                split=e["split"],
+                ee_pose=e["pose"],
+                pose=e["pose"],
+            )
+        )
+    info = new_info(
+        [NOCLASS, object_name],
+        size0,
+        None,
+        None,
+        {object_name: None},
+        source="folder",
+        folder={"images": str(images), "poses": str(poses), "seed": seed},
+        ee_convention="no robot: ee_* repeat the label and D is the identity",
+    )
     write_json(out / "rounds.json", {"rounds": [r.to_json() for r in rounds]})
     write_frames_csv(out / "frames.csv", frames)
     write_json(out / "dataset.json", info)
-    return {"object": object_name, "frames": len(frames), "rounds": len(rounds),
-            "splits": {s: sum(f.split == s for f in frames) for s in SPLITS}}  # fmt: skip
+    return {
+        "object": object_name,
+        "frames": len(frames),
+        "rounds": len(rounds),
+        "splits": {s: sum(f.split == s for f in frames) for s in SPLITS},
+    }
 
 
 __all__ = ["import_folder", "read_pose_table"]

@@ -22,13 +22,14 @@ pair of the TF tree. Conventions:
 Bad input raises :class:`~mfpose.data.importers.ImporterError`: a missing topic (naming the topics that
 are there), a pose stream that never overlaps the images in time, a corrupt image (naming bag and time).
 """
+
 from __future__ import annotations
 
 import shutil
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -39,9 +40,11 @@ from mfpose.io import write_image, write_json
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 POSE_TYPES = (
-    "geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped",
-    "geometry_msgs/msg/TransformStamped", "nav_msgs/msg/Odometry",
-)  # fmt: skip
+    "geometry_msgs/msg/PoseStamped",
+    "geometry_msgs/msg/PoseWithCovarianceStamped",
+    "geometry_msgs/msg/TransformStamped",
+    "nav_msgs/msg/Odometry",
+)
 TF_TYPE = "tf2_msgs/msg/TFMessage"
 ENCODINGS = {"rgb8": 3, "bgr8": 3, "mono8": 1, "8uc1": 1, "rgba8": 4, "bgra8": 4, "8uc3": 3}
 
@@ -108,13 +111,18 @@ def _pose_of(msg, msgtype: str) -> np.ndarray:
         tr = msg.transform
         p, q = tr.translation, tr.rotation
     else:
-        pose = msg.pose.pose if msgtype in ("geometry_msgs/msg/PoseWithCovarianceStamped", "nav_msgs/msg/Odometry") else msg.pose
+        pose = (
+            msg.pose.pose
+            if msgtype in ("geometry_msgs/msg/PoseWithCovarianceStamped", "nav_msgs/msg/Odometry")
+            else msg.pose
+        )
         p, q = pose.position, pose.orientation
     return np.array([p.x, p.y, p.z, q.x, q.y, q.z, q.w], dtype=np.float64)
 
 
 def decode_image(msg, msgtype: str, where: str) -> np.ndarray:
-    """RGB ``(H, W, 3)`` or grey ``(H, W)`` uint8 of an Image / CompressedImage message; ``where`` names it in errors."""
+    """RGB ``(H, W, 3)`` or grey ``(H, W)`` uint8 of an Image / CompressedImage message; ``where`` names it
+    in errors."""
     import cv2
 
     if msgtype == "sensor_msgs/msg/CompressedImage":
@@ -131,7 +139,9 @@ def decode_image(msg, msgtype: str, where: str) -> np.ndarray:
     ch, h, w, step = ENCODINGS[enc], int(msg.height), int(msg.width), int(msg.step)
     data = np.asarray(msg.data, dtype=np.uint8).reshape(-1)
     if h <= 0 or w <= 0 or step < w * ch or len(data) < h * step:
-        raise ImporterError(f"{where}: corrupt image message ({w}x{h} {enc}, step {step}, but {len(data)} bytes of data)")
+        raise ImporterError(
+            f"{where}: corrupt image message ({w}x{h} {enc}, step {step}, but {len(data)} bytes of data)"
+        )
     img = data[: h * step].reshape(h, step)[:, : w * ch].reshape(h, w, ch)
     if ch == 1:
         return img[..., 0].copy()
@@ -191,10 +201,19 @@ class _ImageRef:
     t: int  # ns
 
 
-def import_rosbag(bags: Sequence[str | Path], out: str | Path, image_topic: str, object_name: str,
-                  pose_topic: str | None = None, tf_parent: str | None = None, tf_child: str | None = None,
-                  tolerance: float = 0.02, rounds: str | None = None, round_origin: str = "first",
-                  seed: int = 0) -> dict:  # fmt: skip
+def import_rosbag(
+    bags: Sequence[str | Path],
+    out: str | Path,
+    image_topic: str,
+    object_name: str,
+    pose_topic: str | None = None,
+    tf_parent: str | None = None,
+    tf_child: str | None = None,
+    tolerance: float = 0.02,
+    rounds: str | None = None,
+    round_origin: str = "first",
+    seed: int = 0,
+) -> dict:
     """Import ``bags`` into the new dataset folder ``out`` (see the module docstring for the conventions).
 
     Returns a summary: ``object``, ``frames``, ``rounds`` (per round: frames, D), ``splits``, ``skipped``.
@@ -228,12 +247,16 @@ def import_rosbag(bags: Sequence[str | Path], out: str | Path, image_topic: str,
             if image_topic not in topics:
                 raise ImporterError(f"{bag}: no topic {image_topic}; its topics are {_describe(topics)}")
             if topics[image_topic] not in IMAGE_TYPES:
-                raise ImporterError(f"{bag}: topic {image_topic} is {topics[image_topic]}, not an Image or CompressedImage")
+                raise ImporterError(
+                    f"{bag}: topic {image_topic} is {topics[image_topic]}, not an Image or CompressedImage"
+                )
             image_types[bi] = topics[image_topic]
             if pose_topic is not None:
                 if pose_topic in topics:
                     if topics[pose_topic] not in POSE_TYPES:
-                        raise ImporterError(f"{bag}: topic {pose_topic} is {topics[pose_topic]}, not one of {', '.join(POSE_TYPES)}")
+                        raise ImporterError(
+                            f"{bag}: topic {pose_topic} is {topics[pose_topic]}, not one of {', '.join(POSE_TYPES)}"
+                        )
                     pose_found = True
                 wanted = {image_topic, pose_topic}
             else:
@@ -244,8 +267,9 @@ def import_rosbag(bags: Sequence[str | Path], out: str | Path, image_topic: str,
                 try:
                     msg = reader.deserialize(raw, conn.msgtype)
                 except Exception as e:  # noqa: BLE001  (any decoding failure is a corrupt message)
-                    raise ImporterError(f"{bag}: message on {conn.topic} at t={(log_time - start) / 1e9:.3f} s cannot be "
-                                        f"decoded ({e})") from None  # fmt: skip
+                    raise ImporterError(
+                        f"{bag}: message on {conn.topic} at t={(log_time - start) / 1e9:.3f} s cannot be decoded ({e})"
+                    ) from None
                 if conn.topic == image_topic:
                     images.append(_ImageRef(bi, _stamp(msg, log_time)))
                 elif conn.msgtype == TF_TYPE:
@@ -263,8 +287,9 @@ def import_rosbag(bags: Sequence[str | Path], out: str | Path, image_topic: str,
             reader.close()
     if not pose_found:
         what = f"no topic {pose_topic}" if pose_topic else "no tf2_msgs/TFMessage topic"
-        raise ImporterError(f"{format_list([str(b) for b in bags])}: {what}; the topics are "
-                            f"{_describe(all_topics[bags[0]])}")  # fmt: skip
+        raise ImporterError(
+            f"{format_list([str(b) for b in bags])}: {what}; the topics are {_describe(all_topics[bags[0]])}"
+        )
     if not images:
         raise ImporterError(f"{format_list([str(b) for b in bags])}: topic {image_topic} has no messages")
     unique = {(i.bag, i.t): i for i in images}
@@ -289,11 +314,15 @@ def import_rosbag(bags: Sequence[str | Path], out: str | Path, image_topic: str,
         parent, child = strip(tf_parent), strip(tf_child)
         chain = tree.path(parent, child)
         if chain is None:
-            raise ImporterError(f"{format_list([str(b) for b in bags])}: the TF topics connect no frame {child!r} to "
-                                f"{parent!r}; their frames are {format_list(tree.frames(), 30) or 'none'}")  # fmt: skip
+            raise ImporterError(
+                f"{format_list([str(b) for b in bags])}: the TF topics connect no frame {child!r} to "
+                f"{parent!r}; their frames are {format_list(tree.frames(), 30) or 'none'}"
+            )
         moving = [e for e, _ in chain if e in tree.dynamic]
-        span = (max((int(tree.dynamic[e].times[0]) for e in moving), default=-(2**62)),
-                min((int(tree.dynamic[e].times[-1]) for e in moving), default=2**62))  # fmt: skip
+        span = (
+            max((int(tree.dynamic[e].times[0]) for e in moving), default=-(2**62)),
+            min((int(tree.dynamic[e].times[-1]) for e in moving), default=2**62),
+        )
 
         def lookup(t: int) -> tuple[np.ndarray, float]:
             pose, dt = np.array([0, 0, 0, 0, 0, 0, 1.0]), 0.0
@@ -309,8 +338,10 @@ def import_rosbag(bags: Sequence[str | Path], out: str | Path, image_topic: str,
     rel = lambda t: (t - start) / 1e9  # noqa: E731
     t_img = (min(i.t for i in images), max(i.t for i in images))
     if span[0] > t_img[1] + tolerance * 1e9 or span[1] < t_img[0] - tolerance * 1e9 or span[0] > span[1]:
-        raise ImporterError(f"{format_list([str(b) for b in bags])}: the pose stream (t={rel(span[0]):.3f}..{rel(span[1]):.3f} s) "
-                            f"never overlaps the images on {image_topic} (t={rel(t_img[0]):.3f}..{rel(t_img[1]):.3f} s)")  # fmt: skip
+        raise ImporterError(
+            f"{format_list([str(b) for b in bags])}: the pose stream (t={rel(span[0]):.3f}..{rel(span[1]):.3f} s) "
+            f"never overlaps the images on {image_topic} (t={rel(t_img[0]):.3f}..{rel(t_img[1]):.3f} s)"
+        )
 
     # Synchronise and assign rounds.
     skipped = {"no_pose_within_tolerance": 0, "outside_rounds": 0, "duplicate_stamp": skipped_duplicates}
@@ -334,22 +365,47 @@ def import_rosbag(bags: Sequence[str | Path], out: str | Path, image_topic: str,
         synced.setdefault(rnd, []).append((ref, E))
     if not synced:
         if skipped["no_pose_within_tolerance"] == len(images):
-            raise ImporterError(f"{format_list([str(b) for b in bags])}: no image on {image_topic} has a pose within "
-                                f"--tolerance {tolerance:g} s (the nearest is {nearest_dt:.3f} s away)")  # fmt: skip
-        raise ImporterError(f"{format_list([str(b) for b in bags])}: no synchronised image falls in the --rounds ranges")
+            raise ImporterError(
+                f"{format_list([str(b) for b in bags])}: no image on {image_topic} has a pose within "
+                f"--tolerance {tolerance:g} s (the nearest is {nearest_dt:.3f} s away)"
+            )
+        raise ImporterError(
+            f"{format_list([str(b) for b in bags])}: no synchronised image falls in the --rounds ranges"
+        )
     if ranges is not None:
         empty = [f"{a:g}-{b:g}" for k, (a, b) in enumerate(ranges) if k + 1 not in synced]
         if empty:
-            raise ImporterError(f"--rounds range{'s' if len(empty) > 1 else ''} {', '.join(empty)} hold no synchronised "
-                                f"image (the images span t={rel(t_img[0]):.3f}..{rel(t_img[1]):.3f} s)")  # fmt: skip
+            raise ImporterError(
+                f"--rounds range{'s' if len(empty) > 1 else ''} {', '.join(empty)} hold no synchronised "
+                f"image (the images span t={rel(t_img[0]):.3f}..{rel(t_img[1]):.3f} s)"
+            )
 
     # Pass 2: decode and write the synchronised images (out was empty: on failure it is emptied again).
     out = prepare_out(out)
     try:
-        return _write(bags, out, image_topic, image_types, object_name, synced, D_given, seed, start, skipped,
-                      {"bags": [str(b) for b in bags], "image_topic": image_topic, "pose_topic": pose_topic,
-                       "tf_parent": tf_parent, "tf_child": tf_child, "tolerance": tolerance, "rounds": rounds,
-                       "round_origin": round_origin, "seed": seed})  # fmt: skip
+        return _write(
+            bags,
+            out,
+            image_topic,
+            image_types,
+            object_name,
+            synced,
+            D_given,
+            seed,
+            start,
+            skipped,
+            {
+                "bags": [str(b) for b in bags],
+                "image_topic": image_topic,
+                "pose_topic": pose_topic,
+                "tf_parent": tf_parent,
+                "tf_child": tf_child,
+                "tolerance": tolerance,
+                "rounds": rounds,
+                "round_origin": round_origin,
+                "seed": seed,
+            },
+        )
     except BaseException:
         for p in list(out.iterdir()):
             shutil.rmtree(p) if p.is_dir() else p.unlink()
@@ -372,12 +428,15 @@ def _write(bags, out, image_topic, image_types, object_name, synced, D_given, se
                 if key not in wanted:
                     continue
                 rnd, k = wanted.pop(key)
-                where = f"{bag} topic {image_topic} at t={(key[1] - start) / 1e9:.3f} s (stamp {key[1] // 10**9}.{key[1] % 10**9:09d})"
+                stamp = f"{key[1] // 10**9}.{key[1] % 10**9:09d}"
+                where = f"{bag} topic {image_topic} at t={(key[1] - start) / 1e9:.3f} s (stamp {stamp})"
                 img = decode_image(msg, image_types[bi], where)
                 if size is None:
                     size = img.shape[:2]
                 elif img.shape[:2] != size:
-                    raise ImporterError(f"{where}: image is {img.shape[0]}x{img.shape[1]}, earlier ones {size[0]}x{size[1]}")
+                    raise ImporterError(
+                        f"{where}: image is {img.shape[0]}x{img.shape[1]}, earlier ones {size[0]}x{size[1]}"
+                    )
                 write_image(out / "images" / object_name / f"r{rnd}" / f"{k:05d}.jpg", img)
         finally:
             reader.close()
@@ -390,20 +449,45 @@ def _write(bags, out, image_topic, image_types, object_name, synced, D_given, se
         D = E[0] if D_given is None else D_given
         labels = relative_object_pose(E, np.broadcast_to(D, E.shape))
         splits = random_splits(len(items), rng)
-        rounds.append(Round(object=object_name, round=rnd, environment="real", grasp="", D=D.tolist(),
-                            targets=len(items), reached=len(items),
-                            extra={"round_origin": "first frame" if D_given is None else "given"}))  # fmt: skip
+        rounds.append(
+            Round(
+                object=object_name,
+                round=rnd,
+                environment="real",
+                grasp="",
+                D=D.tolist(),
+                targets=len(items),
+                reached=len(items),
+                extra={"round_origin": "first frame" if D_given is None else "given"},
+            )
+        )
         for k, ((ref, _), e, label, split) in enumerate(zip(items, E, labels, splits)):
-            frames.append(Frame(frame_id=f"r{rnd}_{k:05d}", image=f"images/{object_name}/r{rnd}/{k:05d}.jpg",
-                                object=object_name, class_id=1, round=rnd, environment="real", split=split,
-                                ee_pose=e, pose=label, t=(ref.t - start) / 1e9))  # fmt: skip
+            frames.append(
+                Frame(
+                    frame_id=f"r{rnd}_{k:05d}",
+                    image=f"images/{object_name}/r{rnd}/{k:05d}.jpg",
+                    object=object_name,
+                    class_id=1,
+                    round=rnd,
+                    environment="real",
+                    split=split,
+                    ee_pose=e,
+                    pose=label,
+                    t=(ref.t - start) / 1e9,
+                )
+            )
         summary[rnd] = {"frames": len(items), "D": D.tolist()}
     info = new_info([NOCLASS, object_name], size, None, None, {object_name: None}, source="rosbag", rosbag=source)
     write_json(out / "rounds.json", {"rounds": [r.to_json() for r in rounds]})
     write_frames_csv(out / "frames.csv", frames)
     write_json(out / "dataset.json", info)
-    return {"object": object_name, "frames": len(frames), "rounds": summary, "skipped": skipped,
-            "splits": {s: sum(f.split == s for f in frames) for s in ("train", "val", "test")}}  # fmt: skip
+    return {
+        "object": object_name,
+        "frames": len(frames),
+        "rounds": summary,
+        "skipped": skipped,
+        "splits": {s: sum(f.split == s for f in frames) for s in ("train", "val", "test")},
+    }
 
 
 __all__ = ["import_rosbag", "decode_image", "parse_rounds", "PoseStream", "TfTree"]

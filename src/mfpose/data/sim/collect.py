@@ -13,6 +13,7 @@ dataset manifests are rewritten (atomically) after every round, so a killed coll
 dataset of its finished rounds and a rerun does only the rest. Every round draws its randomness from
 ``(seed, object, round)`` alone, so the result does not depend on order, workers or interruptions.
 """
+
 from __future__ import annotations
 
 import ctypes
@@ -22,9 +23,9 @@ import os
 import signal
 import sys
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -157,8 +158,13 @@ def collect_round(cfg: CollectConfig, plan: RoundPlan, out: Path, tick: Callable
     targets = grid_targets(cfg, camera)
     rng = _rng(cfg.seed, plan.object, plan.round)
     has_object = plan.object != NOCLASS
-    world = World(camera, plan.environment, _photos(cfg, plan.environment), cfg.seed * 1000 + (plan.environment == "room"),
-                  plan.object if has_object else None)  # fmt: skip
+    world = World(
+        camera,
+        plan.environment,
+        _photos(cfg, plan.environment),
+        cfg.seed * 1000 + (plan.environment == "room"),
+        plan.object if has_object else None,
+    )
     try:
         O = ORIGIN_POSE
         D = grasp = None
@@ -167,7 +173,9 @@ def collect_round(cfg: CollectConfig, plan: RoundPlan, out: Path, tick: Callable
             placed = pose_compose(O, _noise_pose(rng, cfg.noise_d_mm, cfg.noise_d_deg))
             want = pose_compose(placed, pose_inverse(grasp_object_in_gripper(plan.object, plan.grasp)))
             if world.solve_ik(want) is None:
-                raise CollectionError(f"the robot cannot reach grasp {plan.grasp!r} of the {plan.object} at its origin pose")
+                raise CollectionError(
+                    f"the robot cannot reach grasp {plan.grasp!r} of the {plan.object} at its origin pose"
+                )
             D = world.ee_pose()
             grasp = pose_compose(pose_inverse(D), placed)  # the object in the hand, fixed for the round
 
@@ -195,11 +203,19 @@ def collect_round(cfg: CollectConfig, plan: RoundPlan, out: Path, tick: Callable
             rgb, mask = world.render()
             E = pose_compose(E_true, _noise_pose(rng, cfg.noise_e_mm, cfg.noise_e_deg))
             frame = Frame(
-                frame_id=f"{plan.key}-{i:05d}", image=f"images/{plan.object}/r{plan.round}/{i:05d}.jpg",
-                object=plan.object, class_id=0, round=plan.round, environment=plan.environment, split="",
-                ee_pose=E, pose=relative_object_pose(E, D, O) if has_object else None,
-                position_index=k, rotation_index=j, t=t,
-            )  # fmt: skip
+                frame_id=f"{plan.key}-{i:05d}",
+                image=f"images/{plan.object}/r{plan.round}/{i:05d}.jpg",
+                object=plan.object,
+                class_id=0,
+                round=plan.round,
+                environment=plan.environment,
+                split="",
+                ee_pose=E,
+                pose=relative_object_pose(E, D, O) if has_object else None,
+                position_index=k,
+                rotation_index=j,
+                t=t,
+            )
             write_image(frame_output(out, ".", frame), rgb, cfg.jpeg_quality)
             write_image(gt_mask_path(out, frame), mask.astype(np.uint8) * 255)
             frames.append(frame)
@@ -214,12 +230,18 @@ def collect_round(cfg: CollectConfig, plan: RoundPlan, out: Path, tick: Callable
         "frames": [f.row() for f in frames],
         "truth": [(fid, pose.tolist()) for fid, pose in truth],
         "round": Round(
-            object=plan.object, round=plan.round, environment=plan.environment, grasp=plan.grasp or "",
-            D=None if D is None else D.tolist(), targets=int(targets.shape[0] * targets.shape[1]),
-            reached=len(reached), ik_failures=failures, frames=len(frames),
+            object=plan.object,
+            round=plan.round,
+            environment=plan.environment,
+            grasp=plan.grasp or "",
+            D=None if D is None else D.tolist(),
+            targets=int(targets.shape[0] * targets.shape[1]),
+            reached=len(reached),
+            ik_failures=failures,
+            frames=len(frames),
             extra={"split": plan.split or "train/val/test", "grasp_in_hand": None if grasp is None else grasp.tolist()},
         ).to_json(),
-    }  # fmt: skip
+    }
 
 
 def _assign_splits(frames: list[Frame], plan: RoundPlan, fractions, rng: np.random.Generator) -> None:
@@ -275,12 +297,22 @@ def _frames_from_rows(rows: list[dict], classes: list[str]) -> list[Frame]:
     frames = []
     for r in rows:
         pose = None if r["x"] == "" else np.array([float(r[c]) for c in POSE_COLUMNS])
-        frames.append(Frame(
-            frame_id=r["frame_id"], image=r["image"], object=r["object"], class_id=classes.index(r["object"]),
-            round=int(r["round"]), environment=r["environment"], split=r["split"],
-            ee_pose=np.array([float(r[c]) for c in EE_COLUMNS]), pose=pose,
-            position_index=int(r["position_index"]), rotation_index=int(r["rotation_index"]), t=float(r["t"]),
-        ))  # fmt: skip
+        frames.append(
+            Frame(
+                frame_id=r["frame_id"],
+                image=r["image"],
+                object=r["object"],
+                class_id=classes.index(r["object"]),
+                round=int(r["round"]),
+                environment=r["environment"],
+                split=r["split"],
+                ee_pose=np.array([float(r[c]) for c in EE_COLUMNS]),
+                pose=pose,
+                position_index=int(r["position_index"]),
+                rotation_index=int(r["rotation_index"]),
+                t=float(r["t"]),
+            )
+        )
     return frames
 
 
@@ -300,10 +332,15 @@ def write_manifests(cfg: CollectConfig, out: Path, plans: list[RoundPlan]) -> Da
         truth += [(fid, np.array(pose)) for fid, pose in doc["truth"]]
     camera = default_camera(*cfg.image_size)
     info = new_info(
-        classes, cfg.image_size, camera.K, camera.camera_to_robot,
-        {o: ORIGIN_POSE for o in cfg.objects}, source="sim",
-        complete=len(rounds) == len(plans), collect_config=cfg.to_json(),
-    )  # fmt: skip
+        classes,
+        cfg.image_size,
+        camera.K,
+        camera.camera_to_robot,
+        {o: ORIGIN_POSE for o in cfg.objects},
+        source="sim",
+        complete=len(rounds) == len(plans),
+        collect_config=cfg.to_json(),
+    )
     ds = Dataset(root=out, info=info, frames=frames, rounds=rounds)
     write_truth(out / "truth.csv", truth)
     write_json(out / "rounds.json", {"rounds": [r.to_json() for r in rounds]})
@@ -327,8 +364,13 @@ def collect_sim(cfg: CollectConfig, out: Path, workers: int | None = None, show_
     if cfg_path.is_file():
         old = json.loads(cfg_path.read_text())
         if old != json.loads(json.dumps(cfg.to_json())):
-            diff = sorted(k for k in set(old) | set(cfg.to_json()) if old.get(k) != json.loads(json.dumps(cfg.to_json())).get(k))
-            raise CollectionError(f"{out} holds a collection made with other settings ({', '.join(diff)}); use a new folder or the same settings")
+            diff = sorted(
+                k for k in set(old) | set(cfg.to_json()) if old.get(k) != json.loads(json.dumps(cfg.to_json())).get(k)
+            )
+            raise CollectionError(
+                f"{out} holds a collection made with other settings ({', '.join(diff)}); use a new folder or the "
+                "same settings"
+            )
     elif out.exists() and any(p.name != LOCK_NAME for p in out.iterdir()):
         raise CollectionError(f"{out} is not empty and holds no collection to resume; choose a new folder")
     out.mkdir(parents=True, exist_ok=True)
@@ -344,12 +386,25 @@ def collect_sim(cfg: CollectConfig, out: Path, workers: int | None = None, show_
 
 
 def _run_all(cfg, out, plans, todo, workers, per_round, show_progress) -> None:
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     ctx = mp.get_context("fork")
     queue = ctx.Queue()
-    columns = (TextColumn("collecting"), BarColumn(), MofNCompleteColumn(), TextColumn("targets"),
-               TimeElapsedColumn(), TimeRemainingColumn())  # fmt: skip
+    columns = (
+        TextColumn("collecting"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("targets"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+    )
     with Progress(*columns, disable=not show_progress, transient=False) as bar:
         task = bar.add_task("collect", total=len(todo) * per_round)
         with ctx.Pool(workers, initializer=_init_worker, initargs=(queue, os.getpid())) as pool:

@@ -5,6 +5,7 @@ camera stands in front of the robot looking back at it (a robot presenting an ob
 the "wall" environment puts a textured wall close behind the robot, the "room" environment a far wall,
 furniture, another floor and other light. Every object's frame is at its centre.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -25,8 +26,12 @@ FINGER_JOINTS = (9, 10)
 REST_POSE = (0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8)
 # IK starts, tried in order: PyBullet's IK is local, and wrist-rolled targets need a start near them.
 IK_STARTS = (
-    REST_POSE, (0.0, 0.0, 0.0, -1.6, 0.0, 1.6, 0.8), (0.0, 0.4, 0.0, -1.8, 0.0, 2.2, 0.8),
-    (0.0, -0.5, 0.0, -2.5, 0.0, 2.5, 0.8), (0.0, 0.2, 0.0, -1.2, 0.0, 1.4, 2.0), (0.0, 0.2, 0.0, -1.2, 0.0, 1.4, -0.8),
+    REST_POSE,
+    (0.0, 0.0, 0.0, -1.6, 0.0, 1.6, 0.8),
+    (0.0, 0.4, 0.0, -1.8, 0.0, 2.2, 0.8),
+    (0.0, -0.5, 0.0, -2.5, 0.0, 2.5, 0.8),
+    (0.0, 0.2, 0.0, -1.2, 0.0, 1.4, 2.0),
+    (0.0, 0.2, 0.0, -1.2, 0.0, 1.4, -0.8),
 )
 OBJECTS = ("mug", "pitcher", "remote")
 ENVIRONMENTS = ("wall", "room")
@@ -81,7 +86,10 @@ class Camera:
         from mfpose.geometry import project_points
 
         inv = pose_inverse(self.camera_to_robot)
-        pc = pose_compose(np.broadcast_to(inv, points.shape[:-1] + (7,)), np.concatenate([points, np.tile([0, 0, 0, 1.0], points.shape[:-1] + (1,))], -1))
+        pc = pose_compose(
+            np.broadcast_to(inv, points.shape[:-1] + (7,)),
+            np.concatenate([points, np.tile([0, 0, 0, 1.0], points.shape[:-1] + (1,))], -1),
+        )
         return project_points(pc[..., :3], self.K)
 
 
@@ -96,13 +104,21 @@ def _multibody(parts: list[tuple[int, list[float], list[float]]]) -> int:
     """A massless, collision-free body of visual shapes ``(shape, position, quaternion)``; part 0 is the base."""
     base, rest = parts[0], parts[1:]
     return p.createMultiBody(
-        baseMass=0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=base[0],
-        basePosition=[0, 0, -5], linkMasses=[0] * len(rest), linkCollisionShapeIndices=[-1] * len(rest),
-        linkVisualShapeIndices=[s for s, _, _ in rest], linkPositions=[pos for _, pos, _ in rest],
-        linkOrientations=[q for _, _, q in rest], linkInertialFramePositions=[[0, 0, 0]] * len(rest),
-        linkInertialFrameOrientations=[[0, 0, 0, 1]] * len(rest), linkParentIndices=[0] * len(rest),
-        linkJointTypes=[p.JOINT_FIXED] * len(rest), linkJointAxis=[[0, 0, 1]] * len(rest),
-    )  # fmt: skip
+        baseMass=0,
+        baseCollisionShapeIndex=-1,
+        baseVisualShapeIndex=base[0],
+        basePosition=[0, 0, -5],
+        linkMasses=[0] * len(rest),
+        linkCollisionShapeIndices=[-1] * len(rest),
+        linkVisualShapeIndices=[s for s, _, _ in rest],
+        linkPositions=[pos for _, pos, _ in rest],
+        linkOrientations=[q for _, _, q in rest],
+        linkInertialFramePositions=[[0, 0, 0]] * len(rest),
+        linkInertialFrameOrientations=[[0, 0, 0, 1]] * len(rest),
+        linkParentIndices=[0] * len(rest),
+        linkJointTypes=[p.JOINT_FIXED] * len(rest),
+        linkJointAxis=[[0, 0, 1]] * len(rest),
+    )
 
 
 @dataclass(frozen=True)
@@ -133,13 +149,18 @@ def object_parts(name: str) -> list[Part]:
             Part("box", (0.012, 0.018, 0.008), dark, pos=(0, 0.068, 0.05)),
             Part("box", (0.012, 0.018, 0.008), dark, pos=(0, 0.068, -0.05)),
             Part("box", (0.022, 0.03, 0.012), blue, pos=(0, -0.07, 0.075), q=tilt),
-        ]  # fmt: skip
+        ]
     if name == "remote":  # black box 20 x 5.5 x 2.4 cm with white buttons and a red one on top (+z)
         black, white, red = (0.05, 0.05, 0.06, 1), (0.92, 0.92, 0.9, 1), (0.85, 0.1, 0.1, 1)
-        parts = [Part("box", (0.10, 0.0275, 0.012), black), Part("box", (0.007, 0.007, 0.003), red, pos=(0.08, 0, 0.013))]
+        parts = [
+            Part("box", (0.10, 0.0275, 0.012), black),
+            Part("box", (0.007, 0.007, 0.003), red, pos=(0.08, 0, 0.013)),
+        ]
         for i in range(5):
             for j in range(3):
-                parts.append(Part("box", (0.006, 0.005, 0.003), white, pos=(0.05 - 0.025 * i, -0.016 + 0.016 * j, 0.013)))
+                parts.append(
+                    Part("box", (0.006, 0.005, 0.003), white, pos=(0.05 - 0.025 * i, -0.016 + 0.016 * j, 0.013))
+                )
         return parts
     raise ValueError(f"unknown object {name!r}; choose from {', '.join(OBJECTS)}")
 
@@ -153,15 +174,18 @@ def build_object(name: str) -> int:
     parts = object_parts(name)
     if parts[0].shape == "mesh":  # one mesh, offset within its body
         part = parts[0]
-        shape = p.createVisualShape(p.GEOM_MESH, fileName=str(mesh_file(part)), rgbaColor=list(part.rgba),
-                                    visualFramePosition=list(part.pos))  # fmt: skip
+        shape = p.createVisualShape(
+            p.GEOM_MESH, fileName=str(mesh_file(part)), rgbaColor=list(part.rgba), visualFramePosition=list(part.pos)
+        )
         return p.createMultiBody(baseMass=0, baseVisualShapeIndex=shape, basePosition=[0, 0, -5])
     shapes = []
     for part in parts:
         if part.shape == "box":
             shape = p.createVisualShape(p.GEOM_BOX, halfExtents=list(part.size), rgbaColor=list(part.rgba))
         else:
-            shape = p.createVisualShape(p.GEOM_CYLINDER, radius=part.size[0], length=part.size[1], rgbaColor=list(part.rgba))
+            shape = p.createVisualShape(
+                p.GEOM_CYLINDER, radius=part.size[0], length=part.size[1], rgbaColor=list(part.rgba)
+            )
         shapes.append((shape, list(part.pos), list(part.q)))
     return _multibody(shapes)
 
@@ -179,13 +203,22 @@ ORIGIN_POSE = np.array([0.66, 0.0, 0.10, 0.0, 0.0, 0.0, 1.0])
 # the hand (xyz Euler, degrees). Each grasp hides another part; their rotations differ by 35-45
 # degrees so the rounds' object orientations overlap.
 GRASPS: dict[str, dict[str, tuple[tuple[float, float, float], tuple[float, float, float]]]] = {
-    "mug": {"rim": ((-0.035, 0.0, 0.05), (0, 0, 0)), "rim_tilted": ((0.0, -0.035, 0.05), (35, 0, 0)),
-            "handle": ((0.0, 0.065, 0.03), (0, 0, -45))},
-    "pitcher": {"rim": ((-0.05, 0.0, 0.085), (0, 0, 0)), "spout": ((0.0, -0.07, 0.08), (0, 35, 0)),
-                "handle": ((0.0, 0.085, 0.03), (0, 0, 45))},
-    "remote": {"end": ((-0.09, 0.0, 0.012), (0, 0, 0)), "middle": ((0.0, 0.0, 0.012), (0, -35, 0)),
-               "side": ((0.05, -0.0275, 0.0), (0, 0, 45))},
-}  # fmt: skip
+    "mug": {
+        "rim": ((-0.035, 0.0, 0.05), (0, 0, 0)),
+        "rim_tilted": ((0.0, -0.035, 0.05), (35, 0, 0)),
+        "handle": ((0.0, 0.065, 0.03), (0, 0, -45)),
+    },
+    "pitcher": {
+        "rim": ((-0.05, 0.0, 0.085), (0, 0, 0)),
+        "spout": ((0.0, -0.07, 0.08), (0, 35, 0)),
+        "handle": ((0.0, 0.085, 0.03), (0, 0, 45)),
+    },
+    "remote": {
+        "end": ((-0.09, 0.0, 0.012), (0, 0, 0)),
+        "middle": ((0.0, 0.0, 0.012), (0, -35, 0)),
+        "side": ((0.05, -0.0275, 0.0), (0, 0, 45)),
+    },
+}
 
 
 def grasp_object_in_gripper(obj: str, grasp: str) -> np.ndarray:
@@ -223,8 +256,12 @@ def build_environment(env: str, photos: list[Path], rng: np.random.Generator) ->
 
     def slab(half, pos, tex, euler=(0, 0, 0)):
         shape = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=grey)
-        body = p.createMultiBody(baseMass=0, baseVisualShapeIndex=shape, basePosition=pos,
-                                 baseOrientation=Rotation.from_euler("xyz", euler, degrees=True).as_quat().tolist())
+        body = p.createMultiBody(
+            baseMass=0,
+            baseVisualShapeIndex=shape,
+            basePosition=pos,
+            baseOrientation=Rotation.from_euler("xyz", euler, degrees=True).as_quat().tolist(),
+        )
         p.changeVisualShape(body, -1, textureUniqueId=tex)
 
     if env == "wall":
@@ -296,8 +333,10 @@ class World:
                 if q is None:
                     continue
                 reached = self.ee_pose()
-                if (np.linalg.norm(reached[:3] - target[:3]) <= pos_tol
-                        and rotation_error_deg(reached[3:], target[3:]) <= rot_tol_deg):  # fmt: skip
+                if (
+                    np.linalg.norm(reached[:3] - target[:3]) <= pos_tol
+                    and rotation_error_deg(reached[3:], target[3:]) <= rot_tol_deg
+                ):
                     return q
         return None
 
@@ -305,11 +344,22 @@ class World:
         self.set_joints(start)
         limits = {}
         if null_space:
-            limits = dict(lowerLimits=self._ik_lower, upperLimits=self._ik_upper, jointRanges=self._ik_ranges,
-                          restPoses=[*start.tolist(), 0.04, 0.04])  # fmt: skip
+            limits = dict(
+                lowerLimits=self._ik_lower,
+                upperLimits=self._ik_upper,
+                jointRanges=self._ik_ranges,
+                restPoses=[*start.tolist(), 0.04, 0.04],
+            )
         for _ in range(6):  # PyBullet's damped least squares converges over repeated calls
-            sol = p.calculateInverseKinematics(self.robot, EE_LINK, target[:3].tolist(), target[3:].tolist(),
-                                               maxNumIterations=100, residualThreshold=1e-7, **limits)  # fmt: skip
+            sol = p.calculateInverseKinematics(
+                self.robot,
+                EE_LINK,
+                target[:3].tolist(),
+                target[3:].tolist(),
+                maxNumIterations=100,
+                residualThreshold=1e-7,
+                **limits,
+            )
             q = np.array(sol[:7])
             self.set_joints(q)
         if np.any(q < self.lower - 1e-4) or np.any(q > self.upper + 1e-4):
@@ -330,10 +380,18 @@ class World:
         light = LIGHTING[self.env]
         cam = self.camera
         _, _, rgba, _, seg = p.getCameraImage(
-            cam.width, cam.height, self._view, self._proj, renderer=p.ER_TINY_RENDERER,
-            lightDirection=light.direction, lightColor=light.color, lightAmbientCoeff=light.ambient,
-            lightDiffuseCoeff=light.diffuse, lightSpecularCoeff=0.1, shadow=light.shadow,
-        )  # fmt: skip
+            cam.width,
+            cam.height,
+            self._view,
+            self._proj,
+            renderer=p.ER_TINY_RENDERER,
+            lightDirection=light.direction,
+            lightColor=light.color,
+            lightAmbientCoeff=light.ambient,
+            lightDiffuseCoeff=light.diffuse,
+            lightSpecularCoeff=0.1,
+            shadow=light.shadow,
+        )
         rgb = np.reshape(np.asarray(rgba, dtype=np.uint8), (cam.height, cam.width, 4))[..., :3]
         seg = np.reshape(np.asarray(seg), (cam.height, cam.width))
         mask = (seg == self.object) if self.object is not None else np.zeros(seg.shape, bool)
