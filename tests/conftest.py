@@ -3,8 +3,14 @@ import os
 
 import numpy as np
 import pytest
+from hypothesis import settings
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+# property tests: the same examples on every run (a red CI names a case that fails again), no time limits
+# on a shared 2-core machine (the first example pays for imports)
+settings.register_profile("mfpose", derandomize=True, deadline=None, print_blob=True)
+settings.load_profile("mfpose")
 
 
 @pytest.fixture(scope="session")
@@ -121,3 +127,9 @@ class BoxScene:
 @pytest.fixture(scope="session")
 def box():
     return BoxScene()
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    """A fresh seeded generator per test: a test's numbers do not depend on which tests ran before it."""
+    return np.random.default_rng(0)

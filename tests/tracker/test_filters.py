@@ -4,11 +4,10 @@ import pytest
 from mfpose.geometry import position_error_cm, quat_multiply, rotation_error_deg, rotvec_to_quat
 from mfpose.tracker.filters import ConstantVelocityFilter, PoseFilter, SlerpFilter, make_filter
 
-RNG = np.random.default_rng(0)
 POSE = np.array([0.1, -0.05, 0.7, *rotvec_to_quat([0.3, -0.2, 0.5])])
 
 
-def noisy(pose, n, cm=1.0, deg=3.0, rng=RNG):
+def noisy(pose, n, rng, cm=1.0, deg=3.0):
     """``n`` noisy measurements ``(n, 7)`` of one pose, with random quaternion signs."""
     p = pose[:3] + rng.normal(scale=cm / 100, size=(n, 3))
     q = quat_multiply(rotvec_to_quat(rng.normal(scale=np.radians(deg), size=(n, 3))), pose[3:])
@@ -20,8 +19,8 @@ def run(f, measurements):
 
 
 @pytest.mark.parametrize("name", ["slerp", "cv"])
-def test_filters_reduce_the_jitter_of_a_noisy_constant_pose(name):
-    z = noisy(POSE, 300)
+def test_filters_reduce_the_jitter_of_a_noisy_constant_pose(name, rng):
+    z = noisy(POSE, 300, rng)
     out, raw = run(make_filter(name), z)[50:], z[50:]
     cm = lambda a: position_error_cm(a[:, :3], POSE[:3]).mean()  # noqa: E731
     deg = lambda a: rotation_error_deg(a[:, 3:], POSE[3:]).mean()  # noqa: E731
@@ -30,7 +29,7 @@ def test_filters_reduce_the_jitter_of_a_noisy_constant_pose(name):
     assert step(out) < 0.6 * step(raw)  # frame-to-frame jitter
 
 
-def test_constant_velocity_filter_follows_a_constant_motion_without_lag():
+def test_constant_velocity_filter_follows_a_constant_motion_without_lag(rng):
     v, w = np.array([0.01, 0.0, -0.005]), np.array([0.0, 0.02, 0.01])  # per frame: 1 cm, 1.3 deg
     truth = np.stack(
         [np.concatenate([POSE[:3] + k * v, quat_multiply(rotvec_to_quat(k * w), POSE[3:])]) for k in range(120)]
@@ -40,7 +39,7 @@ def test_constant_velocity_filter_follows_a_constant_motion_without_lag():
     assert rotation_error_deg(cv[:, 3:], truth[60:, 3:]).max() < 1e-3
     assert position_error_cm(slerp[:, :3], truth[60:, :3]).mean() > 0.5  # smoothing alone lags
     # without lag bias under noise too: the mean signed position error stays near zero
-    z = truth + np.concatenate([RNG.normal(scale=0.005, size=(120, 3)), np.zeros((120, 4))], 1)
+    z = truth + np.concatenate([rng.normal(scale=0.005, size=(120, 3)), np.zeros((120, 4))], 1)
     bias = (run(ConstantVelocityFilter(), z)[60:, :3] - truth[60:, :3]).mean(0)
     assert np.abs(bias).max() < 0.002
 
@@ -53,16 +52,16 @@ def test_sign_flips_in_the_input_do_not_move_the_estimate():
         assert np.allclose(out, out[0], atol=1e-9), name  # same pose, same sign, every frame
 
 
-def test_reset_and_gate_restart_from_the_measurement():
+def test_reset_and_gate_restart_from_the_measurement(rng):
     f = ConstantVelocityFilter()
-    run(f, noisy(POSE, 10))
+    run(f, noisy(POSE, 10, rng))
     far = POSE.copy()
     far[0] += 0.5
     assert position_error_cm(f(far)[:3], far[:3]) > 10  # smoothed towards the old pose
     f.reset()
     assert np.allclose(f(far), far)
     gated = ConstantVelocityFilter(gate=(10.0, 30.0))
-    run(gated, noisy(POSE, 10))
+    run(gated, noisy(POSE, 10, rng))
     assert np.allclose(gated(far), far)
     with pytest.raises(ValueError, match="unknown filter"):
         make_filter("kalman")
