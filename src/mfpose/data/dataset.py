@@ -144,10 +144,13 @@ class Round:
 class Dataset:
     """A dataset folder in memory. ``Dataset.load(root)`` reads one; ``save()`` writes one atomically.
 
-    >>> ds = Dataset.load("my_collection")                    # doctest: +SKIP
-    >>> train = ds.select(split="train", objects=["mug"])      # doctest: +SKIP
-    >>> ds.poses(train).shape                                  # doctest: +SKIP
-    (420, 7)
+    >>> import tempfile
+    >>> root, pose = Path(tempfile.mkdtemp()), np.array([0.1, 0.0, 0.5, 0.0, 0.0, 0.0, 1.0])
+    >>> frames = [Frame(f"mug-{i}", f"images/{i}.jpg", "mug", 1, 1, "wall", "train", pose, pose) for i in range(3)]
+    >>> Dataset(root, new_info(["noclass", "mug"], (48, 85), None, None, {"mug": None}, "example"), frames, []).save()
+    >>> ds = Dataset.load(root)
+    >>> ds.poses(ds.select(split="train", objects=["mug"])).shape
+    (3, 7)
     """
 
     root: Path
