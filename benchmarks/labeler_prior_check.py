@@ -5,6 +5,7 @@
 RUN is a Labeler run (e.g. a grid's shared/mol). Prints the mean IoU of Algorithm 1's mask and of the CAM
 alone, and the share of frames below IoU 0.1, for the run's settings and for ``kinematic_prior``.
 """
+
 import argparse
 from pathlib import Path
 
@@ -29,7 +30,10 @@ def main() -> None:
     model, cfg, _ = load_model(args.run)
     ds = Dataset.load(args.data)
     frames = [f for f in ds.select(split="train") if f.object == args.object][:: args.every]
-    for name, ov in {"run settings": {}, "kinematic prior": {"kinematic_prior": True, "prior_radius_m": args.radius}}.items():
+    for name, ov in {
+        "run settings": {},
+        "kinematic prior": {"kinematic_prior": True, "prior_radius_m": args.radius},
+    }.items():
         c = apply_overrides(cfg, ov)
         mask_iou, cam_iou = [], []
         for f in frames:
@@ -39,8 +43,10 @@ def main() -> None:
             for m, acc in ((lab.result.mask, mask_iou), (lab.result.cam_mask, cam_iou)):
                 m = m.astype(bool)
                 acc.append((m & truth).sum() / max((m | truth).sum(), 1))
-        print(f"{name}: {len(frames)} frames, mask IoU {np.mean(mask_iou):.3f}, CAM-only {np.mean(cam_iou):.3f}, "
-              f"IoU < 0.1 on {np.mean(np.array(mask_iou) < 0.1):.0%}")
+        print(
+            f"{name}: {len(frames)} frames, mask IoU {np.mean(mask_iou):.3f}, CAM-only {np.mean(cam_iou):.3f}, "
+            f"IoU < 0.1 on {np.mean(np.array(mask_iou) < 0.1):.0%}"
+        )
 
 
 if __name__ == "__main__":

@@ -11,6 +11,7 @@ Both models are timed through ``Segmenter.predict`` (uint8 frame in, class mask 
   with random weights unless ``--faithful-weights FILE`` (weights do not change the time; the output says
   which were used).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -37,7 +38,9 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=30)
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--fast-run", default=None, help="a run with a trained fast Segmenter (default: untrained head)")
-    ap.add_argument("--faithful-weights", default=None, help="a deeplabv3_resnet101 state dict (default: random weights)")
+    ap.add_argument(
+        "--faithful-weights", default=None, help="a deeplabv3_resnet101 state dict (default: random weights)"
+    )
     ap.add_argument("--out", default=None, help="write the results as JSON here")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -48,7 +51,9 @@ def main() -> None:
                                                weights=args.faithful_weights)  # fmt: skip
     models = {
         "fast": fast,
-        "fast, full resolution": Segmenter(fast.model, fast.classes, replace(fast.config, image_size=size), fast.weights),
+        "fast, full resolution": Segmenter(
+            fast.model, fast.classes, replace(fast.config, image_size=size), fast.weights
+        ),
         "faithful": _untrained(faithful_cfg),
     }
     rows = {}
