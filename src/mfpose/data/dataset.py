@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from mfpose.data.paths import inside, path_problem
-from mfpose.data.schema import (  # noqa: F401  (TRAINING_SPLITS: still imported from here by regressor.train)
+from mfpose.data.schema import (  # noqa: F401  (re-exported: the format's names stay importable from here)
     EE_COLUMNS,
     FORMAT_VERSION,
     FRAME_COLUMNS,

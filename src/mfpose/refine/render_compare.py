@@ -90,7 +90,7 @@ def refine_pose(
     sigma = max(float(spacing), side / crop)
     take = rng.choice(len(xs), min(len(X), len(xs)), replace=False)
     target = _soft_silhouette(pix, torch.as_tensor(np.stack([xs[take], ys[take]], 1) + 0.5, dtype=torch.float32), sigma)
-    img = torch.as_tensor(image, dtype=torch.float32) if image is not None else None
+    img = torch.from_numpy(np.asarray(image, np.float32)) if image is not None else None  # a writable copy
 
     xi = torch.zeros(6, requires_grad=True)
     opt = torch.optim.Adam([xi], lr=lr)
