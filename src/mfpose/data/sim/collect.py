@@ -386,27 +386,12 @@ def collect_sim(cfg: CollectConfig, out: Path, workers: int | None = None, show_
 
 
 def _run_all(cfg, out, plans, todo, workers, per_round, show_progress) -> None:
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
+    from mfpose.training import StageProgress
 
     ctx = mp.get_context("fork")
     queue = ctx.Queue()
-    columns = (
-        TextColumn("collecting"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn("targets"),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-    )
-    with Progress(*columns, disable=not show_progress, transient=False) as bar:
-        task = bar.add_task("collect", total=len(todo) * per_round)
+    with StageProgress(show_progress) as prog:
+        prog.stage("collecting targets", len(todo) * per_round)
         with ctx.Pool(workers, initializer=_init_worker, initargs=(queue, os.getpid())) as pool:
             pending = pool.imap_unordered(_run_unit, [(cfg, p, str(out)) for p in todo])
             done = 0
@@ -418,7 +403,7 @@ def _run_all(cfg, out, plans, todo, workers, per_round, show_progress) -> None:
                 except mp.TimeoutError:
                     pass
                 while not queue.empty():
-                    bar.advance(task, queue.get())
+                    prog.advance(queue.get())
 
 
 def collection_summary(ds: Dataset) -> list[dict]:
