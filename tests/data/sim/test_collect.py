@@ -127,7 +127,7 @@ def _digest(root: Path) -> dict[str, str]:
     return {str(p.relative_to(root)): hashlib.md5(p.read_bytes()).hexdigest() for p in files}
 
 
-def _collect_cmd(out: Path) -> list[str]:
+def _collect_cmd(out: Path, grid: str = "4x3", workers: int = 1) -> list[str]:
     return [
         sys.executable,
         "-m",
@@ -140,9 +140,9 @@ def _collect_cmd(out: Path) -> list[str]:
         "--image-size",
         "40x71",
         "--grid",
-        "4x3",
+        grid,
         "--workers",
-        "1",
+        str(workers),
     ]
 
 
@@ -239,23 +239,9 @@ def test_workers_die_with_a_killed_collection(tmp_path):
     """``kill -9`` of ``collect sim`` left its PyBullet workers writing for seconds (issue 17)."""
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[3] / "src")}
     out = tmp_path / "killed"
-    cmd = [
-        sys.executable,
-        "-m",
-        "mfpose.cli",
-        "collect",
-        "sim",
-        str(out),
-        "--objects",
-        "mug",
-        "--image-size",
-        "40x71",
-        "--grid",
-        "27x9",
-        "--workers",
-        "2",
-    ]
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        _collect_cmd(out, grid="27x9", workers=2), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     deadline = time.time() + 60
     while not (out / "images").is_dir() and time.time() < deadline:  # a worker is rendering
         time.sleep(0.02)
