@@ -32,17 +32,8 @@ FRAME_COLUMNS = (
     *EE_COLUMNS,
     *POSE_COLUMNS,
 )
-REQUIRED_COLUMNS = (
-    "frame_id",
-    "image",
-    "object",
-    "class_id",
-    "round",
-    "environment",
-    "split",
-    *EE_COLUMNS,
-    *POSE_COLUMNS,
-)
+OPTIONAL_COLUMNS = ("position_index", "rotation_index", "t")  # read as -1, -1, 0.0 when absent
+REQUIRED_COLUMNS = tuple(c for c in FRAME_COLUMNS if c not in OPTIONAL_COLUMNS)
 QUAT_TOLERANCE = 1e-3
 
 

@@ -11,7 +11,8 @@ from mfpose.config import ModelConfig, save_config
 from mfpose.data.contact_sheet import label_in_camera
 from mfpose.data.dataset import NOCLASS, Dataset, Frame, read_image_checked
 from mfpose.data.masks import read_mask
-from mfpose.io import read_json_object, write_json
+from mfpose.evaluation.evaluate import merge_metrics
+from mfpose.io import read_json_object
 from mfpose.model.carve import View
 from mfpose.model.evaluate import compare_to_reference, reference
 from mfpose.model.figure import write_turntable
@@ -113,17 +114,17 @@ def build_object_model(
     if truth is not None:
         kind = "sim" if ds.info.get("source") == "sim" else "cad"
         model.card["evaluation"] = {"reference": kind, **compare_to_reference(model, truth, cfg.voxel_mm)}
+    model.card["turntable"] = str(write_turntable(model, out / "turntable.png", truth))
     model.save(out)
     save_config(out / "config.json", cfg)
-    model.card["turntable"] = str(write_turntable(model, out / "turntable.png", truth))
-    write_json(out / "model.json", model.card)
-    _merge_metrics(
-        run / "metrics.json",
-        {k: model.card[k] for k in ("evaluation", "diameter_m", "extent_m", "views", "seconds") if k in model.card},
+    merge_metrics(
+        run,
+        {
+            "model": {
+                k: model.card[k]
+                for k in ("evaluation", "diameter_m", "extent_m", "views", "seconds")
+                if k in model.card
+            }
+        },
     )
     return model.card
-
-
-def _merge_metrics(path: Path, model: dict) -> None:
-    metrics = read_json_object(path, ModelError) if path.is_file() else {}
-    write_json(path, {**metrics, "model": model})

@@ -8,6 +8,7 @@ config it was built with). Coordinates are metres in the object's frame (the lab
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -16,7 +17,7 @@ import numpy as np
 from mfpose.config import ModelConfig
 from mfpose.io import atomic_write, read_json_object, write_json
 from mfpose.model.carve import View, carve
-from mfpose.model.render import depth_map
+from mfpose.model.render import depth_map, visible
 
 CARD = "model.json"
 MESH = "mesh.ply"
@@ -125,33 +126,23 @@ def surface_colours(
     """``(colours (V, 3) uint8, coloured (V,) bool)``: per vertex, the median colour over the views in
     which it is visible (in front of the surface's depth there, facing the camera, inside the mask).
     Vertices seen by no view get the median of all colours."""
-    from mfpose.geometry import quat_to_matrix
-
-    samples, visible = [], []
+    samples, seen_in = [], []
     tolerance = 1.5 * cfg.voxel_mm / 1000
     for view in views:
         if view.image is None:
             continue
-        u, v, z, inside = view.project(verts)
         depth = depth_map(verts, view.K, view.pose, view.mask.shape)
-        uu, vv = np.clip(u, 0, view.mask.shape[1] - 1), np.clip(v, 0, view.mask.shape[0] - 1)
-        cam_normals = normals @ quat_to_matrix(view.pose[3:]).T
-        cam_points = verts @ quat_to_matrix(view.pose[3:]).T + view.pose[:3]
-        facing = np.einsum("ij,ij->i", cam_normals, cam_points) < 0
-        ok = inside & facing & (z <= depth[vv, uu] + tolerance) & view.mask[vv, uu]
-        samples.append(view.image[vv, uu].astype(np.float32))
-        visible.append(ok)
+        u, v, seen = visible(verts, normals, view.K, view.pose, depth, tolerance)
+        samples.append(view.image[v, u].astype(np.float32))
+        seen_in.append(seen & view.mask[v, u])
     if not samples:
         return np.full((len(verts), 3), 128, np.uint8), np.zeros(len(verts), bool)
-    stack, seen = np.stack(samples), np.stack(visible)  # (views, V, 3), (views, V)
+    stack, seen = np.stack(samples), np.stack(seen_in)  # (views, V, 3), (views, V)
     stack[~seen] = np.nan
     coloured = seen.any(0)
-    with np.errstate(all="ignore"):
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns: vertices no view sees
-            colours = np.nanmedian(stack, axis=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns: vertices no view sees
+        colours = np.nanmedian(stack, axis=0)
     fill = np.nanmedian(colours[coloured], axis=0) if coloured.any() else np.full(3, 128.0)
     colours[~coloured] = fill
     return np.clip(np.round(colours), 0, 255).astype(np.uint8), coloured

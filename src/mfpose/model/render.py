@@ -23,6 +23,21 @@ def depth_map(points: np.ndarray, K: np.ndarray, pose: np.ndarray, size: tuple[i
     return depth
 
 
+def visible(
+    points: np.ndarray, normals: np.ndarray, K: np.ndarray, pose: np.ndarray, depth: np.ndarray, tolerance: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(u, v, seen)`` of ``points`` (N, 3) with outward ``normals`` (N, 3) seen from ``pose`` (7,): their
+    pixel (clipped to the image) and whether they are inside it, face the camera and lie no more than
+    ``tolerance`` (m) behind the surface's ``depth`` map (H, W) there (:func:`depth_map`)."""
+    from mfpose.geometry import quat_to_matrix
+
+    u, v, z, inside = View(K, pose, np.zeros(depth.shape, bool)).project(points)
+    u, v = np.clip(u, 0, depth.shape[1] - 1), np.clip(v, 0, depth.shape[0] - 1)
+    R = quat_to_matrix(pose[3:])
+    facing = np.einsum("ij,ij->i", normals @ R.T, points @ R.T + pose[:3]) < 0
+    return u, v, inside & facing & (z <= depth[v, u] + tolerance)
+
+
 def render_points(
     points: np.ndarray,
     colours: np.ndarray,

@@ -16,7 +16,7 @@ import torch
 
 from mfpose.geometry import matrix_to_quat, quat_to_matrix
 from mfpose.model.object_model import ObjectModel
-from mfpose.model.render import depth_map
+from mfpose.model.render import depth_map, visible
 
 
 @dataclass
@@ -149,14 +149,4 @@ def _visible(
     """Which of the picked points face the camera and pass a depth test against the whole surface."""
     pose = np.concatenate([t.numpy().astype(np.float64), matrix_to_quat(R.numpy().astype(np.float64))])
     depth = depth_map(model.vertices, K, pose, size)
-    X = model.vertices[pick]
-    cam = X @ R.numpy().T.astype(np.float64) + t.numpy()
-    normals = model.normals[pick] @ R.numpy().T.astype(np.float64)
-    uv = cam @ K.T
-    u = np.floor(uv[:, 0] / uv[:, 2]).astype(int)
-    v = np.floor(uv[:, 1] / uv[:, 2]).astype(int)
-    inside = (u >= 0) & (u < size[1]) & (v >= 0) & (v < size[0]) & (cam[:, 2] > 0)
-    ok = np.zeros(len(X), bool)
-    ok[inside] = cam[inside, 2] <= depth[v[inside], u[inside]] + 0.004
-    ok &= np.einsum("ij,ij->i", normals, cam) < 0
-    return torch.as_tensor(ok)
+    return torch.as_tensor(visible(model.vertices[pick], model.normals[pick], K, pose, depth, 0.004)[2])
