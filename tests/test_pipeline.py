@@ -160,3 +160,46 @@ def test_the_tracker_of_a_pipeline_run_finds_its_shared_segmenter_and_labeler(ti
     frame = tiny_collection.select("test2", ["mug"])[0]
     est = tracker.update(read_image_checked(tiny_collection.image_path(frame), tiny_collection.image_size))
     assert est.pose.shape == (7,) and est.mask is not None
+
+
+def test_refine_adds_the_model_and_refinement_stages_and_keeps_the_regressors_poses(
+    tiny_collection, first_run, tmp_path
+):
+    import csv
+
+    from mfpose.data.dataset import read_image_checked
+    from mfpose.tracker import Tracker
+
+    run = tmp_path / "refined"
+    shared = first_run[0] / "shared"
+    result = run_pipeline(tiny_collection.root, run, tiny(refine=True), shared=shared, show_progress=False)
+    assert statuses(result) == {
+        "label": "skipped",  # the shared Labeler and Segmenter of the first run
+        "segment": "skipped",
+        "model": "ran",
+        "regress": "ran",
+        "refine": "ran",
+        "evaluate": "ran",
+    }
+    m = json.loads((run / "metrics.json").read_text())
+    assert set(m["splits"]) == set(m["regressor_splits"]) - {"train"}  # training frames are not refined
+    assert all(m["splits"][s]["n"] == m["regressor_splits"][s]["n"] for s in m["splits"])
+    assert m["model"]["views"] >= 3 and m["refine"]["lost"]["test2"]["noclass_n"] > 0
+    rows = list(csv.DictReader((run / "refine" / "predictions.csv").open()))
+    assert len(rows) == sum(m["splits"][s]["n"] for s in m["splits"])
+    assert any(r["regressor_x"] != r["refined_x"] for r in rows)  # refinement moved poses
+    assert list((run / "refine" / "overlays").glob("test2_*.jpg"))
+    assert statuses(run_pipeline(tiny_collection.root, run, tiny(refine=True), shared=shared, show_progress=False)) == {
+        s: "skipped" for s in ("label", "segment", "model", "regress", "refine", "evaluate")
+    }
+
+    tracker = Tracker.load(run, refine=True)
+    frame = tiny_collection.select("test2", ["mug"])[0]
+    est = tracker.update(read_image_checked(tiny_collection.image_path(frame), tiny_collection.image_size))
+    assert "refine" in est.latency_ms and 0 <= est.refined_iou <= 1 and "refine" in est.signals
+    assert est.regressor_pose is not None and est.raw_pose.shape == (7,)
+
+
+def test_refine_needs_the_segmenter():
+    with pytest.raises(ValueError, match="--refine"):
+        tiny(refine=True, input="baseline")

@@ -951,6 +951,12 @@ def pipeline_run_cmd(
         None, help="Folder of the shareable Labeler / Segmenter stages (default RUN/shared)."
     ),
     seed: int | None = typer.Option(None, help="Seed of every stage (default 0)."),
+    refine: bool | None = typer.Option(
+        None,
+        "--refine/--no-refine",
+        help="Also build the object model and refine the Regressor's poses with it (metrics: splits refined, "
+        "regressor_splits the Regressor's own).",
+    ),
 ) -> None:
     """Train the Labeler, Segmenter and Regressor as needed and evaluate (SPEC §12)."""
     from mfpose.pipeline import load_pipeline_config, run_pipeline, stage_errors
@@ -968,6 +974,7 @@ def pipeline_run_cmd(
             loss=loss,
             paste_backgrounds=str(paste_backgrounds) if paste_backgrounds else None,
             seed=seed,
+            refine=refine,
         )
         result = run_pipeline(data, run, cfg, shared=shared, log=_log)
     except stage_errors() as e:
@@ -1107,7 +1114,10 @@ def _load_tracker(
     data: Path | None,
     gate: tuple[float, float] | None = None,
     on_size_mismatch: str = "resize",
+    refine: bool = False,
+    retrieval: str = "lost",
 ):
+    from mfpose.config import RefineConfig
     from mfpose.tracker import Tracker, make_filter
 
     return Tracker.load(
@@ -1117,6 +1127,9 @@ def _load_tracker(
         lost_threshold=lost_threshold,
         data=data,
         on_size_mismatch=on_size_mismatch,
+        refine=refine,
+        refine_config=RefineConfig() if refine else None,
+        retrieval=retrieval,
     )
 
 
@@ -1159,6 +1172,12 @@ def track_cmd(
         help="Frames of another size than the run's "
         "training images: resize them as training did (said once) or refuse.",
     ),
+    refine: bool = typer.Option(
+        False, "--refine", help="Refine each pose with the run's object model (model/; mfpose model build)."
+    ),
+    retrieval: Literal["lost", "always"] = typer.Option(
+        "lost", help="With --refine: also start from retrieved training views after a lost frame, or always."
+    ),
     threads: int = threads_option(2),
 ) -> None:
     """Track the object through a stream: a pose, confidence, lost flag and stage latencies per frame."""
@@ -1171,7 +1190,9 @@ def track_cmd(
     if data is not None and source in SPLITS:
         source = f"{data}:{source}"
     try:
-        tracker = _load_tracker(run, filter_name, segment, lost_threshold, data, gate, on_size_mismatch)
+        tracker = _load_tracker(
+            run, filter_name, segment, lost_threshold, data, gate, on_size_mismatch, refine, retrieval
+        )
         chosen = objects or ([tracker.object_name, NOCLASS] if tracker.object_name else None)
         src = open_source(source, split, chosen)
         if runtime != "torch":
@@ -1275,7 +1296,9 @@ def export_cmd(
 def bench_cmd(
     image_size: str = typer.Option("240x427", callback=_image_size, help="HxW of the frames."),
     configs: str = typer.Option(
-        "thesis,fast,paste", callback=_names, help="Configurations: thesis, fast, paste (random weights)."
+        "thesis,fast,paste,refine",
+        callback=_names,
+        help="Configurations: thesis, fast, paste, refine (random weights).",
     ),
     run: Path | None = typer.Option(None, help="Time the trained networks of this run instead."),
     threads: int = typer.Option(2, min=1, help="torch / onnxruntime threads."),
@@ -1311,7 +1334,7 @@ def bench_cmd(
         )
     except (TrackerError, ValueError, OSError) as e:
         fail(str(e))
-    stages = ["preprocess", "segment", "regress", "filter"]
+    stages = ["preprocess", "segment", "regress", "refine", "filter"]
     weights = next(iter(r["configs"].values()))["weights"]
     t = Table(
         "config",
@@ -1338,6 +1361,13 @@ def bench_cmd(
             f"{c['fraction_of_ceiling']:.0%}",
         )
     console.print(t)
+    for name, c in r["configs"].items():
+        if "fps_redetect" in c:
+            console.print(
+                f"{name}: re-detection (refinement from the retrieved views too) "
+                f"{c['latency_ms']['refine_redetect']:.1f} ms, {c['fps_redetect']:.1f} fps on such frames",
+                highlight=False,
+            )
     if out:
         write_json(out, r)
         console.print(f"wrote {out}")

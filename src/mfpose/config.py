@@ -392,9 +392,10 @@ class PipelineConfig(_Settings):
     pasted on random crops of the photos in ``paste_backgrounds`` and runs on raw images, thesis
     §5.3.5). ``setting``: the Labeler and Segmenter's classes (``sol``: ``object`` vs noclass;
     ``mol``: every object); ``object``: the Regressor's object, or ``all`` (MOL only; default: the
-    dataset's only object, or ``all`` for MOL). ``labeler`` / ``segmenter`` / ``regressor``: overrides
-    of any field of that stage's config. ``profile``: a stage profile (``tiny``, ``cpu``, ``thesis``)
-    or ``demo`` (``cpu`` cut down so that ``mfpose demo`` finishes in minutes).
+    dataset's only object, or ``all`` for MOL). ``refine``: also build the object model and refine the
+    Regressor's poses with it (:mod:`mfpose.refine`). ``labeler`` / ``segmenter`` / ``regressor`` /
+    ``model`` / ``refiner``: overrides of any field of that stage's config. ``profile``: a stage
+    profile (``tiny``, ``cpu``, ``thesis``) or ``demo`` (``cpu`` cut down so that ``mfpose demo`` finishes in minutes).
     """
 
     profile: PipelineProfile = "cpu"
@@ -404,12 +405,15 @@ class PipelineConfig(_Settings):
     loss: Loss = "mse+quatdif"
     paste_backgrounds: str | None = None
     seed: int = 0
+    refine: bool = False
     labeler: dict = field(default_factory=dict)
     segmenter: dict = field(default_factory=dict)
     regressor: dict = field(default_factory=dict)
+    model: dict = field(default_factory=dict)
+    refiner: dict = field(default_factory=dict)
 
     KIND = "pipeline"
-    STAGES = ("labeler", "segmenter", "regressor")
+    STAGES = ("labeler", "segmenter", "regressor", "model", "refiner")
 
     def __post_init__(self):
         super().__post_init__()
@@ -418,6 +422,11 @@ class PipelineConfig(_Settings):
         if self.setting == "sol" and self.object == "all" and self.input != "baseline":
             raise ValueError(
                 "the SOL setting trains one object's Labeler and Segmenter; use --setting mol for --object all"
+            )
+        if self.refine and (self.input == "baseline" or self.object == "all"):
+            raise ValueError(
+                "--refine builds one object's model from the Labeler's masks and refines against the Segmenter's: "
+                "it needs --segmented or --paste-backgrounds and one object"
             )
 
     @property
@@ -549,7 +558,9 @@ class ModelConfig(_Settings):
     ``voxel_mm`` cubes: a voxel is the object's when at least ``vote`` of the views that see it (and at
     least ``min_views`` do) have it inside their mask. The first pass searches the cube of half side
     ``search_half_extent_m`` around the object's frame origin. ``max_views`` spreads that many views
-    evenly over the frames (all when fewer). Profiles: ``tiny`` (tests), ``cpu``, ``thesis`` (the same).
+    evenly over the frames (all when fewer); they are also indexed for retrieval
+    (:mod:`mfpose.model.retrieval`, crops of ``retrieval_size`` pixels). Profiles: ``tiny`` (tests),
+    ``cpu``, ``thesis`` (the same).
     """
 
     profile: Profile = "cpu"
@@ -562,6 +573,7 @@ class ModelConfig(_Settings):
     min_views: Count = 10
     search_half_extent_m: Positive = 0.25
     max_views: Count = 400
+    retrieval_size: Count = 96  # side (px) of the views' segmented crops that index them for retrieval
 
     KIND = "model"
 
@@ -569,4 +581,37 @@ class ModelConfig(_Settings):
     def for_profile(cls, name: str, **overrides) -> ModelConfig:
         """The named size profile (``tiny``, ``cpu``, ``thesis``) with ``overrides`` (``None`` ignored)."""
         profiles = {"tiny": dict(voxel_mm=5.0, min_views=3, max_views=60), "cpu": dict(), "thesis": dict()}
+        return cls._profile(name, profiles, overrides)
+
+
+@dataclass
+class RefineConfig(_Settings):
+    """Settings of render-and-compare refinement (:mod:`mfpose.refine`).
+
+    Each start pose is refined by ``iterations`` Gauss-Newton steps on SE(3) over ``points`` surface
+    points of the object model, on a ``crop`` x ``crop`` window around the mask: the rendered outline's
+    points are pulled onto the mask's outline (its signed distance transform) and, with
+    ``colour_weight`` > 0, the visible points' colours onto the image's. The starts are the Regressor's
+    pose and the ``retrieval`` training poses whose segmented crops look most like the frame (0: none);
+    the start with the highest silhouette IoU wins. A frame whose IoU is under ``lost_iou`` is lost.
+    """
+
+    profile: Profile = "cpu"
+    iterations: Count = 12
+    points: Count = 1500
+    crop: Count = 96
+    colour_weight: NonNegative = 0.0
+    # a Gaussian prior on the change from the start, per outline point, as if each point's residual were
+    # one pixel for a change of prior_cm or prior_deg: the outline leaves some turns open (a mug's axis)
+    prior_cm: Positive = 5.0
+    prior_deg: Positive = 10.0
+    retrieval: Natural = 4
+    lost_iou: Fraction = 0.5
+
+    KIND = "refine"
+
+    @classmethod
+    def for_profile(cls, name: str, **overrides) -> RefineConfig:
+        """The named profile (``tiny``, ``cpu``, ``thesis``) with ``overrides`` (``None`` ignored)."""
+        profiles = {"tiny": dict(points=600, crop=64), "cpu": dict(), "thesis": dict(points=3000, crop=128)}
         return cls._profile(name, profiles, overrides)

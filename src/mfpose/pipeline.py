@@ -9,7 +9,12 @@ experiments reuse (one per SOL object, one for MOL)::
                                      segment: segmenter/, segmented/, figures/segmenter_*.png
                                      metrics.json (labeler_iou, cam_iou, segmenter_iou)
     RUN/regressor/                   regress: the Regressor's run (checkpoint, predictions, plots, metrics)
-    RUN/metrics.json                 evaluate: the Regressor's metrics with the shared stages' merged in
+    SHARED/sol-mug/                  model:   model/ (the self-built object model and its retrieval index)
+    RUN/refine/                      refine:  the tracker with refinement over every evaluated split
+                                     (predictions.csv, metrics.json, overlays/)
+    RUN/metrics.json                 evaluate: the Regressor's metrics with the shared stages' merged in;
+                                     with --refine, ``splits`` are the refined poses' and
+                                     ``regressor_splits`` the Regressor's own
     RUN/config.json                  ``pipeline``: the PipelineConfig (``--config`` reads it back) and
                                      ``resolved``: every stage's full config, so the run can be repeated
     RUN/pipeline.json                per stage: folder, stamp, what happened, seconds
@@ -34,7 +39,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-from mfpose.config import LabelerConfig, PipelineConfig, RegressorConfig
+from mfpose.config import LabelerConfig, ModelConfig, PipelineConfig, RefineConfig, RegressorConfig
 from mfpose.data.dataset import NOCLASS, Dataset
 from mfpose.data.paths import inside
 from mfpose.data.schema import NEW_ENVIRONMENT_SPLITS
@@ -43,11 +48,14 @@ from mfpose.runs import RunFolderError, group_name, stage_folder
 
 STAGE_VERSION = 1  # bump when a stage's outputs change meaning, so old stamps no longer match
 OVERLAYS = 4  # Segmenter overlays (thesis Appendix B) of test and test2 frames, for the report
-GROUP_METRICS = ("labeler_iou", "cam_iou", "segmenter_iou", "labeler", "segmenter")
+GROUP_METRICS = ("labeler_iou", "cam_iou", "segmenter_iou", "labeler", "segmenter", "model")
+REFINE_OVERLAYS = 8  # test2 frames drawn with the refined model's outline, for the report
 PIPELINE_OWNED = {  # stage fields the pipeline sets from its own settings
     "labeler": ("setting", "object"),
     "segmenter": ("setting", "object"),  # the Segmenter learns its Labeler's classes
     "regressor": ("objects", "input", "segmented_dir", "paste_backgrounds", "paste_masks", "loss"),
+    "model": ("object",),
+    "refiner": (),
 }
 NOT_STAMPED = {"regress": ("segmented_dir", "paste_masks", "paste_backgrounds", "threads")}  # paths (stamped by
 # their stage, or by what the folder holds) and speed
@@ -145,6 +153,15 @@ def regressor_config(cfg: PipelineConfig, group: Path | None) -> RegressorConfig
     )
 
 
+def model_config(cfg: PipelineConfig) -> ModelConfig:
+    owned = {"object": cfg.object}
+    return _stage_config(ModelConfig, "model", cfg.stage_profile, {}, cfg.overrides("model"), owned)
+
+
+def refine_config(cfg: PipelineConfig) -> RefineConfig:
+    return _stage_config(RefineConfig, "refiner", cfg.stage_profile, {}, cfg.overrides("refiner"), {})
+
+
 def _segmenter():
     """:mod:`mfpose.segmenter`, imported when a stage needs it (the Baseline runs without it)."""
     try:
@@ -169,10 +186,14 @@ def stage_errors() -> tuple[type[Exception], ...]:
     from mfpose.data.dataset import DatasetError
     from mfpose.evaluation.evaluate import MetricsFileError
     from mfpose.labeler.classifier import LabelerError
+    from mfpose.model.object_model import ModelError
     from mfpose.regressor.predict import RegressorError
+    from mfpose.tracker.tracker import TrackerError
 
     errors = [
         PipelineError,
+        ModelError,
+        TrackerError,
         RunFolderError,
         DatasetError,
         LabelerError,
@@ -273,12 +294,30 @@ def _regress(data: Path, folder: Path, rcfg: RegressorConfig, show_progress: boo
     evaluate_regressor(train_regressor(data, folder, rcfg, show_progress=show_progress), data)
 
 
+def _build_model(data: Path, group: Path, mcfg: ModelConfig) -> None:
+    from mfpose.model.build import build_object_model
+
+    build_object_model(data, group, mcfg, out=group / "model")
+
+
+def _refine(data: Path, run: Path, rcfg: RefineConfig, show_progress: bool) -> None:
+    from mfpose.tracker.evaluate import evaluate_tracker
+
+    evaluate_tracker(data, run, run / "refine", rcfg, overlays=REFINE_OVERLAYS, show_progress=show_progress)
+
+
 def _evaluate(run: Path, regressor: Path, group: Path | None, cfg: PipelineConfig) -> None:
-    """RUN/metrics.json: the Regressor's metrics (the regress stage evaluates it) and the shared stages' IoUs."""
+    """RUN/metrics.json: the Regressor's metrics (the regress stage evaluates it) and the shared stages' IoUs;
+    with refinement, the refined poses' as ``splits`` and the Regressor's as ``regressor_splits``."""
     from mfpose.evaluation.evaluate import merge_metrics
 
     m = read_json_object(regressor / "metrics.json", PipelineError, "missing; the regress stage did not finish")
     updates = {k: m[k] for k in ("splits", "mean_pose_baseline", "regressor") if k in m}
+    if cfg.refine:
+        r = read_json_object(run / "refine" / "metrics.json", PipelineError, "missing; the refine stage did not finish")
+        updates["regressor_splits"] = updates.pop("splits", {})
+        updates["splits"] = r["splits"]
+        updates["refine"] = {k: v for k, v in r.items() if k != "splits"}
     if group is not None and (group / "metrics.json").is_file():
         g = read_json_object(group / "metrics.json", PipelineError)
         updates |= {k: g[k] for k in GROUP_METRICS if k in g}
@@ -312,6 +351,19 @@ def plan(data: Path, run: Path, cfg: PipelineConfig, shared: Path, show_progress
                 lambda: _segment(data, group, scfg, show_progress),
             ),
         ]
+    if cfg.refine:
+        mcfg = model_config(cfg)
+        stages.append(
+            Stage(
+                "model",
+                group,
+                mcfg.to_json(),
+                ("label",),
+                ("model",),
+                ("model",),
+                lambda: _build_model(data, group, mcfg),
+            )
+        )
     rcfg = regressor_config(cfg, group)
     photos = {"paste_photos": _folder_listing(Path(cfg.paste_backgrounds))} if cfg.paste_backgrounds else {}
     upstream = ("segment",) if group is not None else ()
@@ -326,16 +378,31 @@ def plan(data: Path, run: Path, cfg: PipelineConfig, shared: Path, show_progress
             lambda: _regress(data, run / "regressor", rcfg, show_progress),
             photos,
         ),
+    ]
+    if cfg.refine:
+        fcfg = refine_config(cfg)
+        stages.append(
+            Stage(
+                "refine",
+                run,
+                fcfg.to_json(),
+                ("regress", "segment", "model"),
+                ("refine",),
+                (),
+                lambda: _refine(data, run, fcfg, show_progress),
+            )
+        )
+    stages.append(
         Stage(
             "evaluate",
             run,
-            {},
-            ("regress", *upstream),
+            {"refine": True} if cfg.refine else {},  # unrefined runs keep their stamps
+            ("regress", *upstream, *(("refine",) if cfg.refine else ())),
             ("metrics.json",),
             (),
             lambda: _evaluate(run, run / "regressor", group, cfg),
-        ),
-    ]
+        )
+    )
     return stages
 
 

@@ -17,6 +17,7 @@ from mfpose.model.carve import View
 from mfpose.model.evaluate import compare_to_reference, reference
 from mfpose.model.figure import write_turntable
 from mfpose.model.object_model import ModelError, ObjectModel
+from mfpose.model.retrieval import RetrievalBank
 
 
 def labeler_masks(run: Path) -> Path:
@@ -115,7 +116,10 @@ def build_object_model(
         kind = "sim" if ds.info.get("source") == "sim" else "cad"
         model.card["evaluation"] = {"reference": kind, **compare_to_reference(model, truth, cfg.voxel_mm)}
     model.card["turntable"] = str(write_turntable(model, out / "turntable.png", truth))
+    bank = RetrievalBank.build(views, cfg.retrieval_size)
+    model.card["retrieval_views"] = len(bank.features)
     model.save(out)
+    bank.save(out)
     save_config(out / "config.json", cfg)
     merge_metrics(
         run,

@@ -1,48 +1,240 @@
-"""Render-and-compare on SE(3): move a pose until the object model's silhouette and colours match a frame.
+"""Render-and-compare on SE(3): move a pose until the object model's outline (and colours) match a frame.
 
-The model's surface points are splatted as Gaussians on a crop of the frame around the mask (a soft,
-differentiable silhouette), and sampled against the image where a depth test finds them visible.
-The pose is updated on the tangent space: ``T = exp(xi) ∘ T0`` with ``xi`` = (translation, rotation
-vector) in the camera frame, by Adam. Conventions: poses ``(7,)`` = object in the OpenCV camera,
-``[x, y, z, qx, qy, qz, qw]``; ``K`` (3, 3); masks ``(H, W)`` bool; images ``(H, W, 3)`` uint8.
+One start pose is refined by Gauss-Newton on a square window around the mask, resampled to
+``crop`` x ``crop`` pixels. Each step projects the model's vertices, takes the pixels holding one as
+the rendered silhouette and the vertices within two pixels of its edge as its outline; a vertex's
+residual is the mask's signed distance (pixels, positive outside) where it lands less the rendered
+silhouette's own there, so the rendered outline is pulled onto the mask's from both sides. A Gaussian
+prior on the change from the start (``prior_cm``, ``prior_deg``) holds what the outline leaves open.
+With ``colour_weight`` > 0 the sample points a z-buffer finds visible add the difference between their
+colour and the image's. Residuals are Huber-weighted; the step is damped (Levenberg-Marquardt) and
+clipped.
+
+The update is ``R <- exp(w) R``, ``t <- t + d`` with ``xi = (d, w)`` in the camera frame: a rotation
+about the object's origin, so that translation and rotation stay apart. Conventions: poses ``(7,)``
+= object in the OpenCV camera, ``[x, y, z, qx, qy, qz, qw]``; ``K`` (3, 3); masks ``(H, W)`` bool;
+images ``(H, W, 3)`` uint8; pixel ``i`` spans ``[i, i + 1)``.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
-import torch
 
-from mfpose.geometry import matrix_to_quat, quat_to_matrix
+from mfpose.config import RefineConfig
+from mfpose.geometry import matrix_to_quat, quat_to_matrix, rotvec_to_quat
 from mfpose.model.object_model import ObjectModel
-from mfpose.model.render import depth_map, visible
+from mfpose.model.render import depth_map
+
+SPLAT_REACH_PX = 0.5
+MIN_MASK_PIXELS = 20  # a smaller mask cannot pin down a pose: the frame is left as it is, scored 0
+OUTLINE_HUBER_PX = 2.0
+COLOUR_HUBER = 0.1
+VISIBLE_TOLERANCE_M = 0.004
+MAX_STEP_RAD = 0.15
+MAX_STEP_DEPTH = 0.05  # of the object's distance, per step
 
 
 @dataclass
 class Refined:
-    """The refined ``pose`` (7,), its ``iou`` (hard silhouette vs mask), ``colour_error`` (mean absolute,
-    0-255, over visible points) and ``steps``."""
+    """The refined ``pose`` (7,), its ``iou`` (rendered silhouette vs the mask, on the window),
+    ``colour_error`` (mean absolute, 0-255, over the visible points; nan without an image), ``steps``
+    taken and ``start`` (the index of the start pose it came from)."""
 
     pose: np.ndarray
     iou: float
     colour_error: float
     steps: int
+    start: int = 0
 
 
-def _apply(xi: torch.Tensor, R0: torch.Tensor, t0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """``exp(xi) ∘ (R0, t0)``: the rotation about the object's centre keeps translation and rotation apart."""
-    import roma
+@dataclass
+class Surface:
+    """What the refinement uses of a model: its ``vertices`` (V, 3) m (silhouette, outline) and a sample
+    of ``points`` (N, 3) with ``normals`` and ``colours`` (N, 3) in [0, 1] (the colour term)."""
 
-    dR = roma.rotvec_to_rotmat(xi[3:])
-    return dR @ R0, t0 + xi[:3]
+    vertices: np.ndarray
+    points: np.ndarray
+    normals: np.ndarray
+    colours: np.ndarray
+
+    @classmethod
+    def of(cls, model: ObjectModel, n: int, seed: int = 0) -> Surface:
+        """All of ``model``'s vertices and ``n`` of them drawn evenly at random (all when it has fewer)."""
+        pick = np.random.default_rng(seed).permutation(len(model.vertices))[:n]
+        return cls(
+            np.asarray(model.vertices, np.float64),
+            model.vertices[pick],
+            model.normals[pick],
+            model.colours[pick] / 255.0,
+        )
 
 
-def silhouette_iou(model: ObjectModel, pose: np.ndarray, K: np.ndarray, mask: np.ndarray) -> float:
-    """IoU of the model's splatted silhouette at ``pose`` and ``mask``."""
-    rendered = np.isfinite(depth_map(model.vertices, K, pose, mask.shape))
-    union = (rendered | mask).sum()
-    return float((rendered & mask).sum() / union) if union else 0.0
+@dataclass
+class Window:
+    """A square window of the image resampled to ``size`` pixels: crop pixel = ``A`` @ image pixel."""
+
+    A: np.ndarray  # (3, 3)
+    size: int
+
+    @classmethod
+    def around(cls, mask: np.ndarray, uv: np.ndarray, size: int, margin: float = 0.25) -> Window:
+        """The window holding ``mask``'s box and the points ``uv`` (N, 2), with ``margin`` of its side around."""
+        ys, xs = np.nonzero(mask)
+        lo = np.minimum([xs.min(), ys.min()], uv.min(0) if len(uv) else np.inf)
+        hi = np.maximum([xs.max() + 1, ys.max() + 1], uv.max(0) if len(uv) else -np.inf)
+        side = float((hi - lo).max()) * (1 + 2 * margin)
+        centre = (lo + hi) / 2
+        s = size / side
+        return cls(np.array([[s, 0, size / 2 - s * centre[0]], [0, s, size / 2 - s * centre[1]], [0, 0, 1.0]]), size)
+
+    def warp(self, image: np.ndarray, interpolation: int = cv2.INTER_LINEAR) -> np.ndarray:
+        return cv2.warpAffine(
+            image, self.A[:2], (self.size, self.size), flags=interpolation, borderMode=cv2.BORDER_REPLICATE
+        )
+
+
+def signed_distance(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(sdf, d/du, d/dv)`` of ``mask`` (S, S) bool: pixels to its outline, positive outside, zero on it."""
+    m = mask.astype(np.uint8)
+    sdf = cv2.distanceTransform(1 - m, cv2.DIST_L2, 5) - cv2.distanceTransform(m, cv2.DIST_L2, 5)
+    sdf = np.where(mask, sdf + 0.5, sdf - 0.5).astype(np.float32)  # the outline lies between the pixels
+    gv, gu = np.gradient(sdf)
+    return sdf, gu, gv
+
+
+def bilinear(a: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``a`` (H, W[, C]) at pixel coordinates ``u``, ``v`` (N,), clamped to the border."""
+    h, w = a.shape[:2]
+    x, y = np.clip(u - 0.5, 0, w - 1.001), np.clip(v - 0.5, 0, h - 1.001)
+    x0, y0 = x.astype(int), y.astype(int)
+    fx, fy = x - x0, y - y0
+    if a.ndim == 3:
+        fx, fy = fx[:, None], fy[:, None]
+    return (
+        a[y0, x0] * (1 - fx) * (1 - fy)
+        + a[y0, x0 + 1] * fx * (1 - fy)
+        + a[y0 + 1, x0] * (1 - fx) * fy
+        + a[y0 + 1, x0 + 1] * fx * fy
+    )
+
+
+def _silhouette(ui: np.ndarray, vi: np.ndarray, size: int) -> np.ndarray:
+    """The silhouette (S, S) uint8 of a surface's vertices at integer pixels: the pixels holding one, gaps
+    of up to two pixels between them closed."""
+    sil = np.zeros((size, size), np.uint8)
+    sil[vi, ui] = 1
+    return cv2.morphologyEx(sil, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+
+
+def _iou(sil: np.ndarray, mask: np.ndarray) -> float:
+    s = sil.astype(bool)
+    union = (s | mask).sum()
+    return float((s & mask).sum() / union) if union else 0.0
+
+
+def _huber(r: np.ndarray, delta: float) -> np.ndarray:
+    a = np.abs(r)
+    return np.where(a <= delta, 1.0, delta / np.maximum(a, 1e-12))
+
+
+def _skew_rows(p: np.ndarray) -> np.ndarray:
+    """``-[p]x`` (N, 3, 3): d(exp(w) p)/dw at w = 0."""
+    z = np.zeros(len(p))
+    x, y, w = p.T
+    return -np.stack([np.stack([z, -w, y], 1), np.stack([w, z, -x], 1), np.stack([-y, x, z], 1)], 1)
+
+
+class PoseRefiner:
+    """Gauss-Newton render-and-compare of one model: ``PoseRefiner(model, cfg).refine(image, mask, K, pose)``."""
+
+    def __init__(self, model: ObjectModel, cfg: RefineConfig | None = None, seed: int = 0):
+        self.cfg = cfg or RefineConfig()
+        self.surface = Surface.of(model, self.cfg.points, seed)
+
+    def refine(self, image: np.ndarray | None, mask: np.ndarray, K: np.ndarray, pose: np.ndarray) -> Refined:
+        """``pose`` moved so that the model's outline matches ``mask`` (and its colours ``image``)."""
+        cfg, X = self.cfg, self.surface.points
+        R, t = quat_to_matrix(np.asarray(pose[3:], np.float64)), np.asarray(pose[:3], np.float64).copy()
+        R_start, t_start = R.copy(), t.copy()
+        if mask.sum() < MIN_MASK_PIXELS or t[2] <= 0:
+            return Refined(np.asarray(pose, np.float64), 0.0, float("nan"), 0)
+        window = Window.around(mask, _project(self.surface.vertices @ R.T + t, K), cfg.crop)
+        Kc = window.A @ K
+        mask_c = window.warp(mask.astype(np.uint8) * 255) > 127
+        sdf, gu, gv = signed_distance(mask_c)
+        colour = image is not None and cfg.colour_weight > 0
+        if colour:
+            img = window.warp(image).astype(np.float32) / 255
+            iv, iu = np.gradient(img, axis=(0, 1))
+        steps = 0
+        while steps < cfg.iterations:
+            steps += 1
+            V = self.surface.vertices @ R.T  # rotated, before translation: a rotation's lever arm about the origin
+            vuv = _project(V + t, Kc)
+            vu, vv, vin = _pixels(vuv, cfg.crop)
+            sil = _silhouette(vu[vin], vv[vin], cfg.crop)
+            band = sil & ~cv2.erode(sil, np.ones((5, 5), np.uint8))
+            outline = vin & (band[vv, vu] > 0)
+            if outline.sum() < 6:
+                break
+            u, v = vuv[outline, 0], vuv[outline, 1]
+            # a vertex near the rendered outline should lie as far inside the mask's outline as inside the
+            # rendered one (a pixel holding a vertex is the object's: half a pixel beyond it, on average)
+            r = bilinear(sdf, u, v) - bilinear(signed_distance(sil > 0)[0], u, v) - SPLAT_REACH_PX
+            grad = np.stack([bilinear(gu, u, v), bilinear(gv, u, v)], 1)
+            Jp = _projection_jacobian(V[outline] + t, Kc)
+            J6 = np.concatenate([Jp, Jp @ _skew_rows(V[outline])], 2)  # (M, 2, 6): d(u, v)/d(d, w)
+            J = np.einsum("nk,nkj->nj", grad, J6)
+            w = _huber(r, OUTLINE_HUBER_PX)
+            H, g = J.T @ (w[:, None] * J), J.T @ (w * r)
+            if colour:
+                cam = X @ R.T + t
+                uv = _project(cam, Kc)
+                ui, vi, inside = _pixels(uv, cfg.crop)
+                seen = self._visible(cam, R, ui, vi, inside, cfg.crop)
+                if seen.any():
+                    u, v = uv[seen, 0], uv[seen, 1]
+                    rc = (bilinear(img, u, v) - self.surface.colours[seen]).reshape(-1)  # (M * 3,)
+                    dI = np.stack([bilinear(iu, u, v), bilinear(iv, u, v)], 2)  # (M, 3, 2)
+                    Jq = _projection_jacobian(cam[seen], Kc)
+                    Jq = np.concatenate([Jq, Jq @ _skew_rows(cam[seen] - t)], 2)
+                    Jc = np.einsum("nck,nkj->ncj", dI, Jq).reshape(-1, 6)
+                    # colour_weight: pixels of outline distance that one unit of colour (0-1) is worth, summed alike
+                    wc = _huber(rc, COLOUR_HUBER) * cfg.colour_weight**2 * len(r) / len(rc)
+                    H, g = H + Jc.T @ (wc[:, None] * Jc), g + Jc.T @ (wc * rc)
+            # a prior pulls towards the start along what the outline leaves open (a mug's turn about its axis)
+            prior = len(r) * np.array([(100 / cfg.prior_cm) ** 2] * 3 + [1 / np.radians(cfg.prior_deg) ** 2] * 3)
+            H = H + np.diag(prior)
+            g = g + prior * np.concatenate([t - t_start, _rotvec(R @ R_start.T)])
+            xi = -np.linalg.solve(H + 1e-3 * np.diag(np.diag(H)) + 1e-6 * np.eye(6), g)
+            xi[:3] *= min(1.0, MAX_STEP_DEPTH * t[2] / max(np.linalg.norm(xi[:3]), 1e-12))
+            xi[3:] *= min(1.0, MAX_STEP_RAD / max(np.linalg.norm(xi[3:]), 1e-12))
+            R, t = quat_to_matrix(rotvec_to_quat(xi[3:])) @ R, t + xi[:3]
+            if np.linalg.norm(xi[3:]) < 1e-4 and np.linalg.norm(xi[:3]) < 1e-5:
+                break
+        vu, vv, vin = _pixels(_project(self.surface.vertices @ R.T + t, Kc), cfg.crop)
+        iou = _iou(_silhouette(vu[vin], vv[vin], cfg.crop), mask_c)
+        cam = X @ R.T + t
+        ui, vi, inside = _pixels(_project(cam, Kc), cfg.crop)
+        error = float("nan")
+        if image is not None:
+            img8 = window.warp(image).astype(np.float32)
+            seen = self._visible(cam, R, ui, vi, inside, cfg.crop)
+            if seen.any():
+                uv = _project(cam[seen], Kc)
+                error = float(np.abs(bilinear(img8, uv[:, 0], uv[:, 1]) - 255 * self.surface.colours[seen]).mean())
+        return Refined(np.concatenate([t, matrix_to_quat(R)]), iou, error, steps)
+
+    def _visible(self, cam, R, ui, vi, inside, size) -> np.ndarray:
+        """The points facing the camera and no more than VISIBLE_TOLERANCE_M behind the splatted z-buffer."""
+        zbuf = np.full((size, size), np.inf, np.float32)
+        np.minimum.at(zbuf, (vi[inside], ui[inside]), cam[inside, 2].astype(np.float32))
+        zbuf = cv2.erode(np.where(np.isfinite(zbuf), zbuf, 1e9).astype(np.float32), np.ones((3, 3), np.uint8))
+        facing = np.einsum("ij,ij->i", self.surface.normals @ R.T, cam) < 0
+        return inside & facing & (cam[:, 2] <= zbuf[vi, ui] + VISIBLE_TOLERANCE_M)
 
 
 def refine_pose(
@@ -51,102 +243,40 @@ def refine_pose(
     mask: np.ndarray,
     K: np.ndarray,
     pose: np.ndarray,
-    steps: int = 60,
-    points: int = 800,
-    crop: int = 64,
-    colour_weight: float = 0.5,
-    lr: float = 0.02,
-    seed: int = 0,
+    cfg: RefineConfig | None = None,
 ) -> Refined:
-    """Refine ``pose`` so that the model's silhouette matches ``mask`` (and its colours ``image``, when given).
-
-    ``points`` surface points are used, on a ``crop`` x ``crop`` grid over the mask's box (and the
-    rendered one's) with a margin.
-    """
-    rng = np.random.default_rng(seed)
-    pick = rng.choice(len(model.vertices), min(points, len(model.vertices)), replace=False)
-    X = torch.as_tensor(model.vertices[pick], dtype=torch.float32)
-    colours = torch.as_tensor(model.colours[pick], dtype=torch.float32)
-    Kt = torch.as_tensor(K, dtype=torch.float32)
-    R0 = torch.as_tensor(quat_to_matrix(pose[3:]), dtype=torch.float32)
-    t0 = torch.as_tensor(pose[:3], dtype=torch.float32)
-
-    ys, xs = np.nonzero(mask)
-    if not len(xs):
-        return Refined(pose, 0.0, float("nan"), 0)
-    uv0 = _project(X, R0, t0, Kt).detach().numpy()
-    lo = np.minimum([xs.min(), ys.min()], uv0.min(0))
-    hi = np.maximum([xs.max(), ys.max()], uv0.max(0))
-    margin = 0.15 * (hi - lo).max()
-    lo, hi = lo - margin, hi + margin
-    side = float((hi - lo).max())  # a square window: isotropic splats
-    grid_u = torch.linspace(lo[0], lo[0] + side, crop)
-    grid_v = torch.linspace(lo[1], lo[1] + side, crop)
-    gv, gu = torch.meshgrid(grid_v, grid_u, indexing="ij")
-    pix = torch.stack([gu, gv], -1).reshape(-1, 2)  # (crop², 2) pixel coordinates
-    # splats as wide as the points' spacing in the picture, so the silhouette has no holes; the mask is
-    # splatted alike (as many of its pixels), so the soft edges of both lie equally far out
-    spacing = np.sqrt(max(len(xs), 1) / len(X))
-    sigma = max(float(spacing), side / crop)
-    take = rng.choice(len(xs), min(len(X), len(xs)), replace=False)
-    target = _soft_silhouette(pix, torch.as_tensor(np.stack([xs[take], ys[take]], 1) + 0.5, dtype=torch.float32), sigma)
-    img = torch.from_numpy(np.asarray(image, np.float32)) if image is not None else None  # a writable copy
-
-    xi = torch.zeros(6, requires_grad=True)
-    opt = torch.optim.Adam([xi], lr=lr)
-    scale = torch.tensor([t0[2].item() * 0.05] * 3 + [0.1] * 3)  # metres and radians per unit step
-    visible = None
-    for step in range(steps):
-        R, t = _apply(xi * scale, R0, t0)
-        uv = _project(X, R, t, Kt)
-        loss = ((_soft_silhouette(pix, uv, sigma) - target) ** 2).mean()
-        if img is not None and colour_weight > 0:
-            if step % 10 == 0:  # visibility from the current pose (not differentiable; refreshed)
-                visible = _visible(model, R.detach(), t.detach(), K, mask.shape, pick)
-            if visible.any():
-                sampled = _bilinear(img, uv[visible])
-                loss = loss + colour_weight * torch.nn.functional.smooth_l1_loss(sampled / 255, colours[visible] / 255)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    with torch.no_grad():
-        R, t = _apply(xi * scale, R0, t0)
-    refined = np.concatenate([t.numpy().astype(np.float64), matrix_to_quat(R.numpy().astype(np.float64))])
-    colour_error = float("nan")
-    if image is not None:
-        vis = _visible(model, R, t, K, mask.shape, pick)
-        uv = _project(X, R, t, Kt)
-        if vis.any():
-            colour_error = float((_bilinear(img, uv[vis]) - colours[vis]).abs().mean())
-    return Refined(refined, silhouette_iou(model, refined, K, mask), colour_error, steps)
+    """One start ``pose`` refined against ``mask`` (and ``image``) with a fresh :class:`PoseRefiner`."""
+    return PoseRefiner(model, cfg).refine(image, mask, K, pose)
 
 
-def _project(X: torch.Tensor, R: torch.Tensor, t: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
-    cam = X @ R.T + t
-    uv = cam @ K.T
-    return uv[:, :2] / uv[:, 2:3].clamp(min=1e-4)
+def silhouette_iou(model: ObjectModel, pose: np.ndarray, K: np.ndarray, mask: np.ndarray) -> float:
+    """IoU of the model's splatted silhouette at ``pose`` and ``mask``, on the whole image."""
+    rendered = np.isfinite(depth_map(model.vertices, K, pose, mask.shape))
+    union = (rendered | mask).sum()
+    return float((rendered & mask).sum() / union) if union else 0.0
 
 
-def _soft_silhouette(pix: torch.Tensor, uv: torch.Tensor, sigma: float) -> torch.Tensor:
-    """The union of Gaussian splats at ``uv`` (N, 2) seen at pixels ``pix`` (P, 2): ``1 - prod(1 - 0.9 g)``."""
-    d2 = ((pix[:, None, :] - uv[None, :, :]) ** 2).sum(-1) / (2 * sigma**2)
-    return 1 - torch.exp(torch.log1p(-0.9 * torch.exp(-d2)).sum(1))
+def _rotvec(R: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(R).as_rotvec()
 
 
-def _bilinear(image: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
-    """``image`` (H, W, 3) at ``uv`` (N, 2) pixel coordinates, bilinear and differentiable in ``uv``."""
-    h, w = image.shape[:2]
-    grid = torch.stack([2 * uv[:, 0] / w - 1, 2 * uv[:, 1] / h - 1], -1)[None, None]  # pixel i spans [i, i + 1)
-    out = torch.nn.functional.grid_sample(
-        image.permute(2, 0, 1)[None], grid, align_corners=False, padding_mode="border"
-    )
-    return out[0, :, 0].T
+def _project(cam: np.ndarray, K: np.ndarray) -> np.ndarray:
+    z = np.maximum(cam[:, 2:3], 1e-4)
+    return cam[:, :2] / z * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
 
 
-def _visible(
-    model: ObjectModel, R: torch.Tensor, t: torch.Tensor, K: np.ndarray, size, pick: np.ndarray
-) -> torch.Tensor:
-    """Which of the picked points face the camera and pass a depth test against the whole surface."""
-    pose = np.concatenate([t.numpy().astype(np.float64), matrix_to_quat(R.numpy().astype(np.float64))])
-    depth = depth_map(model.vertices, K, pose, size)
-    return torch.as_tensor(visible(model.vertices[pick], model.normals[pick], K, pose, depth, 0.004)[2])
+def _projection_jacobian(cam: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """d(u, v)/d(camera point) (N, 2, 3) of a pinhole without skew."""
+    x, y, z = cam.T
+    z = np.maximum(z, 1e-4)
+    zero = np.zeros_like(z)
+    fu, fv = K[0, 0], K[1, 1]
+    return np.stack([np.stack([fu / z, zero, -fu * x / z**2], 1), np.stack([zero, fv / z, -fv * y / z**2], 1)], 1)
+
+
+def _pixels(uv: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    ui, vi = np.floor(uv[:, 0]).astype(int), np.floor(uv[:, 1]).astype(int)
+    inside = (ui >= 0) & (ui < size) & (vi >= 0) & (vi < size)
+    return np.clip(ui, 0, size - 1), np.clip(vi, 0, size - 1), inside

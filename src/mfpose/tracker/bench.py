@@ -8,7 +8,11 @@ Configurations (batch 1, default 240x427), each timed through the PyTorch tracke
 - ``fast``: the ``fast`` Segmenter of the cpu profile (EfficientNet-Lite0 + LR-ASPP, run at half
   resolution) + VGGSibs on EfficientNet-Lite0 (stride 16);
 - ``paste``: the segment-and-paste Regressor alone (VGGSibs on EfficientNet-Lite0) with the Labeler's
-  GAP head reading its base features as the presence signal.
+  GAP head reading its base features as the presence signal;
+- ``refine``: ``fast`` + render-and-compare refinement (:mod:`mfpose.refine`, cpu profile) of a model
+  with as many vertices as the self-built mug's (a 10 cm sphere at 0.6 m, rendered into the frame: a
+  random Segmenter's mask would not be an object's), from one start (tracking) and, as ``refine_redetect``,
+  with the retrieved starts too (re-detection after a lost frame).
 
 These are **randomly initialised** networks: speed does not depend on the weights. With ``run`` the
 trained networks of a run are timed instead (``run``, ``run_onnx``). Each timing: ``warmup`` frames,
@@ -30,7 +34,53 @@ import torch
 
 from mfpose.tracker.tracker import STAGES, PoseNet, SegmenterNet, Tracker, TrackerError
 
-CONFIGS = ("thesis", "fast", "paste")
+CONFIGS = ("thesis", "fast", "paste", "refine")
+
+
+BENCH_MODEL_VERTICES = 14524  # the seed-0 mug's self-built model (benchmarks/RESULTS.md)
+
+
+def bench_refinement(image_size: tuple[int, int], warmup: int, repeats: int) -> dict[str, float]:
+    """Median ms of refining one start and of refining with retrieval (1 + ``retrieval`` starts) on a rendered frame."""
+    import trimesh
+
+    from mfpose.config import ModelConfig, RefineConfig
+    from mfpose.model import ObjectModel
+    from mfpose.model.render import depth_map
+    from mfpose.model.retrieval import Describer, RetrievalBank
+    from mfpose.refine import Refiner
+
+    level = next(n for n in range(1, 9) if 10 * 4**n + 2 >= BENCH_MODEL_VERTICES)
+    sphere = trimesh.creation.icosphere(subdivisions=level, radius=0.05)
+    colours = np.full((len(sphere.vertices), 3), 128, np.uint8)
+    model = ObjectModel(
+        np.asarray(sphere.vertices), np.asarray(sphere.faces), np.asarray(sphere.vertex_normals), colours
+    )
+    h, w = image_size
+    K = np.array([[0.77 * w, 0, w / 2], [0, 0.77 * w, h / 2], [0, 0, 1.0]])
+    truth = np.array([0.02, -0.01, 0.6, 0, 0, 0, 1.0])
+    mask = np.isfinite(depth_map(model.vertices, K, truth, image_size))
+    image = np.random.default_rng(0).integers(0, 256, (h, w, 3), dtype=np.uint8)
+    cfg = RefineConfig()
+    describer = Describer()
+    size = ModelConfig().retrieval_size
+    dim = describer(np.zeros((1, size, size, 3), np.uint8)).shape[1]
+    views = ModelConfig().max_views  # an index as large as the cpu profile's
+    features = np.random.default_rng(0).normal(size=(views, dim)).astype(np.float32)
+    bank = RetrievalBank(features, np.tile(truth, (views, 1)), size, describer)
+    refiner = Refiner(model, cfg, bank)
+    start = truth + np.array([0.01, 0.01, 0.03, 0, 0, 0, 0])
+    out = {}
+    for key, retrieve in (("refine", False), ("refine_redetect", True)):
+        for _ in range(warmup):
+            refiner.refine(image, mask, K, start, retrieve=retrieve)
+        times = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            refiner.refine(image, mask, K, start, retrieve=retrieve)
+            times.append(1000 * (time.perf_counter() - t))
+        out[key] = float(np.median(times))
+    return out
 
 
 def build_config(name: str) -> Tracker:
@@ -55,7 +105,7 @@ def build_config(name: str) -> Tracker:
     regressor = VGGSibs(
         load_backbone("efficientnet_lite0", "stride16", pretrained=False), width=RegressorConfig().width
     )
-    if name == "fast":
+    if name in ("fast", "refine"):  # refine: its refinement is timed apart (bench_refinement)
         return Tracker(PoseNet(regressor, norm).eval(), segmenter("cpu"), classes, "object")
     if name == "paste":
         head = GapHiRes(
@@ -136,6 +186,13 @@ def bench(
             for key, t in trackers.items():
                 report(f"timing {key}")
                 r = time_tracker(t, image, warmup, repeats)
+                if name == "refine":
+                    ms = bench_refinement(image_size, warmup, repeats)
+                    for stage in ("refine", "refine_redetect"):
+                        r["latency_ms"][stage] = ms[stage]
+                    r["latency_ms"]["total"] += ms["refine"]
+                    r["fps"] = 1000.0 / r["latency_ms"]["total"]
+                    r["fps_redetect"] = 1000.0 / (r["latency_ms"]["total"] - ms["refine"] + ms["refine_redetect"])
                 achieved = gflops * r["fps"]
                 out[key] = {
                     **r,

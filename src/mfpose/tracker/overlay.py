@@ -1,5 +1,6 @@
-"""Overlays of tracked frames: the mask tinted, the pose's axes drawn through the dataset's camera model,
-the confidence (or LOST) written in the corner; saved as images in a folder or as an mp4 video."""
+"""Overlays of tracked frames: the mask tinted, the pose's axes drawn through the dataset's camera model
+(and the object model's outline at that pose, with refinement), the confidence (or LOST) written in
+the corner; saved as images in a folder or as an mp4 video."""
 
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ from mfpose.io import write_image
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv")
 MASK_TINT = (255, 0, 200)
+OUTLINE = (60, 255, 60)  # the refined model's outline
 
 
 @dataclass
@@ -42,15 +44,28 @@ class CameraModel:
         O = self.origins.get(object_name) if object_name else next(iter(self.origins.values()))
         return None if O is None else pose_compose(pose_compose(pose_inverse(self.camera_to_robot), O), pose)
 
+    def to_label(self, pose_cam: np.ndarray, object_name: str | None = None) -> np.ndarray | None:
+        """The inverse of :meth:`in_camera`: a camera-frame pose ``(7,)`` as a label pose."""
+        O = self.origins.get(object_name) if object_name else next(iter(self.origins.values()))
+        if O is None:
+            return None
+        return pose_compose(pose_inverse(pose_compose(pose_inverse(self.camera_to_robot), O)), pose_cam)
+
     def K_for(self, h: int, w: int) -> np.ndarray:
         """The intrinsics for the same camera at ``h`` x ``w`` pixels."""
         return np.diag([w / self.image_size[1], h / self.image_size[0], 1.0]) @ self.K
 
 
 def draw_estimate(
-    image: np.ndarray, estimate, camera: CameraModel | None = None, object_name: str | None = None, caption: str = ""
+    image: np.ndarray,
+    estimate,
+    camera: CameraModel | None = None,
+    object_name: str | None = None,
+    caption: str = "",
+    model=None,
 ) -> np.ndarray:
-    """RGB ``(H, W, 3)``: ``image`` with the estimate's mask tinted, its pose axes (not when lost) and a caption."""
+    """RGB ``(H, W, 3)``: ``image`` with the estimate's mask tinted, its pose axes (not when lost), the
+    outline of the object ``model`` (an :class:`~mfpose.model.ObjectModel`) at its pose, and a caption."""
     import cv2
 
     out = image.copy()
@@ -60,6 +75,8 @@ def draw_estimate(
     if camera is not None and not estimate.lost:
         pose_cam = camera.in_camera(estimate.pose, object_name)
         if pose_cam is not None:
+            if model is not None:
+                draw_outline(out, model, pose_cam, camera.K_for(h, w))
             out = draw_axes(out, pose_cam, camera.K_for(h, w), thickness=max(1, w // 200))
     text = ("LOST" if estimate.lost else f"conf {estimate.confidence:.2f}") + (f"  {caption}" if caption else "")
     scale = max(0.25, w / 900)
@@ -74,6 +91,18 @@ def draw_estimate(
         cv2.LINE_AA,
     )
     return out
+
+
+def draw_outline(image: np.ndarray, model, pose_cam: np.ndarray, K: np.ndarray, colour=OUTLINE) -> np.ndarray:
+    """Draw (in place) the outline of ``model``'s silhouette at the camera-frame pose ``pose_cam``."""
+    import cv2
+
+    from mfpose.model.render import depth_map
+
+    silhouette = np.isfinite(depth_map(model.vertices, K, pose_cam, image.shape[:2])).astype(np.uint8)
+    contours, _ = cv2.findContours(silhouette, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    cv2.drawContours(image, contours, -1, colour, 1, cv2.LINE_AA)
+    return image
 
 
 class OverlayWriter:

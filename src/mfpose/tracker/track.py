@@ -47,6 +47,7 @@ def track(
         camera or (CameraModel.from_dataset(source.dataset) if source.dataset is not None else None) or tracker.camera
     )
     stages = tracker.stages()
+    model = tracker.refiner.model if getattr(tracker, "refiner", None) is not None else None
     rows, records, skipped = [], [], []
     writer = OverlayWriter(overlay, fps=source.fps or 10.0) if overlay else None
     tracker.report = tracker.report or report  # a resized input is said where skipped frames are
@@ -80,7 +81,7 @@ def track(
                 records.append((frame, est))
                 if writer is not None:
                     obj = frame.object if frame.object not in (None, NOCLASS) else tracker.object_name
-                    writer.write(frame.name, draw_estimate(frame.image, est, camera, obj, caption=frame.name))
+                    writer.write(frame.name, draw_estimate(frame.image, est, camera, obj, frame.name, model))
     except KeyboardInterrupt:
         interrupted = True  # keep what was tracked
     finally:
@@ -129,7 +130,10 @@ def summarise(records: list, stages: list[str], wall_s: float) -> dict:
     if labelled:
         truth = np.stack([f.truth for f, _ in labelled])
         s["accuracy"] = {}
-        for key, attr in (("filtered", "pose"), ("raw", "raw_pose")):
+        refined = any(np.isfinite(e.refined_iou) for _, e in labelled)  # "raw" is then the refined pose
+        for key, attr in (("filtered", "pose"), ("raw", "raw_pose"), ("regressor", "regressor_pose"))[
+            : 3 if refined else 2
+        ]:
             pred = np.stack([getattr(e, attr) for _, e in labelled])
             s["accuracy"][key] = {**pose_error_summary(pred, truth), **error_jitter(pred, truth)}
         s["object_frames_lost"] = float(np.mean([e.lost for _, e in labelled]))

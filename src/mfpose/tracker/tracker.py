@@ -5,6 +5,8 @@ Per frame::
     preprocess  uint8 RGB (H, W, 3) -> float (1, 3, H, W) in [0, 1]
     segment     optional: the Segmenter's mask; the object pasted on black (the Regressor's segmented input)
     regress     PoseNet: resize -> Regressor (one pass through the shared base) [+ the Labeler's GAP head]
+    refine      optional: render-and-compare of the self-built object model against the mask
+                (:mod:`mfpose.refine`); its silhouette IoU is one more presence signal
     filter      temporal filter on SE(3) (:mod:`mfpose.tracker.filters`), reset when the object is lost
 
 Confidence in [0, 1] comes from a cheap presence signal: with a Segmenter, the mask's area (1 from
@@ -16,6 +18,9 @@ frozen bases are the same pretrained network at the same input size, the classif
 Regressor's base features: no second pass. ``lost`` is ``confidence < lost_threshold``; a lost frame
 keeps its raw pose but restarts the filter, so re-detection starts from a fresh measurement. Without
 any presence signal the confidence is 1 and nothing is ever lost (``presence_signal == "none"``).
+With refinement, the refined silhouette's IoU with the mask is a signal too (0.5 at the refiner's
+``lost_iou``), and the refinement starts from retrieved training views as well when the previous frame
+was lost (``retrieval="lost"``: re-detection) or on every frame (``"always"``: frames unrelated).
 
 Poses are the Regressor's: the object's pose relative to its origin pose O (the dataset's labels,
 ``[x, y, z, qx, qy, qz, qw]``, metres, xyzw).
@@ -37,7 +42,8 @@ from torch import nn
 from mfpose.io import read_json_object
 from mfpose.tracker.filters import PoseFilter, make_filter
 
-STAGES = ("preprocess", "segment", "regress", "filter")
+STAGES = ("preprocess", "segment", "regress", "refine", "filter")
+RETRIEVAL = ("lost", "always")  # when refinement also starts from retrieved training views
 SIZE_MISMATCH = ("resize", "refuse")  # what Tracker does with an image of another size than the run's
 
 
@@ -47,7 +53,8 @@ class TrackerError(ValueError):
 
 @dataclass
 class PoseEstimate:
-    """One frame's result. ``pose`` ``(7,)`` is filtered, ``raw_pose`` the Regressor's own;
+    """One frame's result. ``pose`` ``(7,)`` is filtered, ``raw_pose`` before the filter (the refined pose with
+    refinement), ``regressor_pose`` the Regressor's own; ``refined_iou`` the refinement's score (nan without);
     ``latency_ms`` maps each stage (and ``total``) to milliseconds; ``mask`` ``(H, W)`` bool when segmented."""
 
     pose: np.ndarray
@@ -57,6 +64,8 @@ class PoseEstimate:
     raw_pose: np.ndarray
     mask: np.ndarray | None = None
     signals: dict[str, float] = field(default_factory=dict)
+    regressor_pose: np.ndarray | None = None
+    refined_iou: float = float("nan")
 
 
 class PoseNet(nn.Module):
@@ -170,6 +179,8 @@ class Tracker:
         image_size: tuple[int, int] | None = None,
         on_size_mismatch: str = "resize",
         report: Callable[[str], None] | None = None,
+        refiner=None,
+        retrieval: str = "lost",
     ):
         if on_size_mismatch not in SIZE_MISMATCH:
             raise TrackerError(f"on_size_mismatch is {on_size_mismatch!r}; choose {' or '.join(SIZE_MISMATCH)}")
@@ -184,6 +195,13 @@ class Tracker:
             classes.index(object_name) if object_name in classes else None
         )  # None: any non-background class
         self.segmenter_classes = classes
+        if retrieval not in RETRIEVAL:
+            raise TrackerError(f"retrieval is {retrieval!r}; choose {' or '.join(RETRIEVAL)}")
+        if refiner is not None and (segment_net is None or camera is None):
+            raise TrackerError(
+                "refinement needs the Segmenter's mask and the dataset's camera model (K, camera_to_robot, origin)"
+            )
+        self.refiner, self.retrieval, self._was_lost = refiner, retrieval, True
 
     @property
     def presence_signal(self) -> str:
@@ -201,6 +219,9 @@ class Tracker:
         data: Path | str | None = None,
         on_size_mismatch: str = "resize",
         report: Callable[[str], None] | None = None,
+        refine: bool = False,
+        refine_config=None,
+        retrieval: str = "lost",
     ) -> Tracker:
         """The tracker of a run folder: the Regressor at ``RUN/regressor/`` (a pipeline run) or ``RUN/``,
         the Segmenter at ``RUN/segmenter/``, the Labeler's classifier at ``RUN/labeler/`` (for a
@@ -213,6 +234,9 @@ class Tracker:
         ``data``: a dataset whose camera model the overlays use (default: the Regressor's own).
         ``on_size_mismatch``, ``report``: for images of another size than the Regressor's training
         images (:class:`Tracker`).
+        ``refine``: refine every pose with the object model at ``RUN/model/`` (for a pipeline run, in its
+        shared group), with ``refine_config`` (a :class:`~mfpose.config.RefineConfig`; default the cpu
+        profile) and ``retrieval`` (:class:`Tracker`); it needs the Segmenter.
         """
         from mfpose.regressor.predict import RegressorError, load_regressor
 
@@ -247,7 +271,11 @@ class Tracker:
             segment = cfg.input == "segmented" or bool(
                 cfg.paste_backgrounds and (stages / "segmenter" / "checkpoint.pt").is_file()
             )
+        if refine and segment is False:
+            raise TrackerError("refinement compares the model with the Segmenter's mask; it cannot run without it")
+        segment = segment or refine
         segmenter = _load_segmenter(stages) if segment else None
+        refiner = _load_refiner(run, stages, refine_config) if refine else None
         classifier, classifier_size, index, share = None, None, None, False
         if presence and segmenter is None and (stages / "labeler" / "checkpoint.pt").is_file():
             from mfpose.labeler.classifier import LabelerError, load_model
@@ -279,11 +307,14 @@ class Tracker:
             image_size=run_config.get("image_size") or (trained_on and trained_on.image_size),
             on_size_mismatch=on_size_mismatch,
             report=report,
+            refiner=refiner,
+            retrieval=retrieval,
         )
 
     def reset(self) -> None:
         """Forget the temporal state (a new sequence)."""
         self.filter.reset()
+        self._was_lost = True
 
     @torch.no_grad()
     def update(self, image: np.ndarray, dt: float = 1.0) -> PoseEstimate:
@@ -300,14 +331,14 @@ class Tracker:
             image = self._fit(image)
         x = torch.tensor(image).permute(2, 0, 1)[None].float().div_(255)  # a copy: camera buffers may be read-only
         t = _lap(ms, "preprocess", t)
-        mask, signals = None, {}
+        mask, mask_in, signals = None, None, {}
         if self.segment_net is not None:
             labels = self.segment_net(x)[0]
             mask_t = labels == self.mask_class if self.mask_class is not None else labels > 0
             signals["mask"] = min(1.0, float(mask_t.float().mean()) / self.mask_reference)
             if self.segment_input:  # every class on black, as the offline pass (segment_dataset) wrote them
                 x = x * (labels > 0).to(x.dtype)
-            mask = mask_t.numpy()
+            mask = mask_in = mask_t.numpy()  # mask_in: at the size the networks saw (the image's, fitted)
             if mask.shape != size:  # the mask of the image as given
                 import cv2
 
@@ -318,8 +349,13 @@ class Tracker:
         if self.has_presence:
             signals["classifier"] = float(presence[0])
         t = _lap(ms, "regress", t)
+        regressed, iou = raw, float("nan")
+        if self.refiner is not None:
+            raw, iou = self._refine(image, mask_in, raw, signals)
+            t = _lap(ms, "refine", t)
         confidence = min(signals.values()) if signals else 1.0
         lost = confidence < self.lost_threshold
+        self._was_lost = lost
         if lost:
             self.filter.reset()  # re-detection starts afresh
             pose = raw.copy()
@@ -327,7 +363,20 @@ class Tracker:
             pose = self.filter(raw, dt)
         t = _lap(ms, "filter", t)
         ms["total"] = 1000 * (t - t0)
-        return PoseEstimate(pose, confidence, lost, ms, raw, mask, signals)
+        return PoseEstimate(pose, confidence, lost, ms, raw, mask, signals, regressed, iou)
+
+    def _refine(self, image: np.ndarray, mask: np.ndarray, pose: np.ndarray, signals: dict) -> tuple[np.ndarray, float]:
+        """The refined label pose and its IoU; ``signals["refine"]`` its confidence (0 when nothing to refine)."""
+        h, w = image.shape[:2]
+        start = self.camera.in_camera(pose, self.object_name)
+        if start is None:
+            raise TrackerError(f"the camera model has no origin pose for {self.object_name!r}; refinement needs it")
+        retrieve = self.retrieval == "always" or self._was_lost
+        refined = self.refiner.refine(image, mask, self.camera.K_for(h, w), start, retrieve=retrieve)
+        signals["refine"] = self.refiner.confidence(refined)
+        if refined.steps == 0:  # nothing to refine against (an empty mask): the Regressor's pose stands
+            return pose, refined.iou
+        return self.camera.to_label(refined.pose, self.object_name), refined.iou
 
     def _fit(self, image: np.ndarray) -> np.ndarray:
         """``image`` at the run's size, or a :class:`TrackerError` (``on_size_mismatch="refuse"``)."""
@@ -347,7 +396,11 @@ class Tracker:
 
     def stages(self) -> list[str]:
         """The stages this tracker runs, in order (the keys of ``latency_ms`` besides ``total``)."""
-        return [s for s in STAGES if s != "segment" or self.segment_net is not None]
+        return [
+            s
+            for s in STAGES
+            if (s != "segment" or self.segment_net is not None) and (s != "refine" or self.refiner is not None)
+        ]
 
 
 def _lap(ms: dict, stage: str, t: float) -> float:
@@ -371,6 +424,23 @@ def _load_segmenter(run: Path):
         raise TrackerError(str(e)) from None
     segmenter.model.eval()
     return segmenter
+
+
+def _load_refiner(run: Path, stages: Path, cfg):
+    """The refiner of the object model at ``RUN/model`` or the run's shared group's ``model``."""
+    from mfpose.model.object_model import ModelError
+    from mfpose.refine import Refiner
+
+    folder = next((f for f in (run / "model", stages / "model") if (f / "model.json").is_file()), None)
+    if folder is None:
+        raise TrackerError(
+            f"{run}: no object model to refine with (model/model.json); build one with `mfpose model build` "
+            f"or `mfpose pipeline run --refine`"
+        )
+    try:
+        return Refiner.load(folder, cfg)
+    except ModelError as e:
+        raise TrackerError(str(e)) from None
 
 
 def _same_base(a: nn.Module, b: nn.Module) -> bool:

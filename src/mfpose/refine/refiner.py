@@ -1,0 +1,77 @@
+"""Refinement of one object from several starts: the given pose and the retrieved training views' poses.
+
+``Refiner.load(MODEL)`` reads an object model folder (``mfpose model build``) and its retrieval index;
+``refiner.refine(image, mask, K, pose)`` refines ``pose`` (the Regressor's, in the camera) and, when
+``retrieve``, as many starts as ``cfg.retrieval`` from the training views that look most like the frame,
+each turned so that it is seen along the ray of ``pose``'s position; the start whose refined silhouette
+has the highest IoU with the mask wins. ``confidence`` maps that IoU to [0, 1] with 0.5 at
+``cfg.lost_iou``, the tracker's lost threshold.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from mfpose.config import RefineConfig
+from mfpose.geometry import matrix_to_quat, quat_to_matrix
+from mfpose.model.object_model import ModelError, ObjectModel
+from mfpose.model.retrieval import RetrievalBank
+from mfpose.refine.render_compare import PoseRefiner, Refined
+
+
+def along_ray(view_pose: np.ndarray, position: np.ndarray) -> np.ndarray:
+    """A start with ``view_pose``'s look, at ``position`` (3,): its rotation turned by the rotation that takes
+    its own viewing ray onto ``position``'s, so that the camera sees the object from the same side."""
+    a, b = view_pose[:3] / np.linalg.norm(view_pose[:3]), position / np.linalg.norm(position)
+    axis, c = np.cross(a, b), float(np.dot(a, b))
+    s = np.linalg.norm(axis)
+    if s < 1e-9:
+        turn = np.eye(3)
+    else:
+        k = axis / s
+        Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+        turn = np.eye(3) + s * Kx + (1 - c) * Kx @ Kx
+    return np.concatenate([position, matrix_to_quat(turn @ quat_to_matrix(view_pose[3:]))])
+
+
+class Refiner:
+    """Multi-start render-and-compare for one object model (and its retrieval index, when it has one)."""
+
+    def __init__(self, model: ObjectModel, cfg: RefineConfig | None = None, bank: RetrievalBank | None = None):
+        self.model, self.cfg, self.bank = model, cfg or RefineConfig(), bank
+        self.pose_refiner = PoseRefiner(model, self.cfg)
+
+    @classmethod
+    def load(cls, folder: Path | str, cfg: RefineConfig | None = None) -> Refiner:
+        """The refiner of a model folder; a :class:`ModelError` names a missing or broken model or index."""
+        model = ObjectModel.load(folder)
+        try:
+            bank = RetrievalBank.load(folder)
+        except ValueError as e:
+            raise ModelError(str(e)) from None
+        return cls(model, cfg, bank)
+
+    def starts(self, image: np.ndarray | None, mask: np.ndarray, pose: np.ndarray, retrieve: bool) -> list[np.ndarray]:
+        """``pose`` and, when ``retrieve`` (and an image and index are there), the retrieved views' starts."""
+        starts = [np.asarray(pose, np.float64)]
+        if retrieve and self.cfg.retrieval and self.bank is not None and image is not None and pose[2] > 0:
+            starts += [along_ray(p, starts[0][:3]) for p in self.bank.nearest(image, mask, self.cfg.retrieval)]
+        return starts
+
+    def refine(
+        self, image: np.ndarray | None, mask: np.ndarray, K: np.ndarray, pose: np.ndarray, retrieve: bool = True
+    ) -> Refined:
+        """The best of the refined starts (highest silhouette IoU; ``start`` 0 is ``pose``'s own)."""
+        best = None
+        for i, start in enumerate(self.starts(image, mask, pose, retrieve)):
+            r = self.pose_refiner.refine(image, mask, K, start)
+            r.start = i
+            if best is None or r.iou > best.iou:
+                best = r
+        return best
+
+    def confidence(self, refined: Refined) -> float:
+        """The refined IoU as a confidence in [0, 1]: 0.5 at ``lost_iou``, 1 from twice it up."""
+        return float(min(1.0, refined.iou / (2 * self.cfg.lost_iou))) if self.cfg.lost_iou > 0 else 1.0

@@ -1,0 +1,131 @@
+"""The tracker with refinement over a dataset's evaluated splits (the pipeline's ``refine`` stage).
+
+Every frame of the Regressor's object in each split the Regressor was evaluated on (and each split's
+noclass frames, for the lost flag) goes through :class:`~mfpose.tracker.Tracker` with the object model,
+frame by frame (no filter; retrieval on every frame, since the splits' frames are unrelated). Writes
+``OUT/predictions.csv`` (truth, the Regressor's pose, the refined pose, IoU, confidence, lost),
+``OUT/metrics.json`` (``splits``: the refined poses' errors; ``tracker_regressor_splits``: the
+Regressor's own in the same pass; per split the fraction of object and noclass frames lost; mean
+refine ms) and ``OUT/overlays/`` (test2 frames with the refined model's outline).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from pathlib import Path
+
+import numpy as np
+
+from mfpose.config import RefineConfig
+from mfpose.data.dataset import NOCLASS, Dataset, read_image_checked
+from mfpose.evaluation.evaluate import split_metrics
+from mfpose.geometry import position_error_cm, rotation_error_deg
+from mfpose.io import write_image, write_json, write_text
+from mfpose.training import StageProgress
+
+POSE = ("x", "y", "z", "qx", "qy", "qz", "qw")
+
+
+def evaluate_tracker(
+    data: Path | str,
+    run: Path | str,
+    out: Path | str,
+    cfg: RefineConfig,
+    overlays: int = 8,
+    show_progress: bool = True,
+) -> dict:
+    """Track every evaluated frame of ``data`` with ``run``'s tracker refined by ``cfg``; returns the metrics."""
+    from mfpose.regressor.predict import load_regressor, select_frames
+    from mfpose.tracker.overlay import draw_estimate
+    from mfpose.tracker.tracker import Tracker
+
+    run, out = Path(run), Path(out)
+    tracker = Tracker.load(run, refine=True, refine_config=cfg, retrieval="always", data=data)
+    ds = Dataset.load(data)
+    reg_dir = run / "regressor" if (run / "regressor" / "checkpoint.pt").is_file() else run
+    splits = {s: f for s, f in select_frames(ds, load_regressor(reg_dir)[1]).items() if f and s != "train"}
+    noclass = {s: [f for f in ds.select((s,), [NOCLASS])] for s in splits} if NOCLASS in ds.classes else {}
+    total = sum(map(len, splits.values())) + sum(map(len, noclass.values()))
+    rows, metrics, drawn = [], {"splits": {}, "tracker_regressor_splits": {}, "lost": {}, "score": {}}, 0
+    refine_ms = []
+    with StageProgress(show_progress) as progress:
+        progress.stage("refining", total)
+        for split, frames in splits.items():
+            results = []
+            for f in [*frames, *noclass.get(split, [])]:
+                tracker.reset()
+                image = read_image_checked(ds.image_path(f), ds.image_size)
+                est = tracker.update(image)
+                refine_ms.append(est.latency_ms.get("refine", 0.0))
+                results.append((f, est))
+                if split == "test2" and f.object != NOCLASS and drawn < overlays:
+                    caption = f"{f.frame_id}  IoU {est.refined_iou:.2f}"
+                    picture = draw_estimate(
+                        image, est, tracker.camera, tracker.object_name, caption, tracker.refiner.model
+                    )
+                    write_image(out / "overlays" / f"{split}_{f.frame_id}.jpg", picture)
+                    drawn += 1
+                progress.advance()
+            objects = [(f, e) for f, e in results if f.object != NOCLASS]
+            true = np.stack([f.pose for f, _ in objects])
+            refined = np.stack([e.raw_pose for _, e in objects])
+            regressed = np.stack([e.regressor_pose for _, e in objects])
+            metrics["splits"][split] = split_metrics(refined, true)
+            metrics["tracker_regressor_splits"][split] = split_metrics(regressed, true)
+            absent = [e for f, e in results if f.object == NOCLASS]
+            metrics["lost"][split] = {
+                "object_frames": float(np.mean([e.lost for _, e in objects])),
+                **(
+                    {"noclass_frames": float(np.mean([e.lost for e in absent])), "noclass_n": len(absent)}
+                    if absent
+                    else {}
+                ),
+            }
+            ious = np.array([e.refined_iou for _, e in objects])
+            metrics["score"][split] = {"iou_mean": float(np.nanmean(ious)), "iou_median": float(np.nanmedian(ious))}
+            for f, e in objects:
+                rows.append((f, split, e))
+    metrics["refine_ms_mean"] = float(np.mean(refine_ms)) if refine_ms else None
+    metrics["config"] = cfg.to_json()
+    _write_predictions(out / "predictions.csv", rows)
+    write_json(out / "metrics.json", metrics)
+    return metrics
+
+
+def _write_predictions(path: Path, rows) -> None:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(
+        [
+            "frame_id",
+            "split",
+            "object",
+            *(f"true_{c}" for c in POSE),
+            *(f"regressor_{c}" for c in POSE),
+            *(f"refined_{c}" for c in POSE),
+            "regressor_cm",
+            "regressor_deg",
+            "refined_cm",
+            "refined_deg",
+            "iou",
+            "confidence",
+            "lost",
+        ]
+    )
+    for f, split, e in rows:
+        t, g, r = f.pose, e.regressor_pose, e.raw_pose
+        errors = [
+            position_error_cm(g[None, :3], t[None, :3])[0],
+            rotation_error_deg(g[None, 3:], t[None, 3:])[0],
+            position_error_cm(r[None, :3], t[None, :3])[0],
+            rotation_error_deg(r[None, 3:], t[None, 3:])[0],
+        ]
+        w.writerow(
+            [f.frame_id, split, f.object, *(f"{v:.6f}" for v in (*t, *g, *r)), *(f"{v:.4f}" for v in errors)]
+            + [f"{e.refined_iou:.4f}", f"{e.confidence:.4f}", int(e.lost)]
+        )
+    write_text(path, buf.getvalue())
+
+
+__all__ = ["evaluate_tracker"]
