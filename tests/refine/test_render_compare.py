@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from mfpose.config import ModelConfig
+from mfpose.config import ModelConfig, RefineConfig
 from mfpose.geometry import pose_compose, rotation_error_deg, rotvec_to_quat
 from mfpose.model import ObjectModel
 from mfpose.model.figure import look_at
@@ -22,7 +22,7 @@ def test_refinement_recovers_a_perturbed_pose(box, box_model, seed):
     mask, image = box.render(truth)
     delta = np.concatenate([rng.normal(0, 0.006, 3), rotvec_to_quat(np.radians(8) * _unit(rng))])
     start = np.concatenate([truth[:3] + delta[:3], pose_compose(np.concatenate([np.zeros(3), delta[3:]]), truth)[3:]])
-    r = refine_pose(box_model, image, mask, box.K, start)
+    r = refine_pose(box_model, image, mask, box.K, start, RefineConfig(prior_deg=30))  # a weak hold on the start
     before, after = rotation_error_deg(start[3:], truth[3:]), rotation_error_deg(r.pose[3:], truth[3:])
     assert after < 3 and after < before / 2, (before, after)
     error = r.pose[:3] - truth[:3]  # the camera looks along its z: depth is what a silhouette pins down least
@@ -33,3 +33,32 @@ def test_refinement_recovers_a_perturbed_pose(box, box_model, seed):
 def _unit(rng):
     v = rng.normal(size=3)
     return v / np.linalg.norm(v)
+
+
+@pytest.fixture(scope="module")
+def sphere():
+    """A 5 cm sphere: its outline fixes the position and says nothing of its rotation."""
+    import trimesh
+
+    mesh = trimesh.creation.icosphere(subdivisions=4, radius=0.025)
+    grey = np.full((len(mesh.vertices), 3), 128, np.uint8)
+    return ObjectModel(np.asarray(mesh.vertices), np.asarray(mesh.faces), np.asarray(mesh.vertex_normals), grey)
+
+
+def test_the_prior_holds_a_rotation_the_outline_cannot_see_and_the_position_converges(box, sphere, rng):
+    truth = np.array([0.01, -0.005, 0.4, 0, 0, 0, 1.0])
+    v, u = np.mgrid[: box.SIZE[0], : box.SIZE[1]] + 0.5
+    rays = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(box.K).T
+    rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
+    along = rays @ truth[:3]
+    mask = np.linalg.norm(truth[:3] - along[..., None] * rays, axis=-1) < 0.025  # the sphere's exact silhouette
+    start = np.concatenate([truth[:3] + [0.006, -0.004, 0.02], rotvec_to_quat(np.radians(30) * _unit(rng))])
+    r = refine_pose(sphere, None, mask, box.K, start)
+    assert rotation_error_deg(r.pose[3:], start[3:]) < 1.0  # nothing pulled it: it stays
+    assert np.linalg.norm(r.pose[:3] - truth[:3]) < 0.004 and r.iou > 0.9
+
+
+def test_an_empty_mask_leaves_the_pose_and_scores_zero(box, box_model):
+    start = look_at(0.4 * np.array([0.6, 0.5, 0.62]))
+    r = refine_pose(box_model, None, np.zeros(box.SIZE, bool), box.K, start)
+    assert r.steps == 0 and r.iou == 0 and np.array_equal(r.pose, start)

@@ -3,8 +3,8 @@
 ``Refiner.load(MODEL)`` reads an object model folder (``mfpose model build``) and its retrieval index;
 ``refiner.refine(image, mask, K, pose)`` refines ``pose`` (the Regressor's, in the camera) and, when
 ``retrieve``, as many starts as ``cfg.retrieval`` from the training views that look most like the frame,
-each turned so that it is seen along the ray of ``pose``'s position; the start whose refined silhouette
-has the highest IoU with the mask wins. ``confidence`` maps that IoU to [0, 1] with 0.5 at
+each turned so that it is seen along the ray of ``pose``'s position; the start whose refined pose
+explains the frame best (:func:`score`: silhouette IoU and colour agreement) wins. ``confidence`` maps that IoU to [0, 1] with 0.5 at
 ``cfg.lost_iou``, the tracker's lost threshold.
 """
 
@@ -36,6 +36,14 @@ def along_ray(view_pose: np.ndarray, position: np.ndarray) -> np.ndarray:
     return np.concatenate([position, matrix_to_quat(turn @ quat_to_matrix(view_pose[3:]))])
 
 
+def score(refined: Refined) -> float:
+    """How well a refined pose explains the frame: its silhouette IoU, times the colours' agreement
+    ``1 - colour_error / 255`` when an image was compared (an outline cannot tell a box from its turn
+    by 180°; its faces' colours can)."""
+    agreement = 1.0 if np.isnan(refined.colour_error) else 1 - refined.colour_error / 255
+    return refined.iou * agreement
+
+
 class Refiner:
     """Multi-start render-and-compare for one object model (and its retrieval index, when it has one)."""
 
@@ -63,12 +71,12 @@ class Refiner:
     def refine(
         self, image: np.ndarray | None, mask: np.ndarray, K: np.ndarray, pose: np.ndarray, retrieve: bool = True
     ) -> Refined:
-        """The best of the refined starts (highest silhouette IoU; ``start`` 0 is ``pose``'s own)."""
+        """The best of the refined starts (highest :func:`score`; ``start`` 0 is ``pose``'s own)."""
         best = None
         for i, start in enumerate(self.starts(image, mask, pose, retrieve)):
             r = self.pose_refiner.refine(image, mask, K, start)
             r.start = i
-            if best is None or r.iou > best.iou:
+            if best is None or score(r) > score(best):
                 best = r
         return best
 

@@ -1,0 +1,72 @@
+"""Multi-start refinement: starts seen along the frame's ray, the best start kept, the score as a confidence."""
+
+import numpy as np
+import pytest
+
+from mfpose.config import ModelConfig, RefineConfig
+from mfpose.geometry import quat_to_matrix, rotation_error_deg, rotvec_to_quat
+from mfpose.model import ObjectModel
+from mfpose.model.figure import look_at
+from mfpose.model.object_model import ModelError
+from mfpose.model.retrieval import BANK, RetrievalBank
+from mfpose.refine import Refined, Refiner, along_ray
+
+
+@pytest.fixture(scope="module")
+def box_views(box):
+    return box.views(40)
+
+
+@pytest.fixture(scope="module")
+def box_model(box_views):
+    return ObjectModel.build(box_views, ModelConfig.for_profile("tiny", voxel_mm=2.0, search_half_extent_m=0.08))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_start_along_another_ray_is_seen_from_the_same_side(seed):
+    rng = np.random.default_rng(seed)
+    view = np.concatenate([rng.normal(0, 0.1, 3) + [0, 0, 0.5], rotvec_to_quat(rng.normal(size=3))])
+    position = rng.normal(0, 0.1, 3) + [0, 0, 0.6]
+    start = along_ray(view, position)
+    # the direction from the camera to the object, in the object's frame, is the view's
+    seen = quat_to_matrix(start[3:]).T @ (position / np.linalg.norm(position))
+    was = quat_to_matrix(view[3:]).T @ (view[:3] / np.linalg.norm(view[:3]))
+    assert np.allclose(start[:3], position) and np.allclose(seen, was, atol=1e-9)
+    same = along_ray(view, view[:3])  # the same ray: the same pose (q or -q)
+    assert np.allclose(same[:3], view[:3]) and rotation_error_deg(same[3:], view[3:]) < 1e-5
+
+
+def test_retrieval_restarts_from_the_training_view_that_looks_like_the_frame(box, box_views, box_model):
+    bank = RetrievalBank.build(box_views, 64)
+    refiner = Refiner(box_model, RefineConfig.for_profile("tiny", retrieval=3), bank)
+    truth = box_views[7].pose
+    mask, image = box.render(truth)
+    wrong = np.concatenate([truth[:3], rotvec_to_quat(np.radians(120) * np.array([0.0, 0.6, 0.8]))])
+    alone = refiner.refine(image, mask, box.K, wrong, retrieve=False)
+    best = refiner.refine(image, mask, box.K, wrong, retrieve=True)
+    assert alone.start == 0 and best.start > 0 and best.iou > alone.iou
+    assert rotation_error_deg(best.pose[3:], truth[3:]) < 5 < rotation_error_deg(alone.pose[3:], truth[3:])
+
+
+def test_the_bank_round_trips_and_finds_a_view_by_its_own_picture(box_views, tmp_path):
+    bank = RetrievalBank.build(box_views[:12], 64)
+    bank.save(tmp_path)
+    loaded = RetrievalBank.load(tmp_path)
+    assert loaded.size == 64 and np.allclose(loaded.features, bank.features, atol=1e-3)
+    v = box_views[5]
+    assert np.allclose(loaded.nearest(v.image, v.mask, 1)[0], v.pose)
+
+
+def test_confidence_is_one_half_at_the_lost_iou(box_model):
+    refiner = Refiner(box_model, RefineConfig(lost_iou=0.4))
+    pose = look_at(np.array([0.3, 0.2, 0.2]))
+    assert [refiner.confidence(Refined(pose, iou, 0.0, 1)) for iou in (0.0, 0.4, 0.8, 1.0)] == [0.0, 0.5, 1.0, 1.0]
+
+
+def test_a_broken_retrieval_index_is_named(box_model, tmp_path):
+    box_model.save(tmp_path)
+    (tmp_path / BANK).write_bytes(b"not a zip")
+    with pytest.raises(ModelError, match=f"{BANK}: not a retrieval index"):
+        Refiner.load(tmp_path)
+    (tmp_path / BANK).unlink()
+    assert Refiner.load(tmp_path).bank is None  # no index: refinement from the given pose only
