@@ -4,8 +4,8 @@
 ``refiner.refine(image, mask, K, pose)`` refines ``pose`` (the Regressor's, in the camera) and, when
 ``retrieve``, as many starts as ``cfg.retrieval`` from the training views that look most like the frame,
 each turned so that it is seen along the ray of ``pose``'s position; the start whose refined pose
-explains the frame best (:func:`score`: silhouette IoU and colour agreement) wins. ``confidence`` maps that IoU to [0, 1] with 0.5 at
-``cfg.lost_iou``, the tracker's lost threshold.
+explains the frame best (:func:`score`: silhouette IoU and colour agreement) wins. ``confidence``
+maps its IoU to [0, 1] with 0.5 at ``cfg.lost_iou``, the tracker's lost threshold.
 """
 
 from __future__ import annotations
