@@ -193,6 +193,17 @@ def test_refine_adds_the_model_and_refinement_stages_and_keeps_the_regressors_po
         s: "skipped" for s in ("label", "segment", "model", "regress", "refine", "evaluate")
     }
 
+    out = tmp_path / "track" / "poses.csv"
+    r = runner.invoke(
+        app,
+        ["track", str(run), f"{tiny_collection.root}:test2", "--out", str(out), "--refine", "--max-frames", "4"],
+    )
+    assert r.exit_code == 0, r.output
+    header = out.read_text().splitlines()[0].split(",")
+    assert "refine_ms" in header
+    summary = json.loads(out.with_name("poses.summary.json").read_text())
+    assert set(summary["accuracy"]) == {"filtered", "raw", "regressor"}  # raw: refined; regressor: its own
+
     tracker = Tracker.load(run, refine=True)
     frame = tiny_collection.select("test2", ["mug"])[0]
     est = tracker.update(read_image_checked(tiny_collection.image_path(frame), tiny_collection.image_size))

@@ -58,3 +58,11 @@ def test_bench_times_the_exported_runtime_too():
 
 def test_matmul_ceiling_is_a_rate():
     assert 0.01 < matmul_ceiling(64, repeats=2) < 1e5
+
+
+def test_the_refine_config_adds_refinement_to_the_fast_tracker():
+    doc = bench(configs=["refine"], export=False, **TINY)
+    ms = doc["configs"]["refine"]["latency_ms"]
+    assert {"segment", "regress", "refine", "refine_redetect"} <= set(ms) and ms["refine_redetect"] > ms["refine"] > 0
+    parts = sum(ms[s] for s in ("preprocess", "segment", "regress", "refine", "filter"))
+    assert ms["total"] >= parts - 1e-6 and doc["configs"]["refine"]["fps"] == pytest.approx(1000 / ms["total"])

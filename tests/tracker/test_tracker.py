@@ -81,6 +81,10 @@ def test_load_and_update_fail_with_one_sentence(tiny_run, tmp_path):
         Tracker.load(tmp_path)
     with pytest.raises(TrackerError, match="no Segmenter"):
         Tracker.load(tiny_run, segment=True)
+    with pytest.raises(TrackerError, match="no Segmenter"):
+        Tracker.load(tiny_run, refine=True)  # refinement compares with the Segmenter's mask
+    with pytest.raises(TrackerError, match="cannot run without it"):
+        Tracker.load(tiny_run, refine=True, segment=False)
     tracker = Tracker.load(tiny_run, presence=False)
     assert tracker.presence_signal == "none" and tracker.update(np.zeros((48, 85, 3), np.uint8)).confidence == 1.0
     with pytest.raises(TrackerError, match="RGB uint8"):
@@ -113,6 +117,12 @@ def test_load_runs_the_runs_segmenter(tiny_run, tiny_collection, tmp_path):
     est = tracker.update(read_image_checked(tiny_collection.image_path(frame)))
     assert est.mask.shape == (48, 85) and est.latency_ms["segment"] > 0
     assert est.confidence == pytest.approx(min(1.0, est.mask.mean() / tracker.mask_reference))
+    with pytest.raises(TrackerError, match="no object model to refine with"):
+        Tracker.load(run, refine=True)
+    (run / "model").mkdir()
+    (run / "model" / "model.json").write_text("{}")
+    with pytest.raises(TrackerError, match="mesh.ply: the model's mesh is missing"):
+        Tracker.load(run, refine=True)
 
 
 def test_an_image_of_another_size_is_resized_once_said_or_refused(tiny_run, tiny_collection):

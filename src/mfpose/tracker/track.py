@@ -125,15 +125,14 @@ def summarise(records: list, stages: list[str], wall_s: float) -> dict:
         s["fps"] = float(1000.0 / total.mean())
         s["wall_fps"] = float(n / wall_s) if wall_s > 0 else None
     kept = [(f, e) for f, e in records if not e.lost]
-    s["jitter"] = {"filtered": jitter([e.pose for _, e in kept]), "raw": jitter([e.raw_pose for _, e in kept])}
+    refined = any(np.isfinite(e.refined_iou) for _, e in records)  # "raw" is then the refined pose
+    kinds = (("filtered", "pose"), ("raw", "raw_pose"), ("regressor", "regressor_pose"))[: 3 if refined else 2]
+    s["jitter"] = {key: jitter([getattr(e, attr) for _, e in kept]) for key, attr in kinds}
     labelled = [(f, e) for f, e in records if f.truth is not None]
     if labelled:
         truth = np.stack([f.truth for f, _ in labelled])
         s["accuracy"] = {}
-        refined = any(np.isfinite(e.refined_iou) for _, e in labelled)  # "raw" is then the refined pose
-        for key, attr in (("filtered", "pose"), ("raw", "raw_pose"), ("regressor", "regressor_pose"))[
-            : 3 if refined else 2
-        ]:
+        for key, attr in kinds:
             pred = np.stack([getattr(e, attr) for _, e in labelled])
             s["accuracy"][key] = {**pose_error_summary(pred, truth), **error_jitter(pred, truth)}
         s["object_frames_lost"] = float(np.mean([e.lost for _, e in labelled]))

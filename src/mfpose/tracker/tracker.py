@@ -265,15 +265,15 @@ class Tracker:
             stages = stage_folder(run)  # a pipeline run's Labeler and Segmenter are in its shared group
         except RunFolderError as e:
             raise TrackerError(str(e)) from None
+        if refine and segment is False:
+            raise TrackerError("refinement compares the model with the Segmenter's mask; it cannot run without it")
+        segment = True if refine else segment
         if segment is None:
             # segment-and-paste needs no Segmenter to regress, but its mask is the presence signal that holds in
             # a new room (sim0 test2: 98 % of noclass frames lost vs 0 % by the classifier, which saw one room)
             segment = cfg.input == "segmented" or bool(
                 cfg.paste_backgrounds and (stages / "segmenter" / "checkpoint.pt").is_file()
             )
-        if refine and segment is False:
-            raise TrackerError("refinement compares the model with the Segmenter's mask; it cannot run without it")
-        segment = segment or refine
         segmenter = _load_segmenter(stages) if segment else None
         refiner = _load_refiner(run, stages, refine_config) if refine else None
         classifier, classifier_size, index, share = None, None, None, False
