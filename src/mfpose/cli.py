@@ -1008,6 +1008,12 @@ def experiments_thesis28_cmd(
         None, help="TOML / YAML / JSON file of stage settings applied to every experiment."
     ),
     seed: int | None = typer.Option(None, help="Seed of every stage (default 0)."),
+    refine: bool | None = typer.Option(
+        None,
+        "--refine/--no-refine",
+        help="Also refine every Segmented (and Pasted) one-object experiment with its object model: "
+        "the tables gain a 'Segmented + refined' input.",
+    ),
 ) -> None:
     """The thesis' 28 experiments: {Baseline, Segmented} x {MSE+MSE, MSE+QuatDif} x {MOL: 3 objects + all;
     SOL: 3 objects}."""
@@ -1021,6 +1027,7 @@ def experiments_thesis28_cmd(
             seed=seed,
             input="pasted" if paste_backgrounds else None,
             paste_backgrounds=str(paste_backgrounds) if paste_backgrounds else None,
+            refine=refine,
         )
         inputs = ("baseline", "segmented", "pasted") if paste_backgrounds else ("baseline", "segmented")
         grid = thesis_grid(objects, inputs)

@@ -55,6 +55,7 @@ class Experiment:
             raise PipelineError(f"{self.name}: a Pasted experiment needs --paste-backgrounds DIR")
         setting = "mol" if self.input == "baseline" else self.setting
         paste = base.paste_backgrounds if self.input == "pasted" else None
+        refine = base.refine and self.input != "baseline" and self.object != "all"  # refinement is per object
         return PipelineConfig.from_json(
             {
                 **base.to_json(),
@@ -63,6 +64,7 @@ class Experiment:
                 "input": self.input,
                 "loss": self.loss,
                 "paste_backgrounds": paste,
+                "refine": refine,
             }
         )
 
@@ -174,9 +176,11 @@ def experiment_row(out: Path, e: Experiment) -> dict:
         return row
     m = read_json_object(run / "metrics.json", PipelineError)
     pick = lambda d: {s: {k: d[s][k] for k in SUMMARY_METRICS if k in d[s]} for s in SPLITS if s in d}  # noqa: E731
+    refined = isinstance(m.get("regressor_splits"), dict)  # splits: refined; the Regressor's own stay comparable
     row.update(
         status="done",
-        splits=pick(m.get("splits", {})),
+        splits=pick(m["regressor_splits"] if refined else m.get("splits", {})),
+        **({"refined_splits": pick(m["splits"])} if refined else {}),
         mean_pose_baseline=pick(m.get("mean_pose_baseline", {})),
         labeler_iou=m.get("labeler_iou"),
         cam_iou=m.get("cam_iou"),

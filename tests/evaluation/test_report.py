@@ -154,3 +154,24 @@ def test_grid_report_sums_the_wall_time_of_finished_stages(grid):
     # label 1800 s once, regress 300 + 600 s; the unfinished segment stage is not counted
     assert "| label | 1 | 1800 | 0.50 |\n| regress | 2 | 450 | 0.25 |\n| *all stages* | 3 | 900 | 0.75 |" in md
     assert "| segment |" not in md
+
+
+def test_run_report_of_a_refined_run_shows_both_poses_the_lost_flags_and_the_outlines(tmp_path):
+    run = tmp_path / "run"
+    refined = {"n": 12, "position_cm_mean": 1.25, "orientation_deg_mean": 4.75}
+    own = {"n": 12, "position_cm_mean": 4.5, "orientation_deg_mean": 33.5}
+    write_json(
+        run / "metrics.json",
+        {
+            "splits": {"test2": refined},
+            "regressor_splits": {"test2": own},
+            "refine": {"lost": {"test2": {"object_frames": 0.01, "noclass_frames": 0.98, "noclass_n": 215}}},
+        },
+    )
+    picture(run / "refine" / "overlays" / "test2_mug-r3-00001.jpg", 2)
+    r = runner.invoke(app, ["report", str(run)])
+    assert r.exit_code == 0, r.output
+    page = (run / "report.html").read_text()
+    assert "Pose errors, refined" in page and "Pose errors of the Regressor alone" in page
+    assert "1.25" in page and "33.50" in page and "98.0% of 215 noclass frames" in page
+    assert "refined outline: test2_mug-r3-00001" in page and page.count("data:image/jpeg;base64,") == 1

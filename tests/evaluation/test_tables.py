@@ -58,3 +58,20 @@ def test_share_of_test2_metrics_where_segmented_beats_baseline(grid_rows):
     b = beats(rows)
     assert (b["wins"], b["position"], b["orientation"]) == (22, [14, 14], [8, 14])
     assert beats(rows, "pasted")["total"] == 0
+
+
+def test_refined_rows_become_a_segmented_plus_refined_input(grid_rows):
+    rows = grid_rows
+    for r in rows:  # refinement halves every SOL Segmented row's errors
+        if r["input"] == "segmented" and r["setting"] == "sol":
+            r["refined_splits"] = {
+                s: {k: v / 2 if k != "n" else v for k, v in m.items()} for s, m in r["splits"].items()
+            }
+    tables = thesis_tables(rows)
+    assert [t.key for t in tables][:4] == ["all", "baseline", "segmented", "segmented+refined"]
+    refined = tables[3]
+    assert sum(r.kind == "experiment" for r in refined.rows) == 6 and "Segmented + refined" in refined.title
+    from mfpose.evaluation.tables import with_refined
+
+    b = beats(with_refined(rows), "segmented+refined", "segmented")
+    assert (b["wins"], b["total"]) == (12, 12)

@@ -17,7 +17,17 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mfpose.evaluation.metrics import read_metrics
-from mfpose.evaluation.tables import TABLE_CSS, Row, Table, beats, beats_sentence, thesis_tables, to_html, to_markdown
+from mfpose.evaluation.tables import (
+    TABLE_CSS,
+    Row,
+    Table,
+    beats,
+    beats_sentence,
+    thesis_tables,
+    to_html,
+    to_markdown,
+    with_refined,
+)
 from mfpose.io import read_json_object, write_text
 
 RUN_COLUMNS = (
@@ -75,10 +85,12 @@ def grid_blocks(out: Path) -> list[Block]:
             "worst, blue: averages, grey: the mean-pose baseline (predict the training mean).",
         ),
     ]
-    inputs = {r["input"] for r in rows if r.get("status") == "done"}
-    for challenger, against in (("segmented", "baseline"), ("pasted", "baseline"), ("pasted", "segmented")):
+    compared = with_refined(rows)
+    inputs = {r["input"] for r in compared}
+    pairs = (("segmented", "baseline"), ("pasted", "baseline"), ("pasted", "segmented"))
+    for challenger, against in (*pairs, ("segmented+refined", "segmented"), ("pasted+refined", "pasted")):
         if {challenger, against} <= inputs:
-            blocks.append(Block("p", beats_sentence(beats(rows, challenger, against))))
+            blocks.append(Block("p", beats_sentence(beats(compared, challenger, against))))
     if {r["setting"] for r in rows if r["input"] == "baseline"} == {"sol", "mol"}:
         blocks.append(
             Block(
@@ -177,20 +189,36 @@ def run_blocks(run: Path) -> list[Block]:
             "split next to the mean-pose baseline (predict the training mean pose).",
         ),
     ]
-    rows = []
-    for split, s in (m.get("splits") or {}).items():  # null: not evaluated yet
-        b = (m.get("mean_pose_baseline") or {}).get(split, {})
-        rows.append(
-            Row([split], [s.get(k) for k in RUN_COLUMNS] + [b.get("position_cm_mean"), b.get("orientation_deg_mean")])
+    refined = isinstance(m.get("regressor_splits"), dict)
+    tables = [("run", "splits", "Pose errors, refined (mfpose.refine)" if refined else "Pose errors")]
+    tables += [("regressor", "regressor_splits", "Pose errors of the Regressor alone")] if refined else []
+    for table, key, title in tables:
+        rows = []
+        for split, s in (m.get(key) or {}).items():  # null: not evaluated yet
+            b = (m.get("mean_pose_baseline") or {}).get(split, {})
+            values = [s.get(k) for k in RUN_COLUMNS] + [b.get("position_cm_mean"), b.get("orientation_deg_mean")]
+            rows.append(Row([split], values))
+        formats = ["{:d}"] + ["{:.2f}"] * 8
+        blocks.append(
+            Block("table", table=Table(table, title, ["split"], RUN_HEADERS, rows, highlight=False, formats=formats))
         )
-    blocks.append(
-        Block(
-            "table",
-            table=Table(
-                "run", "Pose errors", ["split"], RUN_HEADERS, rows, highlight=False, formats=["{:d}"] + ["{:.2f}"] * 8
-            ),
+    lost = (m.get("refine") or {}).get("lost") if isinstance(m.get("refine"), dict) else None
+    if isinstance(lost, dict):
+        parts = [
+            f"{split}: {v['object_frames']:.1%} of object frames"
+            + (f", {v['noclass_frames']:.1%} of {v['noclass_n']} noclass frames" if "noclass_frames" in v else "")
+            for split, v in lost.items()
+            if isinstance(v, dict) and isinstance(v.get("object_frames"), (int, float))
+        ]
+        ms = m["refine"].get("refine_ms_mean")
+        blocks.append(
+            Block(
+                "p",
+                "Lost (refined silhouette IoU under the refiner's lost_iou, or no mask): "
+                + "; ".join(parts)
+                + (f". Refinement {ms:.0f} ms per frame on average (with retrieval on every frame)." if ms else "."),
+            )
         )
-    )
     iou = [f"{k} {m[k]:.3f}" for k in ("labeler_iou", "cam_iou") if isinstance(m.get(k), (int, float))]
     iou += [
         f"segmenter_iou {s} {v:.3f}" for s, v in (m.get("segmenter_iou") or {}).items() if isinstance(v, (int, float))
@@ -209,11 +237,12 @@ def run_blocks(run: Path) -> list[Block]:
                 f"voxel IoU {e['voxel_iou']:.3f}.",
             )
         )
-    images = [
-        (p, "object model: turntable (the true object below)") for p in [run / "model" / "turntable.png"] if p.is_file()
-    ]
-    folders = [run / "regressor" / "plots", run / "plots"]
     state = read_json_object(run / "pipeline.json", ReportError) if (run / "pipeline.json").is_file() else {}
+    models = [run / "model"] + [Path(s["folder"]) / "model" for s in state.get("stages", []) if s["name"] == "model"]
+    images = [(p, "object model: turntable (the true object below)") for p in [f / "turntable.png" for f in models]]
+    images = [(p, c) for p, c in images if p.is_file()][:1]
+    images += [(p, f"refined outline: {p.stem}") for p in sorted((run / "refine" / "overlays").glob("*.jpg"))]
+    folders = [run / "regressor" / "plots", run / "plots"]
     if state.get("stages"):
         blocks.append(
             Block(

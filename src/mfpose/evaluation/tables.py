@@ -22,6 +22,8 @@ NAMES = {
     "baseline": "Baseline",
     "segmented": "Segmented",
     "pasted": "Pasted",
+    "segmented+refined": "Segmented + refined",
+    "pasted+refined": "Pasted + refined",
     "mse+mse": "MSE+MSE",
     "mse+quatdif": "MSE+QuatDif",
 }
@@ -130,10 +132,19 @@ def results_table(key: str, title: str, rows: Sequence[dict], splits: Sequence[s
     return Table(key, title, list(LABEL_COLUMNS), headers, body + averages + reference)
 
 
+def with_refined(rows: Sequence[dict]) -> list[dict]:
+    """The finished rows, and for each refined one (``refined_splits``) a row of input ``<input>+refined``."""
+    done = [r for r in rows if r.get("status", "done") == "done" and r.get("splits")]
+    refined = [
+        {**r, "input": f"{r['input']}+refined", "splits": r["refined_splits"]} for r in done if r.get("refined_splits")
+    ]
+    return done + refined
+
+
 def thesis_tables(rows: Sequence[dict]) -> list[Table]:
     """Figures 4.4–4.9: all experiments, Baseline, Segmented (and Pasted when present), MSE+MSE,
     MSE+QuatDif, and test2 only; experiments not finished yet are left out."""
-    done = [r for r in rows if r.get("status", "done") == "done" and r.get("splits")]
+    done = with_refined(rows)
     inputs = list(dict.fromkeys(r["input"] for r in done))
     tables = [results_table("all", f"Mean results of all {len(done)} experiments", done)]
     for inp in inputs:
@@ -179,7 +190,12 @@ def beats_sentence(b: dict) -> str:
     return (
         f"{name(b['challenger'])} beats {name(b['against'])} on {b['wins']} of {b['total']} {b['split']} metrics "
         f"({100 * b['share']:.1f} %): position {b['position'][0]}/{b['position'][1]}, orientation "
-        f"{b['orientation'][0]}/{b['orientation'][1]} (thesis, Segmented vs Baseline: 82.1 %)."
+        f"{b['orientation'][0]}/{b['orientation'][1]}"
+        + (
+            " (thesis, Segmented vs Baseline: 82.1 %)."
+            if (b["challenger"], b["against"]) == ("segmented", "baseline")
+            else "."
+        )
     )
 
 
