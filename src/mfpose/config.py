@@ -588,17 +588,18 @@ class ModelConfig(_Settings):
 class RefineConfig(_Settings):
     """Settings of render-and-compare refinement (:mod:`mfpose.refine`).
 
-    Each start pose is refined by ``iterations`` Gauss-Newton steps on SE(3) over ``points`` surface
-    points of the object model, on a ``crop`` x ``crop`` window around the mask: the rendered outline's
-    points are pulled onto the mask's outline (its signed distance transform) and, with
-    ``colour_weight`` > 0, the visible points' colours onto the image's. The starts are the Regressor's
+    Each start pose is refined by ``iterations`` Gauss-Newton steps on SE(3) on a ``crop`` x ``crop``
+    window around the mask: the outline of ``vertices`` of the object model's vertices is pulled onto
+    the mask's outline (its signed distance transform) and, with ``colour_weight`` > 0, the colours of
+    ``points`` visible vertices onto the image's. The starts are the Regressor's
     pose and the ``retrieval`` training poses whose segmented crops look most like the frame (0: none);
     the start with the highest silhouette IoU wins. A frame whose IoU is under ``lost_iou`` is lost.
     """
 
     profile: Profile = "cpu"
     iterations: Count = 12
-    points: Count = 1500
+    vertices: Count = 6000  # of the model's, projected for the silhouette and its outline
+    points: Count = 1500  # of the model's vertices, for the colour term and the colour score
     crop: Count = 96
     colour_weight: NonNegative = 0.0
     # a Gaussian prior on the change from the start, per outline point, as if each point's residual were
@@ -613,5 +614,9 @@ class RefineConfig(_Settings):
     @classmethod
     def for_profile(cls, name: str, **overrides) -> RefineConfig:
         """The named profile (``tiny``, ``cpu``, ``thesis``) with ``overrides`` (``None`` ignored)."""
-        profiles = {"tiny": dict(points=600, crop=64), "cpu": dict(), "thesis": dict(points=3000, crop=128)}
+        profiles = {
+            "tiny": dict(vertices=3000, points=600, crop=64),
+            "cpu": dict(),
+            "thesis": dict(vertices=20000, points=3000, crop=128),
+        }
         return cls._profile(name, profiles, overrides)

@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 
 from mfpose.config import RefineConfig
-from mfpose.geometry import matrix_to_quat, quat_to_matrix, rotvec_to_quat
+from mfpose.geometry import matrix_to_quat, quat_to_matrix, quat_to_rotvec, rotvec_to_quat
 from mfpose.model.object_model import ObjectModel
 from mfpose.model.render import depth_map
 
@@ -52,8 +52,8 @@ class Refined:
 
 @dataclass
 class Surface:
-    """What the refinement uses of a model: its ``vertices`` (V, 3) m (silhouette, outline) and a sample
-    of ``points`` (N, 3) with ``normals`` and ``colours`` (N, 3) in [0, 1] (the colour term)."""
+    """What the refinement uses of a model: a sample of its ``vertices`` (V, 3) m (silhouette, outline)
+    and of ``points`` (N, 3) with ``normals`` and ``colours`` (N, 3) in [0, 1] (the colour term)."""
 
     vertices: np.ndarray
     points: np.ndarray
@@ -61,11 +61,12 @@ class Surface:
     colours: np.ndarray
 
     @classmethod
-    def of(cls, model: ObjectModel, n: int, seed: int = 0) -> Surface:
-        """All of ``model``'s vertices and ``n`` of them drawn evenly at random (all when it has fewer)."""
-        pick = np.random.default_rng(seed).permutation(len(model.vertices))[:n]
+    def of(cls, model: ObjectModel, vertices: int, points: int, seed: int = 0) -> Surface:
+        """``vertices`` and ``points`` of ``model``'s vertices drawn evenly at random (all when it has fewer)."""
+        order = np.random.default_rng(seed).permutation(len(model.vertices))
+        pick = order[:points]
         return cls(
-            np.asarray(model.vertices, np.float64),
+            np.asarray(model.vertices[order[:vertices]], np.float64),
             model.vertices[pick],
             model.normals[pick],
             model.colours[pick] / 255.0,
@@ -152,7 +153,7 @@ class PoseRefiner:
 
     def __init__(self, model: ObjectModel, cfg: RefineConfig | None = None, seed: int = 0):
         self.cfg = cfg or RefineConfig()
-        self.surface = Surface.of(model, self.cfg.points, seed)
+        self.surface = Surface.of(model, self.cfg.vertices, self.cfg.points, seed)
 
     def refine(self, image: np.ndarray | None, mask: np.ndarray, K: np.ndarray, pose: np.ndarray) -> Refined:
         """``pose`` moved so that the model's outline matches ``mask`` (and its colours ``image``)."""
@@ -257,9 +258,7 @@ def silhouette_iou(model: ObjectModel, pose: np.ndarray, K: np.ndarray, mask: np
 
 
 def _rotvec(R: np.ndarray) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
-    return Rotation.from_matrix(R).as_rotvec()
+    return quat_to_rotvec(matrix_to_quat(R))
 
 
 def _project(cam: np.ndarray, K: np.ndarray) -> np.ndarray:
