@@ -97,13 +97,11 @@ class Window:
         )
 
 
-def signed_distance(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(sdf, d/du, d/dv)`` of ``mask`` (S, S) bool: pixels to its outline, positive outside, zero on it."""
+def signed_distance(mask: np.ndarray) -> np.ndarray:
+    """``(S, S)`` float32: pixels from each pixel of ``mask`` (S, S) bool to its outline, positive outside."""
     m = mask.astype(np.uint8)
     sdf = cv2.distanceTransform(1 - m, cv2.DIST_L2, 5) - cv2.distanceTransform(m, cv2.DIST_L2, 5)
-    sdf = np.where(mask, sdf + 0.5, sdf - 0.5).astype(np.float32)  # the outline lies between the pixels
-    gv, gu = np.gradient(sdf)
-    return sdf, gu, gv
+    return np.where(mask, sdf + 0.5, sdf - 0.5).astype(np.float32)  # the outline lies between the pixels
 
 
 def bilinear(a: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -157,7 +155,7 @@ class PoseRefiner:
 
     def refine(self, image: np.ndarray | None, mask: np.ndarray, K: np.ndarray, pose: np.ndarray) -> Refined:
         """``pose`` moved so that the model's outline matches ``mask`` (and its colours ``image``)."""
-        cfg, X = self.cfg, self.surface.points
+        cfg = self.cfg
         R, t = quat_to_matrix(np.asarray(pose[3:], np.float64)), np.asarray(pose[:3], np.float64).copy()
         R_start, t_start = R.copy(), t.copy()
         if mask.sum() < MIN_MASK_PIXELS or t[2] <= 0:
@@ -165,49 +163,24 @@ class PoseRefiner:
         window = Window.around(mask, _project(self.surface.vertices @ R.T + t, K), cfg.crop)
         Kc = window.A @ K
         mask_c = window.warp(mask.astype(np.uint8) * 255) > 127
-        sdf, gu, gv = signed_distance(mask_c)
-        colour = image is not None and cfg.colour_weight > 0
-        if colour:
+        sdf = signed_distance(mask_c)
+        target = (sdf, *np.gradient(sdf, axis=(1, 0)))  # and its d/du, d/dv
+        picture = None
+        if image is not None and cfg.colour_weight > 0:
             img = window.warp(image).astype(np.float32) / 255
-            iv, iu = np.gradient(img, axis=(0, 1))
+            picture = (img, *np.gradient(img, axis=(1, 0)))  # the image and its d/du, d/dv
         steps = 0
         while steps < cfg.iterations:
             steps += 1
-            V = self.surface.vertices @ R.T  # rotated, before translation: a rotation's lever arm about the origin
-            vuv = _project(V + t, Kc)
-            vu, vv, vin = _pixels(vuv, cfg.crop)
-            sil = _silhouette(vu[vin], vv[vin], cfg.crop)
-            band = sil & ~cv2.erode(sil, np.ones((5, 5), np.uint8))
-            outline = vin & (band[vv, vu] > 0)
-            if outline.sum() < 6:
+            system = self._outline_system(R, t, Kc, target)
+            if system is None:
                 break
-            u, v = vuv[outline, 0], vuv[outline, 1]
-            # a vertex near the rendered outline should lie as far inside the mask's outline as inside the
-            # rendered one (a pixel holding a vertex is the object's: half a pixel beyond it, on average)
-            r = bilinear(sdf, u, v) - bilinear(signed_distance(sil > 0)[0], u, v) - SPLAT_REACH_PX
-            grad = np.stack([bilinear(gu, u, v), bilinear(gv, u, v)], 1)
-            Jp = _projection_jacobian(V[outline] + t, Kc)
-            J6 = np.concatenate([Jp, Jp @ _skew_rows(V[outline])], 2)  # (M, 2, 6): d(u, v)/d(d, w)
-            J = np.einsum("nk,nkj->nj", grad, J6)
-            w = _huber(r, OUTLINE_HUBER_PX)
-            H, g = J.T @ (w[:, None] * J), J.T @ (w * r)
-            if colour:
-                cam = X @ R.T + t
-                uv = _project(cam, Kc)
-                ui, vi, inside = _pixels(uv, cfg.crop)
-                seen = self._visible(cam, R, ui, vi, inside, cfg.crop)
-                if seen.any():
-                    u, v = uv[seen, 0], uv[seen, 1]
-                    rc = (bilinear(img, u, v) - self.surface.colours[seen]).reshape(-1)  # (M * 3,)
-                    dI = np.stack([bilinear(iu, u, v), bilinear(iv, u, v)], 2)  # (M, 3, 2)
-                    Jq = _projection_jacobian(cam[seen], Kc)
-                    Jq = np.concatenate([Jq, Jq @ _skew_rows(cam[seen] - t)], 2)
-                    Jc = np.einsum("nck,nkj->ncj", dI, Jq).reshape(-1, 6)
-                    # colour_weight: pixels of outline distance that one unit of colour (0-1) is worth, summed alike
-                    wc = _huber(rc, COLOUR_HUBER) * cfg.colour_weight**2 * len(r) / len(rc)
-                    H, g = H + Jc.T @ (wc[:, None] * Jc), g + Jc.T @ (wc * rc)
+            H, g, n = system
+            if picture is not None:
+                Hc, gc = self._colour_system(R, t, Kc, picture, n)
+                H, g = H + Hc, g + gc
             # a prior pulls towards the start along what the outline leaves open (a mug's turn about its axis)
-            prior = len(r) * np.array([(100 / cfg.prior_cm) ** 2] * 3 + [1 / np.radians(cfg.prior_deg) ** 2] * 3)
+            prior = n * np.array([(100 / cfg.prior_cm) ** 2] * 3 + [1 / np.radians(cfg.prior_deg) ** 2] * 3)
             H = H + np.diag(prior)
             g = g + prior * np.concatenate([t - t_start, _rotvec(R @ R_start.T)])
             xi = -np.linalg.solve(H + 1e-3 * np.diag(np.diag(H)) + 1e-6 * np.eye(6), g)
@@ -218,16 +191,60 @@ class PoseRefiner:
                 break
         vu, vv, vin = _pixels(_project(self.surface.vertices @ R.T + t, Kc), cfg.crop)
         iou = _iou(_silhouette(vu[vin], vv[vin], cfg.crop), mask_c)
-        cam = X @ R.T + t
-        ui, vi, inside = _pixels(_project(cam, Kc), cfg.crop)
-        error = float("nan")
-        if image is not None:
-            img8 = window.warp(image).astype(np.float32)
-            seen = self._visible(cam, R, ui, vi, inside, cfg.crop)
-            if seen.any():
-                uv = _project(cam[seen], Kc)
-                error = float(np.abs(bilinear(img8, uv[:, 0], uv[:, 1]) - 255 * self.surface.colours[seen]).mean())
+        error = float("nan") if image is None else self._colour_error(R, t, Kc, window.warp(image))
         return Refined(np.concatenate([t, matrix_to_quat(R)]), iou, error, steps)
+
+    def _outline_system(self, R, t, Kc, target) -> tuple[np.ndarray, np.ndarray, int] | None:
+        """``(J^T W J, J^T W r, n)`` of the ``n`` outline residuals at ``(R, t)``; None without an outline."""
+        sdf, gu, gv = target
+        size = self.cfg.crop
+        V = self.surface.vertices @ R.T  # rotated, before translation: a rotation's lever arm about the origin
+        uv = _project(V + t, Kc)
+        ui, vi, inside = _pixels(uv, size)
+        sil = _silhouette(ui[inside], vi[inside], size)
+        band = sil & ~cv2.erode(sil, np.ones((5, 5), np.uint8))
+        outline = inside & (band[vi, ui] > 0)
+        if outline.sum() < 6:
+            return None
+        u, v = uv[outline, 0], uv[outline, 1]
+        # a vertex near the rendered outline should lie as far inside the mask's outline as inside the
+        # rendered one (a pixel holding a vertex is the object's: half a pixel beyond it, on average)
+        r = bilinear(sdf, u, v) - bilinear(signed_distance(sil > 0), u, v) - SPLAT_REACH_PX
+        grad = np.stack([bilinear(gu, u, v), bilinear(gv, u, v)], 1)
+        Jp = _projection_jacobian(V[outline] + t, Kc)
+        J = np.einsum("nk,nkj->nj", grad, np.concatenate([Jp, Jp @ _skew_rows(V[outline])], 2))
+        w = _huber(r, OUTLINE_HUBER_PX)
+        return J.T @ (w[:, None] * J), J.T @ (w * r), len(r)
+
+    def _colour_system(self, R, t, Kc, picture, n_outline: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(J^T W J, J^T W r)`` of the visible sample points' colour residuals, weighted against the outline's."""
+        img, iu, iv = picture
+        P = self.surface.points @ R.T
+        cam = P + t
+        uv = _project(cam, Kc)
+        ui, vi, inside = _pixels(uv, self.cfg.crop)
+        seen = self._visible(cam, R, ui, vi, inside, self.cfg.crop)
+        if not seen.any():
+            return np.zeros((6, 6)), np.zeros(6)
+        u, v = uv[seen, 0], uv[seen, 1]
+        r = (bilinear(img, u, v) - self.surface.colours[seen]).reshape(-1)  # (M * 3,)
+        dI = np.stack([bilinear(iu, u, v), bilinear(iv, u, v)], 2)  # (M, 3, 2)
+        Jp = _projection_jacobian(cam[seen], Kc)
+        J = np.einsum("nck,nkj->ncj", dI, np.concatenate([Jp, Jp @ _skew_rows(P[seen])], 2)).reshape(-1, 6)
+        # colour_weight: pixels of outline distance that one unit of colour (0-1) is worth, summed alike
+        w = _huber(r, COLOUR_HUBER) * self.cfg.colour_weight**2 * n_outline / len(r)
+        return J.T @ (w[:, None] * J), J.T @ (w * r)
+
+    def _colour_error(self, R, t, Kc, image_c: np.ndarray) -> float:
+        """Mean absolute difference (0-255) between the visible sample points' colours and the image's."""
+        cam = self.surface.points @ R.T + t
+        uv = _project(cam, Kc)
+        ui, vi, inside = _pixels(uv, self.cfg.crop)
+        seen = self._visible(cam, R, ui, vi, inside, self.cfg.crop)
+        if not seen.any():
+            return float("nan")
+        sampled = bilinear(image_c.astype(np.float32), uv[seen, 0], uv[seen, 1])
+        return float(np.abs(sampled - 255 * self.surface.colours[seen]).mean())
 
     def _visible(self, cam, R, ui, vi, inside, size) -> np.ndarray:
         """The points facing the camera and no more than VISIBLE_TOLERANCE_M behind the splatted z-buffer."""
