@@ -1,0 +1,142 @@
+"""What each part of refinement adds, and where its error comes from (issue 13; a diagnostic, not a stage).
+
+The tracker (Segmenter + Regressor) of a pipeline run sees every frame of the object in the evaluated
+splits once; its masks and poses are cached. Then refinement variants run on the cache:
+
+- ``regressor``: no refinement (the Regressor's pose through the tracker);
+- ``outline``: the outline term from the Regressor's pose only (no retrieval);
+- ``outline+colour``: with the colour term (``--colour-weight``);
+- ``outline+retrieval``: the default (the Regressor's start + ``retrieval`` retrieved starts);
+- ``oracle mask``: the default on the simulator's masks instead of the Segmenter's (mask error);
+- ``oracle start``: refined from the true pose on the simulator's masks (the model's own error:
+  what is left when retrieval and the optimiser's start are perfect);
+- ``oracle retrieval``: the Regressor's start plus the training view nearest in orientation to the truth
+  (what a perfect retrieval would add).
+
+    python benchmarks/refine_ablation.py data/sim0 runs/grid/runs/sol-mug-segmented-mse+quatdif --splits test,test2
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from mfpose.config import RefineConfig
+from mfpose.data.contact_sheet import label_in_camera
+from mfpose.data.dataset import Dataset, read_image_checked
+from mfpose.data.ground_truth import load_gt_mask
+from mfpose.geometry import position_error_cm, rotation_error_deg
+from mfpose.refine import Refiner, along_ray
+from mfpose.refine.refiner import score
+from mfpose.tracker import Tracker
+
+
+def cache(ds: Dataset, run: Path, splits: list[str]) -> dict:
+    """Per split: frames, images, Segmenter masks, the Regressor's label poses, camera poses of the truth."""
+    tracker = Tracker.load(run, data=ds.root)
+    out = {}
+    for split in splits:
+        rows = []
+        for f in ds.select((split,), [tracker.object_name]):
+            image = read_image_checked(ds.image_path(f), ds.image_size)
+            est = tracker.update(image)
+            tracker.reset()
+            rows.append((f, image, est.mask, est.raw_pose))
+        out[split] = rows
+    return out, tracker
+
+
+def run_variant(name, cached, ds, tracker, refiner: Refiner | None, mask_source="segmenter", start="regressor"):
+    camera, obj = tracker.camera, tracker.object_name
+    K = camera.K_for(*ds.image_size)
+    train_poses = np.stack([label_in_camera(ds, f) for f in ds.select(("train", "val"), [obj])])
+    result, times = {}, []
+    for split, rows in cached.items():
+        pos, rot, ious = [], [], []
+        for f, image, mask, pose in rows:
+            truth_cam = label_in_camera(ds, f)
+            if refiner is None:
+                label = pose
+            else:
+                m = load_gt_mask(ds.root, f) if mask_source == "oracle" else mask
+                begin = truth_cam if start == "truth" else camera.in_camera(pose, obj)
+                t0 = time.perf_counter()
+                if start == "oracle_retrieval":
+                    errors = rotation_error_deg(
+                        train_poses[:, 3:], np.broadcast_to(truth_cam[3:], (len(train_poses), 4))
+                    )
+                    nearest = along_ray(train_poses[int(np.argmin(errors))], begin[:3])
+                    starts = [begin, nearest]
+                    best = None
+                    for s in starts:
+                        r = refiner.pose_refiner.refine(image, m, K, s)
+                        if best is None or score(r) > score(best):
+                            best = r
+                    refined = best
+                else:
+                    refined = refiner.refine(image, m, K, begin, retrieve=start == "regressor+retrieval")
+                times.append(1000 * (time.perf_counter() - t0))
+                label = camera.to_label(refined.pose, obj) if refined.steps else pose
+                ious.append(refined.iou)
+            pos.append(position_error_cm(label[None, :3], f.pose[None, :3])[0])
+            rot.append(rotation_error_deg(label[None, 3:], f.pose[None, 3:])[0])
+        result[split] = {
+            "cm": float(np.mean(pos)),
+            "deg": float(np.mean(rot)),
+            "deg_median": float(np.median(rot)),
+            "iou": float(np.mean(ious)) if ious else None,
+        }
+    result["ms"] = float(np.median(times)) if times else None
+    print(name, json.dumps(result), flush=True)
+    return result
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("data", type=Path)
+    ap.add_argument("run", type=Path)
+    ap.add_argument("--splits", default="test,test2_bg,test2")
+    ap.add_argument("--colour-weight", type=float, default=2.0)
+    ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--only", default=None, help="comma-separated variant names")
+    args = ap.parse_args()
+    torch.set_num_threads(2)
+    ds = Dataset.load(args.data)
+    cached, tracker = cache(ds, args.run, args.splits.split(","))
+    from mfpose.runs import stage_folder
+
+    folder = stage_folder(args.run) / "model"
+    base = RefineConfig()
+    refiner = lambda cfg: Refiner.load(folder, cfg)  # noqa: E731
+    variants = {
+        "regressor": (None, "segmenter", "regressor"),
+        "outline": (refiner(base), "segmenter", "regressor"),
+        "outline+colour": (
+            refiner(dataclasses.replace(base, colour_weight=args.colour_weight)),
+            "segmenter",
+            "regressor",
+        ),
+        "outline, weak prior (30 deg, 10 cm)": (
+            refiner(dataclasses.replace(base, prior_deg=30, prior_cm=10)),
+            "segmenter",
+            "regressor",
+        ),
+        "outline+retrieval": (refiner(base), "segmenter", "regressor+retrieval"),
+        "outline+retrieval, oracle mask": (refiner(base), "oracle", "regressor+retrieval"),
+        "outline, oracle mask, oracle retrieval": (refiner(base), "oracle", "oracle_retrieval"),
+        "outline, oracle mask, start at the truth": (refiner(base), "oracle", "truth"),
+    }
+    chosen = args.only.split(",") if args.only else list(variants)
+    results = {name: run_variant(name, cached, ds, tracker, *variants[name]) for name in chosen}
+    if args.out:
+        args.out.write_text(json.dumps(results, indent=1))
+
+
+if __name__ == "__main__":
+    main()
