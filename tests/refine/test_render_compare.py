@@ -62,3 +62,13 @@ def test_an_empty_mask_leaves_the_pose_and_scores_zero(box, box_model):
     start = look_at(0.4 * np.array([0.6, 0.5, 0.62]))
     r = refine_pose(box_model, None, np.zeros(box.SIZE, bool), box.K, start)
     assert r.steps == 0 and r.iou == 0 and np.array_equal(r.pose, start)
+
+
+def test_a_false_positive_far_from_the_object_is_left_out(box, box_model):
+    truth = look_at(0.4 * np.array([0.6, 0.5, 0.62]))
+    mask, image = box.render(truth)
+    clean = refine_pose(box_model, image, mask, box.K, truth)
+    mask = mask.copy()
+    mask[110:120, 0:20] = True  # a blob on the floor, as a Segmenter gives in a new room
+    r = refine_pose(box_model, image, mask, box.K, truth)
+    assert r.iou == pytest.approx(clean.iou, abs=0.02) and np.linalg.norm(r.pose[:3] - clean.pose[:3]) < 0.002

@@ -97,6 +97,21 @@ class Window:
         )
 
 
+def object_region(mask: np.ndarray, uv: np.ndarray, reach: float = 0.5) -> np.ndarray:
+    """The parts of ``mask`` that can be the object projected at ``uv`` (N, 2): its connected components
+    that meet the points' box grown by ``reach`` of its size (else the largest one). A Segmenter's false
+    positives elsewhere in a new room would otherwise stretch the window and the outline over the floor."""
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    if n <= 2:
+        return mask
+    lo, hi = uv.min(0), uv.max(0)
+    lo, hi = lo - reach * (hi - lo), hi + reach * (hi - lo)
+    x0, y0, w, h = stats[1:, 0], stats[1:, 1], stats[1:, 2], stats[1:, 3]
+    near = (x0 <= hi[0]) & (x0 + w >= lo[0]) & (y0 <= hi[1]) & (y0 + h >= lo[1])
+    keep = 1 + (np.flatnonzero(near) if near.any() else [int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))])
+    return np.isin(labels, keep)
+
+
 def signed_distance(mask: np.ndarray) -> np.ndarray:
     """``(S, S)`` float32: pixels from each pixel of ``mask`` (S, S) bool to its outline, positive outside."""
     m = mask.astype(np.uint8)
@@ -160,7 +175,9 @@ class PoseRefiner:
         R_start, t_start = R.copy(), t.copy()
         if mask.sum() < MIN_MASK_PIXELS or t[2] <= 0:
             return Refined(np.asarray(pose, np.float64), 0.0, float("nan"), 0)
-        window = Window.around(mask, _project(self.surface.vertices @ R.T + t, K), cfg.crop)
+        start_uv = _project(self.surface.vertices @ R.T + t, K)
+        mask = object_region(mask, start_uv)
+        window = Window.around(mask, start_uv, cfg.crop)
         Kc = window.A @ K
         mask_c = window.warp(mask.astype(np.uint8) * 255) > 127
         sdf = signed_distance(mask_c)
