@@ -104,7 +104,7 @@ def main() -> None:
     ap.add_argument("--splits", default="test,test2_bg,test2")
     ap.add_argument("--colour-weight", type=float, default=2.0)
     ap.add_argument("--out", type=Path, default=None)
-    ap.add_argument("--only", default=None, help="comma-separated variant names")
+    ap.add_argument("--only", default=None, help="variant names separated by semicolons")
     args = ap.parse_args()
     torch.set_num_threads(2)
     ds = Dataset.load(args.data)
@@ -132,7 +132,7 @@ def main() -> None:
         "outline, oracle mask, oracle retrieval": (refiner(base), "oracle", "oracle_retrieval"),
         "outline, oracle mask, start at the truth": (refiner(base), "oracle", "truth"),
     }
-    chosen = args.only.split(",") if args.only else list(variants)
+    chosen = args.only.split(";") if args.only else list(variants)
     results = {name: run_variant(name, cached, ds, tracker, *variants[name]) for name in chosen}
     if args.out:
         args.out.write_text(json.dumps(results, indent=1))

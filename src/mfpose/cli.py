@@ -1087,13 +1087,14 @@ def model_build_cmd(
     from mfpose.data.dataset import DatasetError
     from mfpose.model import ModelError
     from mfpose.model.build import build_object_model
+    from mfpose.refine.calibrate import silhouette_scale
 
     try:
         cfg = ModelConfig.for_profile(
             profile, object=object_name, voxel_mm=voxel_mm, vote=vote, min_views=min_views, max_views=max_views
         )
         with writing(run):
-            card = build_object_model(data, run, cfg, out=out, masks=masks, log=_log)
+            card = build_object_model(data, run, cfg, out=out, masks=masks, log=_log, calibrate=silhouette_scale)
     except (ModelError, DatasetError, ValueError) as e:
         fail(str(e))
     e = card.get("evaluation")

@@ -296,8 +296,9 @@ def _regress(data: Path, folder: Path, rcfg: RegressorConfig, show_progress: boo
 
 def _build_model(data: Path, group: Path, mcfg: ModelConfig) -> None:
     from mfpose.model.build import build_object_model
+    from mfpose.refine.calibrate import silhouette_scale
 
-    build_object_model(data, group, mcfg, out=group / "model")
+    build_object_model(data, group, mcfg, out=group / "model", calibrate=silhouette_scale)
 
 
 def _refine(data: Path, run: Path, rcfg: RefineConfig, show_progress: bool) -> None:
@@ -362,6 +363,7 @@ def plan(data: Path, run: Path, cfg: PipelineConfig, shared: Path, show_progress
                 ("model",),
                 ("model",),
                 lambda: _build_model(data, group, mcfg),
+                {"calibrate": "silhouette_scale"},  # models built before the refiner's scale was calibrated rebuild
             )
         )
     rcfg = regressor_config(cfg, group)

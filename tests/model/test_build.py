@@ -34,6 +34,8 @@ def test_model_build_writes_a_model_near_the_simulated_object(tiny_collection, t
     assert e["model_to_mesh_mm"] < 15 and 0.2 < e["voxel_iou"] <= 1  # 48x85 images, 5 mm voxels: coarse, but the mug
     assert 0.06 < model.card["diameter_m"] < 0.2 and (run / "model" / "points.ply").stat().st_size > 1000
     assert cv2.imread(str(run / "model" / "turntable.png")).shape[0] == 320  # the model's row and the simulator's
+    assert 0.8 < model.card["silhouette_scale"] < 1.25  # the refiner's, calibrated on the views
+    assert (run / "model" / "retrieval.npz").is_file() and model.card["retrieval_views"] == model.card["views"]
 
 
 def test_the_simulators_masks_are_refused_and_bad_masks_named(tiny_collection, tmp_path):

@@ -78,13 +78,15 @@ def build_object_model(
     out: Path | str | None = None,
     masks: Path | str | None = None,
     log: Callable[[str], None] | None = None,
+    calibrate: Callable[[ObjectModel, list[View]], object] | None = None,
 ) -> dict:
     """Build, save and evaluate (against the simulator's object or a stored CAD model) the model of one
     object; returns the card.
 
     ``masks``: a folder of ``<image path>.png`` masks instead of the Labeler's (a real dataset's own, e.g.
     an imported BOP dataset's ``gt_masks/``); a simulated dataset's ``gt_masks/`` is refused (the
-    simulator's truth is for evaluation only). ``out``: default ``RUN/model``.
+    simulator's truth is for evaluation only). ``out``: default ``RUN/model``. ``calibrate(model, views)``
+    may add to the model's card before it is saved (the refiner's scale, :mod:`mfpose.refine.calibrate`).
     """
     ds = Dataset.load(data)
     run = Path(run)
@@ -110,6 +112,8 @@ def build_object_model(
             f"and a pose in the camera; the model needs at least {cfg.min_views}"
         )
     model = ObjectModel.build(views, cfg, log)
+    if calibrate is not None:
+        calibrate(model, views)
     model.card.update(object=name, masks=str(folder), frames_without_mask=missing, data=str(ds.root.resolve()))
     truth = reference(ds, name)
     if truth is not None:
@@ -126,7 +130,7 @@ def build_object_model(
         {
             "model": {
                 k: model.card[k]
-                for k in ("evaluation", "diameter_m", "extent_m", "views", "seconds")
+                for k in ("evaluation", "diameter_m", "extent_m", "views", "seconds", "silhouette_scale")
                 if k in model.card
             }
         },

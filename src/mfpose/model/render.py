@@ -23,6 +23,15 @@ def depth_map(points: np.ndarray, K: np.ndarray, pose: np.ndarray, size: tuple[i
     return depth
 
 
+def pixel_silhouette(u: np.ndarray, v: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """``(H, W)`` uint8: 1 at the integer pixels ``(u, v)`` (N,) inside ``size``, gaps of up to two pixels closed."""
+    import cv2
+
+    sil = np.zeros(size, np.uint8)
+    sil[v, u] = 1
+    return cv2.morphologyEx(sil, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+
+
 def visible(
     points: np.ndarray, normals: np.ndarray, K: np.ndarray, pose: np.ndarray, depth: np.ndarray, tolerance: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -26,7 +26,7 @@ import numpy as np
 from mfpose.config import RefineConfig
 from mfpose.geometry import matrix_to_quat, quat_to_matrix, quat_to_rotvec, rotvec_to_quat
 from mfpose.model.object_model import ObjectModel
-from mfpose.model.render import depth_map
+from mfpose.model.render import depth_map, pixel_silhouette
 
 SPLAT_REACH_PX = 0.5
 MIN_MASK_PIXELS = 20  # a smaller mask cannot pin down a pose: the frame is left as it is, scored 0
@@ -62,12 +62,15 @@ class Surface:
 
     @classmethod
     def of(cls, model: ObjectModel, vertices: int, points: int, seed: int = 0) -> Surface:
-        """``vertices`` and ``points`` of ``model``'s vertices drawn evenly at random (all when it has fewer)."""
+        """``vertices`` and ``points`` of ``model``'s vertices drawn evenly at random (all when it has fewer),
+        scaled about the model's box centre by its card's ``silhouette_scale`` (1 when it has none)."""
         order = np.random.default_rng(seed).permutation(len(model.vertices))
         pick = order[:points]
+        centre = (model.vertices.max(0) + model.vertices.min(0)) / 2
+        scaled = centre + float(model.card.get("silhouette_scale", 1.0)) * (model.vertices - centre)
         return cls(
-            np.asarray(model.vertices[order[:vertices]], np.float64),
-            model.vertices[pick],
+            np.asarray(scaled[order[:vertices]], np.float64),
+            scaled[pick],
             model.normals[pick],
             model.colours[pick] / 255.0,
         )
@@ -136,11 +139,8 @@ def bilinear(a: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def _silhouette(ui: np.ndarray, vi: np.ndarray, size: int) -> np.ndarray:
-    """The silhouette (S, S) uint8 of a surface's vertices at integer pixels: the pixels holding one, gaps
-    of up to two pixels between them closed."""
-    sil = np.zeros((size, size), np.uint8)
-    sil[vi, ui] = 1
-    return cv2.morphologyEx(sil, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+    """The silhouette (S, S) uint8 of a surface's vertices at integer pixels (:func:`pixel_silhouette`)."""
+    return pixel_silhouette(ui, vi, (size, size))
 
 
 def _iou(sil: np.ndarray, mask: np.ndarray) -> float:
