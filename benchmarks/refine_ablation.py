@@ -128,6 +128,16 @@ def main() -> None:
             "regressor",
         ),
         "outline+retrieval": (refiner(base), "segmenter", "regressor+retrieval"),
+        "outline+retrieval, no margin": (
+            refiner(dataclasses.replace(base, retrieval_margin=0.0)),
+            "segmenter",
+            "regressor+retrieval",
+        ),
+        "outline+retrieval, margin 0.1": (
+            refiner(dataclasses.replace(base, retrieval_margin=0.1)),
+            "segmenter",
+            "regressor+retrieval",
+        ),
         "outline+retrieval, oracle mask": (refiner(base), "oracle", "regressor+retrieval"),
         "outline, oracle mask, oracle retrieval": (refiner(base), "oracle", "oracle_retrieval"),
         "outline, oracle mask, start at the truth": (refiner(base), "oracle", "truth"),

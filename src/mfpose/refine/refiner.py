@@ -71,13 +71,14 @@ class Refiner:
     def refine(
         self, image: np.ndarray | None, mask: np.ndarray, K: np.ndarray, pose: np.ndarray, retrieve: bool = True
     ) -> Refined:
-        """The best of the refined starts (highest :func:`score`; ``start`` 0 is ``pose``'s own)."""
-        best = None
+        """The best of the refined starts: ``pose``'s own (``start`` 0) unless a retrieved one scores
+        (:func:`score`) more than ``cfg.retrieval_margin`` higher."""
+        best, bar = None, -np.inf
         for i, start in enumerate(self.starts(image, mask, pose, retrieve)):
             r = self.pose_refiner.refine(image, mask, K, start)
             r.start = i
-            if best is None or score(r) > score(best):
-                best = r
+            if score(r) > bar:
+                best, bar = r, score(r) + (self.cfg.retrieval_margin if i == 0 else 0.0)
         return best
 
     def confidence(self, refined: Refined) -> float:
