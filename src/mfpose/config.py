@@ -608,8 +608,10 @@ class RefineConfig(_Settings):
     # one pixel for a change of prior_cm or prior_deg: the outline leaves some turns open (a mug's axis)
     prior_cm: Positive = 5.0
     prior_deg: Positive = 10.0
-    retrieval: Natural = 4
-    retrieval_margin: Fraction = 0.05  # how much higher a retrieved start must score than the given pose's
+    # off by default: on the seed-0 mug it cost 5x the time and gained nothing (benchmarks/RESULTS.md);
+    # the features do not rank the right view first, and the score cannot tell the views apart
+    retrieval: Natural = 0
+    retrieval_margin: Fraction = 0.1  # how much higher a retrieved start must score than the given pose's
     lost_iou: Fraction = 0.4
 
     KIND = "refine"

@@ -12,7 +12,7 @@ Configurations (batch 1, default 240x427), each timed through the PyTorch tracke
 - ``refine``: ``fast`` + render-and-compare refinement (:mod:`mfpose.refine`, cpu profile) of a model
   with as many vertices as the self-built mug's (a 10 cm sphere at 0.6 m, rendered into the frame: a
   random Segmenter's mask would not be an object's), from one start (tracking) and, as ``refine_redetect``,
-  with the retrieved starts too (re-detection after a lost frame).
+  with 4 retrieved starts too (re-detection after a lost frame, with ``retrieval=4``).
 
 These are **randomly initialised** networks: speed does not depend on the weights. With ``run`` the
 trained networks of a run are timed instead (``run``, ``run_onnx``). Each timing: ``warmup`` frames,
@@ -61,7 +61,7 @@ def bench_refinement(image_size: tuple[int, int], warmup: int, repeats: int) -> 
     truth = np.array([0.02, -0.01, 0.6, 0, 0, 0, 1.0])
     mask = np.isfinite(depth_map(model.vertices, K, truth, image_size))
     image = np.random.default_rng(0).integers(0, 256, (h, w, 3), dtype=np.uint8)
-    cfg = RefineConfig()
+    cfg = RefineConfig(retrieval=4)  # re-detection as a user who turns retrieval on would run it
     describer = Describer()
     size = ModelConfig().retrieval_size
     dim = describer(np.zeros((1, size, size, 3), np.uint8)).shape[1]
