@@ -211,12 +211,12 @@ def run_blocks(run: Path) -> list[Block]:
             if isinstance(v, dict) and isinstance(v.get("object_frames"), (int, float))
         ]
         ms = m["refine"].get("refine_ms_mean")
+        k = (m["refine"].get("config") or {}).get("retrieval") or 0
+        speed = f". Refinement {ms:.0f} ms per frame on average" + (f" ({1 + k} starts)." if k else ".") if ms else "."
         blocks.append(
             Block(
                 "p",
-                "Lost (refined silhouette IoU under the refiner's lost_iou, or no mask): "
-                + "; ".join(parts)
-                + (f". Refinement {ms:.0f} ms per frame on average (with retrieval on every frame)." if ms else "."),
+                "Lost (refined silhouette IoU under the refiner's lost_iou, or no mask): " + "; ".join(parts) + speed,
             )
         )
     iou = [f"{k} {m[k]:.3f}" for k in ("labeler_iou", "cam_iou") if isinstance(m.get(k), (int, float))]
