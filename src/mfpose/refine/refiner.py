@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from mfpose.config import RefineConfig
-from mfpose.geometry import matrix_to_quat, quat_to_matrix
+from mfpose.geometry import quat_multiply, rotvec_to_quat
 from mfpose.model.object_model import ModelError, ObjectModel
 from mfpose.model.retrieval import RetrievalBank
 from mfpose.refine.render_compare import PoseRefiner, Refined
@@ -25,15 +25,10 @@ def along_ray(view_pose: np.ndarray, position: np.ndarray) -> np.ndarray:
     """A start with ``view_pose``'s look, at ``position`` (3,): its rotation turned by the rotation that takes
     its own viewing ray onto ``position``'s, so that the camera sees the object from the same side."""
     a, b = view_pose[:3] / np.linalg.norm(view_pose[:3]), position / np.linalg.norm(position)
-    axis, c = np.cross(a, b), float(np.dot(a, b))
+    axis = np.cross(a, b)
     s = np.linalg.norm(axis)
-    if s < 1e-9:
-        turn = np.eye(3)
-    else:
-        k = axis / s
-        Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-        turn = np.eye(3) + s * Kx + (1 - c) * Kx @ Kx
-    return np.concatenate([position, matrix_to_quat(turn @ quat_to_matrix(view_pose[3:]))])
+    turn = axis / s * np.arctan2(s, np.dot(a, b)) if s > 1e-12 else np.zeros(3)  # a rotation vector
+    return np.concatenate([position, quat_multiply(rotvec_to_quat(turn), view_pose[3:])])
 
 
 def score(refined: Refined) -> float:

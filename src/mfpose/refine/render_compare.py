@@ -182,9 +182,10 @@ class PoseRefiner:
         mask_c = window.warp(mask.astype(np.uint8) * 255) > 127
         sdf = signed_distance(mask_c)
         target = (sdf, *np.gradient(sdf, axis=(1, 0)))  # and its d/du, d/dv
+        image_c = None if image is None else window.warp(image)  # the image on the window, warped once
         picture = None
-        if image is not None and cfg.colour_weight > 0:
-            img = window.warp(image).astype(np.float32) / 255
+        if image_c is not None and cfg.colour_weight > 0:
+            img = image_c.astype(np.float32) / 255
             picture = (img, *np.gradient(img, axis=(1, 0)))  # the image and its d/du, d/dv
         steps = 0
         while steps < cfg.iterations:
@@ -208,7 +209,7 @@ class PoseRefiner:
                 break
         vu, vv, vin = _pixels(_project(self.surface.vertices @ R.T + t, Kc), cfg.crop)
         iou = _iou(_silhouette(vu[vin], vv[vin], cfg.crop), mask_c)
-        error = float("nan") if image is None else self._colour_error(R, t, Kc, window.warp(image))
+        error = float("nan") if image_c is None else self._colour_error(R, t, Kc, image_c)
         return Refined(np.concatenate([t, matrix_to_quat(R)]), iou, error, steps)
 
     def _outline_system(self, R, t, Kc, target) -> tuple[np.ndarray, np.ndarray, int] | None:

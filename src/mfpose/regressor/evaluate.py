@@ -12,6 +12,7 @@ import numpy as np
 
 from mfpose.data.dataset import Dataset
 from mfpose.data.images import load_float_images
+from mfpose.data.schema import POSE_COLUMNS
 from mfpose.evaluation.evaluate import merge_metrics, split_metrics
 from mfpose.evaluation.metrics import mean_pose
 from mfpose.geometry import position_error_cm, rotation_error_deg
@@ -61,7 +62,7 @@ def evaluate_regressor(run: Path, data: Path | None = None) -> dict:
 
 
 def _write_predictions(path: Path, rows) -> None:
-    cols = ["x", "y", "z", "qx", "qy", "qz", "qw"]
+    cols = POSE_COLUMNS
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(

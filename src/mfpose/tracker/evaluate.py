@@ -19,12 +19,11 @@ import numpy as np
 
 from mfpose.config import RefineConfig
 from mfpose.data.dataset import NOCLASS, Dataset, read_image_checked
+from mfpose.data.schema import POSE_COLUMNS
 from mfpose.evaluation.evaluate import split_metrics
 from mfpose.geometry import position_error_cm, rotation_error_deg
 from mfpose.io import write_image, write_json, write_text
 from mfpose.training import StageProgress
-
-POSE = ("x", "y", "z", "qx", "qy", "qz", "qw")
 
 
 def evaluate_tracker(
@@ -36,16 +35,15 @@ def evaluate_tracker(
     show_progress: bool = True,
 ) -> dict:
     """Track every evaluated frame of ``data`` with ``run``'s tracker refined by ``cfg``; returns the metrics."""
-    from mfpose.regressor.predict import load_regressor, select_frames
+    from mfpose.regressor.predict import select_frames
     from mfpose.tracker.overlay import draw_estimate
     from mfpose.tracker.tracker import Tracker
 
     run, out = Path(run), Path(out)
     tracker = Tracker.load(run, refine=True, refine_config=cfg, retrieval="always", data=data)
     ds = Dataset.load(data)
-    reg_dir = run / "regressor" if (run / "regressor" / "checkpoint.pt").is_file() else run
-    splits = {s: f for s, f in select_frames(ds, load_regressor(reg_dir)[1]).items() if f and s != "train"}
-    noclass = {s: [f for f in ds.select((s,), [NOCLASS])] for s in splits} if NOCLASS in ds.classes else {}
+    splits = {s: f for s, f in select_frames(ds, tracker.regressor_config).items() if f and s != "train"}
+    noclass = {s: list(ds.select((s,), [NOCLASS])) for s in splits} if NOCLASS in ds.classes else {}
     total = sum(map(len, splits.values())) + sum(map(len, noclass.values()))
     rows, metrics, drawn = [], {"splits": {}, "tracker_regressor_splits": {}, "lost": {}, "score": {}}, 0
     refine_ms = []
@@ -101,9 +99,9 @@ def _write_predictions(path: Path, rows) -> None:
             "frame_id",
             "split",
             "object",
-            *(f"true_{c}" for c in POSE),
-            *(f"regressor_{c}" for c in POSE),
-            *(f"refined_{c}" for c in POSE),
+            *(f"true_{c}" for c in POSE_COLUMNS),
+            *(f"regressor_{c}" for c in POSE_COLUMNS),
+            *(f"refined_{c}" for c in POSE_COLUMNS),
             "regressor_cm",
             "regressor_deg",
             "refined_cm",

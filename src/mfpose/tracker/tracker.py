@@ -181,6 +181,7 @@ class Tracker:
         report: Callable[[str], None] | None = None,
         refiner=None,
         retrieval: str = "lost",
+        regressor_config=None,
     ):
         if on_size_mismatch not in SIZE_MISMATCH:
             raise TrackerError(f"on_size_mismatch is {on_size_mismatch!r}; choose {' or '.join(SIZE_MISMATCH)}")
@@ -202,6 +203,7 @@ class Tracker:
                 "refinement needs the Segmenter's mask and the dataset's camera model (K, camera_to_robot, origin)"
             )
         self.refiner, self.retrieval, self._was_lost = refiner, retrieval, True
+        self.regressor_config = regressor_config  # the RegressorConfig of a run (Tracker.load); None otherwise
 
     @property
     def presence_signal(self) -> str:
@@ -309,6 +311,7 @@ class Tracker:
             report=report,
             refiner=refiner,
             retrieval=retrieval,
+            regressor_config=cfg,
         )
 
     def reset(self) -> None:
