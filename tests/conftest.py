@@ -17,7 +17,7 @@ settings.load_profile("mfpose")
 def tiny_collection(tmp_path_factory):
     """A tiny seeded simulated collection: mug and remote, 6 positions x 2 rotations, 48x85 images."""
     from mfpose.config import CollectConfig
-    from mfpose.data.sim.collect import collect_sim
+    from mfpose.robot import collect_sim
 
     out = tmp_path_factory.mktemp("sim") / "tiny"
     cfg = CollectConfig(objects=["mug", "remote"], image_size=(48, 85), grid="6x2", seed=0)

@@ -55,7 +55,7 @@ def test_the_thesis_profile_trains_vgg16_from_the_cli(tmp_path, monkeypatch):
 
 
 def test_collect_and_pipeline_without_options_use_the_config_defaults(tmp_path, monkeypatch):
-    seen = _captured(monkeypatch, "mfpose.data.sim.collect", "collect_sim")
+    seen = _captured(monkeypatch, "mfpose.robot", "collect_sim")
     runner.invoke(app, ["collect", "sim", str(tmp_path / "ds")])
     assert seen[0].to_json() == CollectConfig().to_json()
     seen = _captured(monkeypatch, "mfpose.pipeline", "run_pipeline")

@@ -17,7 +17,7 @@ runner = CliRunner()
 def three_objects(tmp_path_factory):
     """Like tiny_collection, with all three objects and fewer targets (3 positions x 2 rotations)."""
     from mfpose.config import CollectConfig
-    from mfpose.data.sim.collect import collect_sim
+    from mfpose.robot import collect_sim
 
     out = tmp_path_factory.mktemp("sim3") / "tiny3"
     cfg = CollectConfig(objects=["mug", "pitcher", "remote"], image_size=(48, 85), grid="3x2", seed=0)

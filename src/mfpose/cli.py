@@ -134,7 +134,8 @@ def collect_sim_cmd(
     workers: int | None = typer.Option(None, min=1, help="Parallel simulator processes (default: one per CPU core)."),
 ) -> None:
     """Simulate the thesis' collection protocol with a Panda arm and write a dataset (resumable)."""
-    from mfpose.data.sim.collect import CollectionError, collect_sim, collection_summary
+    from mfpose.data.sim import CollectionError
+    from mfpose.robot import RobotError, collect_sim, collection_summary
 
     settings = dict(
         objects=objects,
@@ -154,7 +155,7 @@ def collect_sim_cmd(
         cfg = CollectConfig(**{k: v for k, v in settings.items() if v is not None})
         with writing(out):
             ds = collect_sim(cfg, out, workers=workers)
-    except (CollectionError, ValueError, FileNotFoundError) as e:
+    except (CollectionError, RobotError, ValueError, FileNotFoundError) as e:
         fail(str(e))
     rounds = Table("object", "round", "environment", "grasp", "reached", "IK failures", title="Rounds")
     for r in ds.rounds:
@@ -228,17 +229,18 @@ def demo(
 ) -> None:
     """Collect a small simulated dataset, run the pipeline as Baseline and Segmented, write the report."""
     from mfpose.data.contact_sheet import write_contact_sheet
-    from mfpose.data.sim.collect import CollectionError, collect_sim, collection_summary
+    from mfpose.data.sim import CollectionError
     from mfpose.data.validate import validate_dataset
     from mfpose.evaluation.report import write_report
     from mfpose.experiments import Experiment, run_experiments
     from mfpose.pipeline import stage_errors
+    from mfpose.robot import RobotError, collect_sim, collection_summary
 
     with writing(out):
         data = out / "data"
         try:
             ds = collect_sim(CollectConfig(grid="9x4", seed=seed), data)
-        except CollectionError as e:
+        except (CollectionError, RobotError) as e:
             fail(str(e))
         problems = validate_dataset(data)
         if problems:

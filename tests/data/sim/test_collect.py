@@ -14,9 +14,11 @@ from scipy.spatial.transform import Rotation
 from mfpose.config import CollectConfig
 from mfpose.data.dataset import Dataset
 from mfpose.data.ground_truth import load_gt_mask, read_truth
-from mfpose.data.sim.collect import CollectionError, collect_sim, grid_targets, plan_rounds
-from mfpose.data.sim.scene import default_camera
+from mfpose.data.sim import CollectionError, SimRobot
+from mfpose.data.sim.scene import GRASPS
 from mfpose.data.validate import validate_dataset
+from mfpose.robot import RobotError, collect_sim
+from mfpose.robot.protocol import grid_targets, plan_rounds
 
 
 def _T(pose):
@@ -50,7 +52,9 @@ def test_labels_from_E_and_D_equal_the_simulators_truth(tiny_collection):
 
 def test_rounds_splits_and_environments(tiny_collection):
     ds = tiny_collection
-    assert {(r.object, r.round) for r in ds.rounds} == {(p.object, p.round) for p in plan_rounds(["mug", "remote"])}
+    assert {(r.object, r.round) for r in ds.rounds} == {
+        (p.object, p.round) for p in plan_rounds(["mug", "remote"], lambda o: list(GRASPS[o]))
+    }
     for r in ds.rounds:
         assert r.reached + r.ik_failures == r.targets == 12
         frames = [f for f in ds.frames if (f.object, f.round) == (r.object, r.round)]
@@ -82,10 +86,10 @@ def test_camera_model_projects_the_object_onto_its_mask(tiny_collection):
 
 def test_grid_is_conical_and_rotations_differ_between_positions():
     cfg = CollectConfig(seed=0)
-    cam = default_camera(240, 427)
+    cam = SimRobot(cfg).camera
     t = grid_targets(cfg, cam)
     assert t.shape == (27, 9, 7)
-    depth = np.linalg.norm(t[:, 0, :3] - np.array(cam.position), axis=1)
+    depth = np.linalg.norm(t[:, 0, :3] - cam.camera_to_robot[:3], axis=1)
     assert np.allclose(sorted(set(np.round(depth, 3))), [0.62, 0.74, 0.86])
     spread = [np.ptp(t[9 * i : 9 * i + 9, 0, 1]) for i in range(3)]
     assert spread[0] < spread[1] < spread[2]  # wider farther from the camera: a cone
@@ -170,23 +174,23 @@ def test_killed_collection_resumes_without_duplicates_or_gaps(tmp_path):
 
 def test_settings_of_an_existing_collection_are_protected(tiny_collection):
     cfg = CollectConfig(objects=["mug", "remote"], image_size=(48, 85), grid="6x2", seed=1)
-    with pytest.raises(CollectionError, match="other settings \\(seed\\)"):
+    with pytest.raises(RobotError, match="other settings \\(seed\\)"):
         collect_sim(cfg, tiny_collection.root, show_progress=False)
 
 
 @pytest.mark.slow
 def test_objects_are_seen_at_a_useful_size_at_240x427():
     """At the thesis' scale the held object covers >= 800 px in 90 % of frames (every object and grasp)."""
-    from mfpose.data.sim.collect import _photos
-    from mfpose.data.sim.scene import GRASPS, ORIGIN_POSE, World, grasp_object_in_gripper
+    from mfpose.data.sim.robot import environment_photos
+    from mfpose.data.sim.scene import ORIGIN_POSE, World, default_camera, grasp_object_in_gripper
     from mfpose.geometry import pose_compose, pose_inverse
 
     cfg = CollectConfig()
     cam = default_camera(240, 427)
-    targets = grid_targets(cfg, cam).reshape(-1, 7)[::9]  # 27 positions, several rotations
+    targets = grid_targets(cfg, SimRobot(cfg).camera).reshape(-1, 7)[::9]  # 27 positions, several rotations
     areas = []
     for obj, grasps in GRASPS.items():
-        world = World(cam, "wall", _photos(cfg, "wall"), 0, obj)
+        world = World(cam, "wall", environment_photos(cfg, "wall"), 0, obj)
         for grasp in grasps:
             world.solve_ik(pose_compose(ORIGIN_POSE, pose_inverse(grasp_object_in_gripper(obj, grasp))))
             in_hand = pose_compose(pose_inverse(world.ee_pose()), ORIGIN_POSE)
@@ -202,10 +206,10 @@ def test_objects_are_seen_at_a_useful_size_at_240x427():
 
 def test_the_three_grasps_object_orientations_overlap():
     """test2's grasp is new, but its object orientations are near training ones (no IK needed to see it)."""
-    from mfpose.data.sim.scene import GRASPS, grasp_object_in_gripper
+    from mfpose.data.sim.scene import grasp_object_in_gripper
     from mfpose.geometry import quat_multiply, rotation_error_deg
 
-    ee = grid_targets(CollectConfig(seed=0), default_camera(240, 427)).reshape(-1, 7)[:, 3:]
+    ee = grid_targets(CollectConfig(seed=0), SimRobot(CollectConfig()).camera).reshape(-1, 7)[:, 3:]
     for obj, grasps in GRASPS.items():
         rot = {g: quat_multiply(ee, grasp_object_in_gripper(obj, g)[3:]) for g in grasps}
         train = np.concatenate([rot[g] for g in list(grasps)[:2]])
