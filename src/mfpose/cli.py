@@ -108,61 +108,203 @@ def writing(folder: Path):
         fail(str(e))
 
 
+OBJECTS_OPTION = typer.Option(
+    None, callback=_names, help="Comma-separated objects (the simulator has mug, pitcher, remote; default: all three)."
+)
+IMAGE_SIZE_OPTION = image_size_option("HEIGHTxWIDTH of the simulated camera's images (default 240x427).")
+SEED_OPTION = typer.Option(None, help="Seed of everything random: grid rotations, splits, textures, noise (default 0).")
+GRID_OPTION = typer.Option(None, help="POSITIONSxROTATIONS of the conical target grid (default 27x9).")
+ROTATION_RANGE_OPTION = typer.Option(None, help="Bound of each Euler angle of the target rotations (deg, default 40).")
+HZ_OPTION = typer.Option(
+    None, help="Continuous mode: record at this rate while moving (default 0: one frame per target)."
+)
+ROBOT_OPTION = typer.Option(
+    "mfpose.data.sim:SimRobot",
+    help="The robot, as package.module:Name (mfpose.robot.adapters.ur:URArm, ...franka:FrankaArm, your own).",
+)
+ROBOT_OPTIONS_OPTION = typer.Option(
+    None, "--robot-option", help="NAME=VALUE for the robot (host=IP, origin=x,y,z,qx,qy,qz,qw, grasps=FILE, ...)."
+)
+CAMERA_OPTION = typer.Option(
+    None, help="opencv[:INDEX], realsense[:SERIAL] or package.module:Name (default: the robot's own camera)."
+)
+CAMERA_OPTIONS_OPTION = typer.Option(
+    None, "--camera-option", help="NAME=VALUE for the camera (calibration=FILE with K and camera_to_robot, ...)."
+)
+WORKSPACE_OPTION = typer.Option(
+    None, help="xmin,xmax,ymin,ymax,zmin,zmax (m, robot frame): refuse targets outside this box."
+)
+
+
+def _collect_config(**settings) -> CollectConfig:
+    return CollectConfig(**{k: v for k, v in settings.items() if v is not None})
+
+
 @collect_app.command("sim")
 def collect_sim_cmd(
     out: Path = typer.Argument(..., help="Dataset folder to write (or to resume)."),
-    objects: str | None = typer.Option(
-        None, callback=_names, help="Comma-separated objects: mug, pitcher, remote (default: all three)."
-    ),
-    image_size: str | None = image_size_option("HEIGHTxWIDTH of the images (default 240x427)."),
-    seed: int | None = typer.Option(
-        None, help="Seed of everything random: grid rotations, splits, textures, noise (default 0)."
-    ),
-    grid: str | None = typer.Option(None, help="POSITIONSxROTATIONS of the conical target grid (default 27x9)."),
+    objects: str | None = OBJECTS_OPTION,
+    image_size: str | None = IMAGE_SIZE_OPTION,
+    seed: int | None = SEED_OPTION,
+    grid: str | None = GRID_OPTION,
     backgrounds: Path | None = typer.Option(None, help="Photos texturing the 'wall' environment (rounds 1-2)."),
     test2_backgrounds: Path | None = typer.Option(None, help="Photos texturing the 'room' environment (test2)."),
-    rotation_range: float | None = typer.Option(
-        None, help="Bound of each Euler angle of the target rotations (deg, default 40)."
-    ),
+    rotation_range: float | None = ROTATION_RANGE_OPTION,
     noise_d_mm: float | None = typer.Option(None, help="Std of the object's placement error at O (mm), corrupting D."),
     noise_d_deg: float | None = typer.Option(None, help="Std of the placement rotation error (deg)."),
     noise_e_mm: float | None = typer.Option(None, help="Std of the recorded end-effector position noise (mm)."),
     noise_e_deg: float | None = typer.Option(None, help="Std of the recorded end-effector rotation noise (deg)."),
-    hz: float | None = typer.Option(
-        None, help="Continuous mode: record at this rate while moving (default 0: one frame per target)."
-    ),
+    hz: float | None = HZ_OPTION,
     workers: int | None = typer.Option(None, min=1, help="Parallel simulator processes (default: one per CPU core)."),
 ) -> None:
     """Simulate the thesis' collection protocol with a Panda arm and write a dataset (resumable)."""
     from mfpose.data.sim import CollectionError
-    from mfpose.robot import RobotError, collect_sim, collection_summary
+    from mfpose.robot import RobotError, collect_sim
 
-    settings = dict(
-        objects=objects,
-        image_size=image_size,
-        seed=seed,
-        grid=grid,
-        rotation_range_deg=rotation_range,
-        backgrounds=str(backgrounds) if backgrounds else None,
-        test2_backgrounds=str(test2_backgrounds) if test2_backgrounds else None,
-        noise_d_mm=noise_d_mm,
-        noise_d_deg=noise_d_deg,
-        noise_e_mm=noise_e_mm,
-        noise_e_deg=noise_e_deg,
-        hz=hz,
-    )
     try:
-        cfg = CollectConfig(**{k: v for k, v in settings.items() if v is not None})
+        cfg = _collect_config(
+            objects=objects,
+            image_size=image_size,
+            seed=seed,
+            grid=grid,
+            rotation_range_deg=rotation_range,
+            backgrounds=str(backgrounds) if backgrounds else None,
+            test2_backgrounds=str(test2_backgrounds) if test2_backgrounds else None,
+            noise_d_mm=noise_d_mm,
+            noise_d_deg=noise_d_deg,
+            noise_e_mm=noise_e_mm,
+            noise_e_deg=noise_e_deg,
+            hz=hz,
+        )
         with writing(out):
             ds = collect_sim(cfg, out, workers=workers)
     except (CollectionError, RobotError, ValueError, FileNotFoundError) as e:
         fail(str(e))
+    _print_collection(ds, out)
+
+
+def _print_collection(ds, out: Path) -> None:
+    from mfpose.robot import collection_summary
+
     rounds = Table("object", "round", "environment", "grasp", "reached", "IK failures", title="Rounds")
     for r in ds.rounds:
         rounds.add_row(r.object, str(r.round), r.environment, r.grasp or "-", str(r.reached), str(r.ik_failures))
     console.print(rounds)
     _print_summary(collection_summary(ds))
     console.print(f"wrote {len(ds.frames)} frames to {out}")
+
+
+def _hardware(robot: str, robot_options: list[str] | None, camera: str | None, camera_options: list[str] | None):
+    from mfpose.robot import Hardware, load_driver, parse_options
+
+    return Hardware(
+        load_driver(robot, "--robot"),
+        parse_options(robot_options, "--robot-option"),
+        robot_spec=robot,
+        camera_spec=camera,
+        camera_options=parse_options(camera_options, "--camera-option"),
+    )
+
+
+def _operator(yes: bool):
+    """The operator's prompt: a line to confirm with Enter (``--yes``: confirmed at once, said on the terminal)."""
+
+    def ask(message: str) -> None:
+        if yes:
+            console.print(f"[operator] {message} (--yes: going on)", highlight=False)
+            return
+        typer.prompt(
+            f"{message} Press Enter when done (Ctrl-C stops; the round is redone on resume)",
+            default="",
+            show_default=False,
+            prompt_suffix=" ",
+        )
+
+    return ask
+
+
+@collect_app.command("robot")
+def collect_robot_cmd(
+    out: Path = typer.Argument(..., help="Dataset folder to write (or to resume)."),
+    robot: str = ROBOT_OPTION,
+    robot_option: list[str] | None = ROBOT_OPTIONS_OPTION,
+    camera: str | None = CAMERA_OPTION,
+    camera_option: list[str] | None = CAMERA_OPTIONS_OPTION,
+    objects: str | None = OBJECTS_OPTION,
+    image_size: str | None = IMAGE_SIZE_OPTION,
+    seed: int | None = SEED_OPTION,
+    grid: str | None = GRID_OPTION,
+    rotation_range: float | None = ROTATION_RANGE_OPTION,
+    hz: float | None = HZ_OPTION,
+    workspace: str | None = WORKSPACE_OPTION,
+    dry_run: bool = typer.Option(
+        False, "--dry-run", help="Print the plan and plot the targets to OUT/plan/; connect to nothing, move nothing."
+    ),
+    yes: bool = typer.Option(False, "--yes", help="Answer every operator prompt at once (scripted or simulated rigs)."),
+    workers: int | None = typer.Option(None, min=1, help="Parallel processes, for a simulated robot only."),
+) -> None:
+    """Run the thesis' collection protocol on a robot and camera named by import path; write a dataset (resumable)."""
+    from mfpose.data.sim import CollectionError
+    from mfpose.robot import RobotError, Workspace, collect
+
+    try:
+        cfg = _collect_config(
+            objects=objects, image_size=image_size, seed=seed, grid=grid, rotation_range_deg=rotation_range, hz=hz
+        )
+        hardware = _hardware(robot, robot_option, camera, camera_option)
+        box = None if workspace is None else Workspace.parse(workspace)
+        if dry_run:
+            _write_plan(out / "plan", cfg, hardware, box)
+            return
+        with writing(out):
+            ds = collect(cfg, out, hardware, workers=workers, ask=_operator(yes), workspace=box)
+    except (CollectionError, RobotError, ValueError, FileNotFoundError) as e:
+        fail(str(e))
+    except KeyboardInterrupt:
+        fail(f"interrupted: the finished rounds are saved in {out}; run the same command again to resume")
+    _print_collection(ds, out)
+
+
+def _write_plan(out: Path, cfg: CollectConfig, hardware, box) -> None:
+    from mfpose.robot.plan import StaticSetup, plan_summary, write_plan
+    from mfpose.robot.protocol import plan_rounds
+
+    setup = StaticSetup(cfg, hardware)
+    plans = plan_rounds(cfg.objects, setup.grasp_names)
+    with writing(out):
+        doc = write_plan(out, cfg, setup.camera, plans, setup.origins, box)
+    t = Table("object", "round", "setting", "grasp", "split", title="Plan")
+    for r in doc["rounds"]:
+        t.add_row(r["object"], str(r["round"]), r["environment"], r["grasp"] or "-", r["split"])
+    console.print(t)
+    console.print(f"{plan_summary(doc)}\nwrote {out / 'targets.csv'}, {out / 'plan.json'}, {out / 'targets.png'}")
+
+
+@collect_app.command("plan")
+def collect_plan_cmd(
+    out: Path = typer.Argument(..., help="Folder for targets.csv, plan.json and targets.png."),
+    robot: str = ROBOT_OPTION,
+    robot_option: list[str] | None = ROBOT_OPTIONS_OPTION,
+    camera_option: list[str] | None = CAMERA_OPTIONS_OPTION,
+    objects: str | None = OBJECTS_OPTION,
+    image_size: str | None = IMAGE_SIZE_OPTION,
+    seed: int | None = SEED_OPTION,
+    grid: str | None = GRID_OPTION,
+    rotation_range: float | None = ROTATION_RANGE_OPTION,
+    workspace: str | None = WORKSPACE_OPTION,
+) -> None:
+    """Write the protocol's targets (per round, robot frame) for your own motion stack; moves nothing."""
+    from mfpose.data.sim import CollectionError
+    from mfpose.robot import RobotError, Workspace
+
+    try:
+        cfg = _collect_config(
+            objects=objects, image_size=image_size, seed=seed, grid=grid, rotation_range_deg=rotation_range
+        )
+        box = None if workspace is None else Workspace.parse(workspace)
+        _write_plan(out, cfg, _hardware(robot, robot_option, None, camera_option), box)
+    except (CollectionError, RobotError, ValueError, FileNotFoundError) as e:
+        fail(str(e))
 
 
 def _print_summary(rows: list[dict]) -> None:
@@ -1188,11 +1330,20 @@ def track_cmd(
     retrieval: Literal["lost", "always"] = typer.Option(
         "lost", help="With --refine: also start from retrieved training views after a lost frame, or always."
     ),
+    ros_bag: Path | None = typer.Option(
+        None, help="Write the track as a ROS 2 bag in this new folder (pose, tf, confidence, lost, overlay)."
+    ),
+    rosbridge: str | None = typer.Option(None, help="HOST:PORT of a rosbridge server to publish the same topics to."),
+    rerun: bool = typer.Option(False, "--rerun", help="Spawn the Rerun viewer and log image, mask, pose, latency."),
+    rerun_save: Path | None = typer.Option(None, help="Record the Rerun log to this .rrd file."),
+    camera_frame: str = typer.Option("camera", help="ROS frame id of the camera's optical frame."),
+    robot_frame: str = typer.Option("base", help="ROS frame id of the robot's base (parent of the camera)."),
     threads: int = threads_option(2),
 ) -> None:
     """Track the object through a stream: a pose, confidence, lost flag and stage latencies per frame."""
     from mfpose.data.dataset import NOCLASS, SPLITS
     from mfpose.tracker import TrackerError
+    from mfpose.tracker.outputs import OutputError
     from mfpose.tracker.sources import SourceError, open_source
     from mfpose.tracker.track import summary_path, track
 
@@ -1213,6 +1364,7 @@ def track_cmd(
             if size is None:
                 fail("an exported runtime is traced at one image size: give --image-size HxW")
             tracker = exported_tracker(tracker, out.parent / f"{out.stem}_{runtime}", size, runtime)
+        outputs = _track_outputs(tracker, src, ros_bag, rosbridge, rerun, rerun_save, camera_frame, robot_frame)
         s = track(
             tracker,
             src,
@@ -1220,13 +1372,46 @@ def track_cmd(
             overlay,
             max_frames=max_frames,
             report=lambda m: err.print(f"warning: {m}", highlight=False),
+            outputs=outputs,
         )
-    except (TrackerError, SourceError, ValueError, OSError) as e:
+    except (TrackerError, SourceError, OutputError, ValueError, OSError) as e:
         fail(str(e))
     _print_track_summary(s)
     console.print(
         f"poses: {out}; summary: {summary_path(out)}" + (f"; overlay: {overlay}" if overlay else ""), highlight=False
     )
+    for o in s["outputs"]:
+        where = ", ".join(f"{k}: {v}" for k, v in o.items() if k != "frames")
+        console.print(f"{where} ({o['frames']} frames)", highlight=False)
+    if "camera" in s:
+        c = s["camera"]
+        console.print(
+            f"camera {c['source']}: {c['dropped']} frames dropped, {c['reconnects']} reconnects"
+            + (f"; ended: {c['ended']}" if c["ended"] else ""),
+            highlight=False,
+        )
+
+
+def _track_outputs(tracker, source, ros_bag, rosbridge, rerun, rerun_save, camera_frame, robot_frame) -> list:
+    """The outputs asked for, opened now so that a bad one fails before tracking starts."""
+    from mfpose.tracker.outputs import Frames, Published, RerunOutput, RosBagOutput, RosbridgeOutput
+    from mfpose.tracker.track import camera_for
+
+    camera, name = camera_for(tracker, source), tracker.object_name
+    frames = Frames(camera=camera_frame, robot=robot_frame, object=name or "object")
+    outputs = []
+    try:
+        if ros_bag is not None:
+            outputs.append(RosBagOutput(ros_bag, Published(frames, camera, name)))
+        if rosbridge is not None:
+            outputs.append(RosbridgeOutput(rosbridge, Published(frames, camera, name)))
+        if rerun or rerun_save is not None:
+            outputs.append(RerunOutput(camera, name, spawn=rerun, save=rerun_save))
+    except BaseException:
+        for o in outputs:
+            o.close()
+        raise
+    return outputs
 
 
 def _print_track_summary(s: dict) -> None:

@@ -43,9 +43,10 @@ class Capture:
 class Robot(Protocol):
     """An arm that holds the object and presents it to the camera.
 
-    The driver calls, per round: ``start_round(plan, rng)``; ``grasp(plan, ask)`` (hold ``plan.grasp``
-    of ``plan.object`` sitting at its origin pose O; an empty gripper for ``noclass``) and then reads D
-    with ``ee_pose()``; ``move_to(target)`` and ``ee_pose()`` per target; ``release()``; ``end_round()``.
+    The driver calls, per round: ``start_round(plan, rng)``; ``grasp(plan, ask)``, which holds
+    ``plan.grasp`` of ``plan.object`` sitting at its origin pose O and returns D, the end effector's pose
+    at rest on the object (``None`` with an empty gripper, for ``noclass``); ``move_to(target)`` and
+    ``ee_pose()`` (E) per target; ``release()``; ``end_round()``.
     ``ask(message)`` blocks until the operator confirms. ``rng`` is the round's random stream (a
     simulator draws its noise from it; real arms ignore it).
 
@@ -57,7 +58,7 @@ class Robot(Protocol):
 
     def start_round(self, plan, rng: np.random.Generator) -> None: ...
 
-    def grasp(self, plan, ask: Callable[[str], None]) -> None: ...
+    def grasp(self, plan, ask: Callable[[str], None]) -> np.ndarray | None: ...
 
     def move_to(self, target: np.ndarray) -> bool:
         """Move the end effector to ``target`` ``(7,)`` and wait until it settles; ``False`` if it cannot

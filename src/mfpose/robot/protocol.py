@@ -189,26 +189,24 @@ def collect_round(
         shutil.rmtree(inside(out, folder.relative_to(out).as_posix(), "a round's images"), ignore_errors=True)
     robot.start_round(plan, rng)
     try:
-        robot.grasp(plan, ask)
-        D = np.asarray(robot.ee_pose(), float) if has_object else None
+        D = robot.grasp(plan, ask)
+        if has_object and D is None:
+            raise RobotError(f"the robot's grasp of the {plan.object} returned no end-effector pose D")
+        D = None if D is None else np.asarray(D, float)
         in_hand = getattr(robot, "grasp_in_hand", None)
 
         labels = [(k, j) for k in range(targets.shape[0]) for j in range(targets.shape[1])]
         if cfg.hz > 0:
-            sweep = getattr(robot, "sweep", None)
-            if sweep is None:
-                raise RobotError(
-                    "continuous mode (--hz) needs a robot with sweep(); this one collects stop-and-go: "
-                    "record a bag while it moves and use `mfpose import rosbag --rounds`"
-                )
-            failures, samples = sweep([targets[k, j] for k, j in labels], labels, cfg.hz, cfg.joint_speed, tick)
+            failures, samples = robot.sweep([targets[k, j] for k, j in labels], labels, cfg.hz, cfg.joint_speed, tick)
         else:
             failures, samples = 0, []
 
-        frames, truth = [], []
+        frames, truth, t0 = [], [], None
 
         def record(i: int, label: tuple[int, int]) -> None:
+            nonlocal t0
             shot = camera.grab()
+            t0 = float(shot.stamp) if t0 is None else t0  # t: seconds since the round's first frame
             E = np.asarray(robot.ee_pose(), float)
             frame = Frame(
                 frame_id=f"{plan.key}-{i:05d}",
@@ -222,7 +220,7 @@ def collect_round(
                 pose=relative_object_pose(E, D, O) if has_object else None,
                 position_index=label[0],
                 rotation_index=label[1],
-                t=float(shot.stamp),
+                t=float(shot.stamp) - t0,
             )
             write_image(frame_output(out, ".", frame), shot.image, cfg.jpeg_quality)
             if shot.mask is not None:
@@ -295,27 +293,28 @@ def _assign_splits(frames: list[Frame], plan: RoundPlan, fractions, rng: np.rand
 @dataclass(frozen=True)
 class Hardware:
     """How to build the robot and the camera (in the main process, or again in each worker):
-    ``robot(config, **robot_options)``, ``camera(config, **camera_options)`` or the robot's own camera."""
+    ``robot(config, **robot_options)``; the camera named by ``camera_spec`` (see
+    :func:`mfpose.robot.adapters.cameras.open_camera`) with ``camera_options``, or the robot's own."""
 
     robot: Callable
     robot_options: dict
-    camera: Callable | None = None
-    camera_options: dict | None = None
     robot_spec: str = "--robot"
-    camera_spec: str = "--camera"
+    camera_spec: str | None = None
+    camera_options: dict | None = None
 
     def open(self, cfg: CollectConfig):
+        from mfpose.robot.adapters.cameras import open_camera
         from mfpose.robot.interface import build
 
         robot = build(self.robot, cfg, self.robot_options, self.robot_spec, "--robot")
-        if self.camera is None:
+        if self.camera_spec is None:
             camera = getattr(robot, "camera", None)
             if camera is None:
                 robot.close()
                 raise RobotError(f"--robot {self.robot_spec} has no camera of its own: give --camera")
             return robot, camera
         try:
-            return robot, build(self.camera, cfg, self.camera_options or {}, self.camera_spec, "--camera")
+            return robot, open_camera(self.camera_spec, cfg, self.camera_options, for_collection=True)
         except RobotError:
             robot.close()
             raise
@@ -341,6 +340,11 @@ def collect(
     robot, camera = hardware.open(cfg)
     try:
         simulated = bool(getattr(robot, "simulated", False))
+        if cfg.hz > 0 and not hasattr(robot, "sweep"):
+            raise RobotError(
+                f"continuous mode (--hz) needs a robot with sweep(); {hardware.robot_spec} collects stop-and-go: "
+                "record a bag while it moves and use `mfpose import rosbag --rounds`"
+            )
         plans = plan_rounds(cfg.objects, getattr(robot, "grasp_names", default_grasp_names))
         origins = {o: _origin(robot, o) for o in cfg.objects}
         c2r, K = np.asarray(camera.camera_to_robot, float), np.asarray(camera.K, float)
@@ -389,7 +393,7 @@ def _check_folder(cfg: CollectConfig, out: Path) -> None:
                 f"{out} holds a collection made with other settings ({', '.join(diff)}); use a new folder or the "
                 "same settings"
             )
-    elif out.exists() and any(p.name != LOCK_NAME for p in out.iterdir()):
+    elif out.exists() and any(p.name not in (LOCK_NAME, "plan") for p in out.iterdir()):  # plan/: a dry run
         raise RobotError(f"{out} is not empty and holds no collection to resume; choose a new folder")
 
 

@@ -2,7 +2,9 @@
 
 ``open_source(spec)`` reads ``spec`` as
 
-- a camera index (``0``),
+- a live camera: ``opencv:INDEX`` (or just the index, ``0``) or ``realsense[:SERIAL]``
+  (:mod:`mfpose.robot.adapters.cameras`: frames that do not come are counted as dropped, the device is
+  reopened, and the stream ends with a sentence when it stays dead),
 - a dataset folder (it has ``dataset.json``): its ``split`` (default ``test2``), or ``DATASET:SPLIT``;
   its frames carry their labels, so the tracker can report its accuracy,
 - a folder of images, in natural name order (``frame2`` before ``frame10``),
@@ -32,7 +34,8 @@ class SourceError(ValueError):
 
 @dataclass
 class SourceFrame:
-    """One frame of a stream; ``truth`` (the label ``(7,)``) and ``object`` only from a dataset split."""
+    """One frame of a stream; ``truth`` (the label ``(7,)``) and ``object`` only from a dataset split;
+    ``stamp`` (seconds, increasing) only from a live camera."""
 
     index: int
     name: str
@@ -40,6 +43,7 @@ class SourceFrame:
     error: str | None = None
     truth: np.ndarray | None = None
     object: str | None = None
+    stamp: float | None = None
 
 
 class FolderSource:
@@ -63,19 +67,18 @@ class FolderSource:
 
 
 class VideoSource:
-    """A video file or a camera (``int``), read with OpenCV until it ends."""
+    """A video file, read with OpenCV until it ends."""
 
-    def __init__(self, what: Path | int):
+    def __init__(self, what: Path):
         import cv2
 
         self.what = what
-        self.capture = cv2.VideoCapture(what if isinstance(what, int) else str(what))
+        self.capture = cv2.VideoCapture(str(what))
         if not self.capture.isOpened():
-            kind = f"camera {what}" if isinstance(what, int) else f"{what}: video"
-            raise SourceError(f"{kind} cannot be opened by OpenCV")
+            raise SourceError(f"{what}: video cannot be opened by OpenCV")
         fps = self.capture.get(cv2.CAP_PROP_FPS)
         self.fps = fps if fps and fps > 0 else None
-        n = int(self.capture.get(cv2.CAP_PROP_FRAME_COUNT)) if not isinstance(what, int) else 0
+        n = int(self.capture.get(cv2.CAP_PROP_FRAME_COUNT))
         self.n, self.dataset = (n if n > 0 else None), None
 
     def __len__(self) -> int:
@@ -94,6 +97,52 @@ class VideoSource:
                 i += 1
         finally:
             self.capture.release()
+
+
+class CameraSource:
+    """A live camera (:class:`mfpose.robot.interface.Camera`) until it gives up or the caller stops;
+    ``stats()`` counts dropped frames and reconnects, and says why the stream ended."""
+
+    def __init__(self, camera, spec: str):
+        self.camera, self.spec, self.fps, self.dataset, self.ended = camera, spec, None, None, None
+
+    def __len__(self) -> int:
+        return 0
+
+    def __iter__(self) -> Iterator[SourceFrame]:
+        from mfpose.robot import RobotError
+
+        i = 0
+        try:
+            while True:
+                try:
+                    shot = self.camera.grab()
+                except RobotError as e:
+                    self.ended = str(e)
+                    return
+                yield SourceFrame(i, f"frame_{i:06d}", shot.image, stamp=float(shot.stamp))
+                i += 1
+        finally:
+            self.camera.close()
+
+    def stats(self) -> dict:
+        return {
+            "source": self.spec,
+            "dropped": int(getattr(self.camera, "dropped", 0)),
+            "reconnects": int(getattr(self.camera, "reconnects", 0)),
+            "ended": self.ended,
+        }
+
+
+def open_camera_source(spec: str) -> CameraSource:
+    """``opencv:INDEX`` / ``INDEX`` / ``realsense[:SERIAL]`` as a :class:`CameraSource`."""
+    from mfpose.robot import RobotError
+    from mfpose.robot.adapters.cameras import open_camera
+
+    try:
+        return CameraSource(open_camera(f"opencv:{spec}" if spec.isdigit() else spec), spec)
+    except RobotError as e:
+        raise SourceError(str(e)) from None
 
 
 class DatasetSource:
@@ -124,8 +173,8 @@ class DatasetSource:
 def open_source(spec: str | Path, split: str | None = None, objects: Sequence[str] | None = None):
     """The stream named by ``spec`` (see the module docstring); a :class:`SourceError` if there is none."""
     text = str(spec)
-    if text.isdigit():
-        return VideoSource(int(text))
+    if text.isdigit() or text.split(":")[0] in ("opencv", "realsense"):
+        return open_camera_source(text)
     path = Path(text)
     head, _, tail = text.rpartition(":")
     if not path.exists() and head and (Path(head) / "dataset.json").is_file():

@@ -15,7 +15,7 @@ from __future__ import annotations
 import csv
 import io
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -37,15 +37,19 @@ def track(
     max_frames: int | None = None,
     report: Callable[[str], None] = print,
     progress: bool = True,
+    outputs: Sequence = (),
 ) -> dict:
     """Track every frame of ``source`` (:mod:`mfpose.tracker.sources`); write ``out`` (CSV) and its
-    summary JSON, and overlays to ``overlay`` (a folder, or a ``.mp4``); returns the summary."""
+    summary JSON, overlays to ``overlay`` (a folder, or a ``.mp4``), and each frame to ``outputs``
+    (:mod:`mfpose.tracker.outputs`: ROS bag, rosbridge, Rerun; closed here); returns the summary.
+
+    Outputs are stamped with the time tracking started plus the frame's own stamp (a live camera's) or
+    its index at the source's frame rate (10 fps when it has none), so stamps increase frame by frame.
+    """
     from rich.progress import Progress
 
     out = Path(out)
-    camera = (
-        camera or (CameraModel.from_dataset(source.dataset) if source.dataset is not None else None) or tracker.camera
-    )
+    camera = camera or camera_for(tracker, source)
     stages = tracker.stages()
     model = tracker.refiner.model if getattr(tracker, "refiner", None) is not None else None
     rows, records, skipped = [], [], []
@@ -53,6 +57,7 @@ def track(
     tracker.report = tracker.report or report  # a resized input is said where skipped frames are
     tracker.reset()
     t_start, last, interrupted = time.perf_counter(), None, False
+    start_ns, period = time.time_ns(), 1.0 / (source.fps or 10.0)
     total = min(len(source), max_frames) if len(source) and max_frames else (len(source) or max_frames)
     try:
         with Progress(disable=not progress, transient=True) as bar:
@@ -79,14 +84,21 @@ def track(
                     ]
                 )
                 records.append((frame, est))
-                if writer is not None:
+                if writer is not None or outputs:
                     obj = frame.object if frame.object not in (None, NOCLASS) else tracker.object_name
-                    writer.write(frame.name, draw_estimate(frame.image, est, camera, obj, frame.name, model))
+                    drawn = draw_estimate(frame.image, est, camera, obj, frame.name, model)
+                    if writer is not None:
+                        writer.write(frame.name, drawn)
+                    stamp = frame.stamp if frame.stamp is not None else frame.index * period
+                    for o in outputs:
+                        o.write(frame, est, drawn, start_ns + int(round(stamp * 1e9)))
     except KeyboardInterrupt:
         interrupted = True  # keep what was tracked
     finally:
         if writer is not None:
             writer.close()
+        for o in outputs:
+            o.close()
     wall = time.perf_counter() - t_start
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
@@ -103,10 +115,18 @@ def track(
             "filter": tracker.filter.name,
             "csv": str(out),
             "overlay": None if overlay is None else str(overlay),
+            "outputs": [o.describe() for o in outputs],
         }
     )
+    if hasattr(source, "stats"):
+        summary["camera"] = source.stats()  # dropped frames, reconnects, why a live stream ended
     write_json(summary_path(out), summary)
     return summary
+
+
+def camera_for(tracker: Tracker, source) -> CameraModel | None:
+    """The camera model of a dataset source, else the run's (``None`` when neither has one)."""
+    return (CameraModel.from_dataset(source.dataset) if source.dataset is not None else None) or tracker.camera
 
 
 def summary_path(out: Path | str) -> Path:

@@ -4,7 +4,7 @@
 The simulation plays every part of a real collection: the person who puts the object at its origin
 pose O (within ``noise_d``; the robot grasps the object where it really is, so D carries the placement
 error into the labels), the arm (PyBullet's IK; an unreachable target is a real kinematic failure), its
-encoders (the recorded E carries ``noise_e`` during the grid; D is read at rest on the object, exactly)
+encoders (the recorded E carries ``noise_e``; D, read when the arm closes on the object, is exact)
 and the camera (:class:`SimCamera`, which also returns the object's true mask). Each round builds its
 own world, textured for its setting, so rounds may run in parallel worker processes.
 """
@@ -110,12 +110,13 @@ class SimRobot:
         )
         self.presenting, self.clock, self.grasp_in_hand = False, 0.0, None
 
-    def grasp(self, plan, ask: Callable[[str], None]) -> None:
-        """The simulated person puts the object at O (within ``noise_d``); the arm grasps it where it is."""
+    def grasp(self, plan, ask: Callable[[str], None]) -> np.ndarray | None:
+        """The simulated person puts the object at O (within ``noise_d``); the arm grasps it where it is
+        and returns D, read exactly."""
         from mfpose.data.sim.scene import grasp_object_in_gripper
 
         if not self.holds:
-            return
+            return None
         placed = pose_compose(
             self.origin_pose(plan.object), _noise_pose(self.rng, self.cfg.noise_d_mm, self.cfg.noise_d_deg)
         )
@@ -124,7 +125,9 @@ class SimRobot:
             raise CollectionError(
                 f"the robot cannot reach grasp {plan.grasp!r} of the {plan.object} at its origin pose"
             )
-        self.grasp_in_hand = pose_compose(pose_inverse(self.world.ee_pose()), placed)  # fixed for the round
+        D = self.world.ee_pose()
+        self.grasp_in_hand = pose_compose(pose_inverse(D), placed)  # fixed for the round
+        return D
 
     def _show(self, q: np.ndarray) -> None:
         self.world.set_joints(q, FINGER_OPENING[self.plan.object])
@@ -160,10 +163,8 @@ class SimRobot:
         return failures, samples()
 
     def ee_pose(self) -> np.ndarray:
-        E = self.world.ee_pose()
-        if not self.presenting:
-            return E
-        return pose_compose(E, _noise_pose(self.rng, self.cfg.noise_e_mm, self.cfg.noise_e_deg))
+        """E as recorded: forward kinematics with the encoders' noise (``noise_e``)."""
+        return pose_compose(self.world.ee_pose(), _noise_pose(self.rng, self.cfg.noise_e_mm, self.cfg.noise_e_deg))
 
     def true_object_pose(self) -> np.ndarray:
         """The object's true pose relative to O (the label frame), for ``truth.csv``."""

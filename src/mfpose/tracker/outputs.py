@@ -1,0 +1,270 @@
+"""Where tracked poses go besides the CSV: a ROS 2 bag, a live ROS system through rosbridge, a Rerun viewer.
+
+Each output takes, per tracked frame, the frame, its :class:`~mfpose.tracker.tracker.PoseEstimate`, the
+overlay image and a time stamp (ns since the epoch), and is closed at the end. Conventions:
+
+- **Pose**: with a camera model (a dataset's, or the run's), the object's pose in the camera's optical
+  frame (``camera_frame``, OpenCV axes: x right, y down, z forward), as ROS' ``*_optical_frame``s are;
+  without one, the tracker's label pose in the frame ``mfpose_label`` (the object's pose relative to
+  its origin pose O). Metres, xyzw quaternions. One pose per tracked frame, lost ones included: the
+  ``confidence`` (``std_msgs/Float32``) and ``lost`` (``std_msgs/Bool``) topics say how far to trust it.
+- **Topics**: ``/mfpose/pose`` (``geometry_msgs/PoseStamped``), ``/tf`` (``tf2_msgs/TFMessage``: camera
+  frame -> object frame, named after the object), ``/tf_static`` (robot frame -> camera frame, from
+  ``camera_to_robot``, once, when known), ``/mfpose/confidence``, ``/mfpose/lost`` and
+  ``/mfpose/overlay/compressed`` (``sensor_msgs/CompressedImage``, JPEG).
+- **Rerun**: ``world/camera`` (the camera's pose and pinhole), ``world/camera/image`` (the overlay),
+  ``world/camera/mask``, ``world/camera/object`` (the pose, with its axes), ``confidence`` and
+  ``latency_ms/<stage>`` scalars, on the timeline ``frame``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+LABEL_FRAME = "mfpose_label"
+
+
+class OutputError(RuntimeError):
+    """An output that cannot be opened; the message names it."""
+
+
+def _require(module: str, option: str, extra: str):
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise OutputError(f"{option} needs the {module} package: pip install 'mfpose[{extra}]'") from None
+
+
+@dataclass
+class Frames:
+    """The frame names the outputs use."""
+
+    camera: str = "camera"
+    robot: str = "base"
+    object: str = "object"
+
+
+def _stamp(ns: int) -> dict:
+    return {"sec": int(ns // 1_000_000_000), "nanosec": int(ns % 1_000_000_000)}
+
+
+def _geometry(pose: np.ndarray) -> tuple[dict, dict]:
+    x, y, z, qx, qy, qz, qw = (float(v) for v in pose)
+    return {"x": x, "y": y, "z": z}, {"x": qx, "y": qy, "z": qz, "w": qw}
+
+
+def pose_message(pose: np.ndarray, stamp_ns: int, frame_id: str) -> dict:
+    """``geometry_msgs/PoseStamped`` as a dict (ROS 2 field names)."""
+    position, orientation = _geometry(pose)
+    return {
+        "header": {"stamp": _stamp(stamp_ns), "frame_id": frame_id},
+        "pose": {"position": position, "orientation": orientation},
+    }
+
+
+def tf_message(pose: np.ndarray, stamp_ns: int, parent: str, child: str) -> dict:
+    """``tf2_msgs/TFMessage`` with one transform ``parent -> child`` as a dict."""
+    translation, rotation = _geometry(pose)
+    return {
+        "transforms": [
+            {
+                "header": {"stamp": _stamp(stamp_ns), "frame_id": parent},
+                "child_frame_id": child,
+                "transform": {"translation": translation, "rotation": rotation},
+            }
+        ]
+    }
+
+
+def jpeg(image: np.ndarray, quality: int = 85) -> bytes:
+    import cv2
+
+    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(image[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    return buf.tobytes()
+
+
+class Published:
+    """What one frame sends: ``(topic, ROS type, message dict)`` rows, shared by the bag and rosbridge."""
+
+    TYPES = {
+        "/mfpose/pose": "geometry_msgs/msg/PoseStamped",
+        "/tf": "tf2_msgs/msg/TFMessage",
+        "/tf_static": "tf2_msgs/msg/TFMessage",
+        "/mfpose/confidence": "std_msgs/msg/Float32",
+        "/mfpose/lost": "std_msgs/msg/Bool",
+        "/mfpose/overlay/compressed": "sensor_msgs/msg/CompressedImage",
+    }
+
+    def __init__(self, frames: Frames, camera=None, object_name: str | None = None):
+        self.frames, self.camera, self.object_name = frames, camera, object_name
+        self.static_sent = False
+
+    def messages(self, estimate, overlay: np.ndarray | None, stamp_ns: int) -> list[tuple[str, dict]]:
+        """The ``(topic, message)`` rows for one frame (``/tf_static`` with the first)."""
+        f = self.frames
+        pose_cam = None if self.camera is None else self.camera.in_camera(estimate.pose, self.object_name)
+        pose, parent = (estimate.pose, LABEL_FRAME) if pose_cam is None else (pose_cam, f.camera)
+        rows = []
+        if not self.static_sent and self.camera is not None:
+            rows.append(("/tf_static", tf_message(self.camera.camera_to_robot, stamp_ns, f.robot, f.camera)))
+        self.static_sent = True
+        rows += [
+            ("/mfpose/pose", pose_message(pose, stamp_ns, parent)),
+            ("/tf", tf_message(pose, stamp_ns, parent, f.object)),
+            ("/mfpose/confidence", {"data": float(estimate.confidence)}),
+            ("/mfpose/lost", {"data": bool(estimate.lost)}),
+        ]
+        if overlay is not None:
+            header = {"stamp": _stamp(stamp_ns), "frame_id": f.camera}
+            rows.append(("/mfpose/overlay/compressed", {"header": header, "format": "jpeg", "data": jpeg(overlay)}))
+        return rows
+
+
+def _typed(typestore, msgtype: str, value):
+    """A message dict as the ``rosbags`` typestore's dataclass of ``msgtype`` (nested types followed)."""
+    cls = typestore.types[msgtype]
+    fields = typestore.get_msgdef(msgtype).fields
+    kwargs = {}
+    for name, (kind, detail) in fields:
+        v = value[name]
+        if kind.name == "NAME":  # a nested message
+            kwargs[name] = _typed(typestore, detail, v)
+        elif kind.name == "SEQUENCE" and detail[0][0].name == "NAME":
+            kwargs[name] = [_typed(typestore, detail[0][1], item) for item in v]
+        elif isinstance(v, bytes):
+            kwargs[name] = np.frombuffer(v, np.uint8)
+        else:
+            kwargs[name] = v
+    return cls(**kwargs)
+
+
+class RosBagOutput:
+    """A ROS 2 bag (``rosbags``) at ``folder``: the topics of :class:`Published`."""
+
+    def __init__(self, folder: Path, published: Published):
+        from rosbags.rosbag2 import Writer
+        from rosbags.typesys import Stores, get_typestore
+
+        self.folder, self.published = Path(folder), published
+        if self.folder.exists():
+            raise OutputError(f"{self.folder}: the ROS bag folder exists already; name a new one")
+        self.typestore = get_typestore(Stores.ROS2_HUMBLE)
+        self.writer = Writer(self.folder, version=9)
+        self.writer.open()
+        self.connections, self.count = {}, 0
+
+    def write(self, frame, estimate, overlay, stamp_ns: int) -> None:
+        for topic, msg in self.published.messages(estimate, overlay, stamp_ns):
+            msgtype = Published.TYPES[topic]
+            if topic not in self.connections:
+                self.connections[topic] = self.writer.add_connection(topic, msgtype, typestore=self.typestore)
+            data = self.typestore.serialize_cdr(_typed(self.typestore, msgtype, msg), msgtype)
+            self.writer.write(self.connections[topic], stamp_ns, data)
+        self.count += 1
+
+    def close(self) -> None:
+        self.writer.close()
+
+    def describe(self) -> dict:
+        return {"ros_bag": str(self.folder), "frames": self.count}
+
+
+class RosbridgeOutput:
+    """Publishes the topics of :class:`Published` to a ROS 1 or 2 system through rosbridge (``roslibpy``)."""
+
+    def __init__(self, address: str, published: Published, timeout_s: float = 5.0):
+        roslibpy = _require("roslibpy", "--rosbridge", "ros")
+
+        host, _, port = address.rpartition(":")
+        if not host or not port.isdigit():
+            raise OutputError(f"--rosbridge {address!r} must be HOST:PORT, e.g. localhost:9090")
+        self.address, self.published, self.count = address, published, 0
+        self.ros = roslibpy.Ros(host=host, port=int(port))
+        try:
+            self.ros.run(timeout=timeout_s)
+        except Exception as e:  # roslibpy raises its own timeout and twisted's connection errors
+            raise OutputError(f"rosbridge at ws://{address} cannot be reached ({type(e).__name__}: {e})") from None
+        self.topics = {}
+        self.roslibpy = roslibpy
+
+    def write(self, frame, estimate, overlay, stamp_ns: int) -> None:
+        import base64
+
+        for topic, msg in self.published.messages(estimate, overlay, stamp_ns):
+            if topic not in self.topics:
+                ros_type = Published.TYPES[topic].replace("/msg/", "/")
+                self.topics[topic] = self.roslibpy.Topic(self.ros, topic, ros_type)
+                self.topics[topic].advertise()
+            if "data" in msg and isinstance(msg["data"], bytes):  # rosbridge sends uint8[] as base64
+                msg = {**msg, "data": base64.b64encode(msg["data"]).decode()}
+            self.topics[topic].publish(self.roslibpy.Message(msg))
+        self.count += 1
+
+    def close(self) -> None:
+        for t in self.topics.values():
+            t.unadvertise()
+        self.ros.close()
+
+    def describe(self) -> dict:
+        return {"rosbridge": f"ws://{self.address}", "frames": self.count}
+
+
+class RerunOutput:
+    """Logs each frame to Rerun: spawned viewer (``spawn``) and/or a recording file (``save``)."""
+
+    def __init__(self, camera=None, object_name: str | None = None, spawn: bool = False, save: Path | None = None):
+        rr = _require("rerun", "--rerun", "viewer")
+        self.rr, self.camera, self.object_name, self.count = rr, camera, object_name, 0
+        self.save = None if save is None else Path(save)
+        self.rec = rr.RecordingStream("mfpose_track")
+        if self.save is not None:
+            self.save.parent.mkdir(parents=True, exist_ok=True)
+            self.rec.save(str(self.save))
+        if spawn:
+            try:
+                self.rec.spawn(connect=self.save is None)
+            except Exception as e:  # no viewer binary or no display
+                raise OutputError(f"--rerun: the Rerun viewer cannot be started ({e}); use --rerun-save FILE") from None
+        if camera is not None:
+            h, w = camera.image_size
+            c2r = camera.camera_to_robot
+            self.rec.log(
+                "world/camera",
+                rr.Transform3D(translation=c2r[:3], rotation=rr.Quaternion(xyzw=c2r[3:])),
+                rr.Pinhole(image_from_camera=camera.K, resolution=[w, h], camera_xyz=rr.ViewCoordinates.RDF),
+                static=True,
+            )
+
+    def write(self, frame, estimate, overlay, stamp_ns: int) -> None:
+        rr, rec = self.rr, self.rec
+        rec.set_time("frame", sequence=int(frame.index))
+        rec.set_time("time", timestamp=stamp_ns * 1e-9)
+        image = overlay if overlay is not None else frame.image
+        rec.log("world/camera/image", rr.Image(image).compress(jpeg_quality=85))
+        if estimate.mask is not None:
+            rec.log("world/camera/mask", rr.SegmentationImage(estimate.mask.astype(np.uint8)))
+        pose = None if self.camera is None else self.camera.in_camera(estimate.pose, self.object_name)
+        if pose is not None:
+            rec.log("world/camera/object", rr.Transform3D(translation=pose[:3], rotation=rr.Quaternion(xyzw=pose[3:])))
+            rec.log(
+                "world/camera/object/axes",
+                rr.Arrows3D(vectors=0.05 * np.eye(3), colors=[[255, 0, 0], [0, 255, 0], [0, 0, 255]]),
+            )
+        rec.log("confidence", rr.Scalars(float(estimate.confidence)))
+        for stage, ms in estimate.latency_ms.items():
+            rec.log(f"latency_ms/{stage}", rr.Scalars(float(ms)))
+        if estimate.lost:
+            rec.log("events", rr.TextLog(f"{frame.name}: lost", level="WARN"))
+        self.count += 1
+
+    def close(self) -> None:
+        self.rec.flush()
+        self.rec.disconnect()
+
+    def describe(self) -> dict:
+        return {"rerun": None if self.save is None else str(self.save), "frames": self.count}
