@@ -32,9 +32,9 @@ def _track(tiny_run, tiny_collection, tmp_path, *extra):
 
 
 def test_a_track_is_written_as_a_ros_bag_and_a_rerun_recording_read_back(tiny_run, tiny_collection, tmp_path):
+    from rerun.chunk import RrdReader
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
-    from rerun.chunk import RrdReader
 
     bag, rrd = tmp_path / "bag", tmp_path / "track.rrd"
     result, out = _track(tiny_run, tiny_collection, tmp_path, "--ros-bag", str(bag), "--rerun-save", str(rrd))
