@@ -558,13 +558,22 @@ def import_folder_cmd(
     out: Path = typer.Argument(..., help="New dataset folder to write."),
     object_name: str = typer.Option("object", "--object", help="Name of the object."),
     seed: int = typer.Option(0, help="Seed of the 75/10/15 split of rows without a split."),
+    plan: Path | None = typer.Option(
+        None,
+        help="A folder of `mfpose collect plan` with each round's D filled in: POSES then has "
+        "image,object,round,ee_x..ee_qw (E per image) and labels are computed from E, D and O.",
+    ),
 ) -> None:
-    """Import a folder of images with a table of their label poses."""
+    """Import a folder of images with a table of their label poses (or of their E, with --plan)."""
     from mfpose.data.importers import ImporterError
     from mfpose.data.importers.folder import import_folder
+    from mfpose.data.importers.planned import import_planned
 
     try:
-        s = import_folder(images, poses, out, object_name=object_name, seed=seed)
+        if plan is not None:
+            s = import_planned(plan, images, poses, out, seed=seed)
+        else:
+            s = import_folder(images, poses, out, object_name=object_name, seed=seed)
     except ImporterError as e:
         fail(str(e))
     _import_report(s, out)

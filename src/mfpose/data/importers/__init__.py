@@ -3,6 +3,8 @@
 - :mod:`.bop` — one object of a BOP scene (``scene_gt.json``, ``scene_camera.json``, ``rgb/``).
 - :mod:`.rosbag` — ROS 1 / ROS 2 bags: an image topic plus a pose or TF stream, rounds marked by the user.
 - :mod:`.folder` — a plain folder of images with a CSV (or JSON) of poses.
+- :mod:`.planned` — images taken at the targets of ``mfpose collect plan`` by your own motion stack, with E per
+  image and D per round.
 
 Every importer validates all of its input before it writes anything and raises :class:`ImporterError`
 with one sentence naming the file and the problem; it writes the images first and the manifests last

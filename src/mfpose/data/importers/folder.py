@@ -32,8 +32,9 @@ POSE_KEYS = ("x", "y", "z", "qx", "qy", "qz", "qw")
 REQUIRED = ("image", *POSE_KEYS)
 
 
-def read_pose_table(path: str | Path) -> list[dict[str, str]]:
-    """Rows of a CSV (or ``.json`` list of objects) as dicts of strings; :class:`ImporterError` if unreadable."""
+def read_pose_table(path: str | Path, required: tuple[str, ...] = REQUIRED) -> list[dict[str, str]]:
+    """Rows of a CSV (or ``.json`` list of objects) as dicts of strings, with the ``required`` columns;
+    :class:`ImporterError` if unreadable."""
     path = Path(path)
     if not path.is_file():
         raise ImporterError(f"{path}: pose table is missing")
@@ -43,7 +44,7 @@ def read_pose_table(path: str | Path) -> list[dict[str, str]]:
         except (json.JSONDecodeError, UnicodeDecodeError) as e:
             raise ImporterError(f"{path}: not valid JSON ({e})") from None
         if not isinstance(doc, list) or not all(isinstance(r, dict) for r in doc):
-            raise ImporterError(f"{path}: expected a JSON list of objects with keys {', '.join(REQUIRED)}")
+            raise ImporterError(f"{path}: expected a JSON list of objects with keys {', '.join(required)}")
         rows = [{k: "" if v is None else str(v) for k, v in r.items()} for r in doc]
         header = sorted({k for r in rows for k in r})
     else:
@@ -54,11 +55,11 @@ def read_pose_table(path: str | Path) -> list[dict[str, str]]:
                 rows = [{(k or "").strip(): (v or "").strip() for k, v in r.items()} for r in reader]
         except (UnicodeDecodeError, csv.Error) as e:
             raise ImporterError(f"{path}: not a readable CSV ({e})") from None
-    missing = [c for c in REQUIRED if c not in header]
+    missing = [c for c in required if c not in header]
     if missing:
         raise ImporterError(
             f"{path}: missing column{'s' if len(missing) > 1 else ''} {', '.join(missing)} "
-            f"(needs {', '.join(REQUIRED)}; optional round, split, environment)"
+            f"(needs {', '.join(required)})"
         )
     if not rows:
         raise ImporterError(f"{path}: no rows")
