@@ -47,7 +47,9 @@ err = Console(stderr=True, soft_wrap=True)  # one sentence stays one line, for p
 
 def fail(message: str, code: int = 1) -> None:
     """Print one clear sentence and exit non-zero (no traceback for bad input)."""
-    err.print(f"[bold red]error:[/] {message}", highlight=False)
+    from rich.markup import escape
+
+    err.print(f"[bold red]error:[/] {escape(message)}", highlight=False)  # a message's [brackets] are text
     raise typer.Exit(code)
 
 
@@ -211,7 +213,7 @@ def _operator(yes: bool):
 
     def ask(message: str) -> None:
         if yes:
-            console.print(f"[operator] {message} (--yes: going on)", highlight=False)
+            console.print(f"operator: {message} (--yes: going on)", highlight=False, markup=False)
             return
         typer.prompt(
             f"{message} Press Enter when done (Ctrl-C stops; the round is redone on resume)",

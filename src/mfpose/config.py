@@ -159,6 +159,11 @@ class CollectConfig(_Settings):
         super().__post_init__()
         if not self.objects:
             raise ValueError("collect setting objects is empty: name at least one object")
+        for name in self.objects:  # names become folders (images/<object>/...): plain names only
+            if not name or name == "noclass" or not all(c.isalnum() or c in "_-" for c in name):
+                raise ValueError(
+                    f"collect setting objects: {name!r} is not an object name (letters, digits, _ and -; not noclass)"
+                )
         self.grid_shape  # noqa: B018  (validates the grid)
 
     @property

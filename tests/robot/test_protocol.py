@@ -182,3 +182,17 @@ def test_ur_poses_round_trip_near_half_turns():
         pose = np.array([0.1, -0.2, 0.3, *q])
         back = from_ur(to_ur(pose))
         assert np.allclose(back[:3], pose[:3]) and rotation_error_deg(back[3:], pose[3:]) < 1e-6
+
+
+def test_the_cli_prompts_the_operator_before_each_round(rig, tmp_path):
+    args = ["collect", "robot", str(tmp_path / "d"), "--robot", "mfpose.robot.adapters.ur:URArm"]
+    args += ["--robot-option", "host=h", "--robot-option", f"origin={ORIGIN}", "--robot-option", "gripper_pin=1"]
+    args += ["--camera", "mfpose_test_fakes:FakeCamera", "--grid", "2x1"]
+    result = runner.invoke(
+        app, [*args, "--objects", "mug"], input="\n" * 10
+    )  # Enter at every prompt: 6 set-ups, 4 hand-guided grasps
+    assert result.exit_code == 0, result.output
+    assert result.output.count("Round ") == 6 and result.output.count("Guide the gripper") == 4
+    assert "wrote 12 frames" in result.output
+    result = runner.invoke(app, [*args, "--yes", "--objects", "../up"])  # names become folders
+    assert result.exit_code == 1 and "'../up' is not an object name" in result.output
