@@ -103,10 +103,10 @@ class Arm:
 
     def start_round(self, plan, rng) -> None:
         self.plan = plan
-        self._gripper(False)
 
     def grasp(self, plan, ask: Callable[[str], None]) -> np.ndarray | None:
         self.ask = ask
+        self._gripper(False)  # open before approaching the object
         if plan.object == NOCLASS:
             return None
         pose = self.grasps.get(plan.object, {}).get(plan.grasp)

@@ -222,14 +222,17 @@ class RerunOutput:
         self.rr, self.camera, self.object_name, self.count = rr, camera, object_name, 0
         self.save = None if save is None else Path(save)
         self.rec = rr.RecordingStream("mfpose_track")
-        if self.save is not None:
-            self.save.parent.mkdir(parents=True, exist_ok=True)
-            self.rec.save(str(self.save))
+        sinks = []
         if spawn:
             try:
-                self.rec.spawn(connect=self.save is None)
+                self.rec.spawn(connect=False)
             except Exception as e:  # no viewer binary or no display
                 raise OutputError(f"--rerun: the Rerun viewer cannot be started ({e}); use --rerun-save FILE") from None
+            sinks.append(rr.GrpcSink())  # the spawned viewer's default address
+        if self.save is not None:
+            self.save.parent.mkdir(parents=True, exist_ok=True)
+            sinks.append(rr.FileSink(str(self.save)))
+        self.rec.set_sinks(*sinks)
         if camera is not None:
             h, w = camera.image_size
             c2r = camera.camera_to_robot
