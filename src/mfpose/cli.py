@@ -1301,9 +1301,12 @@ def track_cmd(
     run: Path = typer.Argument(
         ..., help="Run folder (Regressor at RUN/ or RUN/regressor/; RUN/segmenter/, RUN/labeler/ when present)."
     ),
-    source: str = typer.Argument(
-        ..., help="Folder of images, video file, camera index, dataset folder (or DATA:SPLIT), or a split with --data."
+    source: str | None = typer.Argument(
+        None,
+        help="Folder of images, video file, camera (opencv:INDEX, INDEX, realsense[:SERIAL]), dataset folder "
+        "(or DATA:SPLIT), or a split with --data.",
     ),
+    source_option: str | None = typer.Option(None, "--source", help="SOURCE, given as an option instead."),
     out: Path = typer.Option(..., "--out", help="Per-frame CSV to write; the summary goes beside it (.summary.json)."),
     overlay: Path | None = typer.Option(None, help="Overlays: a folder of images, or a video file (.mp4)."),
     filter_name: Literal["none", "slerp", "cv"] = typer.Option(
@@ -1345,6 +1348,7 @@ def track_cmd(
         None, help="Write the track as a ROS 2 bag in this new folder (pose, tf, confidence, lost, overlay)."
     ),
     rosbridge: str | None = typer.Option(None, help="HOST:PORT of a rosbridge server to publish the same topics to."),
+    ros_version: int = typer.Option(2, help="With --rosbridge: the ROS behind it, 1 or 2 (their time stamps differ)."),
     rerun: bool = typer.Option(False, "--rerun", help="Spawn the Rerun viewer and log image, mask, pose, latency."),
     rerun_save: Path | None = typer.Option(None, help="Record the Rerun log to this .rrd file."),
     camera_frame: str = typer.Option("camera", help="ROS frame id of the camera's optical frame."),
@@ -1359,6 +1363,9 @@ def track_cmd(
     from mfpose.tracker.track import summary_path, track
 
     _set_threads(threads)
+    if (source is None) == (source_option is None):
+        fail("give the SOURCE to track once: as the argument after RUN, or as --source")
+    source = source or source_option
     if data is not None and source in SPLITS:
         source = f"{data}:{source}"
     try:
@@ -1375,7 +1382,9 @@ def track_cmd(
             if size is None:
                 fail("an exported runtime is traced at one image size: give --image-size HxW")
             tracker = exported_tracker(tracker, out.parent / f"{out.stem}_{runtime}", size, runtime)
-        outputs = _track_outputs(tracker, src, ros_bag, rosbridge, rerun, rerun_save, camera_frame, robot_frame)
+        outputs = _track_outputs(
+            tracker, src, ros_bag, rosbridge, ros_version, rerun, rerun_save, camera_frame, robot_frame
+        )
         s = track(
             tracker,
             src,
@@ -1403,7 +1412,9 @@ def track_cmd(
         )
 
 
-def _track_outputs(tracker, source, ros_bag, rosbridge, rerun, rerun_save, camera_frame, robot_frame) -> list:
+def _track_outputs(
+    tracker, source, ros_bag, rosbridge, ros_version, rerun, rerun_save, camera_frame, robot_frame
+) -> list:
     """The outputs asked for, opened now so that a bad one fails before tracking starts."""
     from mfpose.tracker.outputs import Frames, Published, RerunOutput, RosBagOutput, RosbridgeOutput
     from mfpose.tracker.track import camera_for
@@ -1415,7 +1426,7 @@ def _track_outputs(tracker, source, ros_bag, rosbridge, rerun, rerun_save, camer
         if ros_bag is not None:
             outputs.append(RosBagOutput(ros_bag, Published(frames, camera, name)))
         if rosbridge is not None:
-            outputs.append(RosbridgeOutput(rosbridge, Published(frames, camera, name)))
+            outputs.append(RosbridgeOutput(rosbridge, Published(frames, camera, name), ros_version))
         if rerun or rerun_save is not None:
             outputs.append(RerunOutput(camera, name, spawn=rerun, save=rerun_save))
     except BaseException:

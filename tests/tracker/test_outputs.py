@@ -70,9 +70,9 @@ def test_a_track_is_written_as_a_ros_bag_and_a_rerun_recording_read_back(tiny_ru
 def test_the_track_is_published_to_rosbridge(tiny_run, tiny_collection, tmp_path):
     server = _fake_rosbridge()
     try:
-        result, _ = _track(
-            tiny_run, tiny_collection, tmp_path, "--rosbridge", f"127.0.0.1:{server.port}", "--max-frames", "4"
-        )
+        args = ["track", str(tiny_run), "--source", f"{tiny_collection.root}:test2", "--out", str(tmp_path / "p.csv")]
+        args += ["--rosbridge", f"127.0.0.1:{server.port}", "--ros-version", "1", "--max-frames", "4", "--threads", "1"]
+        result = runner.invoke(app, args)
         assert result.exit_code == 0, result.output
         deadline = time.time() + 10
         while sum(o.get("op") == "publish" and o["topic"] == "/mfpose/pose" for o in server.ops) < 4:
@@ -84,6 +84,9 @@ def test_the_track_is_published_to_rosbridge(tiny_run, tiny_collection, tmp_path
     assert advertised["/mfpose/pose"] == "geometry_msgs/PoseStamped" and advertised["/tf"] == "tf2_msgs/TFMessage"
     pose = next(o["msg"] for o in server.ops if o.get("op") == "publish" and o["topic"] == "/mfpose/pose")
     assert pose["header"]["frame_id"] == "camera" and set(pose["pose"]["orientation"]) == {"x", "y", "z", "w"}
+    assert set(pose["header"]["stamp"]) == {"secs", "nsecs"}  # ROS 1's names; ROS 2 has sec / nanosec
+    both = runner.invoke(app, [*args[:2], "test2", *args[2:]])
+    assert both.exit_code == 1 and "give the SOURCE to track once" in both.output
 
 
 def test_unreachable_rosbridge_and_an_existing_bag_are_refused_in_one_sentence(tiny_run, tiny_collection, tmp_path):

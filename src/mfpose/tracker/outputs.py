@@ -174,16 +174,28 @@ class RosBagOutput:
         return {"ros_bag": str(self.folder), "frames": self.count}
 
 
+def ros1_message(msg):
+    """A ROS 2 message dict as ROS 1 has it: time stamps ``secs`` / ``nsecs`` (headers' ``seq`` is optional)."""
+    if isinstance(msg, dict):
+        renamed = {"sec": "secs", "nanosec": "nsecs"}
+        return {renamed.get(k, k): ros1_message(v) for k, v in msg.items()}
+    if isinstance(msg, list):
+        return [ros1_message(v) for v in msg]
+    return msg
+
+
 class RosbridgeOutput:
     """Publishes the topics of :class:`Published` to a ROS 1 or 2 system through rosbridge (``roslibpy``)."""
 
-    def __init__(self, address: str, published: Published, timeout_s: float = 5.0):
+    def __init__(self, address: str, published: Published, ros_version: int = 2, timeout_s: float = 5.0):
         roslibpy = _require("roslibpy", "--rosbridge", "ros")
 
         host, _, port = address.rpartition(":")
         if not host or not port.isdigit():
             raise OutputError(f"--rosbridge {address!r} must be HOST:PORT, e.g. localhost:9090")
-        self.address, self.published, self.count = address, published, 0
+        if ros_version not in (1, 2):
+            raise OutputError(f"--ros-version {ros_version}: rosbridge speaks to ROS 1 or 2")
+        self.address, self.published, self.count, self.ros_version = address, published, 0, ros_version
         self.ros = roslibpy.Ros(host=host, port=int(port))
         try:
             self.ros.run(timeout=timeout_s)
@@ -202,7 +214,7 @@ class RosbridgeOutput:
                 self.topics[topic].advertise()
             if "data" in msg and isinstance(msg["data"], bytes):  # rosbridge sends uint8[] as base64
                 msg = {**msg, "data": base64.b64encode(msg["data"]).decode()}
-            self.topics[topic].publish(self.roslibpy.Message(msg))
+            self.topics[topic].publish(self.roslibpy.Message(ros1_message(msg) if self.ros_version == 1 else msg))
         self.count += 1
 
     def close(self) -> None:
