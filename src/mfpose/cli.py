@@ -133,6 +133,15 @@ CAMERA_OPTION = typer.Option(
 CAMERA_OPTIONS_OPTION = typer.Option(
     None, "--camera-option", help="NAME=VALUE for the camera (calibration=FILE with K and camera_to_robot, ...)."
 )
+TRAINING_GRASPS_OPTION = typer.Option(
+    None, help="Distinct grasps over the training rounds (default 2; test2's grasp is never one)."
+)
+TRAINING_ENVIRONMENTS_OPTION = typer.Option(
+    None, help="Training settings: the wall and up to 4 turned, re-textured variants (default 1; never the room)."
+)
+TARGETS_PER_ROUND_OPTION = typer.Option(
+    None, help="A seeded subset of the grid's targets per training round, to hold the robot time (default all)."
+)
 WORKSPACE_OPTION = typer.Option(
     None, help="xmin,xmax,ymin,ymax,zmin,zmax (m, robot frame): refuse targets outside this box."
 )
@@ -157,6 +166,9 @@ def collect_sim_cmd(
     noise_e_mm: float | None = typer.Option(None, help="Std of the recorded end-effector position noise (mm)."),
     noise_e_deg: float | None = typer.Option(None, help="Std of the recorded end-effector rotation noise (deg)."),
     hz: float | None = HZ_OPTION,
+    training_grasps: int | None = TRAINING_GRASPS_OPTION,
+    training_environments: int | None = TRAINING_ENVIRONMENTS_OPTION,
+    targets_per_round: int | None = TARGETS_PER_ROUND_OPTION,
     workers: int | None = typer.Option(None, min=1, help="Parallel simulator processes (default: one per CPU core)."),
 ) -> None:
     """Simulate the thesis' collection protocol with a Panda arm and write a dataset (resumable)."""
@@ -177,6 +189,9 @@ def collect_sim_cmd(
             noise_e_mm=noise_e_mm,
             noise_e_deg=noise_e_deg,
             hz=hz,
+            training_grasps=training_grasps,
+            training_environments=training_environments,
+            targets_per_round=targets_per_round,
         )
         with writing(out):
             ds = collect_sim(cfg, out, workers=workers)
@@ -238,6 +253,9 @@ def collect_robot_cmd(
     grid: str | None = GRID_OPTION,
     rotation_range: float | None = ROTATION_RANGE_OPTION,
     hz: float | None = HZ_OPTION,
+    training_grasps: int | None = TRAINING_GRASPS_OPTION,
+    training_environments: int | None = TRAINING_ENVIRONMENTS_OPTION,
+    targets_per_round: int | None = TARGETS_PER_ROUND_OPTION,
     workspace: str | None = WORKSPACE_OPTION,
     dry_run: bool = typer.Option(
         False, "--dry-run", help="Print the plan and plot the targets to OUT/plan/; connect to nothing, move nothing."
@@ -251,7 +269,15 @@ def collect_robot_cmd(
 
     try:
         cfg = _collect_config(
-            objects=objects, image_size=image_size, seed=seed, grid=grid, rotation_range_deg=rotation_range, hz=hz
+            objects=objects,
+            image_size=image_size,
+            seed=seed,
+            grid=grid,
+            rotation_range_deg=rotation_range,
+            hz=hz,
+            training_grasps=training_grasps,
+            training_environments=training_environments,
+            targets_per_round=targets_per_round,
         )
         hardware = _hardware(robot, robot_option, camera, camera_option)
         box = None if workspace is None else Workspace.parse(workspace)
@@ -272,7 +298,7 @@ def _write_plan(out: Path, cfg: CollectConfig, hardware, box) -> None:
     from mfpose.robot.protocol import plan_rounds
 
     setup = StaticSetup(cfg, hardware)
-    plans = plan_rounds(cfg.objects, setup.grasp_names)
+    plans = plan_rounds(cfg.objects, setup.grasp_names, cfg.training_grasps, cfg.training_environments)
     with writing(out):
         doc = write_plan(out, cfg, setup.camera, plans, setup.origins, box)
     t = Table("object", "round", "setting", "grasp", "split", title="Plan")
@@ -293,6 +319,8 @@ def collect_plan_cmd(
     seed: int | None = SEED_OPTION,
     grid: str | None = GRID_OPTION,
     rotation_range: float | None = ROTATION_RANGE_OPTION,
+    training_grasps: int | None = TRAINING_GRASPS_OPTION,
+    training_environments: int | None = TRAINING_ENVIRONMENTS_OPTION,
     workspace: str | None = WORKSPACE_OPTION,
 ) -> None:
     """Write the protocol's targets (per round, robot frame) for your own motion stack; moves nothing."""
@@ -301,7 +329,13 @@ def collect_plan_cmd(
 
     try:
         cfg = _collect_config(
-            objects=objects, image_size=image_size, seed=seed, grid=grid, rotation_range_deg=rotation_range
+            objects=objects,
+            image_size=image_size,
+            seed=seed,
+            grid=grid,
+            rotation_range_deg=rotation_range,
+            training_grasps=training_grasps,
+            training_environments=training_environments,
         )
         box = None if workspace is None else Workspace.parse(workspace)
         _write_plan(out, cfg, _hardware(robot, robot_option, None, camera_option), box)
@@ -642,6 +676,9 @@ def regress_train(
         None, help="An earlier base layer for the orientation sibling, e.g. stride8."
     ),
     dropout: float | None = typer.Option(None, help="Dropout probability of both siblings (thesis: 0.25)."),
+    rotate_deg: float | None = typer.Option(
+        None, help="Turn each augmented copy about the principal point by up to this many degrees, labels exactly."
+    ),
     orientation_init: OrientationInit | None = typer.Option(
         None,
         case_sensitive=False,
@@ -680,6 +717,7 @@ def regress_train(
             crop_extent=crop_extent,
             orientation_end=orientation_end,
             dropout=dropout,
+            rotate_deg=rotate_deg,
             orientation_init=orientation_init,
             seed=seed,
             threads=threads,

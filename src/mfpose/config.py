@@ -135,6 +135,12 @@ class CollectConfig(_Settings):
     rotations around the nominal "presenting" orientation. Noise is the standard deviation of a
     Gaussian on position (mm) and on a rotation vector (deg). ``hz > 0`` records continuously while
     moving at ``joint_speed`` rad/s, instead of one frame per reached target.
+
+    Varied training rounds (thesis §5.3.1): ``training_grasps`` distinct grasps and
+    ``training_environments`` settings (the wall and turned, re-textured variants of it; never the
+    room) over ``max(training_grasps, training_environments)`` training rounds per object, each visiting
+    a seeded ``targets_per_round`` of the grid's targets (all by default), so the robot time can be held
+    equal; test2 and test2_bg rounds keep the whole grid. The defaults are the thesis' two rounds.
     """
 
     objects: list[str] = field(default_factory=lambda: ["mug", "pitcher", "remote"])
@@ -152,6 +158,9 @@ class CollectConfig(_Settings):
     joint_speed: Positive = 1.0
     split_fractions: tuple[float, float, float] = (0.75, 0.10, 0.15)
     jpeg_quality: Annotated[int, Range(1, 100)] = 95
+    training_grasps: Annotated[int, Range(1, 7)] = 2
+    training_environments: Annotated[int, Range(1, 5)] = 1
+    targets_per_round: Annotated[int, Range(1)] | None = None
 
     KIND = "collect"
 
@@ -355,6 +364,9 @@ class RegressorConfig(_Settings):
     orientation_crop: Natural = 0  # > 0: the orientation sibling sees an object-centred crop of this many pixels
     crop_extent: Positive = 0.30  # the crop's width in metres at the object's depth
     crop_jitter: NonNegative = 0.10  # training: shift/scale of the crop window, as a fraction of it
+    # > 0: turn each augmented copy about the principal point by up to this many degrees, its label
+    # with it (exact: a roll of the camera; data.augment.rotate_in_plane)
+    rotate_deg: Annotated[float, Range(0, 180)] = 0.0
     checkpoint_every: Count = 250
     seed: int = 0
     threads: Count = 2

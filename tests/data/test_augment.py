@@ -23,3 +23,45 @@ def test_masks_move_with_their_images_and_the_draws_are_seeded():
     assert ((x[:, 0] > 0.5).long() == y).float().mean() > 0.98  # bilinear and nearest differ on edges
     x2, y2 = scale_pad_crop(images, torch.Generator().manual_seed(1), (0.7, 1.3), 0.2, 0.0, mirror=True, masks=masks)
     assert torch.equal(x, x2) and torch.equal(y, y2)
+
+
+def test_an_in_plane_rotation_moves_the_label_where_the_rotated_image_has_the_object(tiny_collection):
+    """Project the object's surface with the rotated label: the points land on the rotated true mask
+    (as often as the unrotated label's land on the unrotated mask), and with the opposite turn they do not."""
+    import numpy as np
+
+    from mfpose.data.augment import rotate_in_plane
+    from mfpose.data.ground_truth import load_gt_mask
+    from mfpose.geometry import pose_compose, pose_inverse, project_points, quat_rotate
+    from mfpose.model.evaluate import reference
+
+    ds = tiny_collection
+    h, w = ds.image_size
+    points = {o: reference(ds, o).surface(400)[0] for o in ("mug", "remote")}
+
+    def hits(label_to_cam, label, obj, mask):
+        pose = pose_compose(label_to_cam, label)
+        u, v = project_points(quat_rotate(pose[3:], points[obj]) + pose[:3], ds.K).T.round().astype(int)
+        ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        return ok.sum(), (mask[v[ok], u[ok]] > 0.5).mean() if ok.any() else 0.0
+
+    def off_centre(f):  # px from the principal point: there a wrong turn moves the object off its mask
+        c = pose_compose(pose_compose(pose_inverse(ds.camera_to_robot), ds.origin_pose(f.object)), f.pose)
+        return np.linalg.norm(project_points(c[:3], ds.K) - ds.K[:2, 2])
+
+    candidates = [f for f in ds.select(objects=["mug", "remote"]) if load_gt_mask(ds.root, f).sum() > 40]
+    frames = [f for f in candidates if off_centre(f) > 12][:6]
+    assert len(frames) == 6
+    masks = torch.tensor(np.stack([load_gt_mask(ds.root, f) for f in frames]), dtype=torch.float32)
+    A = np.stack([pose_compose(pose_inverse(ds.camera_to_robot), ds.origin_pose(f.object)) for f in frames])
+    labels = torch.tensor(np.stack([f.pose for f in frames]))
+    images = masks[:, None].repeat(1, 3, 1, 1)
+    for angle in (50.0, -120.0, 180.0):
+        turned, new = rotate_in_plane(images, labels, torch.tensor(A), ds.K, torch.full((6,), angle))
+        _, back = rotate_in_plane(images, labels, torch.tensor(A), ds.K, torch.full((6,), -angle))
+        for i, f in enumerate(frames):
+            base = hits(A[i], f.pose, f.object, masks[i].numpy())[1]
+            n, rotated = hits(A[i], new[i].numpy(), f.object, turned[i, 0].numpy())
+            assert n > 40 and rotated > base - 0.1, (angle, f.frame_id, base, rotated)
+            if abs(angle) < 180:  # the other way round misses
+                assert hits(A[i], back[i].numpy(), f.object, turned[i, 0].numpy())[1] < 0.5

@@ -1,4 +1,5 @@
-"""The augmentations of the three trainers (thesis §4.3): colour; random scale + pad-crop + mirror; pasting.
+"""The augmentations of the three trainers (thesis §4.3): colour; random scale + pad-crop + mirror; pasting;
+and the label-exact in-plane rotation (:func:`rotate_in_plane`).
 
 Images are float tensors in ``[0, 1]``, ``(B, 3, H, W)``. Every random transform takes a
 ``torch.Generator`` so that a run is reproducible from its seed, and a resumed run continues the
@@ -104,4 +105,60 @@ def paste_on_backgrounds(
     return images * masks + crops * (1 - masks)
 
 
-__all__ = ["colour_jitter", "scale_pad_crop", "paste_on_backgrounds"]
+def rotate_in_plane(
+    images: torch.Tensor,
+    labels: torch.Tensor,
+    label_to_camera: torch.Tensor,
+    K,
+    angles_deg: torch.Tensor,
+    fill: float = 0.0,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Images turned about the principal point and their labels with them, exactly.
+
+    Turning an image by θ (counter-clockwise as seen) about the principal point is what the image
+    would have been had the camera rolled by -θ about its optical axis (with square pixels, ``fx ==
+    fy``): every point of the scene moves by ``R = Rz(-θ)`` in the camera frame. The object's pose in
+    the camera ``A ∘ L`` (``A = label_to_camera = inverse(camera_to_robot) ∘ O``, ``L`` the label)
+    becomes ``R ∘ A ∘ L``, so the label becomes ``A⁻¹ ∘ R ∘ A ∘ L``. (A mirrored image is *not* exact:
+    it is the view of a mirrored object, a rotation of none.)
+
+    ``images`` ``(B, 3, H, W)`` in ``[0, 1]``; ``labels`` and ``label_to_camera`` ``(B, 7)``; ``K`` the
+    intrinsics ``(3, 3)`` at this ``H x W``; ``angles_deg`` ``(B,)``; corners filled with ``fill``.
+    Returns ``(images, labels)``.
+
+    >>> L = torch.tensor([[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]]); A = torch.tensor([[0.0, 0.0, 1.0, 0, 0, 0, 1]])
+    >>> K = [[10.0, 0, 4], [0, 10.0, 4], [0, 0, 1]]
+    >>> _, L2 = rotate_in_plane(torch.zeros(1, 3, 8, 8), L, A, K, torch.tensor([90.0]))
+    >>> [round(float(v), 3) for v in L2[0, 3:]]  # a quarter turn about the camera's z axis
+    [0.0, 0.0, -0.707, 0.707]
+    """
+    from torchvision.transforms.v2 import InterpolationMode
+    from torchvision.transforms.v2 import functional as TF
+
+    from mfpose.geometry import pose_compose, pose_inverse
+
+    K = torch.as_tensor(K, dtype=torch.float64)
+    if abs(float(K[0, 0] - K[1, 1])) > 1e-6 * float(K[0, 0]):
+        raise ValueError(
+            f"an in-plane rotation is exact only with square pixels; this camera has fx {K[0, 0]:.3f}, fy {K[1, 1]:.3f}"
+        )
+    centre = [float(K[0, 2]), float(K[1, 2])]
+    out = (
+        torch.stack(
+            [
+                TF.rotate(img, float(a), interpolation=InterpolationMode.BILINEAR, center=centre, fill=fill)
+                for img, a in zip(images, angles_deg)
+            ]
+        )
+        if len(images)
+        else images
+    )
+    half = torch.deg2rad(-angles_deg.double()) / 2
+    R = torch.zeros(len(angles_deg), 7, dtype=torch.float64)
+    R[:, 5], R[:, 6] = torch.sin(half), torch.cos(half)
+    A = label_to_camera.double()
+    new = pose_compose(pose_inverse(A), pose_compose(R, pose_compose(A, labels.double())))
+    return out, new.to(labels.dtype)
+
+
+__all__ = ["colour_jitter", "scale_pad_crop", "paste_on_backgrounds", "rotate_in_plane"]

@@ -60,6 +60,19 @@ def validate_dataset(root: str | Path, check_images: bool = True) -> list[str]:
                     f"{root / 'frames.csv'}: round {r.round} of {r.object!r} has {present} frames, "
                     f"rounds.json says {expected} (a cut or edited frames.csv?)"
                 )
+    split_of = {key: fs[0].split for key, fs in round_frames.items()}
+    for r in rounds:  # test2's grasp must be new: no training round of the object may use it
+        if r.grasp and split_of.get((r.object, r.round)) == "test2":
+            seen = [
+                t.round
+                for t in rounds
+                if t.object == r.object and t.grasp == r.grasp and split_of.get((t.object, t.round)) in TRAINING_SPLITS
+            ]
+            if seen:
+                problems.append(
+                    f"{root / 'rounds.json'}: test2's grasp {r.grasp!r} of {r.object!r} is also trained on "
+                    f"(round {seen[0]}); test2 must be a new grasp"
+                )
     train_envs = {f.environment for f in frames if f.split in TRAINING_SPLITS}
     for split in NEW_ENVIRONMENT_SPLITS:
         leaked = train_envs & {f.environment for f in frames if f.split == split}

@@ -21,7 +21,7 @@ import torch
 from torch import nn
 
 from mfpose.config import RegressorConfig
-from mfpose.data.augment import colour_jitter, paste_on_backgrounds, scale_pad_crop
+from mfpose.data.augment import colour_jitter, paste_on_backgrounds, rotate_in_plane, scale_pad_crop
 from mfpose.data.dataset import NOCLASS, Dataset, Frame
 from mfpose.data.images import load_float_images
 from mfpose.data.masks import read_mask
@@ -141,17 +141,33 @@ class _Siblings(nn.Module):
 
 
 def augmented_features(
-    model, images: torch.Tensor, gen: torch.Generator, crop=None, paste=None, batch: int | None = None
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Base features of one augmented copy of ``images``, for the position and the orientation sibling.
+    model,
+    images: torch.Tensor,
+    labels: torch.Tensor,
+    gen: torch.Generator,
+    crop=None,
+    paste=None,
+    batch: int | None = None,
+    rotation=None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Base features of one augmented copy of ``images`` for the position and the orientation sibling,
+    and the copy's ``labels`` ``(B, 7)``.
 
     Pasted on a photo when ``paste = (masks, backgrounds)`` (:func:`paste_on_backgrounds`), colour
-    jitter for both siblings, then :func:`orientation_view` for the orientation one; the base runs on
-    ``batch`` images at a time (``None``: all at once).
+    jitter for both siblings; with ``rotation = (max_deg, label_to_camera (B, 7), K, fill)`` turned
+    about the principal point by up to ``max_deg`` and the labels with it (:func:`rotate_in_plane`,
+    exact); then :func:`orientation_view` for the orientation one. The base runs on ``batch`` images at
+    a time (``None``: all at once).
     """
     coloured = colour_jitter(images if paste is None else paste_on_backgrounds(images, *paste, gen), gen)
+    if rotation is not None:
+        max_deg, label_to_camera, K, fill = rotation
+        angles = (torch.rand(len(images), generator=gen) * 2 - 1) * max_deg
+        coloured, labels = rotate_in_plane(coloured, labels, label_to_camera, K, angles, fill)
+        if crop is not None:  # the crop follows the object to where the turn put it
+            crop = (crop[0], labels[:, :3].numpy(), crop[2])
     f_pos = _in_batches(model.base, coloured, batch)
-    return f_pos, _in_batches(model.orientation_features, orientation_view(coloured, gen, crop), batch)
+    return f_pos, _in_batches(model.orientation_features, orientation_view(coloured, gen, crop), batch), labels
 
 
 def _in_batches(extract, images: torch.Tensor, batch: int | None) -> torch.Tensor:
@@ -173,22 +189,48 @@ def orientation_view(images: torch.Tensor, gen: torch.Generator, crop: tuple | N
 
 
 def augmented_feature_cache(
-    model, images: torch.Tensor, copies: int, gen: torch.Generator, crop=None, progress=None, paste=None
+    model,
+    images: torch.Tensor,
+    labels: torch.Tensor,
+    copies: int,
+    gen: torch.Generator,
+    crop=None,
+    progress=None,
+    paste=None,
+    rotation=None,
 ):
     """Base features of ``copies`` augmented versions of each image (:func:`augmented_features`):
-    ``(copies, N, C, h, w)`` twice, float16."""
-    f_pos, f_ori = [], []
+    ``(copies, N, C, h, w)`` twice, float16, and the copies' labels ``(copies, N, 7)``."""
+    f_pos, f_ori, f_labels = [], [], []
     for _ in range(copies):
         with torch.no_grad():
-            pos, ori = augmented_features(model, images, gen, crop, paste, batch=16)
+            pos, ori, lab = augmented_features(model, images, labels, gen, crop, paste, batch=16, rotation=rotation)
         f_pos.append(pos.half())
         f_ori.append(ori.half())
+        f_labels.append(lab)
         if progress:
             progress()
-    return torch.stack(f_pos), torch.stack(f_ori)
+    return torch.stack(f_pos), torch.stack(f_ori), torch.stack(f_labels)
 
 
 # ----------------------------------------------------------------------------- training
+
+
+def in_plane_rotation(ds: Dataset, frames: list, size: tuple[int, int], cfg: RegressorConfig):
+    """``(max_deg, label_to_camera (N, 7), K at size, fill)`` for :func:`augmented_features`; the label is
+    mapped through the dataset's camera model, so a dataset without one is refused."""
+    from mfpose.geometry import pose_compose, pose_inverse
+
+    origins = {f.object: ds.origin_pose(f.object) for f in frames}
+    if ds.K is None or ds.camera_to_robot is None or any(o is None for o in origins.values()):
+        raise RegressorError(
+            f"{ds.root}: --rotate-deg needs the dataset's camera model (K, camera_to_robot, origin poses) "
+            "to turn the labels with the images"
+        )
+    to_cam = {o: pose_compose(pose_inverse(ds.camera_to_robot), origin) for o, origin in origins.items()}
+    label_to_camera = torch.tensor(np.stack([to_cam[f.object] for f in frames]), dtype=torch.float32)
+    K = np.diag([size[1] / ds.image_size[1], size[0] / ds.image_size[0], 1.0]) @ ds.K
+    return cfg.rotate_deg, label_to_camera, K, 0.5 if cfg.input == "raw" else 0.0
 
 
 def _save_checkpoint(path: Path, model, opt, step, gen, cfg, norm, cropper) -> None:
@@ -264,7 +306,7 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
     if cfg.paste_backgrounds and step < cfg.iterations:
         paste = (object_masks([train[i] for i in shard], images, cfg), load_backgrounds(cfg.paste_backgrounds, size))
     targets = poses[shard]
-    targets_p = (targets[:, :3] - norm[0]) / norm[1]
+    rotation = None if not cfg.rotate_deg else in_plane_rotation(ds, [train[i] for i in shard], size, cfg)
     cropper = make_cropper(ds, cfg)
     if cropper is not None:
         cropper.jitter = cfg.crop_jitter
@@ -283,20 +325,34 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
             prog.stage("caching base features", cfg.augment_copies)
             cache_gen = torch.Generator().manual_seed(cfg.seed + 2)  # the same cache on every resume
             cache = augmented_feature_cache(
-                model, images, cfg.augment_copies, cache_gen, crop_of(torch.arange(len(shard))), prog.advance, paste
+                model,
+                images,
+                targets,
+                cfg.augment_copies,
+                cache_gen,
+                crop_of(torch.arange(len(shard))),
+                prog.advance,
+                paste,
+                rotation,
             )
 
         def train_step(i: int) -> dict[str, float]:
             idx = torch.randint(0, len(shard), (min(cfg.batch_size, len(shard)),), generator=gen)
             if cache is not None:
                 k = torch.randint(0, cfg.augment_copies, (len(idx),), generator=gen)
-                f_pos, f_ori = cache[0][k, idx].float(), cache[1][k, idx].float()
+                f_pos, f_ori, labels = cache[0][k, idx].float(), cache[1][k, idx].float(), cache[2][k, idx]
             else:
-                f_pos, f_ori = augmented_features(
-                    model, images[idx], gen, crop_of(idx), None if paste is None else (paste[0][idx], paste[1])
+                f_pos, f_ori, labels = augmented_features(
+                    model,
+                    images[idx],
+                    targets[idx],
+                    gen,
+                    crop_of(idx),
+                    None if paste is None else (paste[0][idx], paste[1]),
+                    rotation=None if rotation is None else (rotation[0], rotation[1][idx], *rotation[2:]),
                 )
             pred_p, pred_q = trainer(f_pos, f_ori)
-            lp, lq = pose_loss(cfg.loss, pred_p, pred_q, targets_p[idx], targets[idx, 3:])
+            lp, lq = pose_loss(cfg.loss, pred_p, pred_q, (labels[:, :3] - norm[0]) / norm[1], labels[:, 3:])
             opt.zero_grad(set_to_none=True)
             (lp + lq).backward()
             opt.step()

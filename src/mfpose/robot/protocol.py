@@ -63,25 +63,44 @@ class RoundPlan:
         return f"{self.object}-r{self.round}"
 
 
-def plan_rounds(objects: list[str], grasp_names: Callable[[str], list[str]]) -> list[RoundPlan]:
-    """The rounds of a collection, in the order they are written; ``grasp_names(object)`` gives at least 3."""
+def training_settings(n: int) -> list[str]:
+    """The training settings: the wall, then its turned and re-textured variants ``wall-2``, ``wall-3``, ..."""
+    return ["wall", *(f"wall-{k}" for k in range(2, n + 1))]
+
+
+def plan_rounds(
+    objects: list[str],
+    grasp_names: Callable[[str], list[str]],
+    training_grasps: int = 2,
+    training_environments: int = 1,
+) -> list[RoundPlan]:
+    """The rounds of a collection, in the order they are written.
+
+    ``grasp_names(object)`` lists the robot's grasps: the third is test2's (as in the thesis), the
+    others train. Per object, ``max(training_grasps, training_environments)`` training rounds cycle
+    through the training grasps and settings; then test2 (the room, the test2 grasp) and test2_bg
+    (the room, the first grasp). One noclass round per training setting, and one in the room (test2).
+    """
+    settings = training_settings(training_environments)
     plans = []
     for obj in objects:
         g = list(grasp_names(obj))
-        if len(g) < 3:
-            raise RobotError(f"the protocol needs 3 grasps of the {obj}, the robot names {len(g)}")
-        plans += [
-            RoundPlan(obj, 1, "wall", g[0], None),
-            RoundPlan(obj, 2, "wall", g[1], None),
-            RoundPlan(obj, 3, "room", g[2], "test2"),
-            RoundPlan(obj, 4, "room", g[0], "test2_bg"),
-        ]
-    return plans + [RoundPlan(NOCLASS, 1, "wall", None, None), RoundPlan(NOCLASS, 2, "room", None, "test2")]
+        if len(g) < max(3, training_grasps + 1):
+            raise RobotError(
+                f"the protocol needs {max(3, training_grasps + 1)} grasps of the {obj} "
+                f"({training_grasps} to train and test2's), the robot names {len(g)}"
+            )
+        train, test2 = [*g[:2], *g[3:]][:training_grasps], g[2]
+        n = max(training_grasps, training_environments)
+        plans += [RoundPlan(obj, i + 1, settings[i % len(settings)], train[i % len(train)], None) for i in range(n)]
+        plans += [RoundPlan(obj, n + 1, "room", test2, "test2"), RoundPlan(obj, n + 2, "room", train[0], "test2_bg")]
+    plans += [RoundPlan(NOCLASS, j + 1, env, None, None) for j, env in enumerate(settings)]
+    return plans + [RoundPlan(NOCLASS, len(settings) + 1, "room", None, "test2")]
 
 
 def default_grasp_names(obj: str) -> list[str]:
-    """Grasp names for a robot that does not name its own: ``grasp1..3``."""
-    return ["grasp1", "grasp2", "grasp3"]
+    """Grasp names for a robot that does not name its own: ``grasp1..8`` (``grasp3`` is test2's)."""
+    return [f"grasp{i}" for i in range(1, 9)]
 
 
 def round_rng(seed: int, *names: object) -> np.random.Generator:
@@ -196,6 +215,12 @@ def collect_round(
         in_hand = getattr(robot, "grasp_in_hand", None)
 
         labels = [(k, j) for k in range(targets.shape[0]) for j in range(targets.shape[1])]
+        if plan.split is None and cfg.targets_per_round and cfg.targets_per_round < len(labels):
+            # a seeded subset per training round, from its own stream (the round's draws stay as they are)
+            pick = round_rng(cfg.seed, plan.object, plan.round, "targets").choice(
+                len(labels), cfg.targets_per_round, False
+            )
+            labels = [labels[i] for i in sorted(pick)]
         if cfg.hz > 0:
             failures, samples = robot.sweep([targets[k, j] for k, j in labels], labels, cfg.hz, cfg.joint_speed, tick)
         else:
@@ -246,7 +271,7 @@ def collect_round(
         robot.end_round()
 
     _assign_splits(frames, plan, cfg.split_fractions, rng)
-    n_targets = int(targets.shape[0] * targets.shape[1])
+    n_targets = len(labels)
     return {
         "frames": [f.row() for f in frames],
         "truth": [(fid, pose.tolist()) for fid, pose in truth],
@@ -345,7 +370,12 @@ def collect(
                 f"continuous mode (--hz) needs a robot with sweep(); {hardware.robot_spec} collects stop-and-go: "
                 "record a bag while it moves and use `mfpose import rosbag --rounds`"
             )
-        plans = plan_rounds(cfg.objects, getattr(robot, "grasp_names", default_grasp_names))
+        plans = plan_rounds(
+            cfg.objects,
+            getattr(robot, "grasp_names", default_grasp_names),
+            cfg.training_grasps,
+            cfg.training_environments,
+        )
         origins = {o: _origin(robot, o) for o in cfg.objects}
         c2r, K = np.asarray(camera.camera_to_robot, float), np.asarray(camera.K, float)
         image_size = tuple(int(v) for v in camera.image_size)
@@ -386,7 +416,9 @@ def _no_operator(message: str) -> None:
 def _check_folder(cfg: CollectConfig, out: Path) -> None:
     cfg_path = out / "collect_config.json"
     if cfg_path.is_file():
-        old, new = json.loads(cfg_path.read_text()), json.loads(json.dumps(cfg.to_json()))
+        new = json.loads(json.dumps(cfg.to_json()))
+        defaults = json.loads(json.dumps(CollectConfig().to_json()))
+        old = {**{k: defaults[k] for k in new if k in defaults}, **json.loads(cfg_path.read_text())}  # older files
         if old != new:
             diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
             raise RobotError(

@@ -40,8 +40,9 @@ def environment_photos(cfg: CollectConfig, env: str) -> list[Path]:
     """The photos texturing ``env`` (``--backgrounds`` for the wall, ``--test2-backgrounds`` for the room)."""
     from mfpose.data.sim.scene import DEFAULT_BACKGROUNDS, list_photos
 
-    chosen = cfg.backgrounds if env == "wall" else cfg.test2_backgrounds
-    return list_photos(Path(chosen) if chosen else DEFAULT_BACKGROUNDS[env])
+    pool = env.partition("-")[0]  # wall-K: the wall's photos, chosen and placed by its own seed
+    chosen = cfg.backgrounds if pool == "wall" else cfg.test2_backgrounds
+    return list_photos(Path(chosen) if chosen else DEFAULT_BACKGROUNDS[pool])
 
 
 def joint_trajectory(configs: list[np.ndarray], labels: list[tuple[int, int]], hz: float, speed: float):
@@ -63,6 +64,12 @@ def joint_trajectory(configs: list[np.ndarray], labels: list[tuple[int, int]], h
             a = 0.0 if end == start else (t - start) / (end - start)
             yield t, (1 - a) * qa + a * qb, label
             t += dt
+
+
+def environment_seed(seed: int, env: str) -> int:
+    """The seed of a setting's textures: ``wall`` and ``room`` as they always were, ``wall-K`` its own."""
+    base, _, k = env.partition("-")
+    return seed * 1000 + (base == "room") + (10 * int(k) if k else 0)
 
 
 class SimRobot:
@@ -87,9 +94,9 @@ class SimRobot:
         self.grasp_in_hand = None
 
     def grasp_names(self, obj: str) -> list[str]:
-        from mfpose.data.sim.scene import GRASPS
+        from mfpose.data.sim.scene import grasp_names
 
-        return list(GRASPS[obj])
+        return grasp_names(obj)
 
     def origin_pose(self, obj: str) -> np.ndarray:
         from mfpose.data.sim.scene import ORIGIN_POSE
@@ -105,7 +112,7 @@ class SimRobot:
             self.scene_camera,
             plan.environment,
             environment_photos(self.cfg, plan.environment),
-            self.cfg.seed * 1000 + (plan.environment == "room"),
+            environment_seed(self.cfg.seed, plan.environment),
             plan.object if self.holds else None,
         )
         self.presenting, self.clock, self.grasp_in_hand = False, 0.0, None

@@ -221,10 +221,34 @@ GRASPS: dict[str, dict[str, tuple[tuple[float, float, float], tuple[float, float
 }
 
 
+# More training grasps (CollectConfig.training_grasps): a training grasp "g" taken from another side,
+# "g@YAW": the fingers hold the point turned YAW degrees about the object's vertical axis, so the object
+# sits turned by -YAW in the hand. Kept only if its rotation in the hand is 20+ degrees from test2's.
+EXTRA_GRASP_YAWS = (90, -90, 180)  # in this order, every extra grasp of the first 7 is reachable at O
+MIN_DEG_FROM_TEST2 = 20.0
+
+
+def grasp_names(obj: str) -> list[str]:
+    """The two training grasps, test2's grasp (third), then the extra training grasps ``g@YAW``."""
+    named = list(GRASPS[obj])
+    test2 = Rotation.from_quat(grasp_object_in_gripper(obj, named[2])[3:])
+    extra = []
+    for yaw in EXTRA_GRASP_YAWS:
+        for base in named[:2]:
+            name = f"{base}@{yaw}"
+            rot = Rotation.from_quat(grasp_object_in_gripper(obj, name)[3:])
+            if np.degrees((rot.inv() * test2).magnitude()) >= MIN_DEG_FROM_TEST2:
+                extra.append(name)
+    return named + extra
+
+
 def grasp_object_in_gripper(obj: str, grasp: str) -> np.ndarray:
-    """The nominal pose ``(7,)`` of the object in the gripper (grasp-target) frame."""
-    point, euler = GRASPS[obj][grasp]
-    rot = _IN_HAND * Rotation.from_euler("xyz", euler, degrees=True)
+    """The nominal pose ``(7,)`` of the object in the gripper (grasp-target) frame (``g@YAW``: see above)."""
+    base, _, yaw = grasp.partition("@")
+    point, euler = GRASPS[obj][base]
+    turn = Rotation.from_euler("z", float(yaw or 0), degrees=True)
+    point = turn.apply(point)
+    rot = _IN_HAND * Rotation.from_euler("xyz", euler, degrees=True) * turn.inv()
     # The held point sits 5 mm beyond the fingertips' centre, along the approach.
     pos = np.array([0, 0, 0.005]) - rot.apply(point)
     return np.concatenate([pos, rot.as_quat()])
@@ -248,22 +272,48 @@ LIGHTING = {
 }
 
 
+# Training settings beyond the wall (CollectConfig.training_environments): "wall-K" is the wall scene
+# turned about the robot's base by WALL_TURNS_DEG[K] (the thesis' "rotate the robot 45 degrees"), its
+# light turned with it, re-textured from the same photo pool by its own seed.
+WALL_TURNS_DEG = {2: 45.0, 3: -45.0, 4: 90.0, 5: -90.0}
+
+
+def environment_turn(env: str) -> float:
+    """The turn (deg) of a ``wall-K`` setting about the robot's base; 0 for ``wall`` and ``room``."""
+    base, _, k = env.partition("-")
+    if base not in ENVIRONMENTS or (k and (base != "wall" or not k.isdigit() or int(k) not in WALL_TURNS_DEG)):
+        raise ValueError(f"unknown environment {env!r}; choose from wall, wall-2..wall-5, room")
+    return WALL_TURNS_DEG[int(k)] if k else 0.0
+
+
+def lighting(env: str) -> Lighting:
+    light, turn = LIGHTING[env.partition("-")[0]], environment_turn(env)
+    if not turn:
+        return light
+    direction = tuple(Rotation.from_euler("z", turn, degrees=True).apply(light.direction).tolist())
+    return Lighting(direction, light.color, light.ambient, light.diffuse, light.shadow)
+
+
 def build_environment(env: str, photos: list[Path], rng: np.random.Generator) -> None:
     """Build the static scene of an environment, textured with photos chosen by ``rng``."""
     order = rng.permutation(len(photos))
     textures = [p.loadTexture(str(photos[i % len(photos)])) for i in np.resize(order, 8)]
     grey = [1, 1, 1, 1]
+    turn = environment_turn(env)
+    spin = Rotation.from_euler("z", turn, degrees=True)
 
     def slab(half, pos, tex, euler=(0, 0, 0)):
         shape = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=grey)
+        orientation = Rotation.from_euler("xyz", euler, degrees=True)
         body = p.createMultiBody(
             baseMass=0,
             baseVisualShapeIndex=shape,
-            basePosition=pos,
-            baseOrientation=Rotation.from_euler("xyz", euler, degrees=True).as_quat().tolist(),
+            basePosition=spin.apply(pos).tolist() if turn else pos,
+            baseOrientation=(spin * orientation if turn else orientation).as_quat().tolist(),
         )
         p.changeVisualShape(body, -1, textureUniqueId=tex)
 
+    env = env.partition("-")[0]
     if env == "wall":
         slab([2.5, 2.5, 0.01], [0, 0, -0.01], textures[0])  # floor
         slab([0.02, 1.8, 1.2], [-0.55, 0, 1.0], textures[1])  # the wall close behind the robot
@@ -377,7 +427,7 @@ class World:
 
     def render(self) -> tuple[np.ndarray, np.ndarray]:
         """RGB ``(H, W, 3)`` uint8 and the object's visible mask ``(H, W)`` bool."""
-        light = LIGHTING[self.env]
+        light = lighting(self.env)
         cam = self.camera
         _, _, rgba, _, seg = p.getCameraImage(
             cam.width,
