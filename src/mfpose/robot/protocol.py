@@ -215,7 +215,7 @@ def collect_round(
         in_hand = getattr(robot, "grasp_in_hand", None)
 
         labels = [(k, j) for k in range(targets.shape[0]) for j in range(targets.shape[1])]
-        if plan.split is None and cfg.targets_per_round and cfg.targets_per_round < len(labels):
+        if targets_in_round(cfg, plan) < len(labels):
             # a seeded subset per training round, from its own stream (the round's draws stay as they are)
             pick = round_rng(cfg.seed, plan.object, plan.round, "targets").choice(
                 len(labels), cfg.targets_per_round, False
@@ -291,6 +291,14 @@ def collect_round(
             },
         ).to_json(),
     }
+
+
+def targets_in_round(cfg: CollectConfig, plan: RoundPlan) -> int:
+    """How many of the grid's targets a round visits: ``targets_per_round`` for a training round, else all."""
+    n_pos, n_rot = cfg.grid_shape
+    if plan.split is None and cfg.targets_per_round:
+        return min(cfg.targets_per_round, n_pos * n_rot)
+    return n_pos * n_rot
 
 
 def _origin(robot, obj: str) -> np.ndarray:
@@ -394,14 +402,13 @@ def collect(
             truth=hasattr(robot, "true_object_pose"),
         )
         todo = [p for p in plans if not (out / ".rounds" / f"{p.key}.json").is_file()]
-        n_pos, n_rot = cfg.grid_shape
         if todo and simulated:
             robot.close()
             robot = None
             workers = max(1, min(workers or os.cpu_count() or 1, len(todo)))
-            _run_parallel(cfg, out, plans, todo, workers, n_pos * n_rot, show_progress, hardware, manifest)
+            _run_parallel(cfg, out, plans, todo, workers, show_progress, hardware, manifest)
         elif todo:
-            _run_here(cfg, out, plans, todo, n_pos * n_rot, show_progress, robot, camera, ask or _no_operator, manifest)
+            _run_here(cfg, out, plans, todo, show_progress, robot, camera, ask or _no_operator, manifest)
     finally:
         if robot is not None:
             robot.close()
@@ -438,11 +445,11 @@ def _round_prompt(plan: RoundPlan) -> str:
     return f"Round {plan.round} of the {plan.object} in the {plan.environment!r} setting: set it up and {what}."
 
 
-def _run_here(cfg, out, plans, todo, per_round, show_progress, robot, camera, ask, manifest) -> None:
+def _run_here(cfg, out, plans, todo, show_progress, robot, camera, ask, manifest) -> None:
     from mfpose.training import StageProgress
 
     with StageProgress(show_progress) as prog:
-        prog.stage("collecting targets", len(todo) * per_round)
+        prog.stage("collecting targets", sum(targets_in_round(cfg, p) for p in todo))
         for plan in todo:
             ask(_round_prompt(plan))
             result = collect_round(robot, camera, cfg, plan, out, prog.advance, ask)
@@ -488,13 +495,13 @@ def _run_unit(args: tuple[CollectConfig, RoundPlan, str, Hardware]) -> str:
     return plan.key
 
 
-def _run_parallel(cfg, out, plans, todo, workers, per_round, show_progress, hardware, manifest) -> None:
+def _run_parallel(cfg, out, plans, todo, workers, show_progress, hardware, manifest) -> None:
     from mfpose.training import StageProgress
 
     ctx = mp.get_context("fork")
     queue = ctx.Queue()
     with StageProgress(show_progress) as prog:
-        prog.stage("collecting targets", len(todo) * per_round)
+        prog.stage("collecting targets", sum(targets_in_round(cfg, p) for p in todo))
         with ctx.Pool(workers, initializer=_init_worker, initargs=(queue, os.getpid())) as pool:
             pending = pool.imap_unordered(_run_unit, [(cfg, p, str(out), hardware) for p in todo])
             done = 0
