@@ -492,10 +492,19 @@ def import_bop_cmd(
     ),
     min_visible: float = typer.Option(0.1, min=0, max=1, help="Leave out frames whose visib_fract is below this."),
     seed: int = typer.Option(0, help="Seed of the 75/10/15 split."),
-    split_by: Literal["random", "scene"] = typer.Option(
-        "random", help="Split frames at random, or whole scenes ('scene')."
+    split_by: str = typer.Option(
+        "random",
+        "--split",
+        "--split-by",
+        help="random (75/10/15 over frames), scene (whole scenes), alternate (even frames train, odd test) or "
+        "blocks:K (K contiguous blocks of the sequence, even ones train, odd ones test).",
     ),
     rotation_tolerance: float = typer.Option(1e-2, min=0, help="Largest |singular value - 1| of cam_R_m2c accepted."),
+    masks: Literal["none", "dataset", "rendered"] = typer.Option(
+        "none",
+        help="Training masks: none (mfpose's posed Labeler makes them, model-free), dataset (the scene's "
+        "mask_visib) or rendered (the mesh's silhouettes; uses the CAD model).",
+    ),
 ) -> None:
     """Import one object of a BOP scene: its pose in the camera is the label."""
     from mfpose.data.importers import ImporterError
@@ -511,6 +520,7 @@ def import_bop_cmd(
             seed=seed,
             split_by=split_by,
             rotation_tolerance=rotation_tolerance,
+            masks=masks,
         )
     except ImporterError as e:
         fail(str(e))
@@ -765,21 +775,94 @@ def _print_pose_metrics(metrics: dict) -> None:
 
 @app.command("evaluate")
 def evaluate_cmd(
-    run: Path = typer.Argument(..., help="A run folder with a trained Regressor."),
+    run: Path = typer.Argument(..., help="A Regressor run, or a pipeline RUN (its refined poses when it has them)."),
     data: Path | None = typer.Option(None, help="Dataset to evaluate on (default: the one it was trained on)."),
+    compare: Path | None = typer.Option(
+        None, help="A BOP results CSV (another method's poses) to score on exactly the same frames."
+    ),
 ) -> None:
-    """Per-split pose errors, the mean-pose baseline, predictions.csv, plots; merged into RUN/metrics.json."""
-    from mfpose.data.dataset import DatasetError
+    """Per-split pose errors, the mean-pose baseline, predictions.csv, plots; merged into RUN/metrics.json.
+
+    On a `mfpose import bop` dataset also BOP's re / te, ADD(-S) at 10 % of the diameter and 5 cm / 5°,
+    for each of mfpose's poses and the --compare file, side by side (RUN/metrics.json "bop")."""
+    from mfpose.data.dataset import Dataset, DatasetError
+    from mfpose.data.importers import ImporterError
+    from mfpose.evaluation.evaluate import merge_metrics
+    from mfpose.io import read_json_object
     from mfpose.regressor.evaluate import evaluate_regressor
     from mfpose.regressor.predict import RegressorError
 
+    pipeline_run = (run / "pipeline.json").is_file()
     try:
         with writing(run):
-            metrics = evaluate_regressor(run, data)
-    except (RegressorError, DatasetError, FileNotFoundError) as e:
+            metrics = (
+                read_json_object(run / "metrics.json", DatasetError) if pipeline_run else evaluate_regressor(run, data)
+            )
+            data = data or Path(read_json_object(run / "config.json", DatasetError)["data"])
+            ds = Dataset.load(data)
+            bop = None
+            if ds.info.get("source") == "bop" or compare is not None:
+                bop = _bop_metrics(ds, run, pipeline_run, compare)
+                metrics = merge_metrics(run, {"bop": bop})
+    except (RegressorError, DatasetError, ImporterError, FileNotFoundError) as e:
         fail(str(e))
     _print_pose_metrics(metrics)
+    if bop:
+        _print_bop_metrics(bop)
     console.print(f"metrics: {run / 'metrics.json'}; predictions: {run / 'predictions.csv'}; plots: {run / 'plots'}")
+
+
+def _bop_metrics(ds, run: Path, pipeline_run: bool, compare: Path | None) -> dict:
+    from mfpose.data.importers.bop_results import compare_bop, read_predictions
+
+    if pipeline_run:
+        refined = run / "refine" / "predictions.csv"
+        methods = {"regressor": read_predictions(run / "regressor" / "predictions.csv", "pred")[0]}
+        if refined.is_file():
+            methods = {"refined": read_predictions(refined, "refined")[0], **methods}
+        splits = read_predictions(
+            refined if refined.is_file() else run / "regressor" / "predictions.csv",
+            "refined" if refined.is_file() else "pred",
+        )[1]
+    else:
+        poses, splits = read_predictions(run / "predictions.csv", "pred")
+        methods = {"regressor": poses}
+    return compare_bop(ds, methods, {s: ids for s, ids in splits.items() if s != "train"}, compare)
+
+
+def _print_bop_metrics(bop: dict) -> None:
+    t = Table(
+        "split",
+        "method",
+        "n",
+        "te cm mean",
+        "te cm median",
+        "re ° mean",
+        "re ° median",
+        "ADD(-S) 0.1d",
+        "5cm/5°",
+        title="BOP metrics on the same frames" + (" (ADD-S: a symmetric object)" if bop.get("symmetric") else ""),
+    )
+    for split, e in bop["splits"].items():
+        for name, m in e.items():
+            if isinstance(m, dict) and "te_cm_mean" in m:
+                t.add_row(
+                    split,
+                    name,
+                    str(m["n"]),
+                    f"{m['te_cm_mean']:.2f}",
+                    f"{m['te_cm_median']:.2f}",
+                    f"{m['re_deg_mean']:.2f}",
+                    f"{m['re_deg_median']:.2f}",
+                    f"{m['add_10']:.2f}",
+                    f"{m['acc_5cm_5deg']:.2f}",
+                )
+        gone = {k: v for k, v in e["missing"].items() if v}
+        if gone:
+            t.add_row(
+                split, "frames missing: " + ", ".join(f"{k} {v}" for k, v in gone.items()), "", "", "", "", "", "", ""
+            )
+    console.print(t)
 
 
 # ----------------------------------------------------------------------------- label (issue 3)
@@ -787,6 +870,50 @@ label_app = typer.Typer(
     help="The Approximate Labeler: GAP-HiRes classifier, CAM + CSM, GrabCut masks.", no_args_is_help=True
 )
 app.add_typer(label_app, name="label")
+
+
+@label_app.command("posed")
+def label_posed_cmd(
+    data: Path = typer.Argument(
+        ..., help="A posed dataset without noclass frames (a BOP import, a hand-held sequence)."
+    ),
+    run: Path = typer.Argument(..., help="Run folder: RUN/masks/<image path>.png, RUN/figures/labeler_posed.png."),
+    object_name: str | None = typer.Option(None, "--object", help="The object (default: the dataset's only one)."),
+    radius: float | None = typer.Option(
+        None, help="The prior: the object lies within this many metres of its origin (default 0.13)."
+    ),
+    splits: str | None = typer.Option(None, help="Comma-separated splits to carve from and label (default train,val)."),
+    source: Literal["auto", "carve"] | None = typer.Option(
+        None, help="auto: the dataset's own masks/ when it has them (default); carve: always carve."
+    ),
+    profile: Profile = typer.Option("cpu", help="Size profile: tiny (tests), cpu (this machine), thesis."),
+) -> None:
+    """Label a posed sequence by colour-voted carving: masks from the poses and the images alone (no mesh)."""
+    from mfpose.config import PosedLabelerConfig
+    from mfpose.data.dataset import DatasetError
+    from mfpose.io import read_json_object
+    from mfpose.model.object_model import ModelError
+    from mfpose.model.posed_masks import label_posed
+
+    try:
+        cfg = PosedLabelerConfig.for_profile(
+            profile,
+            object=object_name,
+            radius_m=radius,
+            splits=tuple(_names(splits)) if splits else None,
+            source=source,
+        )
+        with writing(run):
+            doc = label_posed(data, run, cfg, log=_log)
+    except (ValueError, ModelError, DatasetError) as e:
+        fail(str(e))
+    m = read_json_object(run / "metrics.json", ModelError) if (run / "metrics.json").is_file() else {}
+    iou = ", ".join(f"{k} {v['iou']:.3f}" for k, v in (m.get("labeler") or {}).get("splits", {}).items())
+    console.print(
+        f"{doc['method']}: {len(doc['frames'])} masks of {doc['object']} in {run / 'masks'} ({doc['seconds']:.1f} s)"
+        + (f"; IoU against gt_masks: {iou}" if iou else ""),
+        highlight=False,
+    )
 
 
 @label_app.command("train")

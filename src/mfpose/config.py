@@ -320,6 +320,47 @@ PROFILES = get_args(Profile)
 
 
 @dataclass
+class PosedLabelerConfig(_Settings):
+    """Settings of the posed Labeler (:mod:`mfpose.model.posed_masks`): masks of a posed sequence that has
+    no noclass frames (a BOP scene, a hand-held sequence), from the poses and colour alone.
+
+    ``radius_m``: the object lies within this distance of its frame's origin (the prior; half its longest
+    side is enough). A voxel of ``voxel_mm`` is the object's when its ``quantile`` over the views that see
+    it (at least ``min_views``) of ``P(object | colour)`` is at least ``threshold``; the colour model
+    (``bins`` per channel) starts from the prior's ``core`` against its ring out to ``ring`` radii, then
+    ``iterations`` times from the hull's projections against the ring beyond them (``margin_px``). The
+    masks are the hull's projections closed by ``close_px``. ``source``: ``auto`` uses the dataset's own
+    training masks (``DATA/masks/``, ``mfpose import bop --masks dataset|rendered``) when it has them,
+    else carves; ``carve`` always carves. ``splits``: the frames whose poses carve and whose masks are
+    written (never the test splits: their poses are what is evaluated).
+    """
+
+    profile: Profile = "cpu"
+    object: str | None = None
+    source: Literal["auto", "carve"] = "auto"
+    splits: tuple[str, ...] = ("train", "val")
+    radius_m: Positive = 0.13  # a hand-sized object (LM-O's driller, 26 cm across)
+    voxel_mm: Positive = 5.0
+    bins: Annotated[int, Range(2, 64)] = 16
+    quantile: Fraction = 0.2
+    threshold: Fraction = 0.5
+    core: Positive = 0.5
+    ring: Annotated[float, Range(1, open_low=True)] = 2.5
+    iterations: Natural = 2
+    margin_px: Natural = 5
+    close_px: Natural = 7
+    min_views: Count = 3
+
+    KIND = "posed labeler"
+
+    @classmethod
+    def for_profile(cls, name: str, **overrides) -> PosedLabelerConfig:
+        """The named size profile (``tiny``, ``cpu``, ``thesis``) with ``overrides`` (``None`` ignored)."""
+        profiles = {"tiny": dict(voxel_mm=10.0), "cpu": dict(), "thesis": dict(voxel_mm=3.0)}
+        return cls._profile(name, profiles, overrides)
+
+
+@dataclass
 class RegressorConfig(_Settings):
     """Settings of ``mfpose regress train`` (thesis §4.3.3, SPEC §6); ``for_profile`` fills the sizes.
 
@@ -407,7 +448,9 @@ class PipelineConfig(_Settings):
     ``input``: ``baseline`` (the Regressor on raw images; no Labeler or Segmenter), ``segmented``
     (it trains and runs on the Segmenter's output), or ``pasted`` (it trains on segmented objects
     pasted on random crops of the photos in ``paste_backgrounds`` and runs on raw images, thesis
-    §5.3.5). ``setting``: the Labeler and Segmenter's classes (``sol``: ``object`` vs noclass;
+    §5.3.5). A dataset without noclass frames (a BOP scene, a hand-held sequence) is labelled by the posed
+    Labeler (:class:`PosedLabelerConfig`, overrides in ``posed_labeler``). ``setting``: the Labeler and
+    Segmenter's classes (``sol``: ``object`` vs noclass;
     ``mol``: every object); ``object``: the Regressor's object, or ``all`` (MOL only; default: the
     dataset's only object, or ``all`` for MOL). ``refine``: also build the object model and refine the
     Regressor's poses with it (:mod:`mfpose.refine`). ``labeler`` / ``segmenter`` / ``regressor`` /
@@ -424,13 +467,14 @@ class PipelineConfig(_Settings):
     seed: int = 0
     refine: bool = False
     labeler: dict = field(default_factory=dict)
+    posed_labeler: dict = field(default_factory=dict)
     segmenter: dict = field(default_factory=dict)
     regressor: dict = field(default_factory=dict)
     model: dict = field(default_factory=dict)
     refiner: dict = field(default_factory=dict)
 
     KIND = "pipeline"
-    STAGES = ("labeler", "segmenter", "regressor", "model", "refiner")
+    STAGES = ("labeler", "posed_labeler", "segmenter", "regressor", "model", "refiner")
 
     def __post_init__(self):
         super().__post_init__()

@@ -39,7 +39,14 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-from mfpose.config import LabelerConfig, ModelConfig, PipelineConfig, RefineConfig, RegressorConfig
+from mfpose.config import (
+    LabelerConfig,
+    ModelConfig,
+    PipelineConfig,
+    PosedLabelerConfig,
+    RefineConfig,
+    RegressorConfig,
+)
 from mfpose.data.dataset import NOCLASS, Dataset
 from mfpose.data.paths import inside
 from mfpose.data.schema import NEW_ENVIRONMENT_SPLITS
@@ -52,6 +59,7 @@ GROUP_METRICS = ("labeler_iou", "cam_iou", "segmenter_iou", "labeler", "segmente
 REFINE_OVERLAYS = 8  # test2 frames drawn with the refined model's outline, for the report
 PIPELINE_OWNED = {  # stage fields the pipeline sets from its own settings
     "labeler": ("setting", "object"),
+    "posed_labeler": ("object",),
     "segmenter": ("setting", "object"),  # the Segmenter learns its Labeler's classes
     "regressor": ("objects", "input", "segmented_dir", "paste_backgrounds", "paste_masks", "loss"),
     "model": ("object",),
@@ -129,6 +137,13 @@ def labeler_config(cfg: PipelineConfig) -> LabelerConfig:
     owned = {"setting": cfg.setting, "object": cfg.object if cfg.setting == "sol" else None}
     return _stage_config(
         LabelerConfig, "labeler", cfg.stage_profile, {"seed": cfg.seed}, cfg.overrides("labeler"), owned
+    )
+
+
+def posed_labeler_config(cfg: PipelineConfig) -> PosedLabelerConfig:
+    owned = {"object": cfg.object}
+    return _stage_config(
+        PosedLabelerConfig, "posed_labeler", cfg.stage_profile, {}, cfg.overrides("posed_labeler"), owned
     )
 
 
@@ -223,6 +238,12 @@ def _label(data: Path, folder: Path, lcfg: LabelerConfig, show_progress: bool) -
 
         evaluate_labeler(data, folder)
     _labeler_figures(data, folder)
+
+
+def _label_posed(data: Path, folder: Path, pcfg: PosedLabelerConfig) -> None:
+    from mfpose.model.posed_masks import label_posed
+
+    label_posed(data, folder, pcfg)
 
 
 def _figure_frames(ds: Dataset, objects: list[str], splits: tuple[str, ...]) -> list:
@@ -331,7 +352,13 @@ def plan(data: Path, run: Path, cfg: PipelineConfig, shared: Path, show_progress
     group = None if cfg.input == "baseline" else shared / group_name(cfg.setting, cfg.object)
     stages = []
     if group is not None:
-        lcfg, scfg = labeler_config(cfg), segmenter_config(cfg)
+        scfg = segmenter_config(cfg)
+        if _has_noclass(data):
+            lcfg = labeler_config(cfg)
+            label = lambda: _label(data, group, lcfg, show_progress)  # noqa: E731
+        else:  # no empty-gripper frames to learn "not the object" from: the poses and colour label them
+            lcfg = posed_labeler_config(cfg)
+            label = lambda: _label_posed(data, group, lcfg)  # noqa: E731
         stages += [
             Stage(
                 "label",
@@ -340,7 +367,7 @@ def plan(data: Path, run: Path, cfg: PipelineConfig, shared: Path, show_progress
                 (),
                 ("labeler", "masks", "figures/labeler_*"),
                 ("labeler_iou", "cam_iou", "labeler"),
-                lambda: _label(data, group, lcfg, show_progress),
+                label,
             ),
             Stage(
                 "segment",
@@ -406,6 +433,10 @@ def plan(data: Path, run: Path, cfg: PipelineConfig, shared: Path, show_progress
         )
     )
     return stages
+
+
+def _has_noclass(data: Path) -> bool:
+    return any(f.object == NOCLASS for f in Dataset.load(data).frames)
 
 
 def _folder_listing(folder: Path) -> list:

@@ -54,6 +54,44 @@ def random_splits(n: int, rng: np.random.Generator, fractions: Sequence[float] =
     return out
 
 
+SEQUENCE_SPLITS = "random, alternate or blocks:K"
+
+
+def sequence_splits(n: int, how: str, rng: np.random.Generator) -> list[str]:
+    """``n`` split names for the frames of a sequence, in its order.
+
+    ``random``: :func:`random_splits`. ``alternate``: even frames ``train``, odd ones ``test``. ``blocks:K``:
+    the sequence cut into ``K`` contiguous blocks of (nearly) equal length, even blocks ``train`` and odd
+    ones ``test``, so that a test frame's neighbours are test frames too (a real sequence's neighbouring
+    frames are near-duplicates, which a random split would spread over train and test). Neither has a
+    ``val`` split. A ``ValueError`` says what is wrong with ``how``.
+
+    >>> sequence_splits(6, "alternate", None)
+    ['train', 'test', 'train', 'test', 'train', 'test']
+    >>> sequence_splits(8, "blocks:4", None)
+    ['train', 'train', 'test', 'test', 'train', 'train', 'test', 'test']
+    """
+    k = check_sequence_split(how)
+    if how == "random":
+        return random_splits(n, rng)
+    if how == "alternate":
+        return ["train" if i % 2 == 0 else "test" for i in range(n)]
+    if k > n:
+        raise ValueError(f"split {how!r}: {k} blocks of {n} frames leave a block empty")
+    return ["train" if (i * k // n) % 2 == 0 else "test" for i in range(n)]
+
+
+def check_sequence_split(how: str) -> int:
+    """The number of blocks of a ``blocks:K`` split (0 for ``random`` and ``alternate``); a ``ValueError``
+    names anything else."""
+    if how in ("random", "alternate"):
+        return 0
+    k = how.removeprefix("blocks:")
+    if not how.startswith("blocks:") or not k.isdigit() or int(k) < 2:
+        raise ValueError(f"split {how!r} must be {SEQUENCE_SPLITS} (K >= 2 blocks)")
+    return int(k)
+
+
 def copy_file(src: Path, dst: Path) -> Path:
     """Copy ``src`` to ``dst`` atomically (a copy, not a link: the dataset stays valid if ``src`` goes)."""
     return atomic_write(dst, lambda tmp: shutil.copyfile(src, tmp))

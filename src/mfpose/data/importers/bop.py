@@ -16,16 +16,23 @@ of every scene folder under a split folder (e.g. ``test/``). Conventions of what
   the label and each round's D is the identity pose (then ``relative_object_pose(E, D) = label``).
 - One **round** per scene (environment ``scene_<id>``); frames whose ``visib_fract`` is below
   ``min_visible``, frames without the object and frames with several instances of it (ambiguous label) are
-  left out and counted. Splits: seeded 75/10/15 % train/val/test over frames (``split_by="random"``) or
-  over whole scenes (``split_by="scene"``).
+  left out and counted. Splits: seeded 75/10/15 % train/val/test over frames (``split_by="random"``), over
+  whole scenes (``split_by="scene"``), or for a sequence in image-id order ``alternate`` (even frames train,
+  odd test) or ``blocks:K`` (K contiguous blocks, even ones train, odd ones test), see
+  :func:`~mfpose.data.importers.sequence_splits`.
 - Images are **copied** (not linked) to ``images/<scene>/<im_id>.<ext>``; frame ids are ``<scene>_<im_id>``.
   ``bop_gt_info.csv`` keeps each frame's BOP ids, ``visib_fract``, ``bbox_obj`` and ``bbox_visib``.
 - With ``models`` (the BOP ``models/`` folder): ``dataset.json`` ``objects[name]`` gets ``diameter``
-  (metres, from ``models_info.json``), ``model`` (the PLY copied to ``models/``, in millimetres,
+  (metres, from ``models_info.json``), ``symmetric`` (it lists symmetries: ADD-S),
+  ``model`` (the PLY copied to ``models/``, in millimetres,
   ``model_scale`` 0.001) and ``model_points`` (``models/<name>_points.npy``, at most 2000 mesh vertices in
   metres, for ADD / ADD-S). ``gt_masks/<scene>/<im_id>.png`` (object = 255, evaluation only) are the
   scene's own ``mask_visib/`` masks when it has them (visible part), else the mesh's silhouette rendered
   from the label (the whole object: occluders are not modelled); ``dataset.json`` ``gt_masks`` says which.
+- **Training masks** (``masks``): ``none`` (default: the model-free path; mfpose's posed Labeler makes them
+  from the poses and the images, never from the mesh), ``dataset`` (the scene's ``mask_visib/``, copied to
+  ``masks/<image path>.png``) or ``rendered`` (the mesh's silhouettes at the label, needs ``models``: the
+  object's CAD model is then used for training, which the model-free comparison must not).
 """
 
 from __future__ import annotations
@@ -41,12 +48,15 @@ import numpy as np
 from mfpose.data.dataset import NOCLASS, Dataset, DatasetError, Frame, Round, new_info, write_frames_csv
 from mfpose.data.importers import (
     IDENTITY_POSE,
+    SEQUENCE_SPLITS,
     ImporterError,
+    check_sequence_split,
     copy_file,
     format_list,
     image_size_of,
     prepare_out,
     random_splits,
+    sequence_splits,
 )
 from mfpose.data.masks import read_mask
 from mfpose.geometry import matrix_to_quat, quat_rotate
@@ -419,14 +429,22 @@ def import_bop(
     seed: int = 0,
     split_by: str = "random",
     rotation_tolerance: float = ROTATION_TOLERANCE,
+    masks: str = "none",
 ) -> dict:
     """Import object ``obj_id`` of the BOP scene(s) under ``scene_dir`` into the new dataset folder ``out``.
 
     Returns a summary: ``frames`` written, ``splits`` counts, per-scene ``skipped`` counts, ``object`` name.
     Everything is checked before anything is written; bad input raises :class:`ImporterError`.
     """
-    if split_by not in ("random", "scene"):
-        raise ImporterError(f"--split-by must be 'random' or 'scene', not {split_by!r}")
+    if split_by != "scene":
+        try:
+            check_sequence_split(split_by)
+        except ValueError:
+            raise ImporterError(f"--split must be scene, {SEQUENCE_SPLITS}, not {split_by!r}") from None
+    if masks not in ("none", "dataset", "rendered"):
+        raise ImporterError(f"--masks must be none, dataset or rendered, not {masks!r}")
+    if masks == "rendered" and models is None:
+        raise ImporterError("--masks rendered draws the mesh's silhouettes: give --models")
     if not 0.0 <= min_visible <= 1.0:
         raise ImporterError(f"--min-visible must be within 0..1, not {min_visible}")
     name = f"obj_{obj_id:06d}"
@@ -468,11 +486,16 @@ def import_bop(
     mesh = None
     if models is not None:
         mesh = _read_models(Path(models), obj_id)
+    if masks == "dataset":
+        _check_mask_visib(per_scene)
 
     # Splits, rounds and frames.
     rng = np.random.default_rng(seed)
-    if split_by == "random":
-        splits = iter(random_splits(len(all_frames), rng))
+    if split_by != "scene":  # over the frames, in scene then image-id order (the sequence's)
+        try:
+            splits = iter(sequence_splits(len(all_frames), split_by, rng))
+        except ValueError as e:
+            raise ImporterError(f"{scene_dir}: {e}") from None
         split_of = [[next(splits) for _ in fs] for _, fs in per_scene]
     else:
         scene_split = random_splits(len(per_scene), rng)
@@ -533,9 +556,10 @@ def import_bop(
     )
     gt_masks = None
     if mesh is not None:
-        vertices, faces, diameter, ply = mesh
+        vertices, faces, diameter, ply, symmetric = mesh
         obj_info = info["objects"][name]
         obj_info["diameter"] = diameter
+        obj_info["symmetric"] = symmetric
         copy_file(ply, out / "models" / ply.name)
         obj_info.update(model=f"models/{ply.name}", model_scale=0.001, model_points=f"models/{name}_points.npy")
         pick = np.random.default_rng(seed).choice(len(vertices), min(MAX_MODEL_POINTS, len(vertices)), replace=False)
@@ -544,6 +568,9 @@ def import_bop(
         _write_bytes(out / obj_info["model_points"], buf.getvalue())
         gt_masks = _write_masks(per_scene, out, vertices, faces, K, size)
         info["gt_masks"] = gt_masks
+    info["training_masks"] = masks
+    if masks != "none":
+        _write_training_masks(per_scene, out, masks, mesh, K, size)
     _write_gt_info(out / "bop_gt_info.csv", all_frames)
     ds = Dataset(root=out, info=info, frames=frames, rounds=rounds)
     write_json(out / "rounds.json", {"rounds": [r.to_json() for r in rounds]})
@@ -568,7 +595,7 @@ def _write_bytes(path: Path, data: bytes) -> Path:
     return atomic_write(path, lambda p: p.write_bytes(data))
 
 
-def _read_models(models: Path, obj_id: int) -> tuple[np.ndarray, np.ndarray, float, Path]:
+def _read_models(models: Path, obj_id: int) -> tuple[np.ndarray, np.ndarray, float, Path, bool]:
     doc = _read_json(models / "models_info.json") if (models / "models_info.json").is_file() else None
     if doc is None:
         raise ImporterError(f"{models / 'models_info.json'}: missing (a BOP models folder has one)")
@@ -580,7 +607,8 @@ def _read_models(models: Path, obj_id: int) -> tuple[np.ndarray, np.ndarray, flo
     vertices, faces = read_ply(ply)
     if len(faces) == 0:
         raise ImporterError(f"{ply}: the mesh has no faces, so no mask can be drawn from it")
-    return vertices / 1000.0, faces, diameter, ply
+    symmetric = any(k in doc[str(obj_id)] for k in ("symmetries_discrete", "symmetries_continuous"))
+    return vertices / 1000.0, faces, diameter, ply, symmetric
 
 
 def _write_masks(per_scene, out: Path, vertices, faces, K, size) -> str:
@@ -590,7 +618,7 @@ def _write_masks(per_scene, out: Path, vertices, faces, K, size) -> str:
         for f in fs:
             dst = out / "gt_masks" / f.scene / f"{f.im_id:06d}.png"
             try:
-                mask = read_mask(scene / "mask_visib" / f"{f.im_id:06d}_{f.gt_index:06d}.png", size)
+                mask = read_mask(_mask_visib(scene, f), size)
             except DatasetError:
                 mask = None
             if mask is not None:
@@ -602,6 +630,30 @@ def _write_masks(per_scene, out: Path, vertices, faces, K, size) -> str:
     if kinds == {"visible"}:
         return "visible (BOP mask_visib)"
     return "silhouette (mesh rendered at the label, occluders ignored)" + (", some visible" if len(kinds) > 1 else "")
+
+
+def _mask_visib(scene: Path, f: BopFrame) -> Path:
+    return scene / "mask_visib" / f"{f.im_id:06d}_{f.gt_index:06d}.png"
+
+
+def _check_mask_visib(per_scene) -> None:
+    for scene, fs in per_scene:
+        for f in fs:
+            if not _mask_visib(scene, f).is_file():
+                raise ImporterError(
+                    f"{_mask_visib(scene, f)}: missing; --masks dataset needs the scene's mask_visib/ for every frame"
+                )
+
+
+def _write_training_masks(per_scene, out: Path, kind: str, mesh, K, size) -> None:
+    """``masks/<image path>.png`` (object = 255): the scene's ``mask_visib`` (``dataset``) or the mesh's
+    silhouette at the label (``rendered``)."""
+    for f, src in [(f, _mask_visib(scene, f)) for scene, fs in per_scene for f in fs]:
+        dst = out / "masks" / Path(f.rel_image).with_suffix(".png")
+        if kind == "dataset":
+            write_image(dst, read_mask(src, size, ImporterError).astype(np.uint8) * 255)
+        else:
+            write_image(dst, render_silhouette(mesh[0], mesh[1], f.pose, K, size))
 
 
 def _write_gt_info(path: Path, frames: list[BopFrame]) -> None:
