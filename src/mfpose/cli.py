@@ -689,6 +689,12 @@ def regress_train(
     rotate_deg: float | None = typer.Option(
         None, help="Turn each augmented copy about the principal point by up to this many degrees, labels exactly."
     ),
+    camera_effects: float | None = typer.Option(
+        None, help="Real photographs: blur, noise, JPEG and lighting, each with this probability (default 0)."
+    ),
+    occluders: int | None = typer.Option(
+        None, help="Real clutter: up to this many patches of other frames pasted over the object (default 0)."
+    ),
     orientation_init: OrientationInit | None = typer.Option(
         None,
         case_sensitive=False,
@@ -728,6 +734,8 @@ def regress_train(
             orientation_end=orientation_end,
             dropout=dropout,
             rotate_deg=rotate_deg,
+            camera_effects=camera_effects,
+            occluders=occluders,
             orientation_init=orientation_init,
             seed=seed,
             threads=threads,
@@ -1115,6 +1123,12 @@ def segment_train_cmd(
     iterations: int | None = typer.Option(None, help="Training steps (default: the profile's)."),
     image_size: str | None = image_size_option("HEIGHTxWIDTH the network runs at (default: the profile's)."),
     seed: int | None = typer.Option(None, help="Seed of initialisation, sampling and augmentation."),
+    camera_effects: float | None = typer.Option(
+        None, help="Real photographs: blur, noise, JPEG and lighting, each with this probability (default 0)."
+    ),
+    occluders: int | None = typer.Option(
+        None, help="Real clutter: up to this many patches of other frames over the object, labelled background."
+    ),
     threads: int | None = threads_option(),
 ) -> None:
     """Train the Segmenter on the Labeler's masks (resumes an interrupted run)."""
@@ -1134,6 +1148,8 @@ def segment_train_cmd(
             iterations=iterations,
             seed=seed,
             image_size=image_size,
+            camera_effects=camera_effects,
+            occluders=occluders,
         )
         with writing(run):
             r = train_segmenter(data, run, cfg)

@@ -408,6 +408,8 @@ class RegressorConfig(_Settings):
     # > 0: turn each augmented copy about the principal point by up to this many degrees, its label
     # with it (exact: a roll of the camera; data.augment.rotate_in_plane)
     rotate_deg: Annotated[float, Range(0, 180)] = 0.0
+    camera_effects: Fraction = 0.0  # real photographs: blur, noise, JPEG, lighting, each with this probability
+    occluders: Natural = 0  # real clutter: up to this many patches of other frames pasted over the object
     checkpoint_every: Count = 250
     seed: int = 0
     threads: Count = 2
@@ -583,6 +585,8 @@ class SegmenterConfig(_Settings):
     pad_fraction: NonNegative = 0.1
     mirror: bool = True
     colour_jitter: NonNegative = 0.25
+    camera_effects: Fraction = 0.0  # real photographs: blur, noise, JPEG, lighting, each with this probability
+    occluders: Natural = 0  # real clutter: up to this many patches of other frames over the object (labels: background)
     seed: int = 0
     checkpoint_every: Count = 100
 

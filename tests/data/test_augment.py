@@ -65,3 +65,53 @@ def test_an_in_plane_rotation_moves_the_label_where_the_rotated_image_has_the_ob
             assert n > 40 and rotated > base - 0.1, (angle, f.frame_id, base, rotated)
             if abs(angle) < 180:  # the other way round misses
                 assert hits(A[i], back[i].numpy(), f.object, turned[i, 0].numpy())[1] < 0.5
+
+
+def test_camera_effects_change_images_reproducibly():
+    import torch
+
+    from mfpose.data.augment import camera_effects
+
+    x = torch.rand(4, 3, 24, 24)
+    a = camera_effects(x, torch.Generator().manual_seed(3), 1.0)
+    b = camera_effects(x, torch.Generator().manual_seed(3), 1.0)
+    assert torch.equal(a, b) and not torch.allclose(a, x, atol=1e-3)
+    assert a.min() >= 0 and a.max() <= 1 and a.dtype == x.dtype
+    blurred = camera_effects(torch.zeros(1, 3, 24, 24).index_fill_(3, torch.tensor([12]), 1.0), torch.Generator(), 1.0)
+    assert blurred[0, :, :, 11].mean() > 0  # a line spreads to its neighbours
+
+
+def test_occluders_cover_the_object_and_come_from_other_frames():
+    import torch
+
+    from mfpose.data.augment import paste_occluders
+
+    x = torch.stack([torch.full((3, 40, 60), float(i)) / 4 for i in range(4)])
+    centres = torch.tensor([[10.0, 10.0], [50.0, 30.0], [30.0, 20.0], [5.0, 35.0]])
+    gen = torch.Generator().manual_seed(0)
+    y, hidden = paste_occluders(x, gen, 6, centres)
+    assert hidden.any(1).any(1).all()  # 6 tries at 1/2 each: every image got one (for this seed)
+    for i in range(4):
+        assert not torch.any(y[i][:, hidden[i]] == x[i, 0, 0, 0])  # pasted pixels are another frame's
+        assert torch.equal(y[i][:, ~hidden[i]], x[i][:, ~hidden[i]])
+        ys, xs = torch.nonzero(hidden[i], as_tuple=True)
+        near = (xs.float() - centres[i, 0]).abs().min() < 12 and (ys.float() - centres[i, 1]).abs().min() < 12
+        assert near
+
+
+def test_segmenter_labels_turn_background_under_occluders():
+    import torch
+
+    from mfpose.config import SegmenterConfig
+    from mfpose.segmenter.train import augment
+
+    images = torch.stack([torch.full((3, 32, 32), 40 * i, dtype=torch.uint8) for i in range(3)])
+    labels = torch.zeros(3, 32, 32, dtype=torch.long)
+    labels[:, 8:24, 8:24] = 1
+    cfg = SegmenterConfig.for_profile(
+        "tiny", occluders=4, scale_range=(1.0, 1.0), pad_fraction=0.0, mirror=False, colour_jitter=0.0
+    )
+    x, y = augment(images, labels, cfg, torch.Generator().manual_seed(1))
+    assert (y == 0).sum() > (labels == 0).sum()  # some object pixels are now hidden
+    changed = (x * 255 - images.float()).abs().sum(1) > 1
+    assert torch.all(y[changed & (labels == 1)] == 0)

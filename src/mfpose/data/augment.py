@@ -1,5 +1,6 @@
 """The augmentations of the three trainers (thesis §4.3): colour; random scale + pad-crop + mirror; pasting;
-and the label-exact in-plane rotation (:func:`rotate_in_plane`).
+the label-exact in-plane rotation (:func:`rotate_in_plane`); and what real photographs have that the
+simulator's renders do not (:func:`camera_effects`: blur, noise, JPEG, lighting; :func:`paste_occluders`).
 
 Images are float tensors in ``[0, 1]``, ``(B, 3, H, W)``. Every random transform takes a
 ``torch.Generator`` so that a run is reproducible from its seed, and a resumed run continues the
@@ -161,4 +162,104 @@ def rotate_in_plane(
     return out, new.to(labels.dtype)
 
 
-__all__ = ["colour_jitter", "scale_pad_crop", "paste_on_backgrounds", "rotate_in_plane"]
+BLUR_SIGMA_PX = (0.3, 1.5)  # motion and focus blur of a hand-held 640x480 camera, at the network's input
+NOISE_STD = (0.005, 0.03)
+JPEG_QUALITY = (30, 95)
+GAMMA = (0.7, 1.4)  # exposure and lighting beyond the colour jitter's brightness
+
+
+def camera_effects(x: torch.Tensor, gen: torch.Generator, p: float) -> torch.Tensor:
+    """Each of Gaussian blur, sensor noise, JPEG compression and a gamma (lighting) change, applied to each
+    image with probability ``p``, at a random strength (the ranges above). ``(B, 3, H, W)`` in ``[0, 1]``.
+
+    >>> g = torch.Generator().manual_seed(0)
+    >>> x = torch.rand(2, 3, 16, 16)
+    >>> bool(torch.equal(camera_effects(x, g, 0.0), x)), camera_effects(x, g, 1.0).shape
+    (True, torch.Size([2, 3, 16, 16]))
+    """
+    import cv2
+    import numpy as np
+    from torchvision.transforms.v2 import functional as TF
+
+    if p <= 0:
+        return x
+
+    def draw(lo_hi):
+        return lo_hi[0] + (lo_hi[1] - lo_hi[0]) * float(torch.rand((), generator=gen))
+
+    out = []
+    for img in x:
+        on = torch.rand(4, generator=gen) < p
+        if on[0]:
+            sigma = draw(BLUR_SIGMA_PX)
+            img = TF.gaussian_blur(img, [2 * round(2.5 * sigma) + 1] * 2, [sigma, sigma])
+        if on[1]:
+            img = img + torch.randn(img.shape, generator=gen) * draw(NOISE_STD)
+        if on[2]:
+            u8 = (img.clamp(0, 1) * 255).round().to(torch.uint8).permute(1, 2, 0).contiguous().numpy()
+            _, jpeg = cv2.imencode(".jpg", u8, [cv2.IMWRITE_JPEG_QUALITY, round(draw(JPEG_QUALITY))])
+            decoded = cv2.imdecode(np.asarray(jpeg), cv2.IMREAD_UNCHANGED).reshape(u8.shape)  # channel order kept
+            img = torch.from_numpy(decoded).permute(2, 0, 1).float() / 255
+        if on[3]:
+            img = img.clamp(0, 1) ** draw(GAMMA)
+        out.append(img.clamp(0, 1))
+    return torch.stack(out) if out else x
+
+
+def paste_occluders(
+    x: torch.Tensor,
+    gen: torch.Generator,
+    count: int,
+    centres: torch.Tensor | None = None,
+    size: tuple[float, float] = (0.1, 0.3),
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Up to ``count`` rectangles cut from other images of the batch (the clutter of a real scene) pasted
+    on each image, each with probability 1/2, of ``size`` (a fraction of the shorter side) each way.
+    ``centres`` ``(B, 2)`` (x, y pixels): where to centre them, e.g. the object's projection, give or take
+    half their size; ``None``: anywhere. Returns the images and the occluded pixels ``(B, H, W)`` bool
+    (what a Segmenter's labels must turn to background).
+
+    >>> g = torch.Generator().manual_seed(0)
+    >>> x = torch.stack([torch.zeros(3, 32, 32), torch.ones(3, 32, 32)])
+    >>> y, hidden = paste_occluders(x, g, 3)
+    >>> bool(torch.equal(y[0][:, hidden[0]], torch.ones_like(y[0][:, hidden[0]])))  # image 1's pixels
+    True
+    """
+    b, _, h, w = x.shape
+    out, hidden = x.clone(), torch.zeros(b, h, w, dtype=torch.bool)
+    if count <= 0 or b < 2:
+        return out, hidden
+    side = min(h, w)
+    for i in range(b):
+        for _ in range(count):
+            if float(torch.rand((), generator=gen)) < 0.5:
+                continue
+            src = (i + 1 + int(torch.randint(0, b - 1, (), generator=gen))) % b
+            r = torch.rand(4, generator=gen)
+            ph = max(2, round(side * (size[0] + (size[1] - size[0]) * float(r[0]))))
+            pw = max(2, round(side * (size[0] + (size[1] - size[0]) * float(r[1]))))
+            ph, pw = min(ph, h), min(pw, w)
+            sy, sx = (
+                int(torch.randint(0, h - ph + 1, (), generator=gen)),
+                int(torch.randint(0, w - pw + 1, (), generator=gen)),
+            )
+            if centres is None:
+                cy, cx = float(r[2]) * h, float(r[3]) * w
+            else:
+                cx = float(centres[i, 0]) + (float(r[3]) - 0.5) * pw
+                cy = float(centres[i, 1]) + (float(r[2]) - 0.5) * ph
+            y0 = int(min(max(round(cy - ph / 2), 0), h - ph))
+            x0 = int(min(max(round(cx - pw / 2), 0), w - pw))
+            out[i, :, y0 : y0 + ph, x0 : x0 + pw] = x[src, :, sy : sy + ph, sx : sx + pw]
+            hidden[i, y0 : y0 + ph, x0 : x0 + pw] = True
+    return out, hidden
+
+
+__all__ = [
+    "colour_jitter",
+    "scale_pad_crop",
+    "paste_on_backgrounds",
+    "rotate_in_plane",
+    "camera_effects",
+    "paste_occluders",
+]

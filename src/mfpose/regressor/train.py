@@ -21,7 +21,14 @@ import torch
 from torch import nn
 
 from mfpose.config import RegressorConfig
-from mfpose.data.augment import colour_jitter, paste_on_backgrounds, rotate_in_plane, scale_pad_crop
+from mfpose.data.augment import (
+    camera_effects,
+    colour_jitter,
+    paste_occluders,
+    paste_on_backgrounds,
+    rotate_in_plane,
+    scale_pad_crop,
+)
 from mfpose.data.dataset import NOCLASS, Dataset, Frame
 from mfpose.data.images import load_float_images
 from mfpose.data.masks import read_mask
@@ -149,6 +156,7 @@ def augmented_features(
     paste=None,
     batch: int | None = None,
     rotation=None,
+    photo=None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Base features of one augmented copy of ``images`` for the position and the orientation sibling,
     and the copy's ``labels`` ``(B, 7)``.
@@ -156,10 +164,14 @@ def augmented_features(
     Pasted on a photo when ``paste = (masks, backgrounds)`` (:func:`paste_on_backgrounds`), colour
     jitter for both siblings; with ``rotation = (max_deg, label_to_camera (B, 7), K, fill)`` turned
     about the principal point by up to ``max_deg`` and the labels with it (:func:`rotate_in_plane`,
-    exact); then :func:`orientation_view` for the orientation one. The base runs on ``batch`` images at
-    a time (``None``: all at once).
+    exact); then :func:`orientation_view` for the orientation one. With ``photo = (p, occluders, centres
+    (B, 2) or None)`` a real camera's effects and occluders come before the turn (:func:`camera_effects`,
+    :func:`paste_occluders`). The base runs on ``batch`` images at a time (``None``: all at once).
     """
     coloured = colour_jitter(images if paste is None else paste_on_backgrounds(images, *paste, gen), gen)
+    if photo is not None:
+        p, occluders, centres = photo
+        coloured = paste_occluders(camera_effects(coloured, gen, p), gen, occluders, centres)[0]
     if rotation is not None:
         max_deg, label_to_camera, K, fill = rotation
         angles = (torch.rand(len(images), generator=gen) * 2 - 1) * max_deg
@@ -198,13 +210,16 @@ def augmented_feature_cache(
     progress=None,
     paste=None,
     rotation=None,
+    photo=None,
 ):
     """Base features of ``copies`` augmented versions of each image (:func:`augmented_features`):
     ``(copies, N, C, h, w)`` twice, float16, and the copies' labels ``(copies, N, 7)``."""
     f_pos, f_ori, f_labels = [], [], []
     for _ in range(copies):
         with torch.no_grad():
-            pos, ori, lab = augmented_features(model, images, labels, gen, crop, paste, batch=16, rotation=rotation)
+            pos, ori, lab = augmented_features(
+                model, images, labels, gen, crop, paste, batch=16, rotation=rotation, photo=photo
+            )
         f_pos.append(pos.half())
         f_ori.append(ori.half())
         f_labels.append(lab)
@@ -231,6 +246,21 @@ def in_plane_rotation(ds: Dataset, frames: list, size: tuple[int, int], cfg: Reg
     label_to_camera = torch.tensor(np.stack([to_cam[f.object] for f in frames]), dtype=torch.float32)
     K = np.diag([size[1] / ds.image_size[1], size[0] / ds.image_size[0], 1.0]) @ ds.K
     return cfg.rotate_deg, label_to_camera, K, 0.5 if cfg.input == "raw" else 0.0
+
+
+def photo_augmentation(ds: Dataset, frames: list, size: tuple[int, int], cfg: RegressorConfig):
+    """``(p, occluders, centres (N, 2) or None)`` for :func:`augmented_features`, or ``None`` when both are off:
+    the occluders centre on the object's projected origin when the dataset has a camera model."""
+    if not cfg.camera_effects and not cfg.occluders:
+        return None
+    from mfpose.data.contact_sheet import label_in_camera
+
+    poses = [label_in_camera(ds, f) for f in frames]
+    if any(p is None for p in poses):
+        return cfg.camera_effects, cfg.occluders, None
+    K = np.diag([size[1] / ds.image_size[1], size[0] / ds.image_size[0], 1.0]) @ ds.K
+    uvw = np.stack(poses)[:, :3] @ K.T
+    return cfg.camera_effects, cfg.occluders, torch.tensor(uvw[:, :2] / uvw[:, 2:], dtype=torch.float32)
 
 
 def _save_checkpoint(path: Path, model, opt, step, gen, cfg, norm, cropper) -> None:
@@ -307,6 +337,7 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
         paste = (object_masks([train[i] for i in shard], images, cfg), load_backgrounds(cfg.paste_backgrounds, size))
     targets = poses[shard]
     rotation = None if not cfg.rotate_deg else in_plane_rotation(ds, [train[i] for i in shard], size, cfg)
+    photo = photo_augmentation(ds, [train[i] for i in shard], size, cfg)
     cropper = make_cropper(ds, cfg)
     if cropper is not None:
         cropper.jitter = cfg.crop_jitter
@@ -334,6 +365,7 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
                 prog.advance,
                 paste,
                 rotation,
+                photo,
             )
 
         def train_step(i: int) -> dict[str, float]:
@@ -350,6 +382,7 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
                     crop_of(idx),
                     None if paste is None else (paste[0][idx], paste[1]),
                     rotation=None if rotation is None else (rotation[0], rotation[1][idx], *rotation[2:]),
+                    photo=photo if photo is None or photo[2] is None else (*photo[:2], photo[2][idx]),
                 )
             pred_p, pred_q = trainer(f_pos, f_ori)
             lp, lq = pose_loss(cfg.loss, pred_p, pred_q, (labels[:, :3] - norm[0]) / norm[1], labels[:, 3:])

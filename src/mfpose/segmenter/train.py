@@ -29,7 +29,7 @@ import torch
 import torch.nn.functional as F
 
 from mfpose.config import LabelerConfig, SegmenterConfig, load_config, save_config
-from mfpose.data.augment import colour_jitter, scale_pad_crop
+from mfpose.data.augment import camera_effects, colour_jitter, paste_occluders, scale_pad_crop
 from mfpose.data.dataset import NOCLASS, Dataset, Frame
 from mfpose.data.images import load_uint8_images
 from mfpose.data.masks import read_mask
@@ -132,7 +132,9 @@ def augment(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Random scale, pad-and-crop back to the input size and mirror, applied to each image and its
     mask together (:func:`mfpose.data.augment.scale_pad_crop`: masks resized nearest and padded with
-    background, images antialiased and padded mid-grey), then colour jitter on the images.
+    background, images antialiased and padded mid-grey), then colour jitter on the images; then a real
+    camera's effects and occluders centred on the object's pixels, which become background
+    (:func:`~mfpose.data.augment.camera_effects`, :func:`~mfpose.data.augment.paste_occluders`).
     ``(B, 3, H, W)`` uint8 and ``(B, H, W)`` -> float in [0, 1] and long.
     """
     x, y = scale_pad_crop(
@@ -141,6 +143,13 @@ def augment(
     if cfg.colour_jitter > 0:
         j = cfg.colour_jitter
         x = colour_jitter(x, gen, brightness=j, contrast=j, saturation=j)
+    x = camera_effects(x, gen, cfg.camera_effects)
+    if cfg.occluders:
+        yy, xx = torch.meshgrid(torch.arange(y.shape[1]), torch.arange(y.shape[2]), indexing="ij")
+        area = (y > 0).sum((1, 2)).clamp_min(1)
+        centres = torch.stack([(xx * (y > 0)).sum((1, 2)) / area, (yy * (y > 0)).sum((1, 2)) / area], 1)
+        x, hidden = paste_occluders(x, gen, cfg.occluders, centres)
+        y = y.masked_fill(hidden, 0)
     return x, y
 
 
