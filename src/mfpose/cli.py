@@ -1129,6 +1129,9 @@ def segment_train_cmd(
     occluders: int | None = typer.Option(
         None, help="Real clutter: up to this many patches of other frames over the object, labelled background."
     ),
+    class_weights: Literal["none", "balanced"] | None = typer.Option(
+        None, help="balanced: weight the loss by 1/sqrt(class share), for small objects (default none)."
+    ),
     threads: int | None = threads_option(),
 ) -> None:
     """Train the Segmenter on the Labeler's masks (resumes an interrupted run)."""
@@ -1150,6 +1153,7 @@ def segment_train_cmd(
             image_size=image_size,
             camera_effects=camera_effects,
             occluders=occluders,
+            class_weights=class_weights,
         )
         with writing(run):
             r = train_segmenter(data, run, cfg)

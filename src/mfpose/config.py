@@ -587,6 +587,9 @@ class SegmenterConfig(_Settings):
     colour_jitter: NonNegative = 0.25
     camera_effects: Fraction = 0.0  # real photographs: blur, noise, JPEG, lighting, each with this probability
     occluders: Natural = 0  # real clutter: up to this many patches of other frames over the object (labels: background)
+    # balanced: cross-entropy weighted by 1/sqrt(each class's share of the training pixels), so that an object
+    # filling 3 % of a real photograph is not drowned by its background (none: the thesis' plain loss)
+    class_weights: Literal["none", "balanced"] = "none"
     seed: int = 0
     checkpoint_every: Count = 100
 

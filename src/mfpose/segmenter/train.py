@@ -127,6 +127,18 @@ def read_labels(
     return torch.from_numpy(np.stack(labels)), used, empty
 
 
+def class_weights(labels: torch.Tensor, n_classes: int) -> torch.Tensor:
+    """``(n_classes,)`` cross-entropy weights ``1 / sqrt(share of the pixels)`` of the ``labels`` ``(N, H, W)``,
+    scaled so that the pixels' mean weight is 1 (a class with no pixel gets the largest weight).
+
+    >>> [round(w, 4) for w in class_weights(torch.tensor([[[0, 0, 0, 1]]]), 2).tolist()]  # 1 : sqrt(3)
+    [0.8453, 1.4641]
+    """
+    share = torch.bincount(labels.flatten(), minlength=n_classes).double() / labels.numel()
+    w = 1 / share.clamp_min(share[share > 0].min()).sqrt()
+    return (w / (w * share).sum()).float()
+
+
 def augment(
     images: torch.Tensor, labels: torch.Tensor, cfg: SegmenterConfig, gen: torch.Generator
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -293,10 +305,12 @@ def train_segmenter(
                 "empty_masks_left_out": empty,
             }
 
+            weight = class_weights(labels, len(classes)) if cfg.class_weights == "balanced" else None
+
             def train_step(i: int) -> dict[str, float]:
                 idx = torch.randint(0, len(used), (cfg.batch_size,), generator=gen)
                 x, y = augment(images[idx], labels[idx], cfg, gen)
-                loss = F.cross_entropy(model(x), y)
+                loss = F.cross_entropy(model(x), y, weight=weight)
                 check_finite(loss, i, SegmenterError, "lower the learning rates")
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
