@@ -680,6 +680,9 @@ class RefineConfig(_Settings):
     # the features do not rank the right view first, and the score cannot tell the views apart
     retrieval: Natural = 0
     retrieval_margin: Fraction = 0.1  # how much higher a retrieved start must score than the given pose's
+    # also start from the given pose moved onto the mask: the ray through its centre, at the depth whose
+    # silhouette is as large as the mask (a Regressor that memorised a few real positions is far off)
+    mask_start: bool = False
     lost_iou: Fraction = 0.4
 
     KIND = "refine"

@@ -70,3 +70,19 @@ def test_a_broken_retrieval_index_is_named(box_model, tmp_path):
         Refiner.load(tmp_path)
     (tmp_path / BANK).unlink()
     assert Refiner.load(tmp_path).bank is None  # no index: refinement from the given pose only
+
+
+@pytest.mark.parametrize("shift", [[0.12, -0.05, 0.0], [-0.06, 0.04, 0.15], [0.0, 0.0, -0.12]])
+def test_a_start_far_off_is_moved_onto_the_mask(box, box_views, box_model, shift):
+    from mfpose.refine.refiner import mask_start
+
+    truth = box_views[11].pose
+    mask, image = box.render(truth)
+    far = truth + np.concatenate([shift, np.zeros(4)])
+    moved = mask_start(box_model, far, box.K, mask)
+    assert np.linalg.norm(moved[:3] - truth[:3]) < 0.25 * np.linalg.norm(shift)
+    assert np.linalg.norm(moved[:3] - truth[:3]) < 0.035  # the splatted silhouette is a little larger
+    refiner = Refiner(box_model, RefineConfig.for_profile("tiny", mask_start=True))
+    best = refiner.refine(image, mask, box.K, far, retrieve=False)
+    assert best.start == 1 and np.linalg.norm(best.pose[:3] - truth[:3]) < 0.015
+    assert mask_start(box_model, far, box.K, np.zeros_like(mask)) is None

@@ -1,7 +1,8 @@
 """Refinement of one object from several starts: the given pose and the retrieved training views' poses.
 
 ``Refiner.load(MODEL)`` reads an object model folder (``mfpose model build``) and its retrieval index;
-``refiner.refine(image, mask, K, pose)`` refines ``pose`` (the Regressor's, in the camera) and, when
+``refiner.refine(image, mask, K, pose)`` refines ``pose`` (the Regressor's, in the camera), with
+``cfg.mask_start`` also that pose moved onto the mask, and, when
 ``retrieve``, as many starts as ``cfg.retrieval`` from the training views that look most like the frame,
 each turned so that it is seen along the ray of ``pose``'s position; the start whose refined pose
 explains the frame best (:func:`score`: silhouette IoU and colour agreement) wins. ``confidence``
@@ -31,6 +32,36 @@ def along_ray(view_pose: np.ndarray, position: np.ndarray) -> np.ndarray:
     return np.concatenate([position, quat_multiply(rotvec_to_quat(turn), view_pose[3:])])
 
 
+def mask_start(model: ObjectModel, pose: np.ndarray, K: np.ndarray, mask: np.ndarray) -> np.ndarray | None:
+    """``pose`` moved onto the largest region of ``mask``: seen from the same side (:func:`along_ray`), its
+    silhouette centred on the region's centre, at the depth that makes the silhouette's area the region's.
+    ``None`` when the mask or the silhouette is too small to say (fewer than 20 pixels)."""
+    import cv2
+
+    from mfpose.model.render import depth_map
+
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    if n < 2 or pose[2] <= 0:
+        return None
+    region = labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    ys, xs = np.nonzero(region)
+    if len(xs) < 20:
+        return None
+    Kinv = np.linalg.inv(K)
+    centre = np.array([xs.mean(), ys.mean(), 1.0])
+    ray = Kinv @ centre
+    start = along_ray(pose, ray * pose[2] / ray[2])
+    for _ in range(3):  # the splatted silhouette's border does not scale with depth: settle where it matches
+        sil_y, sil_x = np.nonzero(np.isfinite(depth_map(model.vertices, K, start, mask.shape)))
+        if len(sil_x) < 20:
+            return None
+        depth = start[2] * np.sqrt(len(sil_x) / len(xs))
+        offset = np.array([sil_x.mean(), sil_y.mean()]) - (K @ start[:3] / start[2])[:2]  # silhouette less origin
+        target = Kinv @ np.append(centre[:2] - offset * start[2] / depth, 1.0)
+        start = along_ray(start, target * depth / target[2])
+    return start
+
+
 def score(refined: Refined) -> float:
     """How well a refined pose explains the frame: its silhouette IoU, times the colours' agreement
     ``1 - colour_error / 255`` when an image was compared (an outline cannot tell a box from its turn
@@ -56,9 +87,16 @@ class Refiner:
             raise ModelError(str(e)) from None
         return cls(model, cfg, bank)
 
-    def starts(self, image: np.ndarray | None, mask: np.ndarray, pose: np.ndarray, retrieve: bool) -> list[np.ndarray]:
-        """``pose`` and, when ``retrieve`` (and an image and index are there), the retrieved views' starts."""
+    def starts(
+        self, image: np.ndarray | None, mask: np.ndarray, pose: np.ndarray, retrieve: bool, K: np.ndarray | None = None
+    ) -> list[np.ndarray]:
+        """``pose``; with ``cfg.mask_start`` (and ``K``) it moved onto the mask (:func:`mask_start`); when
+        ``retrieve`` (and an image and index are there), the retrieved views' starts."""
         starts = [np.asarray(pose, np.float64)]
+        if self.cfg.mask_start and K is not None:
+            moved = mask_start(self.model, starts[0], np.asarray(K, np.float64), mask)
+            if moved is not None:
+                starts.append(moved)
         if retrieve and self.cfg.retrieval and self.bank is not None and image is not None and pose[2] > 0:
             starts += [along_ray(p, starts[0][:3]) for p in self.bank.nearest(image, mask, self.cfg.retrieval)]
         return starts
@@ -69,7 +107,7 @@ class Refiner:
         """The best of the refined starts: ``pose``'s own (``start`` 0) unless a retrieved one scores
         (:func:`score`) more than ``cfg.retrieval_margin`` higher."""
         best, bar = None, -np.inf
-        for i, start in enumerate(self.starts(image, mask, pose, retrieve)):
+        for i, start in enumerate(self.starts(image, mask, pose, retrieve, K)):
             r = self.pose_refiner.refine(image, mask, K, start)
             r.start = i
             if score(r) > bar:

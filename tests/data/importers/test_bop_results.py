@@ -153,3 +153,17 @@ def test_cli_evaluate_compares_a_pipeline_run_with_a_results_file(rendered, tmp_
     assert "train" not in bop["splits"]
     bad = CliRunner().invoke(app, ["evaluate", str(run), "--compare", str(tmp_path / "none.csv")])
     assert bad.exit_code == 1 and "no such BOP results file" in bad.output and "Traceback" not in bad.output
+
+
+def test_pipeline_labels_a_sequence_without_noclass_frames_with_the_posed_labeler(rendered, tmp_path):
+    from mfpose.config import PipelineConfig
+    from mfpose.pipeline import PipelineError, plan, resolve
+
+    ds = Dataset.load(rendered)
+    cfg = resolve(ds, PipelineConfig(profile="tiny", refine=True, posed_labeler={"radius_m": 0.2}))
+    stages = {s.name: s for s in plan(rendered, tmp_path / "run", cfg, tmp_path / "shared", show_progress=False)}
+    label = stages["label"].config
+    assert label["radius_m"] == 0.2 and label["object"] == "obj_000008" and "cam_threshold" not in label
+    bad = resolve(ds, PipelineConfig(profile="tiny", posed_labeler={"cam_threshold": 0.5}))
+    with pytest.raises(PipelineError, match="cam_threshold"):
+        plan(rendered, tmp_path / "run", bad, tmp_path / "shared", show_progress=False)
