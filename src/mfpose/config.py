@@ -683,6 +683,9 @@ class RefineConfig(_Settings):
     # also start from the given pose moved onto the mask: the ray through its centre, at the depth whose
     # silhouette is as large as the mask (a Regressor that memorised a few real positions is far off)
     mask_start: bool = False
+    # a mask start further in depth than this factor either way from the given pose is dropped: on a poor mask
+    # (a fragment, a neighbour) the area ratio sends it metres away (the LM-O duck: 63 cm mean without it)
+    mask_start_depth_ratio: Annotated[float, Range(1)] = 1.5
     lost_iou: Fraction = 0.4
 
     KIND = "refine"

@@ -72,7 +72,7 @@ def test_a_broken_retrieval_index_is_named(box_model, tmp_path):
     assert Refiner.load(tmp_path).bank is None  # no index: refinement from the given pose only
 
 
-@pytest.mark.parametrize("shift", [[0.12, -0.05, 0.0], [-0.06, 0.04, 0.15], [0.0, 0.0, -0.12]])
+@pytest.mark.parametrize("shift", [[0.12, -0.05, 0.0], [-0.06, 0.04, 0.15], [0.0, 0.0, -0.1]])
 def test_a_start_far_off_is_moved_onto_the_mask(box, box_views, box_model, shift):
     from mfpose.refine.refiner import mask_start
 
@@ -86,3 +86,7 @@ def test_a_start_far_off_is_moved_onto_the_mask(box, box_views, box_model, shift
     best = refiner.refine(image, mask, box.K, far, retrieve=False)
     assert best.start == 1 and np.linalg.norm(best.pose[:3] - truth[:3]) < 0.015
     assert mask_start(box_model, far, box.K, np.zeros_like(mask)) is None
+    tiny = np.zeros_like(mask)
+    tiny[np.nonzero(mask)[0][:40], np.nonzero(mask)[1][:40]] = True  # a fragment: far too small for the object
+    assert mask_start(box_model, truth, box.K, tiny) is not None
+    assert mask_start(box_model, truth, box.K, tiny, max_depth_ratio=1.5) is None

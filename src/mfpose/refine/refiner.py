@@ -32,10 +32,13 @@ def along_ray(view_pose: np.ndarray, position: np.ndarray) -> np.ndarray:
     return np.concatenate([position, quat_multiply(rotvec_to_quat(turn), view_pose[3:])])
 
 
-def mask_start(model: ObjectModel, pose: np.ndarray, K: np.ndarray, mask: np.ndarray) -> np.ndarray | None:
+def mask_start(
+    model: ObjectModel, pose: np.ndarray, K: np.ndarray, mask: np.ndarray, max_depth_ratio: float = np.inf
+) -> np.ndarray | None:
     """``pose`` moved onto the largest region of ``mask``: seen from the same side (:func:`along_ray`), its
     silhouette centred on the region's centre, at the depth that makes the silhouette's area the region's.
-    ``None`` when the mask or the silhouette is too small to say (fewer than 20 pixels)."""
+    ``None`` when the mask or the silhouette is too small to say (fewer than 20 pixels), or when the depth
+    would change by more than ``max_depth_ratio`` either way."""
     import cv2
 
     from mfpose.model.render import depth_map
@@ -59,6 +62,8 @@ def mask_start(model: ObjectModel, pose: np.ndarray, K: np.ndarray, mask: np.nda
         offset = np.array([sil_x.mean(), sil_y.mean()]) - (K @ start[:3] / start[2])[:2]  # silhouette less origin
         target = Kinv @ np.append(centre[:2] - offset * start[2] / depth, 1.0)
         start = along_ray(start, target * depth / target[2])
+    if not 1 / max_depth_ratio <= start[2] / pose[2] <= max_depth_ratio:
+        return None
     return start
 
 
@@ -94,7 +99,7 @@ class Refiner:
         ``retrieve`` (and an image and index are there), the retrieved views' starts."""
         starts = [np.asarray(pose, np.float64)]
         if self.cfg.mask_start and K is not None:
-            moved = mask_start(self.model, starts[0], np.asarray(K, np.float64), mask)
+            moved = mask_start(self.model, starts[0], np.asarray(K, np.float64), mask, self.cfg.mask_start_depth_ratio)
             if moved is not None:
                 starts.append(moved)
         if retrieve and self.cfg.retrieval and self.bank is not None and image is not None and pose[2] > 0:
