@@ -823,18 +823,12 @@ def evaluate_cmd(
 def _bop_metrics(ds, run: Path, pipeline_run: bool, compare: Path | None) -> dict:
     from mfpose.data.importers.bop_results import compare_bop, read_predictions
 
-    if pipeline_run:
-        refined = run / "refine" / "predictions.csv"
-        methods = {"regressor": read_predictions(run / "regressor" / "predictions.csv", "pred")[0]}
-        if refined.is_file():
-            methods = {"refined": read_predictions(refined, "refined")[0], **methods}
-        splits = read_predictions(
-            refined if refined.is_file() else run / "regressor" / "predictions.csv",
-            "refined" if refined.is_file() else "pred",
-        )[1]
-    else:
-        poses, splits = read_predictions(run / "predictions.csv", "pred")
-        methods = {"regressor": poses}
+    poses, splits = read_predictions(run / ("regressor" if pipeline_run else ".") / "predictions.csv", "pred")
+    methods = {"regressor": poses}
+    refined = run / "refine" / "predictions.csv"
+    if pipeline_run and refined.is_file():  # the refine stage's frames, scored for both
+        poses, splits = read_predictions(refined, "refined")
+        methods = {"refined": poses, **methods}
     return compare_bop(ds, methods, {s: ids for s, ids in splits.items() if s != "train"}, compare)
 
 

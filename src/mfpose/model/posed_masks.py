@@ -75,7 +75,7 @@ def _object_probability(indices, fg_sel, bg_sel, bins: int) -> list[np.ndarray]:
     return [ratio[q] for q in indices]
 
 
-def _project_hull(points: np.ndarray, projections, keep: np.ndarray, shape, close_px: int) -> list[np.ndarray]:
+def _project_hull(projections, keep: np.ndarray, shape, close_px: int) -> list[np.ndarray]:
     import cv2
 
     kernel = np.ones((close_px, close_px), np.uint8) if close_px > 1 else None
@@ -120,8 +120,8 @@ def posed_masks(views: list[View], cfg: PosedLabelerConfig) -> PosedMasks:
     fg_sel = [r < cfg.core for r in radii]
     bg_sel = [(r > 1.0) & (r < cfg.ring) for r in radii]
     ring_kernel = np.ones((2 * cfg.margin_px + 1,) * 2, np.uint8)
-    history, keep = [], np.zeros(len(points), bool)
-    for _ in range(cfg.iterations + 1):
+    history = []
+    for iteration in range(cfg.iterations + 1):
         prob = _object_probability(indices, fg_sel, bg_sel, cfg.bins)
         votes = np.full((len(views), len(points)), np.nan, np.float32)
         for i, ((u, v, _, inside), p) in enumerate(zip(projections, prob)):
@@ -133,12 +133,11 @@ def posed_masks(views: list[View], cfg: PosedLabelerConfig) -> PosedMasks:
             score[enough] = np.nanquantile(votes[:, enough], cfg.quantile, axis=0)
         keep = score >= cfg.threshold
         history.append(int(keep.sum()))
-        if not keep.any():
+        masks = _project_hull(projections, keep, shape, cfg.close_px)
+        if not keep.any() or iteration == cfg.iterations:
             break
-        hulls = _project_hull(points, projections, keep, shape, cfg.close_px)
-        fg_sel = hulls
-        bg_sel = [(cv2.dilate(h.astype(np.uint8), ring_kernel) == 0) & (r < cfg.ring) for h, r in zip(hulls, radii)]
-    masks = _project_hull(points, projections, keep, shape, cfg.close_px)
+        fg_sel = masks
+        bg_sel = [(cv2.dilate(h.astype(np.uint8), ring_kernel) == 0) & (r < cfg.ring) for h, r in zip(masks, radii)]
     return PosedMasks(masks, points[keep], history)
 
 
@@ -211,6 +210,7 @@ def label_posed(
 def _evaluate(ds: Dataset, run: Path, frames: list[Frame], masks: list[np.ndarray]) -> None:
     """``labeler_iou`` and ``labeler`` (per split: n, mean and median IoU) against ``gt_masks/`` (evaluation only)."""
     from mfpose.data.ground_truth import load_gt_mask
+    from mfpose.labeler.evaluate import iou
 
     per_split: dict[str, list[float]] = {}
     for f, m in zip(frames, masks):
@@ -218,8 +218,7 @@ def _evaluate(ds: Dataset, run: Path, frames: list[Frame], masks: list[np.ndarra
             gt = load_gt_mask(ds.root, f)
         except DatasetError:
             continue
-        union = int((gt | m).sum())
-        per_split.setdefault(f.split, []).append(1.0 if union == 0 else int((gt & m).sum()) / union)
+        per_split.setdefault(f.split, []).append(iou(m, gt))
     details = {
         s: {"n": len(v), "iou": float(np.mean(v)), "iou_median": float(np.median(v))} for s, v in per_split.items()
     }

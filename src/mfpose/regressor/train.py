@@ -244,8 +244,12 @@ def in_plane_rotation(ds: Dataset, frames: list, size: tuple[int, int], cfg: Reg
         )
     to_cam = {o: pose_compose(pose_inverse(ds.camera_to_robot), origin) for o, origin in origins.items()}
     label_to_camera = torch.tensor(np.stack([to_cam[f.object] for f in frames]), dtype=torch.float32)
-    K = np.diag([size[1] / ds.image_size[1], size[0] / ds.image_size[0], 1.0]) @ ds.K
-    return cfg.rotate_deg, label_to_camera, K, 0.5 if cfg.input == "raw" else 0.0
+    return cfg.rotate_deg, label_to_camera, input_K(ds, size), 0.5 if cfg.input == "raw" else 0.0
+
+
+def input_K(ds: Dataset, size: tuple[int, int]) -> np.ndarray:
+    """The dataset's intrinsics ``(3, 3)`` for its images resized to ``size`` (H, W)."""
+    return np.diag([size[1] / ds.image_size[1], size[0] / ds.image_size[0], 1.0]) @ ds.K
 
 
 def photo_augmentation(ds: Dataset, frames: list, size: tuple[int, int], cfg: RegressorConfig):
@@ -258,8 +262,7 @@ def photo_augmentation(ds: Dataset, frames: list, size: tuple[int, int], cfg: Re
     poses = [label_in_camera(ds, f) for f in frames]
     if any(p is None for p in poses):
         return cfg.camera_effects, cfg.occluders, None
-    K = np.diag([size[1] / ds.image_size[1], size[0] / ds.image_size[0], 1.0]) @ ds.K
-    uvw = np.stack(poses)[:, :3] @ K.T
+    uvw = np.stack(poses)[:, :3] @ input_K(ds, size).T
     return cfg.camera_effects, cfg.occluders, torch.tensor(uvw[:, :2] / uvw[:, 2:], dtype=torch.float32)
 
 
