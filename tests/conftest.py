@@ -1,5 +1,6 @@
 import ast
 import os
+import shutil
 
 import numpy as np
 import pytest
@@ -21,6 +22,17 @@ def tiny_collection(tmp_path_factory):
 
     out = tmp_path_factory.mktemp("sim") / "tiny"
     cfg = CollectConfig(objects=["mug", "remote"], image_size=(48, 85), grid="6x2", seed=0)
+    return collect_sim(cfg, out, workers=2, show_progress=False)
+
+
+@pytest.fixture(scope="session")
+def multi_collection(tmp_path_factory):
+    """The tiny collection again with the other object standing on a table in view in every round."""
+    from mfpose.config import CollectConfig
+    from mfpose.robot import collect_sim
+
+    out = tmp_path_factory.mktemp("sim") / "multi"
+    cfg = CollectConfig(objects=["mug", "remote"], image_size=(48, 85), grid="6x2", seed=0, extra_objects=1)
     return collect_sim(cfg, out, workers=2, show_progress=False)
 
 
@@ -133,3 +145,74 @@ def box():
 def rng() -> np.random.Generator:
     """A fresh seeded generator per test: a test's numbers do not depend on which tests ran before it."""
     return np.random.default_rng(0)
+
+
+def _hashes(folder):
+    import hashlib
+
+    return {
+        p.relative_to(folder).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
+
+
+@pytest.fixture(scope="session")
+def object_runs(tiny_collection, tmp_path_factory):
+    """``{object: run}`` for the mug and the remote of the tiny collection: a tiny raw-image Regressor (RUN/)
+    and a tiny SOL Segmenter (RUN/segmenter/) trained on the simulator's masks (they stand in for the
+    Labeler's, whose tests are its own)."""
+    import cv2
+    import numpy as np
+    import torch
+
+    from mfpose.config import RegressorConfig, SegmenterConfig
+    from mfpose.data.ground_truth import load_gt_mask
+    from mfpose.io import write_image
+    from mfpose.labeler import mask_path
+    from mfpose.regressor.evaluate import evaluate_regressor
+    from mfpose.regressor.train import train_regressor
+    from mfpose.segmenter import train_segmenter
+
+    torch.set_num_threads(1)
+    runs = {}
+    for obj in ("mug", "remote"):
+        run = tmp_path_factory.mktemp("library") / obj
+        for f in tiny_collection.select(["train", "val", "test"], [obj]):
+            gt = load_gt_mask(tiny_collection.root, f).astype(np.uint8)
+            write_image(mask_path(run, f), cv2.erode(gt, np.ones((3, 3), np.uint8)) * 255)
+        train_regressor(
+            tiny_collection.root, run, RegressorConfig.for_profile("tiny", objects=obj, threads=1), show_progress=False
+        )
+        evaluate_regressor(run)
+        cfg = SegmenterConfig.for_profile("tiny", setting="sol", object=obj, iterations=40)
+        train_segmenter(tiny_collection.root, run, cfg, show_progress=False)
+        runs[obj] = run
+    return runs
+
+
+@pytest.fixture
+def library_of_both(object_runs, tmp_path):
+    from mfpose.config import LibraryConfig
+    from mfpose.library import Library
+
+    lib = Library.open(tmp_path / "lib", create=True)
+    cfg = LibraryConfig.for_profile("tiny")
+    for obj in ("mug", "remote"):
+        lib.add(object_runs[obj], cfg=cfg, log=lambda m: None)
+    return lib
+
+
+@pytest.fixture
+def hashes():
+    return _hashes
+
+
+@pytest.fixture
+def copy_run(tmp_path):
+    def copy(run, name):
+        dst = tmp_path / name
+        shutil.copytree(run, dst)
+        return dst
+
+    return copy

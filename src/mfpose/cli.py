@@ -169,6 +169,12 @@ def collect_sim_cmd(
     training_grasps: int | None = TRAINING_GRASPS_OPTION,
     training_environments: int | None = TRAINING_ENVIRONMENTS_OPTION,
     targets_per_round: int | None = TARGETS_PER_ROUND_OPTION,
+    extra_objects: int | None = typer.Option(
+        None,
+        min=0,
+        help="A multi-object test set: this many of the other objects stand on a table in view in every round "
+        "(extras.csv, gt_objects/; default 0).",
+    ),
     workers: int | None = typer.Option(None, min=1, help="Parallel simulator processes (default: one per CPU core)."),
 ) -> None:
     """Simulate the thesis' collection protocol with a Panda arm and write a dataset (resumable)."""
@@ -192,6 +198,7 @@ def collect_sim_cmd(
             training_grasps=training_grasps,
             training_environments=training_environments,
             targets_per_round=targets_per_round,
+            extra_objects=extra_objects,
         )
         with writing(out):
             ds = collect_sim(cfg, out, workers=workers)
@@ -1447,6 +1454,160 @@ def model_build_cmd(
         )
 
 
+# ----------------------------------------------------------------------------- the object library (issue 19)
+library_app = typer.Typer(
+    help="An object library: one shared frozen base, per-object heads added one at a time.", no_args_is_help=True
+)
+app.add_typer(library_app, name="library")
+
+
+@library_app.command("add")
+def library_add_cmd(
+    library: Path = typer.Argument(..., help="Library folder (created by the first add)."),
+    run: Path = typer.Argument(..., help="A SOL run: its Regressor, Segmenter (and object model)."),
+    name: str | None = typer.Option(None, help="The object's name in the library (default: the run's object)."),
+    data: Path | None = typer.Option(None, help="Dataset for its presence head (default: the Regressor's own)."),
+    profile: Profile = typer.Option("cpu", help="Size profile."),
+    presence_threshold: float | None = typer.Option(
+        None, min=0, max=1, help="Presence probability from which the object is looked for (default 0.5)."
+    ),
+    threads: int = threads_option(2),
+) -> None:
+    """Add one object; the others' files are not touched. Trains its presence unit on the shared base."""
+    from mfpose.config import LibraryConfig
+    from mfpose.library import Library, LibraryError
+
+    _set_threads(threads)
+    try:
+        cfg = LibraryConfig.for_profile(profile, presence_threshold=presence_threshold)
+        lib = Library.open(library, create=True)
+        lib.add(run, name=name, data=data, cfg=cfg, log=_log)
+    except (LibraryError, ValueError) as e:
+        fail(str(e))
+    _print_library(Library.open(library))
+
+
+@library_app.command("remove")
+def library_remove_cmd(
+    library: Path = typer.Argument(..., help="Library folder."),
+    name: str = typer.Argument(..., help="The object to remove."),
+) -> None:
+    """Remove one object; the others stay as they are."""
+    from mfpose.library import Library, LibraryError
+
+    try:
+        Library.open(library).remove(name)
+    except LibraryError as e:
+        fail(str(e))
+    _log(f"removed {name} from {library}")
+    _print_library(Library.open(library))
+
+
+@library_app.command("list")
+def library_list_cmd(library: Path = typer.Argument(..., help="Library folder.")) -> None:
+    """The library's base and objects, with when each was learnt and its metrics."""
+    from mfpose.library import Library, LibraryError
+
+    try:
+        _print_library(Library.open(library))
+    except LibraryError as e:
+        fail(str(e))
+
+
+def _print_library(lib) -> None:
+    console.print(f"{lib.root}: base {lib.base.describe() if lib.base else '(none yet)'}", highlight=False)
+    t = Table("object", "added", "input", "model", "presence recall / false pos.", "test cm / deg", "test2 cm / deg")
+    for name in lib.names:
+        c = lib.card(name)
+        splits, fit = c["metrics"]["splits"], c["presence"]
+
+        def err_of(split, splits=splits):
+            m = splits.get(split)
+            return f"{m['position_cm_mean']:.2f} / {m['orientation_deg_mean']:.2f}" if m else "-"
+
+        t.add_row(
+            name,
+            c["added"],
+            c["regressor"]["input"],
+            "yes" if c["model"] else "no",
+            f"{fit['recall']:.3f} / {fit['false_positive_rate']:.3f}",
+            err_of("test"),
+            err_of("test2"),
+        )
+    console.print(t)
+
+
+@library_app.command("evaluate")
+def library_evaluate_cmd(
+    library: Path = typer.Argument(..., help="Library folder."),
+    data: Path = typer.Argument(..., help="Dataset (a multi-object one: mfpose collect sim --extra-objects N)."),
+    out: Path = typer.Option(..., "--out", help="Folder for library_eval.json, detections.csv and overlays."),
+    splits: str = typer.Option("test,test2,test2_bg", help="Comma-separated splits."),
+    visible: float = typer.Option(0.01, min=0, max=1, help="An object counts as shown from this share of the image."),
+    max_frames: int | None = typer.Option(None, min=1, help="At most this many frames per split, spread evenly."),
+    threads: int = threads_option(2),
+) -> None:
+    """Found / false-detection rates per object and split, and the library's pose errors next to each
+    object's single-object tracker's on the same frames."""
+    from mfpose.data.dataset import DatasetError
+    from mfpose.tracker import TrackerError
+    from mfpose.tracker.library_evaluate import ROLES, evaluate_library
+
+    _set_threads(threads)
+    try:
+        with writing(out):
+            r = evaluate_library(library, data, out, tuple(s for s in splits.split(",") if s), visible, max_frames)
+    except (TrackerError, DatasetError, ValueError) as e:
+        fail(str(e))
+    for split, entry in r["splits"].items():
+        t = Table(
+            "object",
+            "shown",
+            "found",
+            "false",
+            "mask IoU",
+            *(f"{role}: library / alone cm, deg" for role in ROLES),
+            title=split,
+        )
+        for name, e in entry.items():
+            if name == "empty_frames":
+                continue
+
+            def pose(role, e=e):
+                m = e.get(role)
+                if not m:
+                    return "-"
+                return (
+                    f"{m['library_cm_mean']:.2f} / {m['single_cm_mean']:.2f}, "
+                    f"{m['library_deg_mean']:.1f} / {m['single_deg_mean']:.1f} (n {m['n']})"
+                )
+
+            t.add_row(
+                name,
+                str(e["visible_frames"]),
+                _pct(e["found"]),
+                _pct(e["false"]),
+                _num(e["iou"]),
+                *(pose(role) for role in ROLES),
+            )
+        console.print(t)
+        empty = entry["empty_frames"]
+        if empty["n"]:
+            console.print(
+                f"{split}: {empty['n']} frames with no object: anything found in {_pct(empty['any_found'])}",
+                highlight=False,
+            )
+    console.print(f"written: {out / 'library_eval.json'}, {out / 'detections.csv'}", highlight=False)
+
+
+def _pct(v) -> str:
+    return "-" if v is None else f"{v:.1%}"
+
+
+def _num(v) -> str:
+    return "-" if v is None else f"{v:.3f}"
+
+
 # ----------------------------------------------------------------------------- track, export, bench (issue 7)
 def _load_tracker(
     run: Path,
@@ -1537,6 +1698,7 @@ def track_cmd(
     """Track the object through a stream: a pose, confidence, lost flag and stage latencies per frame."""
     from mfpose.data.dataset import NOCLASS, SPLITS
     from mfpose.tracker import TrackerError
+    from mfpose.tracker.library import LibraryTracker
     from mfpose.tracker.outputs import OutputError
     from mfpose.tracker.sources import SourceError, open_source
     from mfpose.tracker.track import summary_path, track
@@ -1551,6 +1713,11 @@ def track_cmd(
         tracker = _load_tracker(
             run, filter_name, segment, lost_threshold, data, gate, on_size_mismatch, refine, retrieval
         )
+        if isinstance(tracker, LibraryTracker):
+            _track_library(
+                tracker, source, split, objects, out, overlay, max_frames, runtime, ros_bag, rosbridge, rerun
+            )
+            return
         chosen = objects or ([tracker.object_name, NOCLASS] if tracker.object_name else None)
         src = open_source(source, split, chosen)
         if runtime != "torch":
@@ -1589,6 +1756,46 @@ def track_cmd(
             + (f"; ended: {c['ended']}" if c["ended"] else ""),
             highlight=False,
         )
+
+
+def _track_library(
+    tracker, source, split, objects, out, overlay, max_frames, runtime, ros_bag, rosbridge, rerun
+) -> None:
+    """``mfpose track LIB SOURCE``: every object of the library, frame by frame."""
+    from mfpose.tracker.library import track_library
+    from mfpose.tracker.sources import open_source
+    from mfpose.tracker.track import summary_path
+
+    if runtime != "torch" or ros_bag or rosbridge or rerun:
+        fail("a library tracks with the torch runtime into its CSV and overlays; ROS, Rerun and exports are per run")
+    s = track_library(
+        tracker,
+        open_source(source, split, objects),
+        out,
+        overlay,
+        max_frames=max_frames,
+        report=lambda m: err.print(f"warning: {m}", highlight=False),
+    )
+    t = Table("object", "frames found", "held: found", "ms when run", "held: cm / deg", title=f"{s['frames']} frames")
+    for name, e in s.get("per_object", {}).items():
+        acc = e.get("accuracy")
+        t.add_row(
+            name,
+            str(e["frames_found"]),
+            f"{e['held_found']:.0%}" if "held_found" in e else "-",
+            f"{e['run_ms']:.1f}" if "run_ms" in e else "-",
+            f"{acc['position_cm_mean']:.2f} / {acc['orientation_deg_mean']:.2f}" if acc else "-",
+        )
+    console.print(t)
+    if s["frames"]:
+        console.print(
+            f"{s['fps']:.1f} fps; presence {s['latency_ms']['presence']:.1f} ms per frame"
+            + (f"; noclass frames with anything found: {s['noclass_any_found']:.0%}" if "noclass_frames" in s else ""),
+            highlight=False,
+        )
+    console.print(
+        f"poses: {out}; summary: {summary_path(out)}" + (f"; overlay: {overlay}" if overlay else ""), highlight=False
+    )
 
 
 def _track_outputs(

@@ -141,6 +141,11 @@ class CollectConfig(_Settings):
     room) over ``max(training_grasps, training_environments)`` training rounds per object, each visiting
     a seeded ``targets_per_round`` of the grid's targets (all by default), so the robot time can be held
     equal; test2 and test2_bg rounds keep the whole grid. The defaults are the thesis' two rounds.
+
+    ``extra_objects`` (a test set for object libraries, ``mfpose library evaluate``): in every round, that
+    many of the collection's other objects stand on a table in view, at known poses (``extras.csv``), and
+    every object's visible pixels go to ``gt_objects/``. The held object's frames and labels are as
+    without; the extras' are evaluation only.
     """
 
     objects: list[str] = field(default_factory=lambda: ["mug", "pitcher", "remote"])
@@ -161,6 +166,7 @@ class CollectConfig(_Settings):
     training_grasps: Annotated[int, Range(1, 7)] = 2
     training_environments: Annotated[int, Range(1, 5)] = 1
     targets_per_round: Annotated[int, Range(1)] | None = None
+    extra_objects: Natural = 0
 
     KIND = "collect"
 
@@ -174,6 +180,11 @@ class CollectConfig(_Settings):
                     f"collect setting objects: {name!r} is not an object name (letters, digits, _ and -; not noclass)"
                 )
         self.grid_shape  # noqa: B018  (validates the grid)
+        if self.extra_objects >= len(self.objects):
+            raise ValueError(
+                f"collect setting extra_objects = {self.extra_objects}: the extras are the collection's other objects; "
+                f"with {len(self.objects)} object(s) at most {len(self.objects) - 1}"
+            )
 
     @property
     def grid_shape(self) -> tuple[int, int]:
@@ -357,6 +368,34 @@ class PosedLabelerConfig(_Settings):
     def for_profile(cls, name: str, **overrides) -> PosedLabelerConfig:
         """The named size profile (``tiny``, ``cpu``, ``thesis``) with ``overrides`` (``None`` ignored)."""
         profiles = {"tiny": dict(voxel_mm=10.0), "cpu": dict(), "thesis": dict(voxel_mm=3.0)}
+        return cls._profile(name, profiles, overrides)
+
+
+@dataclass
+class LibraryConfig(_Settings):
+    """Settings of an object library (:mod:`mfpose.library`): how ``mfpose library add`` trains an object's
+    presence head and when the library's tracker calls an object present.
+
+    The presence head is one logistic unit on the shared base's pooled features (mean and max over the
+    map) of the raw image. It learns from ``splits`` of the run's dataset: the object's frames against the
+    noclass frames and every other object's, ``max_frames`` at the most (spread evenly), with an L2
+    penalty ``l2`` on the standardised features. At run time an object is present when its head gives at
+    least ``presence_threshold`` and its Segmenter's mask is not lost (the single-object tracker's test).
+    """
+
+    profile: Profile = "cpu"
+    splits: tuple[str, ...] = ("train", "val")
+    max_frames: Count = 3000
+    l2: NonNegative = 1e-3
+    steps: Count = 200
+    presence_threshold: Fraction = 0.5
+
+    KIND = "library"
+
+    @classmethod
+    def for_profile(cls, name: str, **overrides) -> LibraryConfig:
+        """The named size profile (``tiny``, ``cpu``, ``thesis``) with ``overrides`` (``None`` ignored)."""
+        profiles = {"tiny": dict(max_frames=200, steps=50), "cpu": dict(), "thesis": dict(max_frames=20000)}
         return cls._profile(name, profiles, overrides)
 
 

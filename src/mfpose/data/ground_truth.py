@@ -23,16 +23,40 @@ if TYPE_CHECKING:
     from mfpose.data.dataset import Frame
 
 TRUTH_COLUMNS = ("frame_id", *POSE_COLUMNS)
+EXTRAS_COLUMNS = ("frame_id", "object", *POSE_COLUMNS)
 
 
 def gt_mask_path(root: Path, frame: Frame) -> Path:
     """``gt_masks/<same relative path and stem as the image>.png``, inside the dataset folder."""
+    return _truth_image(root, "gt_masks", frame)
+
+
+def gt_objects_path(root: Path, frame: Frame) -> Path:
+    """``gt_objects/<image path>.png``: every object's visible pixels, as its class id (0: none)."""
+    return _truth_image(root, "gt_objects", frame)
+
+
+def _truth_image(root: Path, folder: str, frame: Frame) -> Path:
     rel = Path(frame.image)
     if len(rel.parts) > 1 and rel.parts[0] == "images":
         rel = Path(*rel.parts[1:])
     return inside(
-        Path(root) / "gt_masks", rel.as_posix(), f"{Path(root) / 'frames.csv'} (frame_id {frame.frame_id!r})", ".png"
+        Path(root) / folder, rel.as_posix(), f"{Path(root) / 'frames.csv'} (frame_id {frame.frame_id!r})", ".png"
     )
+
+
+def load_object_labels(root: Path, frame: Frame) -> np.ndarray | None:
+    """The class-id map ``(H, W)`` uint8 of every object in view (a collection with ``--extra-objects``),
+    ``None`` when the dataset has none for this frame."""
+    import cv2
+
+    path = gt_objects_path(root, frame)
+    if not path.is_file():
+        return None
+    labels = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if labels is None or labels.ndim != 2:
+        raise DatasetError(f"{path}: not a one-channel label image (frame_id {frame.frame_id!r})")
+    return labels
 
 
 def load_gt_mask(root: Path, frame: Frame) -> np.ndarray:
@@ -75,6 +99,40 @@ def write_truth(path: Path, truth: Sequence[tuple[str, np.ndarray]]) -> None:
     w.writerow(TRUTH_COLUMNS)
     for frame_id, pose in truth:
         w.writerow([frame_id, *(repr(float(v)) for v in pose)])
+    write_text(path, buf.getvalue())
+
+
+def read_extras(root: Path) -> dict[str, dict[str, np.ndarray]]:
+    """``extras.csv`` (the objects standing in view besides the held one) as ``{frame_id: {object: label
+    pose (7,)}}``; empty when the dataset has none. A pose is relative to that object's origin pose O,
+    like the held object's label."""
+    path = Path(root) / "extras.csv"
+    if not path.is_file():
+        return {}
+    extras: dict[str, dict[str, np.ndarray]] = {}
+    problems: list[str] = []
+    try:
+        with path.open(newline="", encoding="utf-8") as fh:
+            reader = csv.DictReader(fh)
+            missing = [c for c in EXTRAS_COLUMNS if c not in (reader.fieldnames or [])]
+            if missing:
+                raise DatasetError(f"{path}: missing columns {', '.join(missing)}")
+            for line, row in enumerate(reader, start=2):
+                pose = parse_pose(row, POSE_COLUMNS, f"{path} line {line}", problems)
+                if problems:
+                    raise DatasetError(problems[0])
+                extras.setdefault(row["frame_id"], {})[row["object"]] = pose
+    except (UnicodeDecodeError, csv.Error) as e:
+        raise DatasetError(f"{path}: not a readable CSV file ({e})") from None
+    return extras
+
+
+def write_extras(path: Path, rows: Sequence[tuple[str, str, np.ndarray]]) -> None:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(EXTRAS_COLUMNS)
+    for frame_id, obj, pose in rows:
+        w.writerow([frame_id, obj, *(repr(float(v)) for v in pose)])
     write_text(path, buf.getvalue())
 
 

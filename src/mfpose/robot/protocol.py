@@ -36,7 +36,7 @@ from scipy.spatial.transform import Rotation
 
 from mfpose.config import CollectConfig, save_config
 from mfpose.data.dataset import NOCLASS, Dataset, Frame, Round, new_info, write_frames_csv
-from mfpose.data.ground_truth import gt_mask_path, write_truth
+from mfpose.data.ground_truth import gt_mask_path, gt_objects_path, write_extras, write_truth
 from mfpose.data.paths import frame_output, inside
 from mfpose.data.schema import SPLITS
 from mfpose.geometry import relative_object_pose
@@ -204,7 +204,7 @@ def collect_round(
     rng = round_rng(cfg.seed, plan.object, plan.round)
     has_object = plan.object != NOCLASS
     O = _origin(robot, plan.object) if has_object else None
-    for folder in (out / "images" / plan.object / f"r{plan.round}", out / "gt_masks" / plan.object / f"r{plan.round}"):
+    for folder in (out / top / plan.object / f"r{plan.round}" for top in ("images", "gt_masks", "gt_objects")):
         shutil.rmtree(inside(out, folder.relative_to(out).as_posix(), "a round's images"), ignore_errors=True)
     robot.start_round(plan, rng)
     try:
@@ -226,7 +226,8 @@ def collect_round(
         else:
             failures, samples = 0, []
 
-        frames, truth, t0 = [], [], None
+        frames, truth, extras, t0 = [], [], [], None
+        classes = [NOCLASS, *cfg.objects]
 
         def record(i: int, label: tuple[int, int]) -> None:
             nonlocal t0
@@ -250,6 +251,12 @@ def collect_round(
             write_image(frame_output(out, ".", frame), shot.image, cfg.jpeg_quality)
             if shot.mask is not None:
                 write_image(gt_mask_path(out, frame), shot.mask.astype(np.uint8) * 255)
+            extra_masks = getattr(shot, "extra_masks", None)
+            if extra_masks:  # a multi-object scene: every object's pixels, and the extras' poses
+                write_image(gt_objects_path(out, frame), _object_labels(shot.mask, plan.object, extra_masks, classes))
+                extras.extend(
+                    (frame.frame_id, name, pose.tolist()) for name, pose in robot.extra_object_poses().items()
+                )
             frames.append(frame)
             true_pose = getattr(robot, "true_object_pose", None)
             if has_object and true_pose is not None:
@@ -275,6 +282,7 @@ def collect_round(
     return {
         "frames": [f.row() for f in frames],
         "truth": [(fid, pose.tolist()) for fid, pose in truth],
+        "extras": extras,
         "round": Round(
             object=plan.object,
             round=plan.round,
@@ -291,6 +299,16 @@ def collect_round(
             },
         ).to_json(),
     }
+
+
+def _object_labels(mask, held: str, extra_masks: dict, classes: list[str]) -> np.ndarray:
+    """The class-id map of every object in view: the held one's mask and each extra's."""
+    labels = np.zeros(next(iter(extra_masks.values())).shape, np.uint8)
+    for name, m in extra_masks.items():
+        labels[m] = classes.index(name)
+    if mask is not None and held != NOCLASS:
+        labels[mask] = classes.index(held)
+    return labels
 
 
 def targets_in_round(cfg: CollectConfig, plan: RoundPlan) -> int:
@@ -555,7 +573,7 @@ def write_manifests(
 ) -> Dataset:
     """Rewrite ``dataset.json``, ``rounds.json``, ``frames.csv`` and (for a simulation) ``truth.csv`` from
     the finished rounds."""
-    frames, rounds, true_poses = [], [], []
+    frames, rounds, true_poses, extras = [], [], [], []
     for plan in plans:
         unit = out / ".rounds" / f"{plan.key}.json"
         if not unit.is_file():
@@ -564,6 +582,7 @@ def write_manifests(
         frames += _frames_from_rows(doc["frames"], classes)
         rounds.append(Round.from_json(doc["round"]))
         true_poses += [(fid, np.array(pose)) for fid, pose in doc["truth"]]
+        extras += [(fid, name, np.array(pose)) for fid, name, pose in doc.get("extras", [])]
     info = new_info(
         classes,
         image_size,
@@ -577,6 +596,8 @@ def write_manifests(
     ds = Dataset(root=out, info=info, frames=frames, rounds=rounds)
     if truth:
         write_truth(out / "truth.csv", true_poses)
+    if extras:
+        write_extras(out / "extras.csv", extras)
     write_json(out / "rounds.json", {"rounds": [r.to_json() for r in rounds]})
     write_frames_csv(out / "frames.csv", frames)
     write_json(out / "dataset.json", info)  # last: its "complete" flag says the rest is written

@@ -66,6 +66,7 @@ class PoseEstimate:
     signals: dict[str, float] = field(default_factory=dict)
     regressor_pose: np.ndarray | None = None
     refined_iou: float = float("nan")
+    object: str | None = None  # the library's name of the object (LibraryTracker); None for one object
 
 
 class PoseNet(nn.Module):
@@ -239,10 +240,19 @@ class Tracker:
         ``refine``: refine every pose with the object model at ``RUN/model/`` (for a pipeline run, in its
         shared group), with ``refine_config`` (a :class:`~mfpose.config.RefineConfig`; default the cpu
         profile) and ``retrieval`` (:class:`Tracker`); it needs the Segmenter.
+
+        An object library (``RUN/library.json``, :mod:`mfpose.library`) loads as a
+        :class:`~mfpose.tracker.library.LibraryTracker`, whose ``track(image)`` returns a pose per object found.
         """
         from mfpose.regressor.predict import RegressorError, load_regressor
 
         run = Path(run)
+        if (run / "library.json").is_file():
+            from mfpose.tracker.library import LibraryTracker
+
+            if refine or segment is False:
+                raise TrackerError(f"{run}: a library tracks with each object's Segmenter and without refinement")
+            return LibraryTracker.load(run, filter, lost_threshold, mask_reference, data, on_size_mismatch, report)
         reg_dir = run / "regressor" if (run / "regressor" / "checkpoint.pt").is_file() else run
         if not (reg_dir / "checkpoint.pt").is_file():
             raise TrackerError(
@@ -322,11 +332,7 @@ class Tracker:
     @torch.no_grad()
     def update(self, image: np.ndarray, dt: float = 1.0) -> PoseEstimate:
         """Track one RGB uint8 image ``(H, W, 3)``; ``dt``: frames since the previous call."""
-        if not (isinstance(image, np.ndarray) and image.ndim == 3 and image.shape[2] == 3 and image.dtype == np.uint8):
-            raise TrackerError(
-                f"an image must be RGB uint8 (H, W, 3), got {getattr(image, 'dtype', type(image))} "
-                f"{getattr(image, 'shape', '')}"
-            )
+        check_image(image)
         ms: dict[str, float] = {}
         t0 = t = time.perf_counter()
         size = image.shape[:2]
@@ -404,6 +410,15 @@ class Tracker:
             for s in STAGES
             if (s != "segment" or self.segment_net is not None) and (s != "refine" or self.refiner is not None)
         ]
+
+
+def check_image(image) -> None:
+    """A :class:`TrackerError` unless ``image`` is an RGB uint8 array ``(H, W, 3)``."""
+    if not (isinstance(image, np.ndarray) and image.ndim == 3 and image.shape[2] == 3 and image.dtype == np.uint8):
+        raise TrackerError(
+            f"an image must be RGB uint8 (H, W, 3), got {getattr(image, 'dtype', type(image))} "
+            f"{getattr(image, 'shape', '')}"
+        )
 
 
 def _lap(ms: dict, stage: str, t: float) -> float:
@@ -490,4 +505,4 @@ def _camera(data, trained_on):
         raise TrackerError(str(e)) from None
 
 
-__all__ = ["Tracker", "PoseEstimate", "PoseNet", "SegmenterNet", "TrackerError", "STAGES"]
+__all__ = ["Tracker", "PoseEstimate", "PoseNet", "SegmenterNet", "TrackerError", "STAGES", "check_image"]

@@ -260,3 +260,35 @@ def test_workers_die_with_a_killed_collection(tmp_path):
     for w in left:
         os.kill(w, signal.SIGKILL)
     assert not left, f"workers {left} outlived their killed parent"
+
+
+def test_extra_objects_stand_still_in_view_with_their_truth(tiny_collection, multi_collection):
+    from mfpose.data.ground_truth import load_object_labels, read_extras
+    from mfpose.geometry import pose_compose, pose_inverse, project_points
+
+    plain, multi = tiny_collection, multi_collection
+    # the held object's frames, labels and splits are those of the same collection without extras
+    assert [(f.frame_id, f.split) for f in multi.frames] == [(f.frame_id, f.split) for f in plain.frames]
+    assert all(
+        (a.pose is None and b.pose is None) or np.allclose(a.pose, b.pose) for a, b in zip(plain.frames, multi.frames)
+    )
+    extras = read_extras(multi.root)
+    assert set(extras) == {f.frame_id for f in multi.frames}
+    per_round, hits = {}, []
+    to_camera = pose_inverse(multi.camera_to_robot)
+    for f in multi.frames:
+        ((other, pose),) = extras[f.frame_id].items()  # one extra: the other object, or either beside noclass
+        assert other != f.object
+        per_round.setdefault((f.object, f.round), []).append(pose)
+        labels = load_object_labels(multi.root, f)
+        if f.object != "noclass":
+            assert np.array_equal(labels == multi.classes.index(f.object), load_gt_mask(multi.root, f))
+        mask = labels == multi.classes.index(other)
+        if mask.sum() >= 5:
+            u, v = project_points(pose_compose(to_camera, pose_compose(multi.origin_pose(other), pose))[:3], multi.K)
+            ys, xs = np.nonzero(mask)
+            hits.append(xs.min() - 2 <= u <= xs.max() + 2 and ys.min() - 2 <= v <= ys.max() + 2)
+    assert len(hits) > 40 and np.mean(hits) > 0.95  # the truth puts each extra where its pixels are
+    assert all(np.allclose(p, ps[0]) for ps in per_round.values() for p in ps)  # it stands still in a round
+    with pytest.raises(ValueError, match="extra_objects"):
+        CollectConfig(objects=["mug"], extra_objects=1)

@@ -11,8 +11,9 @@ own world, textured for its setting, so rounds may run in parallel worker proces
 
 from __future__ import annotations
 
+import zlib
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -114,8 +115,27 @@ class SimRobot:
             environment_photos(self.cfg, plan.environment),
             environment_seed(self.cfg.seed, plan.environment),
             plan.object if self.holds else None,
+            self._extras(plan),
         )
         self.presenting, self.clock, self.grasp_in_hand = False, 0.0, None
+
+    def _extras(self, plan) -> list:
+        """The other objects on the table this round, from their own stream (the round's draws stay as they are)."""
+        from mfpose.data.sim.scene import extra_placements
+
+        if not self.cfg.extra_objects:
+            return []
+        rng = np.random.default_rng([self.cfg.seed, zlib.crc32(plan.key.encode()), zlib.crc32(b"extras")])
+        others = [o for o in self.cfg.objects if o != plan.object]
+        chosen = [others[i] for i in sorted(rng.choice(len(others), self.cfg.extra_objects, replace=False))]
+        return extra_placements(chosen, rng)
+
+    def extra_object_poses(self) -> dict[str, np.ndarray]:
+        """The extra objects' true poses relative to their origin pose O (as labels), for ``extras.csv``."""
+        return {
+            name: pose_compose(pose_inverse(self.origin_pose(name)), pose)
+            for name, (_, pose) in self.world.extras.items()
+        }
 
     def grasp(self, plan, ask: Callable[[str], None]) -> np.ndarray | None:
         """The simulated person puts the object at O (within ``noise_d``); the arm grasps it where it is
@@ -191,11 +211,13 @@ class SimRobot:
 
 @dataclass
 class SimCapture:
-    """A render, as :class:`mfpose.robot.interface.Capture`: RGB, the simulation's clock, the true mask."""
+    """A render, as :class:`mfpose.robot.interface.Capture`: RGB, the simulation's clock, the true mask
+    (and the extra objects' masks)."""
 
     image: np.ndarray
     stamp: float
     mask: np.ndarray
+    extra_masks: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 class SimCamera:
@@ -209,8 +231,9 @@ class SimCamera:
         self.optical_axis = axis / np.linalg.norm(axis)  # exact: the look-at direction, not via a quaternion
 
     def grab(self) -> SimCapture:
-        rgb, mask = self.robot.world.render()
-        return SimCapture(rgb, self.robot.clock, mask)
+        world = self.robot.world
+        rgb, mask = world.render()
+        return SimCapture(rgb, self.robot.clock, mask, world.extra_masks)
 
     def close(self) -> None:
         pass

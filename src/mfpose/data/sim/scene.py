@@ -338,10 +338,41 @@ def build_environment(env: str, photos: list[Path], rng: np.random.Generator) ->
 # ----------------------------------------------------------------------------- the world
 
 
-class World:
-    """One PyBullet connection holding the robot, one environment and (optionally) one object."""
+# The table of a multi-object collection (CollectConfig.extra_objects): in front of the robot, below the
+# grid, its top in the lower part of the camera's view; the other objects stand on it at EXTRA_SLOTS_Y.
+TABLE_CENTRE = (0.6, 0.0, 0.29)
+TABLE_HALF = (0.16, 0.55, 0.01)
+TABLE_RGBA = (0.62, 0.5, 0.38, 1.0)
+REST_HEIGHT = {"mug": 0.05, "pitcher": 0.085, "remote": 0.012}  # upright, from the frame's origin to the base
+EXTRA_X = (0.52, 0.68)  # the range of an extra object's x on the table
+EXTRA_SLOTS_Y = {1: (0.28,), 2: (-0.28, 0.28)}  # more than two: spread evenly over +-0.38
 
-    def __init__(self, camera: Camera, env: str, photos: list[Path], env_seed: int, obj: str | None):
+
+def extra_placements(names: list[str], rng: np.random.Generator) -> list[tuple[str, float, float, float]]:
+    """``(object, x, y, yaw_deg)`` of each extra object on the table: a slot each (a single one on
+    either side), x and yaw drawn from ``rng``."""
+    n = len(names)
+    slots = list(EXTRA_SLOTS_Y.get(n) or np.linspace(-0.38, 0.38, n))
+    if n == 1 and rng.random() < 0.5:
+        slots = [-slots[0]]
+    return [
+        (name, float(rng.uniform(*EXTRA_X)), float(y), float(rng.uniform(-180, 180))) for name, y in zip(names, slots)
+    ]
+
+
+class World:
+    """One PyBullet connection holding the robot, one environment, (optionally) one held object and
+    the extra objects standing on a table (``extras``: ``(object, x, y, yaw_deg)``)."""
+
+    def __init__(
+        self,
+        camera: Camera,
+        env: str,
+        photos: list[Path],
+        env_seed: int,
+        obj: str | None,
+        extras: list[tuple[str, float, float, float]] = (),
+    ):
         self.client = p.connect(p.DIRECT)
         p.setAdditionalSearchPath(pybullet_data.getDataPath())
         self.camera, self.env = camera, env
@@ -355,6 +386,16 @@ class World:
         self._ik_upper = [*self.upper.tolist(), 0.04, 0.04]
         self._ik_ranges = [u - lo for u, lo in zip(self._ik_upper, self._ik_lower)]
         self.object = build_object(obj) if obj is not None else None
+        self.extras: dict[str, tuple[int, np.ndarray]] = {}  # object -> (body, pose in the robot frame)
+        if extras:
+            table = p.createVisualShape(p.GEOM_BOX, halfExtents=list(TABLE_HALF), rgbaColor=list(TABLE_RGBA))
+            p.createMultiBody(baseMass=0, baseVisualShapeIndex=table, basePosition=list(TABLE_CENTRE))
+        for name, x, y, yaw in extras:
+            body = build_object(name)
+            top = TABLE_CENTRE[2] + TABLE_HALF[2] + REST_HEIGHT[name]
+            pose = np.array([x, y, top, *Rotation.from_euler("z", yaw, degrees=True).as_quat()])
+            p.resetBasePositionAndOrientation(body, pose[:3].tolist(), pose[3:].tolist())
+            self.extras[name] = (body, pose)
         self._view, self._proj = camera.view_matrix(), camera.projection_matrix()
 
     def close(self) -> None:
@@ -426,7 +467,8 @@ class World:
         return np.array([*pos, *q])
 
     def render(self) -> tuple[np.ndarray, np.ndarray]:
-        """RGB ``(H, W, 3)`` uint8 and the object's visible mask ``(H, W)`` bool."""
+        """RGB ``(H, W, 3)`` uint8 and the object's visible mask ``(H, W)`` bool; the extra objects'
+        visible masks are left in ``extra_masks``."""
         light = lighting(self.env)
         cam = self.camera
         _, _, rgba, _, seg = p.getCameraImage(
@@ -445,4 +487,5 @@ class World:
         rgb = np.reshape(np.asarray(rgba, dtype=np.uint8), (cam.height, cam.width, 4))[..., :3]
         seg = np.reshape(np.asarray(seg), (cam.height, cam.width))
         mask = (seg == self.object) if self.object is not None else np.zeros(seg.shape, bool)
+        self.extra_masks = {name: seg == body for name, (body, _) in self.extras.items()}
         return np.ascontiguousarray(rgb), mask

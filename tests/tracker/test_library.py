@@ -1,0 +1,62 @@
+import json
+
+import numpy as np
+import pytest
+
+from mfpose.data.dataset import read_image_checked
+from mfpose.tracker import Tracker, TrackerError
+from mfpose.tracker.library import LibraryTracker
+
+
+def test_one_base_pass_then_only_the_present_objects_heads(library_of_both, tiny_collection):
+    tracker = Tracker.load(library_of_both.root)
+    assert isinstance(tracker, LibraryTracker) and tracker.object_names == ["mug", "remote"]
+    bases = {id(t.net.regressor.base) for t in tracker.trackers.values()}
+    assert bases == {id(tracker.base)}  # one shared base instance
+    ds = tiny_collection
+    alone = {n: Tracker.load(library_of_both.folder(n), segment=True, presence=False) for n in tracker.object_names}
+    for f in ds.select("test")[:6]:
+        image = read_image_checked(ds.image_path(f))
+        probs = tracker.presence(image)
+        assert probs.shape == (2,) and np.all((0 <= probs) & (probs <= 1))
+        tracker.presence_threshold = 0.0  # every object looked for: each found pose is its own tracker's
+        for est in tracker.track(image):
+            own = alone[est.object].update(image)
+            assert np.allclose(est.raw_pose, own.raw_pose, atol=1e-6) and est.signals["presence"] >= 0
+        tracker.presence_threshold = 1.01  # nothing present: no object's heads run
+        assert tracker.track(image) == [] and set(tracker.last_latency_ms) == {"presence", "total"}
+    with pytest.raises(TrackerError, match="RGB uint8"):
+        tracker.track(np.zeros((4, 4), np.float32))
+    with pytest.raises(TrackerError, match="without refinement"):
+        Tracker.load(library_of_both.root, refine=True)
+
+
+def test_a_changed_base_is_refused(library_of_both):
+    import torch
+
+    path = library_of_both.folder("remote") / "regressor" / "checkpoint.pt"
+    state = torch.load(path, weights_only=False)
+    key = next(k for k in state["model"] if k.startswith("base."))
+    state["model"][key] = state["model"][key] + 1
+    torch.save(state, path)
+    with pytest.raises(TrackerError, match="not the library's"):
+        Tracker.load(library_of_both.root)
+
+
+def test_evaluation_on_a_multi_object_split(library_of_both, multi_collection, tmp_path):
+    from mfpose.tracker.library_evaluate import evaluate_library
+
+    r = evaluate_library(
+        library_of_both.root, multi_collection.root, tmp_path / "eval", ("test", "test2"), show_progress=False
+    )
+    for split in ("test", "test2"):
+        for name in ("mug", "remote"):
+            e = r["splits"][split][name]
+            assert e["visible_frames"] > 0 and 0 <= e["found"] <= 1
+            for role in ("held", "extra"):
+                if role in e:  # the same heads alone and in the library: the same poses
+                    assert e[role]["library_cm_mean"] == pytest.approx(e[role]["single_cm_mean"], abs=1e-6)
+    rows = (tmp_path / "eval" / "detections.csv").read_text().splitlines()
+    assert rows[0].startswith("split,frame_id,object,role,visible,found") and len(rows) > 20
+    assert {"extra", "held"} <= {line.split(",")[3] for line in rows[1:]}
+    assert json.loads((tmp_path / "eval" / "library_eval.json").read_text())["visible"] == 0.01
