@@ -1697,8 +1697,7 @@ def track_cmd(
 ) -> None:
     """Track the object through a stream: a pose, confidence, lost flag and stage latencies per frame."""
     from mfpose.data.dataset import NOCLASS, SPLITS
-    from mfpose.tracker import TrackerError
-    from mfpose.tracker.library import LibraryTracker
+    from mfpose.tracker import LibraryTracker, TrackerError
     from mfpose.tracker.outputs import OutputError
     from mfpose.tracker.sources import SourceError, open_source
     from mfpose.tracker.track import summary_path, track

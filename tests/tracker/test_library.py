@@ -4,8 +4,7 @@ import numpy as np
 import pytest
 
 from mfpose.data.dataset import read_image_checked
-from mfpose.tracker import Tracker, TrackerError
-from mfpose.tracker.library import LibraryTracker
+from mfpose.tracker import LibraryTracker, Tracker, TrackerError
 
 
 def test_one_base_pass_then_only_the_present_objects_heads(library_of_both, tiny_collection):

@@ -1,6 +1,9 @@
 """The runtime tracker (SPEC §8): image stream -> segment -> regress -> filtered pose, confidence, lost flag.
 
-- :mod:`~mfpose.tracker.tracker`: :class:`Tracker` (``Tracker.load(RUN)``, ``update(image) -> PoseEstimate``).
+- :mod:`~mfpose.tracker.tracker`: :class:`Tracker` (``Tracker.load(RUN)``, ``update(image) -> PoseEstimate``), and
+  :class:`LibraryTracker` (``Tracker.load(LIB)``, ``track(image) -> [PoseEstimate]``, one per object found).
+- :mod:`~mfpose.tracker.library`: ``mfpose track LIB``;
+  :mod:`~mfpose.tracker.library_evaluate`: ``mfpose library evaluate``.
 - :mod:`~mfpose.tracker.filters`: temporal filters on SE(3) (SLERP smoothing, constant velocity).
 - :mod:`~mfpose.tracker.sources`: folders, videos, cameras and dataset splits as frame streams.
 - :mod:`~mfpose.tracker.overlay`: mask and pose-axes overlays, as images or video.
@@ -10,10 +13,11 @@
 """
 
 from mfpose.tracker.filters import ConstantVelocityFilter, PoseFilter, SlerpFilter, make_filter
-from mfpose.tracker.tracker import PoseEstimate, Tracker, TrackerError
+from mfpose.tracker.tracker import LibraryTracker, PoseEstimate, Tracker, TrackerError
 
 __all__ = [
     "Tracker",
+    "LibraryTracker",
     "PoseEstimate",
     "TrackerError",
     "PoseFilter",

@@ -43,7 +43,7 @@ def evaluate_library(
 ) -> dict:
     """Evaluate the library at ``library`` on ``splits`` of ``data`` (``max_frames`` per split, spread evenly)."""
     from mfpose.data.ground_truth import load_gt_mask, load_object_labels, read_extras
-    from mfpose.tracker.library import LibraryTracker
+    from mfpose.tracker import LibraryTracker
     from mfpose.tracker.overlay import CameraModel, draw_estimate
     from mfpose.tracker.tracker import Tracker
 

@@ -28,6 +28,7 @@ Poses are the Regressor's: the object's pose relative to its origin pose O (the 
 
 from __future__ import annotations
 
+import copy
 import time
 import warnings
 from collections.abc import Callable
@@ -248,8 +249,6 @@ class Tracker:
 
         run = Path(run)
         if (run / "library.json").is_file():
-            from mfpose.tracker.library import LibraryTracker
-
             if refine or segment is False:
                 raise TrackerError(f"{run}: a library tracks with each object's Segmenter and without refinement")
             return LibraryTracker.load(run, filter, lost_threshold, mask_reference, data, on_size_mismatch, report)
@@ -412,6 +411,137 @@ class Tracker:
         ]
 
 
+class LibraryTracker:
+    """Track every object of a library (:meth:`load`) in each frame: :meth:`track` ``(image) -> [PoseEstimate]``.
+
+    Per frame: one pass of the shared frozen base on the raw image, pooled, gives every object's presence
+    probability (:class:`~mfpose.library.PresenceHeads`, one matrix product); then, for each object at or
+    above ``presence_threshold`` only, its own :class:`Tracker`: its Segmenter's mask (the region; lost
+    below the mask's confidence), its Regressor siblings on the shared base instance, its filter. An
+    object is found when its presence passes and its mask is not lost; an object not run on a frame has
+    its filter reset, so that it restarts from a fresh measurement when it comes back.
+
+    ``trackers`` maps each object to its own :class:`Tracker` (all reading one ``base`` instance),
+    ``heads`` are the stacked presence units on ``base``'s pooled features of the image at ``input_size``.
+    ``last_latency_ms`` holds the last frame's ``presence`` ms, each object run's ms and the ``total``.
+    """
+
+    def __init__(
+        self,
+        trackers: dict[str, Tracker],
+        base: torch.nn.Module,
+        heads,
+        input_size: tuple[int, int],
+        presence_threshold: float = 0.5,
+    ):
+        if list(trackers) != list(heads.names):
+            raise TrackerError(f"the presence heads name {heads.names}, the trackers {list(trackers)}")
+        self.trackers, self.base, self.heads = trackers, base.eval(), heads
+        self.input_size, self.presence_threshold = tuple(input_size), presence_threshold
+        self.last_latency_ms: dict[str, float] = {}
+        self.report: Callable[[str], None] | None = None
+
+    @property
+    def object_names(self) -> list[str]:
+        return list(self.trackers)
+
+    @classmethod
+    def load(
+        cls,
+        root: Path | str,
+        filter: PoseFilter | str = "none",
+        lost_threshold: float = 0.5,
+        mask_reference: float = 0.01,
+        data: Path | str | None = None,
+        on_size_mismatch: str = "resize",
+        report: Callable[[str], None] | None = None,
+        presence_threshold: float | None = None,
+        objects: list[str] | None = None,
+    ) -> LibraryTracker:
+        """The tracker of the library at ``root`` (``objects``: a subset of its objects, default all).
+
+        ``presence_threshold`` defaults to the one each object was added with (the largest, if they differ).
+        """
+        from mfpose.library import Library, LibraryError, weights_hash
+
+        try:
+            lib = Library.open(root)
+            names = lib.names if objects is None else list(objects)
+            if not names:
+                raise LibraryError(f"{root}: the library holds no object yet; add one with `mfpose library add`")
+            heads = lib.presence_heads(names)
+            cards = {n: lib.card(n) for n in names}
+        except LibraryError as e:
+            raise TrackerError(str(e)) from None
+        trackers: dict[str, Tracker] = {}
+        base = None
+        for name in names:
+            t = Tracker.load(
+                lib.folder(name),
+                filter=copy.deepcopy(filter),
+                segment=True,
+                presence=False,
+                lost_threshold=lost_threshold,
+                mask_reference=mask_reference,
+                data=data,
+                on_size_mismatch=on_size_mismatch,
+                report=report,
+            )
+            t.object_name = cards[name]["object"]
+            own = t.net.regressor.base
+            if weights_hash(own) != lib.base.weights_sha256:
+                raise TrackerError(
+                    f"{lib.folder(name)}: its Regressor's base is not the library's ({lib.base.describe()}); "
+                    f"the folder was changed after it was added"
+                )
+            if base is None:
+                base = own
+            t.net.regressor.base = base  # one instance: one copy of the weights, whatever the objects known
+            trackers[name] = t
+        threshold = presence_threshold
+        if threshold is None:
+            threshold = max(float(c.get("presence", {}).get("threshold", 0.5)) for c in cards.values())
+        tracker = cls(trackers, base, heads, lib.base.input_size, threshold)
+        tracker.report = report
+        return tracker
+
+    def reset(self) -> None:
+        for t in self.trackers.values():
+            t.reset()
+
+    @torch.no_grad()
+    def presence(self, image: np.ndarray) -> np.ndarray:
+        """Every object's presence probability ``(K,)`` for an RGB uint8 image ``(H, W, 3)``."""
+        from mfpose.library import pooled_features
+
+        check_image(image)
+        x = torch.tensor(image).permute(2, 0, 1)[None].float().div_(255)
+        if tuple(x.shape[-2:]) != self.input_size:
+            x = F.interpolate(x, size=self.input_size, mode="area")
+        return self.heads(pooled_features(self.base(x)))[0].numpy()
+
+    def track(self, image: np.ndarray, dt: float = 1.0) -> list[PoseEstimate]:
+        """One :class:`PoseEstimate` per object found in an RGB uint8 image ``(H, W, 3)``."""
+        t0 = time.perf_counter()
+        probs = self.presence(image)
+        ms = {"presence": 1000 * (time.perf_counter() - t0)}
+        found = []
+        for name, p in zip(self.trackers, probs):
+            t = self.trackers[name]
+            if p < self.presence_threshold:
+                t.reset()  # out of view: its filter restarts when it comes back
+                continue
+            est = t.update(image, dt)
+            est.object = name
+            est.signals["presence"] = float(p)
+            ms[name] = est.latency_ms["total"]
+            if not est.lost:
+                found.append(est)
+        ms["total"] = 1000 * (time.perf_counter() - t0)
+        self.last_latency_ms = ms
+        return found
+
+
 def check_image(image) -> None:
     """A :class:`TrackerError` unless ``image`` is an RGB uint8 array ``(H, W, 3)``."""
     if not (isinstance(image, np.ndarray) and image.ndim == 3 and image.shape[2] == 3 and image.dtype == np.uint8):
@@ -505,4 +635,13 @@ def _camera(data, trained_on):
         raise TrackerError(str(e)) from None
 
 
-__all__ = ["Tracker", "PoseEstimate", "PoseNet", "SegmenterNet", "TrackerError", "STAGES", "check_image"]
+__all__ = [
+    "Tracker",
+    "LibraryTracker",
+    "PoseEstimate",
+    "PoseNet",
+    "SegmenterNet",
+    "TrackerError",
+    "STAGES",
+    "check_image",
+]
