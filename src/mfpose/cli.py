@@ -1898,9 +1898,9 @@ def export_cmd(
 def bench_cmd(
     image_size: str = typer.Option("240x427", callback=_image_size, help="HxW of the frames."),
     configs: str = typer.Option(
-        "thesis,fast,paste,refine",
+        "thesis,fast,paste,refine,library",
         callback=_names,
-        help="Configurations: thesis, fast, paste, refine (random weights).",
+        help="Configurations: thesis, fast, paste, refine, library (random weights).",
     ),
     run: Path | None = typer.Option(None, help="Time the trained networks of this run instead."),
     threads: int = typer.Option(2, min=1, help="torch / onnxruntime threads."),
@@ -1951,6 +1951,8 @@ def bench_cmd(
         f"{r['matmul_gflops_ceiling']:.1f} GFLOP/s",
     )
     for name, c in r["configs"].items():
+        if name == "library":
+            continue  # its own table below
         ms = c["latency_ms"]
         t.add_row(
             name,
@@ -1963,6 +1965,22 @@ def bench_cmd(
             f"{c['fraction_of_ceiling']:.0%}",
         )
     console.print(t)
+    if "library" in r["configs"]:
+        lib = r["configs"]["library"]
+        t = Table("objects known", "present", "fps", "presence ms", "total ms", title="library (random weights)")
+        for key, c in lib["by_size"].items():
+            known, _, present, _ = key.split("_")
+            t.add_row(
+                known,
+                present,
+                f"{c['fps']:.1f}",
+                f"{c['latency_ms']['presence']:.1f}",
+                f"{c['latency_ms']['total']:.1f}",
+            )
+        console.print(t)
+        console.print(
+            f"library: 5 objects known vs 1, 1 present: {lib['fps_5_known_vs_1']:.0%} of the fps", highlight=False
+        )
     for name, c in r["configs"].items():
         if "fps_redetect" in c:
             console.print(

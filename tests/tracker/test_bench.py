@@ -66,3 +66,13 @@ def test_the_refine_config_adds_refinement_to_the_fast_tracker():
     assert {"segment", "regress", "refine", "refine_redetect"} <= set(ms) and ms["refine_redetect"] > ms["refine"] > 0
     parts = sum(ms[s] for s in ("preprocess", "segment", "regress", "refine", "filter"))
     assert ms["total"] >= parts - 1e-6 and doc["configs"]["refine"]["fps"] == pytest.approx(1000 / ms["total"])
+
+
+def test_the_library_config_runs_only_the_present_objects_heads():
+    r = bench(configs=["library"], export=False, **TINY)["configs"]["library"]
+    sizes = r["by_size"]
+    assert {"1_known_1_present", "5_known_1_present", "5_known_0_present", "5_known_2_present"} <= set(sizes)
+    assert set(sizes["5_known_1_present"]["latency_ms"]) == {"presence", "object0", "total"}
+    assert set(sizes["5_known_0_present"]["latency_ms"]) == {"presence", "total"}  # nothing present: one base pass
+    assert set(sizes["5_known_2_present"]["latency_ms"]) == {"presence", "object0", "object1", "total"}
+    assert r["fps"] == sizes["5_known_1_present"]["fps"] and r["fps_5_known_vs_1"] > 0

@@ -12,7 +12,11 @@ Configurations (batch 1, default 240x427), each timed through the PyTorch tracke
 - ``refine``: ``fast`` + render-and-compare refinement (:mod:`mfpose.refine`, cpu profile) of a model
   with as many vertices as the self-built mug's (a 10 cm sphere at 0.6 m, rendered into the frame: a
   random Segmenter's mask would not be an object's), from one start (tracking) and, as ``refine_redetect``,
-  with 4 retrieved starts too (re-detection after a lost frame, with ``retrieval=4``).
+  with 4 retrieved starts too (re-detection after a lost frame, with ``retrieval=4``);
+- ``library``: an object library (:class:`~mfpose.tracker.tracker.LibraryTracker`) of ``fast`` objects
+  with a segmented-input Regressor each, one shared base and the presence heads, with 1, 3 and 5 objects
+  known and 1 or 2 present (:data:`LIBRARY_SIZES`; the presence heads' biases say which are present).
+  Its ``fps`` is the 5-known, 1-present case; ``by_size`` holds every case.
 
 These are **randomly initialised** networks: speed does not depend on the weights. With ``run`` the
 trained networks of a run are timed instead (``run``, ``run_onnx``). Each timing: ``warmup`` frames,
@@ -32,9 +36,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from mfpose.tracker.tracker import STAGES, PoseNet, SegmenterNet, Tracker, TrackerError
+from mfpose.tracker.tracker import STAGES, LibraryTracker, PoseNet, SegmenterNet, Tracker, TrackerError
 
-CONFIGS = ("thesis", "fast", "paste", "refine")
+CONFIGS = ("thesis", "fast", "paste", "refine", "library")
+LIBRARY_SIZES = ((1, 1), (3, 1), (5, 1), (1, 0), (5, 0), (3, 2), (5, 2))  # (objects known, objects present)
 
 
 BENCH_MODEL_VERTICES = 14524  # the seed-0 mug's self-built model (benchmarks/RESULTS.md)
@@ -116,6 +121,42 @@ def build_config(name: str) -> Tracker:
     raise ValueError(f"unknown configuration {name!r}; choose from {', '.join(CONFIGS)}")
 
 
+def build_library(known: int, present: int, image_size: tuple[int, int]) -> LibraryTracker:
+    """A randomly initialised library of ``known`` ``fast`` objects (segmented-input Regressors on one
+    shared base), the first ``present`` of which its presence heads call present on any frame."""
+    from mfpose.library import PresenceHeads
+
+    trackers, base = {}, None
+    for k in range(known):
+        t = build_config("fast")
+        t.segment_input = True  # the library's objects are Segmented runs: the base reads the cut-out
+        base = base or t.net.regressor.base
+        t.net.regressor.base = base
+        trackers[f"object{k}"] = t
+    bias = torch.tensor([20.0 if k < present else -20.0 for k in range(known)])
+    heads = PresenceHeads(list(trackers), torch.zeros(known, 2 * base.channels), bias)
+    h, w = image_size
+    return LibraryTracker(trackers, base, heads, (h, w))
+
+
+def time_library(image_size: tuple[int, int], image: np.ndarray, warmup: int, repeats: int) -> dict:
+    """The ``library`` configuration: ``{"fps", "latency_ms", "by_size": {"K_known_P_present": ...}}``."""
+    by_size = {}
+    for known, present in LIBRARY_SIZES:
+        lib = build_library(known, present, image_size)
+        for _ in range(warmup):
+            lib.track(image)
+        runs = []
+        for _ in range(repeats):
+            lib.track(image)
+            runs.append(dict(lib.last_latency_ms))
+        latency = {k: float(np.median([r[k] for r in runs])) for k in runs[0]}
+        by_size[f"{known}_known_{present}_present"] = {"fps": 1000.0 / latency["total"], "latency_ms": latency}
+    head = by_size["5_known_1_present"]
+    one = by_size["1_known_1_present"]
+    return {**head, "by_size": by_size, "fps_5_known_vs_1": head["fps"] / one["fps"]}
+
+
 def matmul_ceiling(n: int = 2048, repeats: int = 5) -> float:
     """GFLOP/s of the fastest of ``repeats`` float32 ``torch.mm`` of ``n`` x ``n`` matrices (2 n^3 FLOPs each)."""
     gen = torch.Generator().manual_seed(0)
@@ -173,6 +214,11 @@ def bench(
         {"run": lambda: Tracker.load(run)} if run is not None else {c: (lambda c=c: build_config(c)) for c in configs}
     )
     out: dict = {}
+    if run is None and "library" in configs:
+        builders.pop("library")
+        report("timing library")
+        r = time_library(image_size, image, warmup, repeats)
+        out["library"] = {**r, "runtime": "pytorch", "weights": "random"}
     with tempfile.TemporaryDirectory(prefix="mfpose-bench-") as tmp:
         for name, build in builders.items():
             tracker = build()
