@@ -1545,10 +1545,13 @@ def library_evaluate_cmd(
     splits: str = typer.Option("test,test2,test2_bg", help="Comma-separated splits."),
     visible: float = typer.Option(0.01, min=0, max=1, help="An object counts as shown from this share of the image."),
     max_frames: int | None = typer.Option(None, min=1, help="At most this many frames per split, spread evenly."),
+    reference: Path | None = typer.Option(
+        None, help="The same collection without the extras (same seed and settings): the held object alone there too."
+    ),
     threads: int = threads_option(2),
 ) -> None:
     """Found / false-detection rates per object and split, and the library's pose errors next to each
-    object's single-object tracker's on the same frames."""
+    object's single-object tracker's on the same frames (and, with --reference, on them without the extras)."""
     from mfpose.data.dataset import DatasetError
     from mfpose.tracker import TrackerError
     from mfpose.tracker.library_evaluate import ROLES, evaluate_library
@@ -1556,7 +1559,9 @@ def library_evaluate_cmd(
     _set_threads(threads)
     try:
         with writing(out):
-            r = evaluate_library(library, data, out, tuple(s for s in splits.split(",") if s), visible, max_frames)
+            r = evaluate_library(
+                library, data, out, tuple(s for s in splits.split(",") if s), visible, max_frames, reference=reference
+            )
     except (TrackerError, DatasetError, ValueError) as e:
         fail(str(e))
     for split, entry in r["splits"].items():
@@ -1567,15 +1572,16 @@ def library_evaluate_cmd(
             "false",
             "mask IoU",
             *(f"{role}: library / alone cm, deg" for role in ROLES),
+            *(["held: library / alone without extras"] if reference else []),
             title=split,
         )
         for name, e in entry.items():
             if name == "empty_frames":
                 continue
 
-            def pose(role, e=e):
-                m = e.get(role)
-                if not m:
+            def pose(role, e=e, key=None):
+                m = e.get(role, {}) if key is None else e.get(role, {}).get(key)
+                if not m or "n" not in m:
                     return "-"
                 return (
                     f"{m['library_cm_mean']:.2f} / {m['single_cm_mean']:.2f}, "
@@ -1589,6 +1595,7 @@ def library_evaluate_cmd(
                 _pct(e["false"]),
                 _num(e["iou"]),
                 *(pose(role) for role in ROLES),
+                *([pose("held", key="plain")] if reference else []),
             )
         console.print(t)
         empty = entry["empty_frames"]

@@ -42,19 +42,31 @@ def test_a_changed_base_is_refused(library_of_both):
         Tracker.load(library_of_both.root)
 
 
-def test_evaluation_on_a_multi_object_split(library_of_both, multi_collection, tmp_path):
+def test_evaluation_on_a_multi_object_split(library_of_both, multi_collection, tiny_collection, tmp_path):
     from mfpose.tracker.library_evaluate import evaluate_library
 
     r = evaluate_library(
-        library_of_both.root, multi_collection.root, tmp_path / "eval", ("test", "test2"), show_progress=False
+        library_of_both.root,
+        multi_collection.root,
+        tmp_path / "eval",
+        ("test", "test2"),
+        show_progress=False,
+        reference=tiny_collection.root,
     )
     for split in ("test", "test2"):
         for name in ("mug", "remote"):
             e = r["splits"][split][name]
             assert e["visible_frames"] > 0 and 0 <= e["found"] <= 1
             for role in ("held", "extra"):
-                if role in e:  # the same heads alone and in the library: the same poses
+                if "n" in e.get(role, {}):  # the same heads alone and in the library: the same poses
                     assert e[role]["library_cm_mean"] == pytest.approx(e[role]["single_cm_mean"], abs=1e-6)
+    plain = [
+        r["splits"][s][n]["held"]["plain"]
+        for s in ("test", "test2")
+        for n in ("mug", "remote")
+        if "plain" in r["splits"][s][n].get("held", {})
+    ]
+    assert plain and all(p["n"] > 0 and p["single_cm_mean"] >= 0 for p in plain)  # the uncluttered twin frames
     rows = (tmp_path / "eval" / "detections.csv").read_text().splitlines()
     assert rows[0].startswith("split,frame_id,object,role,visible,found") and len(rows) > 20
     assert {"extra", "held"} <= {line.split(",")[3] for line in rows[1:]}

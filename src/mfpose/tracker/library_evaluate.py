@@ -9,7 +9,10 @@ else the held object's ``gt_masks/``), per library object and split:
 - **pose**: on the frames where both found it, the library's pose errors next to the object's own
   single-object tracker's (the same heads run alone: the library's cost is what the comparison shows),
   separately for the held object and for the objects standing on the table (their truth: ``extras.csv``);
-- **empty frames**: frames where no object shows at all, and how often anything was reported.
+- **empty frames**: frames where no object shows at all, and how often anything was reported;
+- with ``reference`` (the same collection without the extras: same seed and settings, so the same frame
+  ids and labels), the held object's single-object tracker on the uncluttered frame too (``plain``):
+  what the objects around it cost.
 
 Frames are unrelated (no filter). Writes ``OUT/library_eval.json``, ``OUT/detections.csv`` and a few
 overlays per split (``OUT/overlays/``).
@@ -40,6 +43,7 @@ def evaluate_library(
     max_frames: int | None = None,
     overlays: int = 4,
     show_progress: bool = True,
+    reference: Path | str | None = None,
 ) -> dict:
     """Evaluate the library at ``library`` on ``splits`` of ``data`` (``max_frames`` per split, spread evenly)."""
     from mfpose.data.ground_truth import load_gt_mask, load_object_labels, read_extras
@@ -53,6 +57,8 @@ def evaluate_library(
     objects = {name: t.object_name for name, t in lib.trackers.items()}  # library name -> dataset class
     single = {name: Tracker.load(Path(library) / "objects" / name, segment=True, presence=False) for name in objects}
     extras = read_extras(ds.root)
+    plain = Dataset.load(reference) if reference is not None else None
+    plain_frames = {f.frame_id: f for f in plain.frames} if plain is not None else {}
     camera = CameraModel.from_dataset(ds)
     rows, per_frame = [], []
     for split in splits:
@@ -98,7 +104,13 @@ def evaluate_library(
                         s = single[name]
                         s.reset()
                         alone = s.update(image)
-                        for key, e in (("library", est), ("single", None if alone.lost else alone)):
+                        estimates = [("library", est), ("single", None if alone.lost else alone)]
+                        twin = plain_frames.get(f.frame_id)
+                        if role == "held" and twin is not None and twin.object == cls:
+                            s.reset()
+                            uncluttered = s.update(read_image_checked(plain.image_path(twin), plain.image_size))
+                            estimates.append(("plain", None if uncluttered.lost else uncluttered))
+                        for key, e in estimates:
                             if e is not None:
                                 row[f"{key}_cm"] = float(position_error_cm(e.pose[:3], truth[:3]))
                                 row[f"{key}_deg"] = float(rotation_error_deg(e.pose[3:], truth[3:]))
@@ -112,7 +124,10 @@ def evaluate_library(
                     drawn += 1
                 bar.advance()
     report = summarise(rows, per_frame, objects, splits, visible)
-    report.update({"library": str(library), "data": str(data), "visible": visible, "max_frames": max_frames})
+    report.update(
+        {"library": str(library), "data": str(data), "reference": reference and str(reference), "visible": visible}
+    )
+    report["max_frames"] = max_frames
     write_json(out / "library_eval.json", report)
     write_text(out / "detections.csv", _csv(rows))
     return report
@@ -144,6 +159,16 @@ def summarise(rows: list[dict], per_frame: list[dict], objects: dict, splits, vi
                         **{
                             f"{key}_{unit}_mean": _mean([r[f"{key}_{unit}"] for r in both])
                             for key in ("library", "single")
+                            for unit in ("cm", "deg")
+                        },
+                    }
+                plain = [r for r in shown if r["role"] == role and "plain_cm" in r and "library_cm" in r]
+                if plain:  # the library among the extras vs the single tracker on the same frames without them
+                    e.setdefault(role, {})["plain"] = {
+                        "n": len(plain),
+                        **{
+                            f"{key}_{unit}_mean": _mean([r[f"{src}_{unit}"] for r in plain])
+                            for key, src in (("library", "library"), ("single", "plain"))
                             for unit in ("cm", "deg")
                         },
                     }
