@@ -1516,7 +1516,9 @@ def library_list_cmd(library: Path = typer.Argument(..., help="Library folder.")
 
 def _print_library(lib) -> None:
     console.print(f"{lib.root}: base {lib.base.describe() if lib.base else '(none yet)'}", highlight=False)
-    t = Table("object", "added", "input", "model", "presence recall / false pos.", "test cm / deg", "test2 cm / deg")
+    t = Table(
+        "object", "added", "input", "model", "presence on test: recall / false pos.", "test cm / deg", "test2 cm / deg"
+    )
     for name in lib.names:
         c = lib.card(name)
         splits, fit = c["metrics"]["splits"], c["presence"]
@@ -1530,7 +1532,7 @@ def _print_library(lib) -> None:
             c["added"],
             c["regressor"]["input"],
             "yes" if c["model"] else "no",
-            f"{fit['recall']:.3f} / {fit['false_positive_rate']:.3f}",
+            f"{(fit.get('test') or fit)['recall']:.3f} / {(fit.get('test') or fit)['false_positive_rate']:.3f}",
             err_of("test"),
             err_of("test2"),
         )

@@ -29,6 +29,7 @@ def test_adding_an_object_never_changes_the_others(object_runs, tiny_collection,
     assert np.array_equal(lib.presence_heads().weight[0].numpy(), presence[0].numpy())
     assert card["object"] == "remote" and card["metrics"]["splits"]["test"]["n"] > 0
     assert card["base"]["name"] == "efficientnet_lite0" and 0 <= card["presence"]["recall"] <= 1
+    assert card["presence"]["test"]["n_object"] == len(tiny_collection.select("test", ["remote"]))
     assert not any(p.name.startswith(".adding") for p in (tmp_path / "lib" / "objects").iterdir())
     lib.remove("remote")
     assert Library.open(tmp_path / "lib").names == ["mug"] and hashes(mug) == before

@@ -197,10 +197,19 @@ class Library:
                     f"{self.base.describe()}; train it on the library's base"
                 )
             log(f"{name}: presence head on {identity.describe()}")
-            features, labels = _presence_data(ds, source["object"], source["model"].base, identity.input_size, cfg)
+            base, obj, size = source["model"].base, source["object"], identity.input_size
+            features, labels = _presence_data(ds, obj, base, size, cfg.splits, cfg.max_frames)
             weight, bias = fit_presence(features, labels, cfg.l2, cfg.steps)
-            probs = torch.sigmoid(features @ weight + bias).numpy()
-            fit = presence_scores(probs, labels.numpy().astype(bool), cfg.presence_threshold)
+            fit = presence_scores(
+                torch.sigmoid(features @ weight + bias).numpy(), labels.numpy() > 0, cfg.presence_threshold
+            )
+            try:  # the dataset's test frames, which it did not learn from
+                features, labels = _presence_data(ds, obj, base, size, ("test",), cfg.max_frames)
+                fit["test"] = presence_scores(
+                    torch.sigmoid(features @ weight + bias).numpy(), labels.numpy() > 0, cfg.presence_threshold
+                )
+            except LibraryError:
+                fit["test"] = None  # no test frames with and without the object
             card = _card(name, source, ds, identity, fit, cfg, time.perf_counter() - t0)
             final = self.root / "objects" / name
             work = self.root / "objects" / f".adding-{name}"
@@ -217,9 +226,11 @@ class Library:
             self.info["base"] = self.info.get("base") or identity.to_json()
             self.info["objects"][name] = {"added": card["added"], "run": card["run"]}
             write_json(self.root / LIBRARY_FILE, self.info)
+        test = fit["test"]
         log(
             f"{name}: added in {card['seconds']:.0f} s; presence on its training frames: recall "
             f"{fit['recall']:.3f}, false positives {fit['false_positive_rate']:.3f}"
+            + (f"; on test: {test['recall']:.3f}, {test['false_positive_rate']:.3f}" if test else "")
         )
         return card
 
@@ -230,9 +241,8 @@ class Library:
             del self.info["objects"][name]
             if not self.info["objects"]:
                 self.info["base"] = None  # an empty library takes the next object's base
-            write_json(
-                self.root / LIBRARY_FILE, self.info
-            )  # first: a killed remove leaves a folder, not a dangling name
+            # the record first: a killed remove leaves a stray folder, never a name without its folder
+            write_json(self.root / LIBRARY_FILE, self.info)
             shutil.rmtree(folder, ignore_errors=True)
 
 
@@ -303,21 +313,22 @@ def _input_size(ds, source: dict) -> tuple[int, int]:
     return input_size(SimpleNamespace(image_size=tuple(source["image_size"] or ds.image_size)), source["config"])
 
 
-def _presence_data(ds, obj: str, base, size, cfg: LibraryConfig) -> tuple[torch.Tensor, torch.Tensor]:
-    """Pooled features and 0/1 labels of the object's frames against the noclass and other objects' frames."""
+def _presence_data(ds, obj: str, base, size, splits, max_frames: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Pooled features and 0/1 labels of the object's frames of ``splits`` against the noclass and other
+    objects' frames (``max_frames`` at the most, evenly spread)."""
     from mfpose.data.dataset import DatasetError, read_image_checked
 
     if obj not in ds.classes:
         raise LibraryError(f"{ds.root}: no object {obj!r}; it has {', '.join(ds.classes)}")
-    frames = ds.select(list(cfg.splits))
+    frames = ds.select(list(splits))
     positives = [f for f in frames if f.object == obj]
     if not positives or len(positives) == len(frames):
         raise LibraryError(
-            f"{ds.root}: the {'+'.join(cfg.splits)} frames need both the {obj} and frames without it "
+            f"{ds.root}: the {'+'.join(splits)} frames need both the {obj} and frames without it "
             f"(noclass or other objects) to learn its presence"
         )
-    if len(frames) > cfg.max_frames:  # evenly spread, the order of frames.csv kept
-        frames = [frames[i] for i in np.linspace(0, len(frames) - 1, cfg.max_frames).round().astype(int)]
+    if len(frames) > max_frames:  # evenly spread, the order of frames.csv kept
+        frames = [frames[i] for i in np.linspace(0, len(frames) - 1, max_frames).round().astype(int)]
     feats = []
     base.eval()
     for i in range(0, len(frames), 64):
