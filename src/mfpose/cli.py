@@ -1471,6 +1471,10 @@ def library_add_cmd(
     presence_threshold: float | None = typer.Option(
         None, min=0, max=1, help="Presence probability from which the object is looked for (default 0.5)."
     ),
+    paste_backgrounds: Path | None = typer.Option(
+        None, help="Photos to paste the object (cut out by the run's Labeler masks) on, for its presence unit."
+    ),
+    paste_copies: int | None = typer.Option(None, min=1, help="Pasted copies of each object frame (default 2)."),
     threads: int = threads_option(2),
 ) -> None:
     """Add one object; the others' files are not touched. Trains its presence unit on the shared base."""
@@ -1479,7 +1483,12 @@ def library_add_cmd(
 
     _set_threads(threads)
     try:
-        cfg = LibraryConfig.for_profile(profile, presence_threshold=presence_threshold)
+        cfg = LibraryConfig.for_profile(
+            profile,
+            presence_threshold=presence_threshold,
+            paste_backgrounds=str(paste_backgrounds) if paste_backgrounds else None,
+            paste_copies=paste_copies,
+        )
         lib = Library.open(library, create=True)
         lib.add(run, name=name, data=data, cfg=cfg, log=_log)
     except (LibraryError, ValueError) as e:

@@ -381,6 +381,11 @@ class LibraryConfig(_Settings):
     noclass frames and every other object's, ``max_frames`` at the most (spread evenly), with an L2
     penalty ``l2`` on the standardised features. At run time an object is present when its head gives at
     least ``presence_threshold`` and its Segmenter's mask is not lost (the single-object tracker's test).
+
+    ``paste_backgrounds`` (a folder of photos): the unit also learns from ``paste_copies`` copies of every
+    object frame with the object, cut out by the run's Labeler masks, pasted on the photos, against as
+    many photos alone, so that it does not learn the training room (without: sim0's mug head gives 0.000
+    on every test2 frame, mug or not).
     """
 
     profile: Profile = "cpu"
@@ -389,6 +394,9 @@ class LibraryConfig(_Settings):
     l2: NonNegative = 1e-3
     steps: Count = 200
     presence_threshold: Fraction = 0.5
+    paste_backgrounds: str | None = None
+    paste_copies: Count = 2
+    seed: int = 0
 
     KIND = "library"
 

@@ -71,3 +71,24 @@ def test_another_base_a_taken_name_and_a_foreign_folder_are_refused(
         lib.remove("cup")
     info = json.loads((lib.root / "library.json").read_text())
     assert list(info["objects"]) == ["mug", "remote"] and info["base"]["end"] == "stride16"
+
+
+def test_pasted_copies_teach_the_unit_other_backgrounds(object_runs, tiny_collection, tmp_path, copy_run):
+    import cv2
+
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    rng = np.random.default_rng(0)
+    for i in range(2):
+        cv2.imwrite(str(photos / f"p{i}.png"), rng.integers(0, 256, (60, 100, 3), dtype=np.uint8))
+    cfg = LibraryConfig.for_profile("tiny", paste_backgrounds=str(photos), paste_copies=2)
+    card = Library.open(tmp_path / "lib", create=True).add(object_runs["mug"], cfg=cfg, log=lambda m: None)
+    plain = len(tiny_collection.select(["train", "val"], ["mug"]))  # each has a Labeler mask (the fixture's)
+    assert card["presence"]["n_object"] == 3 * plain  # the frames and two pasted copies of each
+    assert card["presence"]["n_other"] > 2 * plain  # as many photos alone, and the other frames
+    bare = copy_run(object_runs["mug"], "no_masks")
+    import shutil
+
+    shutil.rmtree(bare / "masks")
+    with pytest.raises(LibraryError, match="needs the run's Labeler masks"):
+        Library.open(tmp_path / "lib2", create=True).add(bare, cfg=cfg)

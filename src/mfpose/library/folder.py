@@ -199,6 +199,9 @@ class Library:
             log(f"{name}: presence head on {identity.describe()}")
             base, obj, size = source["model"].base, source["object"], identity.input_size
             features, labels = _presence_data(ds, obj, base, size, cfg.splits, cfg.max_frames)
+            if cfg.paste_backgrounds:
+                pasted, pasted_labels = _pasted_data(ds, obj, base, size, source["masks"], cfg)
+                features, labels = torch.cat([features, pasted]), torch.cat([labels, pasted_labels])
             weight, bias = fit_presence(features, labels, cfg.l2, cfg.steps)
             fit = presence_scores(
                 torch.sigmoid(features @ weight + bias).numpy(), labels.numpy() > 0, cfg.presence_threshold
@@ -276,6 +279,7 @@ def _run_parts(run: Path) -> dict:
             f"{run}: no Segmenter ({seg_dir}/checkpoint.pt); the library finds each object's region with its Segmenter"
         )
     model_dir = next((f for f in (run / "model", stages / "model") if (f / "model.json").is_file()), None)
+    masks = next((f for f in (run / "masks", stages / "masks") if f.is_dir()), None)  # the Labeler's
     reg_config = read_json_object(reg_dir / "config.json", LibraryError) if (reg_dir / "config.json").is_file() else {}
     metrics = read_json_object(run / "metrics.json", LibraryError) if (run / "metrics.json").is_file() else {}
 
@@ -284,6 +288,7 @@ def _run_parts(run: Path) -> dict:
         "regressor": reg_dir,
         "segmenter": seg_dir,
         "model_dir": model_dir,
+        "masks": masks,
         "model": model,
         "config": rcfg,
         "object": rcfg.objects,
@@ -340,6 +345,60 @@ def _presence_data(ds, obj: str, base, size, splits, max_frames: int) -> tuple[t
         feats.append(image_features(base, images, size))
     labels = torch.tensor([f.object == obj for f in frames], dtype=torch.float32)
     return torch.cat(feats), labels
+
+
+def _pasted_data(ds, obj: str, base, size, masks: Path | None, cfg: LibraryConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """Features of the object frames' cut-outs (the Labeler's masks) pasted on ``cfg.paste_backgrounds``,
+    ``paste_copies`` each, labelled 1, and of as many photos alone, labelled 0."""
+    import torch.nn.functional as F
+
+    from mfpose.data.augment import paste_on_backgrounds
+    from mfpose.data.dataset import DatasetError, read_image_checked
+    from mfpose.data.masks import read_mask
+    from mfpose.data.paths import frame_output
+    from mfpose.library.presence import pooled_features
+    from mfpose.regressor.predict import RegressorError
+    from mfpose.regressor.train import load_backgrounds
+
+    if masks is None:
+        raise LibraryError(f"{ds.root}: pasting the {obj} on photos needs the run's Labeler masks (RUN/masks/)")
+    try:
+        photos = load_backgrounds(cfg.paste_backgrounds, ds.image_size)
+    except RegressorError as e:
+        raise LibraryError(str(e)) from None
+    frames = [
+        f for f in ds.select(list(cfg.splits)) if f.object == obj and frame_output(masks, ".", f, ".png").is_file()
+    ]
+    if not frames:
+        raise LibraryError(f"{masks}: no Labeler mask of a {obj} frame of {'+'.join(cfg.splits)} to paste")
+    frames = frames[:: max(1, -(-len(frames) * cfg.paste_copies // cfg.max_frames))]  # max_frames per copy in all
+    gen = torch.Generator().manual_seed(cfg.seed)
+    feats, labels = [], []
+    with torch.no_grad():
+        for i in range(0, len(frames), 32):
+            chunk = frames[i : i + 32]
+            try:
+                x = (
+                    torch.from_numpy(np.stack([read_image_checked(ds.image_path(f), ds.image_size) for f in chunk]))
+                    .permute(0, 3, 1, 2)
+                    .float()
+                    .div_(255)
+                )
+                m = torch.from_numpy(
+                    np.stack([read_mask(frame_output(masks, ".", f, ".png"), ds.image_size) for f in chunk])
+                ).float()[:, None]
+            except DatasetError as e:
+                raise LibraryError(str(e)) from None
+            for _ in range(cfg.paste_copies):
+                for batch, label in (
+                    (paste_on_backgrounds(x, m, photos, gen), 1.0),
+                    (paste_on_backgrounds(x, 0 * m, photos, gen), 0.0),
+                ):
+                    if tuple(batch.shape[-2:]) != tuple(size):
+                        batch = F.interpolate(batch, size=tuple(size), mode="area")
+                    feats.append(pooled_features(base(batch)))
+                    labels.append(torch.full((len(batch),), label))
+    return torch.cat(feats), torch.cat(labels)
 
 
 def _card(name: str, source: dict, ds, identity: BaseIdentity, fit: dict, cfg: LibraryConfig, seconds: float) -> dict:

@@ -64,8 +64,9 @@ def track_library(
                 records.append((frame, found, dict(ms)))
                 if writer is not None:
                     drawn = frame.image
-                    for est in found:
-                        drawn = draw_estimate(drawn, est, camera, tracker.trackers[est.object].object_name, est.object)
+                    for i, est in enumerate(found):
+                        obj = tracker.trackers[est.object].object_name
+                        drawn = draw_estimate(drawn, est, camera, obj, est.object, line=i)
                     writer.write(frame.name, drawn)
     except KeyboardInterrupt:
         interrupted = True

@@ -118,8 +118,8 @@ def evaluate_library(
                 per_frame.append(record)
                 if drawn < overlays and len(found) >= 2:
                     picture = image
-                    for e in found.values():
-                        picture = draw_estimate(picture, e, camera, objects[e.object], e.object)
+                    for i, e in enumerate(found.values()):
+                        picture = draw_estimate(picture, e, camera, objects[e.object], e.object, line=i)
                     write_image(out / "overlays" / f"{split}_{f.frame_id}.jpg", picture)
                     drawn += 1
                 bar.advance()

@@ -63,9 +63,11 @@ def draw_estimate(
     object_name: str | None = None,
     caption: str = "",
     model=None,
+    line: int = 0,
 ) -> np.ndarray:
     """RGB ``(H, W, 3)``: ``image`` with the estimate's mask tinted, its pose axes (not when lost), the
-    outline of the object ``model`` (an :class:`~mfpose.model.ObjectModel`) at its pose, and a caption."""
+    outline of the object ``model`` (an :class:`~mfpose.model.ObjectModel`) at its pose, and a caption
+    on text line ``line`` (several objects on one frame: one line each)."""
     import cv2
 
     out = image.copy()
@@ -83,7 +85,7 @@ def draw_estimate(
     cv2.putText(
         out,
         text,
-        (4, int(14 * scale / 0.4)),
+        (4, int(14 * (line + 1) * scale / 0.4)),
         cv2.FONT_HERSHEY_SIMPLEX,
         scale,
         (255, 60, 60) if estimate.lost else (255, 255, 255),
