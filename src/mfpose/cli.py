@@ -1586,9 +1586,7 @@ def library_evaluate_cmd(
             *(["held: library / alone without extras"] if reference else []),
             title=split,
         )
-        for name, e in entry.items():
-            if name == "empty_frames":
-                continue
+        for name, e in entry["objects"].items():
 
             def pose(role, e=e, key=None):
                 m = e.get(role, {}) if key is None else e.get(role, {}).get(key)
@@ -1609,6 +1607,11 @@ def library_evaluate_cmd(
                 *([pose("held", key="plain")] if reference else []),
             )
         console.print(t)
+        console.print(
+            f"{split}: {entry['objects_run_per_frame']:.2f} objects looked for per frame (presence passed), "
+            f"{entry['ms_per_frame']:.0f} ms per frame",
+            highlight=False,
+        )
         empty = entry["empty_frames"]
         if empty["n"]:
             console.print(

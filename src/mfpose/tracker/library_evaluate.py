@@ -10,6 +10,7 @@ else the held object's ``gt_masks/``), per library object and split:
   single-object tracker's (the same heads run alone: the library's cost is what the comparison shows),
   separately for the held object and for the objects standing on the table (their truth: ``extras.csv``);
 - **empty frames**: frames where no object shows at all, and how often anything was reported;
+- the objects whose presence passed per frame (their Segmenter and siblings ran) and the ms per frame;
 - with ``reference`` (the same collection without the extras: same seed and settings, so the same frame
   ids and labels), the held object's single-object tracker on the uncluttered frame too (``plain``):
   what the objects around it cost.
@@ -78,6 +79,10 @@ def evaluate_library(
                 lib.reset()
                 found = {e.object: e for e in lib.track(image)}
                 record = {"split": split, "frame": f, "any_visible": bool(labels.any()), "found": sorted(found)}
+                record["run"] = (
+                    len(lib.last_latency_ms) - 2
+                )  # the objects whose presence passed (besides presence, total)
+                record["ms"] = lib.last_latency_ms["total"]
                 for name, cls in objects.items():
                     if cls not in ds.classes:
                         continue
@@ -138,7 +143,7 @@ def summarise(rows: list[dict], per_frame: list[dict], objects: dict, splits, vi
     report: dict = {"splits": {}}
     for split in splits:
         sr = [r for r in rows if r["split"] == split]
-        entry: dict = {}
+        entry: dict = {"objects": {}}
         for name in objects:
             mine = [r for r in sr if r["object"] == name]
             shown = [r for r in mine if r["visible"] >= visible]
@@ -172,9 +177,12 @@ def summarise(rows: list[dict], per_frame: list[dict], objects: dict, splits, vi
                             for unit in ("cm", "deg")
                         },
                     }
-            entry[name] = e
-        empty = [p for p in per_frame if p["split"] == split and not p["any_visible"]]
+            entry["objects"][name] = e
+        frames = [p for p in per_frame if p["split"] == split]
+        empty = [p for p in frames if not p["any_visible"]]
         entry["empty_frames"] = {"n": len(empty), "any_found": _mean([bool(p["found"]) for p in empty])}
+        entry["objects_run_per_frame"] = _mean([p["run"] for p in frames])
+        entry["ms_per_frame"] = _mean([p["ms"] for p in frames])
         report["splits"][split] = entry
     return report
 
