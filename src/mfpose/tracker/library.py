@@ -30,10 +30,9 @@ def track_library(
     """``mfpose track LIB SOURCE``: every frame of ``source`` through ``tracker``; writes ``out`` (CSV: one row
     per object found, ``frame, name, object, x..qw, confidence, presence, run_ms, total_ms``), its summary
     JSON beside it and overlays (every object found drawn on the frame); returns the summary."""
-    from rich.progress import Progress
 
     from mfpose.tracker.overlay import OverlayWriter, draw_estimate
-    from mfpose.tracker.track import camera_for, summary_path
+    from mfpose.tracker.track import camera_for, readable_frames, summary_path
 
     out = Path(out)
     camera = camera or camera_for(tracker.trackers[tracker.object_names[0]], source)
@@ -41,33 +40,23 @@ def track_library(
     rows, records, skipped, last, interrupted = [], [], [], None, False
     tracker.reset()
     t_start = time.perf_counter()
-    total = min(len(source), max_frames) if len(source) and max_frames else (len(source) or max_frames)
     try:
-        with Progress(disable=not progress, transient=True) as bar:
-            task = bar.add_task("tracking", total=total or None)
-            for frame in source:
-                if max_frames is not None and frame.index >= max_frames:
-                    break
-                bar.advance(task)
-                if frame.image is None:
-                    report(f"skipped {frame.name}: {frame.error}")
-                    skipped.append({"name": frame.name, "error": frame.error})
-                    continue
-                found = tracker.track(frame.image, dt=1.0 if last is None else float(frame.index - last))
-                last, ms = frame.index, tracker.last_latency_ms
-                for est in found:
-                    rows.append(
-                        [frame.index, frame.name, est.object, *(f"{v:.6f}" for v in est.pose)]
-                        + [f"{est.confidence:.4f}", f"{est.signals['presence']:.4f}"]
-                        + [f"{ms[est.object]:.3f}", f"{ms['total']:.3f}"]
-                    )
-                records.append((frame, found, dict(ms)))
-                if writer is not None:
-                    drawn = frame.image
-                    for i, est in enumerate(found):
-                        obj = tracker.trackers[est.object].object_name
-                        drawn = draw_estimate(drawn, est, camera, obj, est.object, line=i)
-                    writer.write(frame.name, drawn)
+        for frame in readable_frames(source, max_frames, report, skipped, progress):
+            found = tracker.track(frame.image, dt=1.0 if last is None else float(frame.index - last))
+            last, ms = frame.index, tracker.last_latency_ms
+            for est in found:
+                rows.append(
+                    [frame.index, frame.name, est.object, *(f"{v:.6f}" for v in est.pose)]
+                    + [f"{est.confidence:.4f}", f"{est.signals['presence']:.4f}"]
+                    + [f"{ms[est.object]:.3f}", f"{ms['total']:.3f}"]
+                )
+            records.append((frame, found, dict(ms)))
+            if writer is not None:
+                drawn = frame.image
+                for i, est in enumerate(found):
+                    obj = tracker.trackers[est.object].object_name
+                    drawn = draw_estimate(drawn, est, camera, obj, est.object, line=i)
+                writer.write(frame.name, drawn)
     except KeyboardInterrupt:
         interrupted = True
     finally:

@@ -46,7 +46,6 @@ def track(
     Outputs are stamped with the time tracking started plus the frame's own stamp (a live camera's) or
     its index at the source's frame rate (10 fps when it has none), so stamps increase frame by frame.
     """
-    from rich.progress import Progress
 
     out = Path(out)
     camera = camera or camera_for(tracker, source)
@@ -58,40 +57,30 @@ def track(
     tracker.reset()
     t_start, last, interrupted = time.perf_counter(), None, False
     start_ns, period = time.time_ns(), 1.0 / (source.fps or 10.0)
-    total = min(len(source), max_frames) if len(source) and max_frames else (len(source) or max_frames)
     try:
-        with Progress(disable=not progress, transient=True) as bar:
-            task = bar.add_task("tracking", total=total or None)
-            for frame in source:
-                if max_frames is not None and frame.index >= max_frames:
-                    break
-                bar.advance(task)
-                if frame.image is None:
-                    report(f"skipped {frame.name}: {frame.error}")
-                    skipped.append({"name": frame.name, "error": frame.error})
-                    continue
-                est = tracker.update(frame.image, dt=1.0 if last is None else float(frame.index - last))
-                last = frame.index
-                rows.append(
-                    [
-                        frame.index,
-                        frame.name,
-                        *(f"{v:.6f}" for v in est.pose),
-                        f"{est.confidence:.4f}",
-                        int(est.lost),
-                        *(f"{est.latency_ms.get(s, 0.0):.3f}" for s in stages),
-                        f"{est.latency_ms['total']:.3f}",
-                    ]
-                )
-                records.append((frame, est))
-                if writer is not None or outputs:
-                    obj = frame.object if frame.object not in (None, NOCLASS) else tracker.object_name
-                    drawn = draw_estimate(frame.image, est, camera, obj, frame.name, model)
-                    if writer is not None:
-                        writer.write(frame.name, drawn)
-                    stamp = frame.stamp if frame.stamp is not None else frame.index * period
-                    for o in outputs:
-                        o.write(frame, est, drawn, start_ns + int(round(stamp * 1e9)))
+        for frame in readable_frames(source, max_frames, report, skipped, progress):
+            est = tracker.update(frame.image, dt=1.0 if last is None else float(frame.index - last))
+            last = frame.index
+            rows.append(
+                [
+                    frame.index,
+                    frame.name,
+                    *(f"{v:.6f}" for v in est.pose),
+                    f"{est.confidence:.4f}",
+                    int(est.lost),
+                    *(f"{est.latency_ms.get(s, 0.0):.3f}" for s in stages),
+                    f"{est.latency_ms['total']:.3f}",
+                ]
+            )
+            records.append((frame, est))
+            if writer is not None or outputs:
+                obj = frame.object if frame.object not in (None, NOCLASS) else tracker.object_name
+                drawn = draw_estimate(frame.image, est, camera, obj, frame.name, model)
+                if writer is not None:
+                    writer.write(frame.name, drawn)
+                stamp = frame.stamp if frame.stamp is not None else frame.index * period
+                for o in outputs:
+                    o.write(frame, est, drawn, start_ns + int(round(stamp * 1e9)))
     except KeyboardInterrupt:
         interrupted = True  # keep what was tracked
     finally:
@@ -122,6 +111,25 @@ def track(
         summary["camera"] = source.stats()  # dropped frames, reconnects, why a live stream ended
     write_json(summary_path(out), summary)
     return summary
+
+
+def readable_frames(source, max_frames: int | None, report: Callable[[str], None], skipped: list, progress: bool):
+    """The frames of ``source`` with an image (up to index ``max_frames``), under a progress bar; each
+    unreadable one is reported and appended to ``skipped``."""
+    from rich.progress import Progress
+
+    total = min(len(source), max_frames) if len(source) and max_frames else (len(source) or max_frames)
+    with Progress(disable=not progress, transient=True) as bar:
+        task = bar.add_task("tracking", total=total or None)
+        for frame in source:
+            if max_frames is not None and frame.index >= max_frames:
+                break
+            bar.advance(task)
+            if frame.image is None:
+                report(f"skipped {frame.name}: {frame.error}")
+                skipped.append({"name": frame.name, "error": frame.error})
+                continue
+            yield frame
 
 
 def camera_for(tracker: Tracker, source) -> CameraModel | None:
