@@ -376,16 +376,18 @@ class LibraryConfig(_Settings):
     """Settings of an object library (:mod:`mfpose.library`): how ``mfpose library add`` trains an object's
     presence head and when the library's tracker calls an object present.
 
-    The presence head is one logistic unit on the shared base's pooled features (mean and max over the
-    map) of the raw image. It learns from ``splits`` of the run's dataset: the object's frames against the
-    noclass frames and every other object's, ``max_frames`` at the most (spread evenly), with an L2
-    penalty ``l2`` on the standardised features. At run time an object is present when its head gives at
-    least ``presence_threshold`` and its Segmenter's mask is not lost (the single-object tracker's test).
+    The presence head is one logistic unit on each cell of the shared base's feature map of the raw image
+    (:mod:`mfpose.library.presence`). It learns from ``splits`` of the run's dataset, ``max_frames`` at the
+    most (spread evenly), with the run's Labeler masks saying which cells are the object: the cells of the
+    object's frames that the mask covers against the rest of those frames and every cell of the noclass
+    and other objects' frames, with an L2 penalty ``l2`` on the standardised features and ``steps`` L-BFGS
+    steps. An image's probability is a fitted scale and offset of its best cell. At run time an object is
+    present when its head gives at least ``presence_threshold`` and its Segmenter's mask is not lost (the
+    single-object tracker's test).
 
     ``paste_backgrounds`` (a folder of photos): the unit also learns from ``paste_copies`` copies of every
     object frame with the object, cut out by the run's Labeler masks, pasted on the photos, against as
-    many photos alone, so that it does not learn the training room (without: sim0's mug head gives 0.000
-    on every test2 frame, mug or not).
+    many photos alone, so that it sees the object on other backgrounds than the training room's.
     """
 
     profile: Profile = "cpu"

@@ -71,6 +71,10 @@ def test_another_base_a_taken_name_and_a_foreign_folder_are_refused(
         lib.remove("cup")
     info = json.loads((lib.root / "library.json").read_text())
     assert list(info["objects"]) == ["mug", "remote"] and info["base"]["end"] == "stride16"
+    (tmp_path / "old").mkdir()  # the first format's presence units read pooled features
+    (tmp_path / "old" / "library.json").write_text(json.dumps({**info, "version": 1}))
+    with pytest.raises(LibraryError, match="older mfpose"):
+        Library.open(tmp_path / "old")
 
 
 def test_pasted_copies_teach_the_unit_other_backgrounds(object_runs, tiny_collection, tmp_path, copy_run):
@@ -90,5 +94,5 @@ def test_pasted_copies_teach_the_unit_other_backgrounds(object_runs, tiny_collec
     import shutil
 
     shutil.rmtree(bare / "masks")
-    with pytest.raises(LibraryError, match="needs the run's Labeler masks"):
+    with pytest.raises(LibraryError, match="no Labeler masks"):  # the unit learns where the object is from them
         Library.open(tmp_path / "lib2", create=True).add(bare, cfg=cfg)

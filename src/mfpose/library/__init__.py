@@ -2,15 +2,23 @@
 
 1. :mod:`~mfpose.library.folder`: :class:`Library` (``open``, ``add``, ``remove``, ``names``, ``card``),
    the base's identity, the folder layout.
-2. :mod:`~mfpose.library.presence`: the multi-label presence head, one logistic unit per object on the
-   base's pooled features, learnt alone when the object is added.
+2. :mod:`~mfpose.library.presence`: the multi-label presence head, one logistic unit per object on each
+   cell of the base's feature map, learnt alone from the object's masks when it is added.
 
 The library's tracker, one base pass per frame and then only the present objects' heads, is
-:class:`mfpose.tracker.library.LibraryTracker`.
+:class:`mfpose.tracker.tracker.LibraryTracker`.
 """
 
 from mfpose.library.folder import BaseIdentity, Library, LibraryError, base_identity, valid_name, weights_hash
-from mfpose.library.presence import PresenceHeads, fit_presence, image_features, pooled_features, presence_scores
+from mfpose.library.presence import (
+    PresenceHeads,
+    PresenceUnit,
+    cell_coverage,
+    feature_maps,
+    fit_presence,
+    fit_presence_map,
+    presence_scores,
+)
 
 __all__ = [
     "Library",
@@ -20,8 +28,10 @@ __all__ = [
     "weights_hash",
     "valid_name",
     "PresenceHeads",
+    "PresenceUnit",
+    "cell_coverage",
+    "feature_maps",
     "fit_presence",
-    "image_features",
-    "pooled_features",
+    "fit_presence_map",
     "presence_scores",
 ]

@@ -34,9 +34,17 @@ import torch
 
 from mfpose.config import LibraryConfig
 from mfpose.io import folder_lock, load_torch_file, read_json_object, write_json
-from mfpose.library.presence import PresenceHeads, fit_presence, image_features, presence_scores
+from mfpose.library.presence import (
+    VISIBLE_FRACTION,
+    PresenceHeads,
+    PresenceUnit,
+    cell_coverage,
+    feature_maps,
+    fit_presence_map,
+    presence_scores,
+)
 
-FORMAT, VERSION = "mfpose-library", 1
+FORMAT, VERSION = "mfpose-library", 2  # 2: presence units read the feature map cell by cell
 LIBRARY_FILE = "library.json"
 PRESENCE_FILE = "presence.pt"
 CARD_FILE = "card.json"
@@ -129,6 +137,11 @@ class Library:
             raise LibraryError(f"{path}: not an mfpose library file (format {info.get('format')!r})")
         if int(info.get("version", 0)) > VERSION:
             raise LibraryError(f"{path}: library version {info['version']} is newer than this mfpose reads ({VERSION})")
+        if int(info.get("version", 0)) < VERSION:
+            raise LibraryError(
+                f"{path}: a library of an older mfpose (version {info.get('version')}), whose presence heads read "
+                f"pooled features; add its objects to a new library"
+            )
         return cls(root, info)
 
     @property
@@ -151,19 +164,16 @@ class Library:
     def presence_heads(self, names: list[str] | None = None) -> PresenceHeads:
         """The presence units of ``names`` (default: every object), stacked into one layer."""
         names = self.names if names is None else names
-        weights, biases = [], []
+        units = []
         for name in names:
             path = self.folder(name) / PRESENCE_FILE
             state = load_torch_file(path, LibraryError, "missing", "not a presence head")
-            if not isinstance(state, dict) or "weight" not in state or "bias" not in state:
-                raise LibraryError(f"{path}: not a presence head (no weight and bias)")
-            weights.append(state["weight"])
-            biases.append(state["bias"].reshape(()))
-        if not names:
-            return PresenceHeads([], torch.zeros(0, 0), torch.zeros(0))
-        if len({tuple(w.shape) for w in weights}) > 1:
+            if not isinstance(state, dict) or not all(k in state for k in ("weight", "bias", "scale", "offset")):
+                raise LibraryError(f"{path}: not a presence head (no weight, bias, scale and offset)")
+            units.append(PresenceUnit(state["weight"], state["bias"], state["scale"], state["offset"]))
+        if len({tuple(u.weight.shape) for u in units}) > 1:
             raise LibraryError(f"{self.root}: the objects' presence heads read features of different sizes")
-        return PresenceHeads(names, torch.stack(weights), torch.stack(biases))
+        return PresenceHeads(names, units)
 
     def add(
         self,
@@ -198,18 +208,31 @@ class Library:
                 )
             log(f"{name}: presence head on {identity.describe()}")
             base, obj, size = source["model"].base, source["object"], identity.input_size
-            features, labels = _presence_data(ds, obj, base, size, cfg.splits, cfg.max_frames)
+            if source["masks"] is None:
+                raise LibraryError(
+                    f"{run}: no Labeler masks (masks/); the presence head learns where the {obj} is from them"
+                )
+            frames = _presence_frames(ds, obj, cfg.splits, cfg.max_frames)
+            maps, coverage = _frame_maps(ds, frames, obj, base, size, source["masks"])
             if cfg.paste_backgrounds:
-                pasted, pasted_labels = _pasted_data(ds, obj, base, size, source["masks"], cfg)
-                features, labels = torch.cat([features, pasted]), torch.cat([labels, pasted_labels])
-            weight, bias = fit_presence(features, labels, cfg.l2, cfg.steps)
+                pasted, pasted_coverage = _pasted_maps(ds, obj, base, size, source["masks"], cfg)
+                maps, coverage = torch.cat([maps, pasted]), torch.cat([coverage, pasted_coverage])
+            try:
+                unit = fit_presence_map(maps, coverage, cfg.l2, cfg.steps, seed=cfg.seed)
+            except ValueError as e:
+                raise LibraryError(f"{run}: {e}") from None
+            shown = coverage.flatten(1).mean(1)
+            decided = (shown >= VISIBLE_FRACTION) | (shown <= 0)
             fit = presence_scores(
-                torch.sigmoid(features @ weight + bias).numpy(), labels.numpy() > 0, cfg.presence_threshold
+                unit.probability(maps[decided]).numpy(), (shown[decided] > 0).numpy(), cfg.presence_threshold
             )
-            try:  # the dataset's test frames, which it did not learn from
-                features, labels = _presence_data(ds, obj, base, size, ("test",), cfg.max_frames)
+            del maps, coverage
+            try:  # the dataset's test frames, which it did not learn from: does the object's frame show it
+                frames = _presence_frames(ds, obj, ("test",), cfg.max_frames)
                 fit["test"] = presence_scores(
-                    torch.sigmoid(features @ weight + bias).numpy(), labels.numpy() > 0, cfg.presence_threshold
+                    unit.probability(_frame_maps(ds, frames, obj, base, size)[0]).numpy(),
+                    np.array([f.object == obj for f in frames]),
+                    cfg.presence_threshold,
                 )
             except LibraryError:
                 fit["test"] = None  # no test frames with and without the object
@@ -218,10 +241,7 @@ class Library:
             work = self.root / "objects" / f".adding-{name}"
             shutil.rmtree(work, ignore_errors=True)  # an add killed midway left only this, never a half object
             _copy_stages(source, work)
-            torch.save(
-                {"weight": weight, "bias": bias, "features": "mean+max", "base": identity.to_json()},
-                work / PRESENCE_FILE,
-            )
+            torch.save({**unit.to_state(), "base": identity.to_json()}, work / PRESENCE_FILE)
             write_json(work / CARD_FILE, card)
             if final.exists():
                 raise LibraryError(f"{final}: exists but is not in {LIBRARY_FILE}; move it away first")
@@ -318,11 +338,9 @@ def _input_size(ds, source: dict) -> tuple[int, int]:
     return input_size(SimpleNamespace(image_size=tuple(source["image_size"] or ds.image_size)), source["config"])
 
 
-def _presence_data(ds, obj: str, base, size, splits, max_frames: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Pooled features and 0/1 labels of the object's frames of ``splits`` against the noclass and other
-    objects' frames (``max_frames`` at the most, evenly spread)."""
-    from mfpose.data.dataset import DatasetError, read_image_checked
-
+def _presence_frames(ds, obj: str, splits, max_frames: int) -> list:
+    """The frames of ``splits``, ``max_frames`` at the most (evenly spread, in the order of frames.csv);
+    refused unless some show the object and some do not (noclass or other objects)."""
     if obj not in ds.classes:
         raise LibraryError(f"{ds.root}: no object {obj!r}; it has {', '.join(ds.classes)}")
     frames = ds.select(list(splits))
@@ -332,36 +350,52 @@ def _presence_data(ds, obj: str, base, size, splits, max_frames: int) -> tuple[t
             f"{ds.root}: the {'+'.join(splits)} frames need both the {obj} and frames without it "
             f"(noclass or other objects) to learn its presence"
         )
-    if len(frames) > max_frames:  # evenly spread, the order of frames.csv kept
+    if len(frames) > max_frames:
         frames = [frames[i] for i in np.linspace(0, len(frames) - 1, max_frames).round().astype(int)]
-    feats = []
+    return frames
+
+
+def _frame_maps(
+    ds, frames, obj: str, base, size, masks: Path | None = None
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """The frames' base feature maps ``(N, C, h, w)`` and, given the Labeler's ``masks``, the object's
+    coverage of their cells ``(N, h, w)`` (zero on other frames; object frames without a mask are left out)."""
+    from mfpose.data.dataset import DatasetError, read_image_checked
+    from mfpose.data.masks import read_mask
+    from mfpose.data.paths import frame_output
+
+    if masks is not None:
+        frames = [f for f in frames if f.object != obj or frame_output(masks, ".", f, ".png").is_file()]
+    maps, coverage = [], []
     base.eval()
     for i in range(0, len(frames), 64):
         chunk = frames[i : i + 64]
         try:
-            images = [read_image_checked(ds.image_path(f), ds.image_size) for f in chunk]
+            chunk_maps = feature_maps(base, [read_image_checked(ds.image_path(f), ds.image_size) for f in chunk], size)
+            if masks is not None:
+                m = np.zeros((len(chunk), *ds.image_size), bool)
+                for j, f in enumerate(chunk):
+                    if f.object == obj:
+                        m[j] = read_mask(frame_output(masks, ".", f, ".png"), ds.image_size)
+                coverage.append(cell_coverage(torch.from_numpy(m), chunk_maps.shape[-2:]))
         except DatasetError as e:
             raise LibraryError(str(e)) from None
-        feats.append(image_features(base, images, size))
-    labels = torch.tensor([f.object == obj for f in frames], dtype=torch.float32)
-    return torch.cat(feats), labels
+        maps.append(chunk_maps)
+    return torch.cat(maps), (torch.cat(coverage) if masks is not None else None)
 
 
-def _pasted_data(ds, obj: str, base, size, masks: Path | None, cfg: LibraryConfig) -> tuple[torch.Tensor, torch.Tensor]:
-    """Features of the object frames' cut-outs (the Labeler's masks) pasted on ``cfg.paste_backgrounds``,
-    ``paste_copies`` each, labelled 1, and of as many photos alone, labelled 0."""
+def _pasted_maps(ds, obj: str, base, size, masks: Path, cfg: LibraryConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """Feature maps and coverage of the object frames' cut-outs (the Labeler's masks) pasted on
+    ``cfg.paste_backgrounds``, ``paste_copies`` each, and of as many photos alone."""
     import torch.nn.functional as F
 
     from mfpose.data.augment import paste_on_backgrounds
     from mfpose.data.dataset import DatasetError, read_image_checked
     from mfpose.data.masks import read_mask
     from mfpose.data.paths import frame_output
-    from mfpose.library.presence import pooled_features
     from mfpose.regressor.predict import RegressorError
     from mfpose.regressor.train import load_backgrounds
 
-    if masks is None:
-        raise LibraryError(f"{ds.root}: pasting the {obj} on photos needs the run's Labeler masks (RUN/masks/)")
     try:
         photos = load_backgrounds(cfg.paste_backgrounds, ds.image_size)
     except RegressorError as e:
@@ -373,7 +407,7 @@ def _pasted_data(ds, obj: str, base, size, masks: Path | None, cfg: LibraryConfi
         raise LibraryError(f"{masks}: no Labeler mask of a {obj} frame of {'+'.join(cfg.splits)} to paste")
     frames = frames[:: max(1, -(-len(frames) * cfg.paste_copies // cfg.max_frames))]  # max_frames per copy in all
     gen = torch.Generator().manual_seed(cfg.seed)
-    feats, labels = [], []
+    maps, coverage = [], []
     with torch.no_grad():
         for i in range(0, len(frames), 32):
             chunk = frames[i : i + 32]
@@ -390,15 +424,15 @@ def _pasted_data(ds, obj: str, base, size, masks: Path | None, cfg: LibraryConfi
             except DatasetError as e:
                 raise LibraryError(str(e)) from None
             for _ in range(cfg.paste_copies):
-                for batch, label in (
-                    (paste_on_backgrounds(x, m, photos, gen), 1.0),
-                    (paste_on_backgrounds(x, 0 * m, photos, gen), 0.0),
+                for batch, mask in (
+                    (paste_on_backgrounds(x, m, photos, gen), m),
+                    (paste_on_backgrounds(x, 0 * m, photos, gen), 0 * m),
                 ):
                     if tuple(batch.shape[-2:]) != tuple(size):
                         batch = F.interpolate(batch, size=tuple(size), mode="area")
-                    feats.append(pooled_features(base(batch)))
-                    labels.append(torch.full((len(batch),), label))
-    return torch.cat(feats), torch.cat(labels)
+                    maps.append(base(batch))
+                    coverage.append(cell_coverage(mask, maps[-1].shape[-2:]))
+    return torch.cat(maps), torch.cat(coverage)
 
 
 def _card(name: str, source: dict, ds, identity: BaseIdentity, fit: dict, cfg: LibraryConfig, seconds: float) -> dict:

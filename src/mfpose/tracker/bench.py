@@ -124,7 +124,7 @@ def build_config(name: str) -> Tracker:
 def build_library(known: int, present: int, image_size: tuple[int, int]) -> LibraryTracker:
     """A randomly initialised library of ``known`` ``fast`` objects (segmented-input Regressors on one
     shared base), the first ``present`` of which its presence heads call present on any frame."""
-    from mfpose.library import PresenceHeads
+    from mfpose.library import PresenceHeads, PresenceUnit
 
     trackers, base = {}, None
     for k in range(known):
@@ -133,8 +133,12 @@ def build_library(known: int, present: int, image_size: tuple[int, int]) -> Libr
         base = base or t.net.regressor.base
         t.net.regressor.base = base
         trackers[f"object{k}"] = t
-    bias = torch.tensor([20.0 if k < present else -20.0 for k in range(known)])
-    heads = PresenceHeads(list(trackers), torch.zeros(known, 2 * base.channels), bias)
+    one, zero = torch.tensor(1.0), torch.tensor(0.0)
+    units = [
+        PresenceUnit(torch.zeros(base.channels), torch.tensor(20.0 if k < present else -20.0), one, zero)
+        for k in range(known)
+    ]
+    heads = PresenceHeads(list(trackers), units)
     h, w = image_size
     return LibraryTracker(trackers, base, heads, (h, w))
 

@@ -414,15 +414,16 @@ class Tracker:
 class LibraryTracker:
     """Track every object of a library (:meth:`load`) in each frame: :meth:`track` ``(image) -> [PoseEstimate]``.
 
-    Per frame: one pass of the shared frozen base on the raw image, pooled, gives every object's presence
-    probability (:class:`~mfpose.library.PresenceHeads`, one matrix product); then, for each object at or
-    above ``presence_threshold`` only, its own :class:`Tracker`: its Segmenter's mask (the region; lost
-    below the mask's confidence), its Regressor siblings on the shared base instance, its filter. An
-    object is found when its presence passes and its mask is not lost; an object not run on a frame has
-    its filter reset, so that it restarts from a fresh measurement when it comes back.
+    Per frame: one pass of the shared frozen base on the raw image gives every object's presence
+    probability (:class:`~mfpose.library.PresenceHeads`, one 1x1 convolution of its feature map); then,
+    for each object at or above ``presence_threshold`` only, its own :class:`Tracker`: its Segmenter's
+    mask (the region; lost below the mask's confidence), its Regressor siblings on the shared base
+    instance, its filter. An object is found when its presence passes and its mask is not lost; an
+    object not run on a frame has its filter reset, so that it restarts from a fresh measurement when it
+    comes back.
 
     ``trackers`` maps each object to its own :class:`Tracker` (all reading one ``base`` instance),
-    ``heads`` are the stacked presence units on ``base``'s pooled features of the image at ``input_size``.
+    ``heads`` are the stacked presence units on ``base``'s feature map of the image at ``input_size``.
     ``last_latency_ms`` holds the last frame's ``presence`` ms, each object run's ms and the ``total``.
     """
 
@@ -512,13 +513,11 @@ class LibraryTracker:
     @torch.no_grad()
     def presence(self, image: np.ndarray) -> np.ndarray:
         """Every object's presence probability ``(K,)`` for an RGB uint8 image ``(H, W, 3)``."""
-        from mfpose.library import pooled_features
-
         check_image(image)
         x = torch.tensor(image).permute(2, 0, 1)[None].float().div_(255)
         if tuple(x.shape[-2:]) != self.input_size:
             x = F.interpolate(x, size=self.input_size, mode="area")
-        return self.heads(pooled_features(self.base(x)))[0].numpy()
+        return self.heads(self.base(x))[0].numpy()
 
     def track(self, image: np.ndarray, dt: float = 1.0) -> list[PoseEstimate]:
         """One :class:`PoseEstimate` per object found in an RGB uint8 image ``(H, W, 3)``."""
