@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from mfpose.data.dataset import read_image_checked
+from mfpose.library import object_region
 from mfpose.tracker import LibraryTracker, Tracker, TrackerError
 
 
@@ -18,10 +19,18 @@ def test_one_base_pass_then_only_the_present_objects_heads(library_of_both, tiny
         image = read_image_checked(ds.image_path(f))
         probs = tracker.presence(image)
         assert probs.shape == (2,) and np.all((0 <= probs) & (probs <= 1))
-        tracker.presence_threshold = 0.0  # every object looked for: each found pose is its own tracker's
+        tracker.presence_threshold = 0.0  # every object looked for: ungated, each found pose is its own tracker's
+        tracker.gate_masks = False
         for est in tracker.track(image):
             own = alone[est.object].update(image)
             assert np.allclose(est.raw_pose, own.raw_pose, atol=1e-6) and est.signals["presence"] >= 0
+        tracker.gate_masks = True  # gated: each object's mask is its own tracker's within its region
+        _, cells = tracker.presence_maps(image)
+        for est in tracker.track(image):
+            k = tracker.object_names.index(est.object)
+            region = object_region(cells[k], image.shape[:2])
+            own = alone[est.object].update(image)
+            assert np.array_equal(est.mask, own.mask & region)
         tracker.presence_threshold = 1.01  # nothing present: no object's heads run
         assert tracker.track(image) == [] and set(tracker.last_latency_ms) == {"presence", "total"}
     with pytest.raises(TrackerError, match="RGB uint8"):

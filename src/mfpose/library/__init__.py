@@ -17,6 +17,7 @@ from mfpose.library.presence import (
     feature_maps,
     fit_presence,
     fit_presence_map,
+    object_region,
     presence_scores,
 )
 
@@ -33,5 +34,6 @@ __all__ = [
     "feature_maps",
     "fit_presence",
     "fit_presence_map",
+    "object_region",
     "presence_scores",
 ]

@@ -203,6 +203,29 @@ class PresenceHeads(nn.Module):
         return torch.sigmoid(self.scale * self.cell_logits(maps).flatten(2).amax(2) + self.offset)
 
 
+def object_region(cell_logits: torch.Tensor, size: tuple[int, int], grow: int = 1) -> np.ndarray:
+    """Where an object is, from its cell logits ``(h, w)``: the cells at or above 0 joined (8-connected) to
+    its best cell, grown by ``grow`` cells, as an ``(H, W)`` bool mask of an image of ``size``.
+
+    >>> logits = -torch.ones(3, 8); logits[1, 1] = 2.0; logits[1, 6] = 1.0   # the object, and another blob
+    >>> region = object_region(logits, (6, 16), grow=0)
+    >>> bool(region[2:4, 2:4].all()), bool(region[:, 8:].any())
+    (True, False)
+    """
+    from scipy import ndimage
+
+    logits = cell_logits.detach().cpu().numpy()
+    if logits.ndim != 2:
+        raise ValueError(f"cell logits must be (h, w), got {logits.shape}")
+    best = np.unravel_index(logits.argmax(), logits.shape)
+    parts, _ = ndimage.label(logits >= min(0.0, logits[best]), structure=np.ones((3, 3)))
+    cells = parts == parts[best]
+    if grow:
+        cells = ndimage.binary_dilation(cells, structure=np.ones((3, 3)), iterations=grow)
+    (h, w), (height, width) = cells.shape, size
+    return cells[np.arange(height) * h // height][:, np.arange(width) * w // width]
+
+
 def presence_scores(probabilities: np.ndarray, labels: np.ndarray, threshold: float) -> dict:
     """Recall on the images that show the object and false-positive rate on the rest at ``threshold``."""
     probabilities, labels = np.asarray(probabilities, float), np.asarray(labels, bool)
@@ -223,6 +246,7 @@ __all__ = [
     "PresenceUnit",
     "PresenceHeads",
     "presence_scores",
+    "object_region",
     "POSITIVE_COVERAGE",
     "VISIBLE_FRACTION",
 ]

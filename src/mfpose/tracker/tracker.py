@@ -329,8 +329,12 @@ class Tracker:
         self._was_lost = True
 
     @torch.no_grad()
-    def update(self, image: np.ndarray, dt: float = 1.0) -> PoseEstimate:
-        """Track one RGB uint8 image ``(H, W, 3)``; ``dt``: frames since the previous call."""
+    def update(self, image: np.ndarray, dt: float = 1.0, region: np.ndarray | None = None) -> PoseEstimate:
+        """Track one RGB uint8 image ``(H, W, 3)``; ``dt``: frames since the previous call.
+
+        ``region`` ``(H, W)`` bool: where the object may be (the library's presence map); the Segmenter's
+        pixels outside it are dropped before the mask's test, the cut-out and refinement.
+        """
         check_image(image)
         ms: dict[str, float] = {}
         t0 = t = time.perf_counter()
@@ -342,15 +346,14 @@ class Tracker:
         mask, mask_in, signals = None, None, {}
         if self.segment_net is not None:
             labels = self.segment_net(x)[0]
+            if region is not None:
+                labels = labels * torch.from_numpy(_resized_mask(region, tuple(labels.shape))).to(labels.dtype)
             mask_t = labels == self.mask_class if self.mask_class is not None else labels > 0
             signals["mask"] = min(1.0, float(mask_t.float().mean()) / self.mask_reference)
             if self.segment_input:  # every class on black, as the offline pass (segment_dataset) wrote them
                 x = x * (labels > 0).to(x.dtype)
             mask = mask_in = mask_t.numpy()  # mask_in: at the size the networks saw (the image's, fitted)
-            if mask.shape != size:  # the mask of the image as given
-                import cv2
-
-                mask = cv2.resize(mask.astype(np.uint8), size[::-1], interpolation=cv2.INTER_NEAREST).astype(bool)
+            mask = _resized_mask(mask, size)  # the mask of the image as given
             t = _lap(ms, "segment", t)
         pose_t, presence = self.net(x)
         raw = pose_t[0].double().numpy()
@@ -420,7 +423,8 @@ class LibraryTracker:
     mask (the region; lost below the mask's confidence), its Regressor siblings on the shared base
     instance, its filter. An object is found when its presence passes and its mask is not lost; an
     object not run on a frame has its filter reset, so that it restarts from a fresh measurement when it
-    comes back.
+    comes back. With ``gate_masks``, an object's mask keeps only its region on the presence map
+    (:func:`~mfpose.library.object_region`), so that its Segmenter does not take in the objects beside it.
 
     ``trackers`` maps each object to its own :class:`Tracker` (all reading one ``base`` instance),
     ``heads`` are the stacked presence units on ``base``'s feature map of the image at ``input_size``.
@@ -434,11 +438,13 @@ class LibraryTracker:
         heads,
         input_size: tuple[int, int],
         presence_threshold: float = 0.5,
+        gate_masks: bool = True,
     ):
         if list(trackers) != list(heads.names):
             raise TrackerError(f"the presence heads name {heads.names}, the trackers {list(trackers)}")
         self.trackers, self.base, self.heads = trackers, base.eval(), heads
         self.input_size, self.presence_threshold = tuple(input_size), presence_threshold
+        self.gate_masks = gate_masks
         self.last_latency_ms: dict[str, float] = {}
         self.report: Callable[[str], None] | None = None
 
@@ -458,10 +464,12 @@ class LibraryTracker:
         report: Callable[[str], None] | None = None,
         presence_threshold: float | None = None,
         objects: list[str] | None = None,
+        gate_masks: bool = True,
     ) -> LibraryTracker:
         """The tracker of the library at ``root`` (``objects``: a subset of its objects, default all).
 
         ``presence_threshold`` defaults to the one each object was added with (the largest, if they differ).
+        ``gate_masks``: keep each object's Segmenter mask to its region on the presence map.
         """
         from mfpose.library import Library, LibraryError, weights_hash
 
@@ -502,7 +510,7 @@ class LibraryTracker:
         threshold = presence_threshold
         if threshold is None:
             threshold = max(float(c.get("presence", {}).get("threshold", 0.5)) for c in cards.values())
-        tracker = cls(trackers, base, heads, lib.base.input_size, threshold)
+        tracker = cls(trackers, base, heads, lib.base.input_size, threshold, gate_masks)
         tracker.report = report
         return tracker
 
@@ -510,27 +518,35 @@ class LibraryTracker:
         for t in self.trackers.values():
             t.reset()
 
-    @torch.no_grad()
     def presence(self, image: np.ndarray) -> np.ndarray:
         """Every object's presence probability ``(K,)`` for an RGB uint8 image ``(H, W, 3)``."""
+        return self.presence_maps(image)[0]
+
+    @torch.no_grad()
+    def presence_maps(self, image: np.ndarray) -> tuple[np.ndarray, torch.Tensor]:
+        """Every object's presence probability ``(K,)`` and cell logits ``(K, h, w)`` (where each one is)."""
         check_image(image)
         x = torch.tensor(image).permute(2, 0, 1)[None].float().div_(255)
         if tuple(x.shape[-2:]) != self.input_size:
             x = F.interpolate(x, size=self.input_size, mode="area")
-        return self.heads(self.base(x))[0].numpy()
+        maps = self.base(x)
+        return self.heads(maps)[0].numpy(), self.heads.cell_logits(maps)[0]
 
     def track(self, image: np.ndarray, dt: float = 1.0) -> list[PoseEstimate]:
         """One :class:`PoseEstimate` per object found in an RGB uint8 image ``(H, W, 3)``."""
+        from mfpose.library import object_region
+
         t0 = time.perf_counter()
-        probs = self.presence(image)
+        probs, cells = self.presence_maps(image)
         ms = {"presence": 1000 * (time.perf_counter() - t0)}
         found = []
-        for name, p in zip(self.trackers, probs):
+        for k, (name, p) in enumerate(zip(self.trackers, probs)):
             t = self.trackers[name]
             if p < self.presence_threshold:
                 t.reset()  # out of view: its filter restarts when it comes back
                 continue
-            est = t.update(image, dt)
+            region = object_region(cells[k], image.shape[:2]) if self.gate_masks else None
+            est = t.update(image, dt, region=region)
             est.object = name
             est.signals["presence"] = float(p)
             ms[name] = est.latency_ms["total"]
@@ -548,6 +564,15 @@ def check_image(image) -> None:
             f"an image must be RGB uint8 (H, W, 3), got {getattr(image, 'dtype', type(image))} "
             f"{getattr(image, 'shape', '')}"
         )
+
+
+def _resized_mask(mask: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """A bool mask ``(h, w)`` at ``size`` ``(H, W)`` (nearest), itself when it is that size already."""
+    import cv2
+
+    if mask.shape == tuple(size):
+        return mask
+    return cv2.resize(mask.astype(np.uint8), size[::-1], interpolation=cv2.INTER_NEAREST).astype(bool)
 
 
 def _lap(ms: dict, stage: str, t: float) -> float:
