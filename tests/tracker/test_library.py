@@ -1,5 +1,6 @@
 import json
 
+import cv2
 import numpy as np
 import pytest
 
@@ -24,13 +25,15 @@ def test_one_base_pass_then_only_the_present_objects_heads(library_of_both, tiny
         for est in tracker.track(image):
             own = alone[est.object].update(image)
             assert np.allclose(est.raw_pose, own.raw_pose, atol=1e-6) and est.signals["presence"] >= 0
-        tracker.gate_masks = True  # gated: each object's mask is its own tracker's within its region
+        tracker.gate_masks = True  # gated: the parts of its own tracker's mask that touch its region
         _, cells = tracker.presence_maps(image)
         for est in tracker.track(image):
-            k = tracker.object_names.index(est.object)
-            region = object_region(cells[k], image.shape[:2])
-            own = alone[est.object].update(image)
-            assert np.array_equal(est.mask, own.mask & region)
+            region = object_region(cells[tracker.object_names.index(est.object)], image.shape[:2])
+            _, parts = cv2.connectedComponents(alone[est.object].update(image).mask.astype(np.uint8), connectivity=8)
+            for part in range(1, parts.max() + 1):
+                whole = parts == part
+                assert est.mask[whole].all() if (whole & region).any() else not est.mask[whole].any(), part
+            assert not (est.mask & (parts == 0)).any()
         tracker.presence_threshold = 1.01  # nothing present: no object's heads run
         assert tracker.track(image) == [] and set(tracker.last_latency_ms) == {"presence", "total"}
     with pytest.raises(TrackerError, match="RGB uint8"):

@@ -199,8 +199,12 @@ class PresenceHeads(nn.Module):
             raise ValueError(f"feature maps must be (B, C, h, w), got {tuple(maps.shape)}")
         return torch.einsum("bchw,kc->bkhw", maps, self.weight) + self.bias[:, None, None]
 
+    def probabilities(self, cell_logits: torch.Tensor) -> torch.Tensor:
+        """Cell logits ``(B, K, h, w)`` -> presence probabilities ``(B, K)``."""
+        return torch.sigmoid(self.scale * cell_logits.flatten(2).amax(2) + self.offset)
+
     def forward(self, maps: torch.Tensor) -> torch.Tensor:
-        return torch.sigmoid(self.scale * self.cell_logits(maps).flatten(2).amax(2) + self.offset)
+        return self.probabilities(self.cell_logits(maps))
 
 
 def object_region(cell_logits: torch.Tensor, size: tuple[int, int], grow: int = 1) -> np.ndarray:

@@ -145,17 +145,19 @@ def build_library(known: int, present: int, image_size: tuple[int, int]) -> Libr
 
 def time_library(image_size: tuple[int, int], image: np.ndarray, warmup: int, repeats: int) -> dict:
     """The ``library`` configuration: ``{"fps", "latency_ms", "by_size": {"K_known_P_present": ...}}``."""
-    by_size = {}
-    for known, present in LIBRARY_SIZES:
-        lib = build_library(known, present, image_size)
+    libs = {f"{k}_known_{p}_present": build_library(k, p, image_size) for k, p in LIBRARY_SIZES}
+    for lib in libs.values():
         for _ in range(warmup):
             lib.track(image)
-        runs = []
-        for _ in range(repeats):
+    runs: dict[str, list[dict]] = {name: [] for name in libs}
+    for _ in range(repeats):  # round-robin: a slower spell of the machine costs every size alike
+        for name, lib in libs.items():
             lib.track(image)
-            runs.append(dict(lib.last_latency_ms))
-        latency = {k: float(np.median([r[k] for r in runs])) for k in runs[0]}
-        by_size[f"{known}_known_{present}_present"] = {"fps": 1000.0 / latency["total"], "latency_ms": latency}
+            runs[name].append(dict(lib.last_latency_ms))
+    by_size = {}
+    for name, rs in runs.items():
+        latency = {k: float(np.median([r[k] for r in rs])) for k in rs[0]}
+        by_size[name] = {"fps": 1000.0 / latency["total"], "latency_ms": latency}
     head = by_size["5_known_1_present"]
     one = by_size["1_known_1_present"]
     return {**head, "by_size": by_size, "fps_5_known_vs_1": head["fps"] / one["fps"]}

@@ -332,8 +332,9 @@ class Tracker:
     def update(self, image: np.ndarray, dt: float = 1.0, region: np.ndarray | None = None) -> PoseEstimate:
         """Track one RGB uint8 image ``(H, W, 3)``; ``dt``: frames since the previous call.
 
-        ``region`` ``(H, W)`` bool: where the object may be (the library's presence map); the Segmenter's
-        pixels outside it are dropped before the mask's test, the cut-out and refinement.
+        ``region`` ``(H, W)`` bool: where the object is (the library's presence map); only the parts of the
+        Segmenter's mask (8-connected) that touch it are kept, before the mask's test, the cut-out and
+        refinement: the objects beside it are dropped, its own outline is not cut.
         """
         check_image(image)
         ms: dict[str, float] = {}
@@ -347,7 +348,8 @@ class Tracker:
         if self.segment_net is not None:
             labels = self.segment_net(x)[0]
             if region is not None:
-                labels = labels * torch.from_numpy(_resized_mask(region, tuple(labels.shape))).to(labels.dtype)
+                keep = _parts_touching(labels.numpy() > 0, _resized_mask(region, tuple(labels.shape)))
+                labels = labels * torch.from_numpy(keep).to(labels.dtype)
             mask_t = labels == self.mask_class if self.mask_class is not None else labels > 0
             signals["mask"] = min(1.0, float(mask_t.float().mean()) / self.mask_reference)
             if self.segment_input:  # every class on black, as the offline pass (segment_dataset) wrote them
@@ -423,8 +425,8 @@ class LibraryTracker:
     mask (the region; lost below the mask's confidence), its Regressor siblings on the shared base
     instance, its filter. An object is found when its presence passes and its mask is not lost; an
     object not run on a frame has its filter reset, so that it restarts from a fresh measurement when it
-    comes back. With ``gate_masks``, an object's mask keeps only its region on the presence map
-    (:func:`~mfpose.library.object_region`), so that its Segmenter does not take in the objects beside it.
+    comes back. With ``gate_masks``, an object's mask keeps only its parts that touch its region on the presence
+    map (:func:`~mfpose.library.object_region`), so that its Segmenter does not take in the objects beside it.
 
     ``trackers`` maps each object to its own :class:`Tracker` (all reading one ``base`` instance),
     ``heads`` are the stacked presence units on ``base``'s feature map of the image at ``input_size``.
@@ -469,7 +471,8 @@ class LibraryTracker:
         """The tracker of the library at ``root`` (``objects``: a subset of its objects, default all).
 
         ``presence_threshold`` defaults to the one each object was added with (the largest, if they differ).
-        ``gate_masks``: keep each object's Segmenter mask to its region on the presence map.
+        ``gate_masks``: keep only the parts of each object's Segmenter mask that touch its region on the
+        presence map.
         """
         from mfpose.library import Library, LibraryError, weights_hash
 
@@ -529,8 +532,8 @@ class LibraryTracker:
         x = torch.tensor(image).permute(2, 0, 1)[None].float().div_(255)
         if tuple(x.shape[-2:]) != self.input_size:
             x = F.interpolate(x, size=self.input_size, mode="area")
-        maps = self.base(x)
-        return self.heads(maps)[0].numpy(), self.heads.cell_logits(maps)[0]
+        cells = self.heads.cell_logits(self.base(x))
+        return self.heads.probabilities(cells)[0].numpy(), cells[0]
 
     def track(self, image: np.ndarray, dt: float = 1.0) -> list[PoseEstimate]:
         """One :class:`PoseEstimate` per object found in an RGB uint8 image ``(H, W, 3)``."""
@@ -564,6 +567,15 @@ def check_image(image) -> None:
             f"an image must be RGB uint8 (H, W, 3), got {getattr(image, 'dtype', type(image))} "
             f"{getattr(image, 'shape', '')}"
         )
+
+
+def _parts_touching(mask: np.ndarray, region: np.ndarray) -> np.ndarray:
+    """The 8-connected parts of a bool ``mask`` that overlap ``region`` (both ``(h, w)``)."""
+    import cv2
+
+    _, parts = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    touching = np.unique(parts[mask & region])
+    return np.isin(parts, touching[touching > 0])
 
 
 def _resized_mask(mask: np.ndarray, size: tuple[int, int]) -> np.ndarray:
