@@ -30,9 +30,11 @@ def test_one_base_pass_then_only_the_present_objects_heads(library_of_both, tiny
         for est in tracker.track(image):
             region = object_region(cells[tracker.object_names.index(est.object)], image.shape[:2])
             _, parts = cv2.connectedComponents(alone[est.object].update(image).mask.astype(np.uint8), connectivity=8)
+            touched = any(((parts == part) & region).any() for part in range(1, parts.max() + 1))
             for part in range(1, parts.max() + 1):
                 whole = parts == part
-                assert est.mask[whole].all() if (whole & region).any() else not est.mask[whole].any(), part
+                kept = (whole & region).any() or not touched  # none touches: the mask stands
+                assert est.mask[whole].all() if kept else not est.mask[whole].any(), part
             assert not (est.mask & (parts == 0)).any()
         tracker.presence_threshold = 1.01  # nothing present: no object's heads run
         assert tracker.track(image) == [] and set(tracker.last_latency_ms) == {"presence", "total"}

@@ -333,8 +333,8 @@ class Tracker:
         """Track one RGB uint8 image ``(H, W, 3)``; ``dt``: frames since the previous call.
 
         ``region`` ``(H, W)`` bool: where the object is (the library's presence map); only the parts of the
-        Segmenter's mask (8-connected) that touch it are kept, before the mask's test, the cut-out and
-        refinement: the objects beside it are dropped, its own outline is not cut.
+        Segmenter's mask (8-connected) that touch it are kept (all, when none does), before the mask's
+        test, the cut-out and refinement: the objects beside it are dropped, its own outline is not cut.
         """
         check_image(image)
         ms: dict[str, float] = {}
@@ -570,12 +570,14 @@ def check_image(image) -> None:
 
 
 def _parts_touching(mask: np.ndarray, region: np.ndarray) -> np.ndarray:
-    """The 8-connected parts of a bool ``mask`` that overlap ``region`` (both ``(h, w)``)."""
+    """The 8-connected parts of a bool ``mask`` that overlap ``region`` (both ``(h, w)``); all of it when none does."""
     import cv2
 
     _, parts = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
     touching = np.unique(parts[mask & region])
-    return np.isin(parts, touching[touching > 0])
+    if not len(touching):  # the presence map points elsewhere: the Segmenter's mask stands as it is
+        return mask
+    return np.isin(parts, touching)
 
 
 def _resized_mask(mask: np.ndarray, size: tuple[int, int]) -> np.ndarray:
