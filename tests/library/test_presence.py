@@ -99,14 +99,15 @@ def test_coverage_is_the_mask_fraction_of_each_cell():
     assert torch.allclose(cov.mean((1, 2)), masks.float().mean((1, 2)), atol=1e-6)  # the grid divides the image
 
 
-def test_the_region_is_the_confident_cells_grown_by_a_cell():
+def test_the_region_is_the_best_cells_blob_grown_by_a_cell():
     logits = -torch.ones(6, 10)
-    logits[1:3, 1:3] = torch.tensor([[1.0, 2.0], [0.5, 0.0]])  # the object: 4 cells at or above 0
+    logits[1:3, 1:3] = torch.tensor([[1.0, 2.0], [0.5, 0.0]])  # the object: 4 cells, its best at (1, 2)
+    logits[4, 7] = 0.5  # another blob, apart from it
     region = object_region(logits, (12, 20), grow=0)
     assert region.shape == (12, 20) and region.dtype == bool
-    assert region[2:6, 2:6].all() and region.sum() == 16  # its 4 cells, 2 x 2 pixels each
+    assert region[2:6, 2:6].all() and region.sum() == 16  # its 4 cells, 2 x 2 pixels each; not the other blob
     grown = object_region(logits, (12, 20), grow=1)
-    assert grown[0:8, 0:8].all() and grown.sum() == 64
+    assert grown[0:8, 0:8].all() and grown.sum() == 64 and not grown[8:, 12:].any()
     cold = -5 * torch.ones(3, 3)
     cold[2, 0] = -4.0  # no cell is confident: the best one still is the region
     assert object_region(cold, (3, 3), grow=0).sum() == 1 and object_region(cold, (3, 3), grow=0)[2, 0]

@@ -208,20 +208,24 @@ class PresenceHeads(nn.Module):
 
 
 def object_region(cell_logits: torch.Tensor, size: tuple[int, int], grow: int = 1) -> np.ndarray:
-    """Where an object is, from its cell logits ``(h, w)``: its cells at or above 0 (its best cell when
-    none is), grown by ``grow`` cells, as an ``(H, W)`` bool mask of an image of ``size``.
+    """Where an object is, from its cell logits ``(h, w)``: the cells at or above 0 joined (8-connected) to
+    its best cell, grown by ``grow`` cells, as an ``(H, W)`` bool mask of an image of ``size``. One blob, not
+    every confident cell: the objects beside it light some of its cells too (on the multi-object split,
+    the mug's map on the pitcher and remote standing on the table).
 
-    >>> logits = -torch.ones(3, 8); logits[1, 1] = 2.0
+    >>> logits = -torch.ones(3, 8); logits[1, 1] = 2.0; logits[1, 6] = 1.0   # the object, and another blob
     >>> region = object_region(logits, (6, 16), grow=0)
-    >>> bool(region[2:4, 2:4].all()), int(region.sum())
-    (True, 4)
+    >>> bool(region[2:4, 2:4].all()), bool(region[:, 8:].any())
+    (True, False)
     """
     from scipy import ndimage
 
     logits = cell_logits.detach().cpu().numpy()
     if logits.ndim != 2:
         raise ValueError(f"cell logits must be (h, w), got {logits.shape}")
-    cells = logits >= min(0.0, float(logits.max()))
+    best = np.unravel_index(logits.argmax(), logits.shape)
+    parts, _ = ndimage.label(logits >= min(0.0, logits[best]), structure=np.ones((3, 3)))
+    cells = parts == parts[best]
     if grow:
         cells = ndimage.binary_dilation(cells, structure=np.ones((3, 3)), iterations=grow)
     (h, w), (height, width) = cells.shape, size
