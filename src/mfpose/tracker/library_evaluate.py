@@ -15,8 +15,10 @@ else the held object's ``gt_masks/``), per library object and split:
   ids and labels), the held object's single-object tracker on the uncluttered frame too (``plain``):
   what the objects around it cost.
 
-Frames are unrelated (no filter). Writes ``OUT/library_eval.json``, ``OUT/detections.csv`` and a few
-overlays per split (``OUT/overlays/``).
+Frames are unrelated (no filter). Writes ``OUT/library_eval.json``, ``OUT/detections.csv`` (a row per
+frame and object: its visible share, presence probability, found, IoU, errors; a frame showing it with
+presence at or above the threshold and not found was lost by its mask) and a few overlays per split
+(``OUT/overlays/``).
 """
 
 from __future__ import annotations
@@ -97,6 +99,7 @@ def evaluate_library(
                         "object": name,
                         "role": role,
                         "visible": share,
+                        "presence": lib.last_presence[name],
                         "found": est is not None,
                     }
                     if est is not None:
@@ -199,12 +202,15 @@ def _csv(rows: list[dict]) -> str:
         "object",
         "role",
         "visible",
+        "presence",
         "found",
         "iou",
         "library_cm",
         "library_deg",
         "single_cm",
         "single_deg",
+        "plain_cm",
+        "plain_deg",
     ]
     buf = io.StringIO()
     w = csv.DictWriter(buf, cols, lineterminator="\n", extrasaction="ignore")

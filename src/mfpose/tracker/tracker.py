@@ -430,7 +430,8 @@ class LibraryTracker:
 
     ``trackers`` maps each object to its own :class:`Tracker` (all reading one ``base`` instance),
     ``heads`` are the stacked presence units on ``base``'s feature map of the image at ``input_size``.
-    ``last_latency_ms`` holds the last frame's ``presence`` ms, each object run's ms and the ``total``.
+    ``last_latency_ms`` holds the last frame's ``presence`` ms, each object run's ms and the ``total``;
+    ``last_presence`` each object's presence probability on the last frame.
     """
 
     def __init__(
@@ -448,6 +449,7 @@ class LibraryTracker:
         self.input_size, self.presence_threshold = tuple(input_size), presence_threshold
         self.gate_masks = gate_masks
         self.last_latency_ms: dict[str, float] = {}
+        self.last_presence: dict[str, float] = {}
         self.report: Callable[[str], None] | None = None
 
     @property
@@ -542,6 +544,7 @@ class LibraryTracker:
         t0 = time.perf_counter()
         probs, cells = self.presence_maps(image)
         ms = {"presence": 1000 * (time.perf_counter() - t0)}
+        self.last_presence = {name: float(p) for name, p in zip(self.trackers, probs)}
         found = []
         for k, (name, p) in enumerate(zip(self.trackers, probs)):
             t = self.trackers[name]
