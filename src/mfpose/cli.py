@@ -1735,7 +1735,20 @@ def track_cmd(
         )
         if isinstance(tracker, LibraryTracker):
             _track_library(
-                tracker, source, split, objects, out, overlay, max_frames, runtime, ros_bag, rosbridge, rerun
+                tracker,
+                source,
+                split,
+                objects,
+                out,
+                overlay,
+                max_frames,
+                runtime,
+                ros_bag,
+                rosbridge,
+                ros_version,
+                rerun or rerun_save is not None,
+                camera_frame,
+                robot_frame,
             )
             return
         chosen = objects or ([tracker.object_name, NOCLASS] if tracker.object_name else None)
@@ -1766,9 +1779,7 @@ def track_cmd(
     console.print(
         f"poses: {out}; summary: {summary_path(out)}" + (f"; overlay: {overlay}" if overlay else ""), highlight=False
     )
-    for o in s["outputs"]:
-        where = ", ".join(f"{k}: {v}" for k, v in o.items() if k != "frames")
-        console.print(f"{where} ({o['frames']} frames)", highlight=False)
+    _print_outputs(s)
     if "camera" in s:
         c = s["camera"]
         console.print(
@@ -1779,22 +1790,55 @@ def track_cmd(
 
 
 def _track_library(
-    tracker, source, split, objects, out, overlay, max_frames, runtime, ros_bag, rosbridge, rerun
+    tracker,
+    source,
+    split,
+    objects,
+    out,
+    overlay,
+    max_frames,
+    runtime,
+    ros_bag,
+    rosbridge,
+    ros_version,
+    rerun,
+    camera_frame,
+    robot_frame,
 ) -> None:
     """``mfpose track LIB SOURCE``: every object of the library, frame by frame."""
     from mfpose.tracker.library import track_library
+    from mfpose.tracker.outputs import Frames, LibraryPublished, RosBagOutput, RosbridgeOutput
     from mfpose.tracker.sources import open_source
-    from mfpose.tracker.track import summary_path
+    from mfpose.tracker.track import camera_for, summary_path
 
-    if runtime != "torch" or ros_bag or rosbridge or rerun:
-        fail("a library tracks with the torch runtime into its CSV and overlays; ROS, Rerun and exports are per run")
+    if runtime != "torch" or rerun:
+        fail(
+            "a library tracks with the torch runtime into its CSV, overlays and ROS outputs; "
+            "Rerun and exports are per run"
+        )
+    src = open_source(source, split, objects)
+    camera = camera_for(tracker.trackers[tracker.object_names[0]], src)
+    names = {name: t.object_name for name, t in tracker.trackers.items()}
+    outputs = []
+    try:
+        if ros_bag is not None:
+            outputs.append(RosBagOutput(ros_bag, LibraryPublished(Frames(camera_frame, robot_frame), camera, names)))
+        if rosbridge is not None:
+            published = LibraryPublished(Frames(camera_frame, robot_frame), camera, names)
+            outputs.append(RosbridgeOutput(rosbridge, published, ros_version))
+    except BaseException:
+        for o in outputs:
+            o.close()
+        raise
     s = track_library(
         tracker,
-        open_source(source, split, objects),
+        src,
         out,
         overlay,
+        camera=camera,
         max_frames=max_frames,
         report=lambda m: err.print(f"warning: {m}", highlight=False),
+        outputs=outputs,
     )
     t = Table("object", "frames found", "held: found", "ms when run", "held: cm / deg", title=f"{s['frames']} frames")
     for name, e in s.get("per_object", {}).items():
@@ -1816,6 +1860,13 @@ def _track_library(
     console.print(
         f"poses: {out}; summary: {summary_path(out)}" + (f"; overlay: {overlay}" if overlay else ""), highlight=False
     )
+    _print_outputs(s)
+
+
+def _print_outputs(s: dict) -> None:
+    for o in s["outputs"]:
+        where = ", ".join(f"{k}: {v}" for k, v in o.items() if k != "frames")
+        console.print(f"{where} ({o['frames']} frames)", highlight=False)
 
 
 def _track_outputs(

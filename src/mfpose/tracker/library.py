@@ -1,12 +1,12 @@
 """``mfpose track LIB SOURCE``: a library's :class:`~mfpose.tracker.tracker.LibraryTracker` through a stream
-into a CSV (one row per object found), overlays and a summary."""
+into a CSV (one row per object found), overlays, a summary and ROS outputs."""
 
 from __future__ import annotations
 
 import csv
 import io
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -26,10 +26,13 @@ def track_library(
     max_frames: int | None = None,
     report: Callable[[str], None] = print,
     progress: bool = True,
+    outputs: Sequence = (),
 ) -> dict:
     """``mfpose track LIB SOURCE``: every frame of ``source`` through ``tracker``; writes ``out`` (CSV: one row
     per object found, ``frame, name, object, x..qw, confidence, presence, run_ms, total_ms``), its summary
-    JSON beside it and overlays (every object found drawn on the frame); returns the summary."""
+    JSON beside it, overlays (every object found drawn on the frame) and each frame's objects found to
+    ``outputs`` (ROS bag, rosbridge with :class:`~mfpose.tracker.outputs.LibraryPublished`; closed here),
+    stamped as :func:`~mfpose.tracker.track.track` does; returns the summary."""
 
     from mfpose.tracker.overlay import OverlayWriter, draw_estimate
     from mfpose.tracker.track import camera_for, readable_frames, summary_path
@@ -40,6 +43,7 @@ def track_library(
     rows, records, skipped, last, interrupted = [], [], [], None, False
     tracker.reset()
     t_start = time.perf_counter()
+    start_ns, period = time.time_ns(), 1.0 / (source.fps or 10.0)
     try:
         for frame in readable_frames(source, max_frames, report, skipped, progress):
             found = tracker.track(frame.image, dt=1.0 if last is None else float(frame.index - last))
@@ -51,17 +55,23 @@ def track_library(
                     + [f"{ms[est.object]:.3f}", f"{ms['total']:.3f}"]
                 )
             records.append((frame, found, dict(ms)))
-            if writer is not None:
+            if writer is not None or outputs:
                 drawn = frame.image
                 for i, est in enumerate(found):
                     obj = tracker.trackers[est.object].object_name
                     drawn = draw_estimate(drawn, est, camera, obj, est.object, line=i)
-                writer.write(frame.name, drawn)
+                if writer is not None:
+                    writer.write(frame.name, drawn)
+                stamp = frame.stamp if frame.stamp is not None else frame.index * period
+                for o in outputs:
+                    o.write(frame, found, drawn, start_ns + int(round(stamp * 1e9)))
     except KeyboardInterrupt:
         interrupted = True
     finally:
         if writer is not None:
             writer.close()
+        for o in outputs:
+            o.close()
     wall = time.perf_counter() - t_start
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
@@ -70,7 +80,13 @@ def track_library(
     write_text(out, buf.getvalue())
     summary = summarise_library(records, tracker.object_names, wall)
     summary.update(
-        {"skipped": skipped, "interrupted": interrupted, "csv": str(out), "overlay": overlay and str(overlay)}
+        {
+            "skipped": skipped,
+            "interrupted": interrupted,
+            "csv": str(out),
+            "overlay": overlay and str(overlay),
+            "outputs": [o.describe() for o in outputs],
+        }
     )
     write_json(summary_path(out), summary)
     return summary

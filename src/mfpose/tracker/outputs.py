@@ -12,6 +12,9 @@ overlay image and a time stamp (ns since the epoch), and is closed at the end. C
   frame -> object frame, named after the object), ``/tf_static`` (robot frame -> camera frame, from
   ``camera_to_robot``, once, when known), ``/mfpose/confidence``, ``/mfpose/lost`` and
   ``/mfpose/overlay/compressed`` (``sensor_msgs/CompressedImage``, JPEG).
+- **A library** (``mfpose track LIB``): each object's ``pose``, ``confidence`` and ``lost`` under
+  ``/mfpose/<name>/`` and ``/tf`` to the frame ``<name>`` on the frames it is found; ``/mfpose/<name>/lost``
+  alone (true) on the others; one overlay with every object.
 - **Rerun**: ``world/camera`` (the camera's pose and pinhole), ``world/camera/image`` (the overlay),
   ``world/camera/mask``, ``world/camera/object`` (the pose, with its axes), ``confidence`` and
   ``latency_ms/<stage>`` scalars, on the timeline ``frame``.
@@ -88,40 +91,92 @@ def jpeg(image: np.ndarray, quality: int = 85) -> bytes:
     return buf.tobytes()
 
 
+TOPIC_TYPES = {  # by the topic's last part(s): /mfpose/pose, /mfpose/<object>/pose, ...
+    "pose": "geometry_msgs/msg/PoseStamped",
+    "tf": "tf2_msgs/msg/TFMessage",
+    "tf_static": "tf2_msgs/msg/TFMessage",
+    "confidence": "std_msgs/msg/Float32",
+    "lost": "std_msgs/msg/Bool",
+    "overlay/compressed": "sensor_msgs/msg/CompressedImage",
+}
+
+
+def topic_type(topic: str) -> str:
+    """The ROS 2 type of one of the outputs' topics.
+
+    >>> topic_type("/mfpose/mug/pose"), topic_type("/tf")
+    ('geometry_msgs/msg/PoseStamped', 'tf2_msgs/msg/TFMessage')
+    """
+    for suffix, msgtype in TOPIC_TYPES.items():
+        if topic == f"/{suffix}" or topic.endswith(f"/{suffix}") and suffix not in ("tf", "tf_static"):
+            return msgtype
+    raise KeyError(f"{topic}: not one of mfpose's topics")
+
+
 class Published:
-    """What one frame sends: ``(topic, ROS type, message dict)`` rows, shared by the bag and rosbridge."""
+    """What one frame sends: ``(topic, message dict)`` rows, shared by the bag and rosbridge; the
+    object's topics under ``prefix``."""
 
-    TYPES = {
-        "/mfpose/pose": "geometry_msgs/msg/PoseStamped",
-        "/tf": "tf2_msgs/msg/TFMessage",
-        "/tf_static": "tf2_msgs/msg/TFMessage",
-        "/mfpose/confidence": "std_msgs/msg/Float32",
-        "/mfpose/lost": "std_msgs/msg/Bool",
-        "/mfpose/overlay/compressed": "sensor_msgs/msg/CompressedImage",
-    }
-
-    def __init__(self, frames: Frames, camera=None, object_name: str | None = None):
-        self.frames, self.camera, self.object_name = frames, camera, object_name
+    def __init__(self, frames: Frames, camera=None, object_name: str | None = None, prefix: str = "/mfpose"):
+        self.frames, self.camera, self.object_name, self.prefix = frames, camera, object_name, prefix
         self.static_sent = False
 
     def messages(self, estimate, overlay: np.ndarray | None, stamp_ns: int) -> list[tuple[str, dict]]:
         """The ``(topic, message)`` rows for one frame (``/tf_static`` with the first)."""
-        f = self.frames
+        rows = self.static(stamp_ns) + self.object_messages(estimate, stamp_ns)
+        if overlay is not None:
+            rows.append(self.overlay_message(overlay, stamp_ns))
+        return rows
+
+    def static(self, stamp_ns: int) -> list[tuple[str, dict]]:
+        """``/tf_static`` (robot -> camera) the first time, when the camera is known; then nothing."""
+        f, first = self.frames, not self.static_sent
+        self.static_sent = True
+        if not first or self.camera is None:
+            return []
+        return [("/tf_static", tf_message(self.camera.camera_to_robot, stamp_ns, f.robot, f.camera))]
+
+    def object_messages(self, estimate, stamp_ns: int) -> list[tuple[str, dict]]:
+        """The object's pose, ``/tf``, confidence and lost flag."""
+        f, p = self.frames, self.prefix
         pose_cam = None if self.camera is None else self.camera.in_camera(estimate.pose, self.object_name)
         pose, parent = (estimate.pose, LABEL_FRAME) if pose_cam is None else (pose_cam, f.camera)
-        rows = []
-        if not self.static_sent and self.camera is not None:
-            rows.append(("/tf_static", tf_message(self.camera.camera_to_robot, stamp_ns, f.robot, f.camera)))
-        self.static_sent = True
-        rows += [
-            ("/mfpose/pose", pose_message(pose, stamp_ns, parent)),
+        return [
+            (f"{p}/pose", pose_message(pose, stamp_ns, parent)),
             ("/tf", tf_message(pose, stamp_ns, parent, f.object)),
-            ("/mfpose/confidence", {"data": float(estimate.confidence)}),
-            ("/mfpose/lost", {"data": bool(estimate.lost)}),
+            (f"{p}/confidence", {"data": float(estimate.confidence)}),
+            (f"{p}/lost", {"data": bool(estimate.lost)}),
         ]
+
+    def overlay_message(self, overlay: np.ndarray, stamp_ns: int, topic: str = "/mfpose/overlay/compressed"):
+        header = {"stamp": _stamp(stamp_ns), "frame_id": self.frames.camera}
+        return (topic, {"header": header, "format": "jpeg", "data": jpeg(overlay)})
+
+
+class LibraryPublished:
+    """What one frame of a library's tracking sends: for each object found, its pose, confidence and
+    lost flag on ``/mfpose/<name>/...`` and ``/tf`` to the frame ``<name>``; for each object not found,
+    ``/mfpose/<name>/lost`` true; one overlay with every object. ``objects``: library name -> the
+    object (its origin pose in the camera model)."""
+
+    def __init__(self, frames: Frames, camera, objects: dict[str, str]):
+        self.objects = {
+            name: Published(Frames(frames.camera, frames.robot, name), camera, obj, prefix=f"/mfpose/{name}")
+            for name, obj in objects.items()
+        }
+        self.frames, self.camera = frames, camera
+
+    def messages(self, found: list, overlay: np.ndarray | None, stamp_ns: int) -> list[tuple[str, dict]]:
+        by_name = {e.object: e for e in found}
+        first = next(iter(self.objects.values()))
+        rows = first.static(stamp_ns)
+        for name, published in self.objects.items():
+            if name in by_name:
+                rows += published.object_messages(by_name[name], stamp_ns)
+            else:
+                rows.append((f"{published.prefix}/lost", {"data": True}))
         if overlay is not None:
-            header = {"stamp": _stamp(stamp_ns), "frame_id": f.camera}
-            rows.append(("/mfpose/overlay/compressed", {"header": header, "format": "jpeg", "data": jpeg(overlay)}))
+            rows.append(first.overlay_message(overlay, stamp_ns))
         return rows
 
 
@@ -160,7 +215,7 @@ class RosBagOutput:
 
     def write(self, frame, estimate, overlay, stamp_ns: int) -> None:
         for topic, msg in self.published.messages(estimate, overlay, stamp_ns):
-            msgtype = Published.TYPES[topic]
+            msgtype = topic_type(topic)
             if topic not in self.connections:
                 self.connections[topic] = self.writer.add_connection(topic, msgtype, typestore=self.typestore)
             data = self.typestore.serialize_cdr(_typed(self.typestore, msgtype, msg), msgtype)
@@ -209,7 +264,7 @@ class RosbridgeOutput:
 
         for topic, msg in self.published.messages(estimate, overlay, stamp_ns):
             if topic not in self.topics:
-                ros_type = Published.TYPES[topic].replace("/msg/", "/")
+                ros_type = topic_type(topic).replace("/msg/", "/")
                 self.topics[topic] = self.roslibpy.Topic(self.ros, topic, ros_type)
                 self.topics[topic].advertise()
             if "data" in msg and isinstance(msg["data"], bytes):  # rosbridge sends uint8[] as base64
