@@ -378,10 +378,10 @@ class LibraryConfig(_Settings):
 
     The presence head is one logistic unit on each cell of the shared base's feature map of the raw image
     (:mod:`mfpose.library.presence`). It learns from ``splits`` of the run's dataset, ``max_frames`` at the
-    most (spread evenly), with the run's Labeler masks saying which cells are the object: the cells of the
-    object's frames that the mask covers against the rest of those frames and every cell of the noclass
-    and other objects' frames, with an L2 penalty ``l2`` on the standardised features and ``steps`` L-BFGS
-    steps. An image's probability is a fitted scale and offset of its best cell. At run time an object is
+    most (spread evenly), with the run's Labeler masks saying which cells are the object: the cells the
+    mask covers against cells drawn from the rest of every frame (the object's own, the noclass and the
+    other objects' frames) and each frame's highest-scoring such cells, with an L2 penalty ``l2`` on the
+    standardised features and ``steps`` L-BFGS steps. An image's probability is a fitted scale and offset of its best cell. At run time an object is
     present when its head gives at least ``presence_threshold`` and its Segmenter's mask is not lost (the
     single-object tracker's test).
 
