@@ -381,9 +381,9 @@ class LibraryConfig(_Settings):
     most (spread evenly), with the run's Labeler masks saying which cells are the object: the cells the
     mask covers against cells drawn from the rest of every frame (the object's own, the noclass and the
     other objects' frames) and each frame's highest-scoring such cells, with an L2 penalty ``l2`` on the
-    standardised features and ``steps`` L-BFGS steps. An image's probability is a fitted scale and offset of its best cell. At run time an object is
-    present when its head gives at least ``presence_threshold`` and its Segmenter's mask is not lost (the
-    single-object tracker's test).
+    standardised features and ``steps`` L-BFGS steps. An image's probability is a fitted scale and offset
+    of its best cell. At run time an object is present when its head gives at least ``presence_threshold``
+    and its Segmenter's mask is not lost (the single-object tracker's test).
 
     ``paste_backgrounds`` (a folder of photos): the unit also learns from ``paste_copies`` copies of every
     object frame with the object, cut out by the run's Labeler masks, pasted on the photos, against as
