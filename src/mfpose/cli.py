@@ -1719,9 +1719,9 @@ def track_cmd(
     """Track the object through a stream: a pose, confidence, lost flag and stage latencies per frame."""
     from mfpose.data.dataset import NOCLASS, SPLITS
     from mfpose.tracker import LibraryTracker, TrackerError
-    from mfpose.tracker.outputs import OutputError
+    from mfpose.tracker.outputs import Frames, LibraryPublished, OutputError, Published, RerunOutput
     from mfpose.tracker.sources import SourceError, open_source
-    from mfpose.tracker.track import summary_path, track
+    from mfpose.tracker.track import camera_for, summary_path, track
 
     _set_threads(threads)
     if (source is None) == (source_option is None):
@@ -1734,22 +1734,17 @@ def track_cmd(
             run, filter_name, segment, lost_threshold, data, gate, on_size_mismatch, refine, retrieval
         )
         if isinstance(tracker, LibraryTracker):
-            _track_library(
-                tracker,
-                source,
-                split,
-                objects,
-                out,
-                overlay,
-                max_frames,
-                runtime,
-                ros_bag,
-                rosbridge,
-                ros_version,
-                rerun or rerun_save is not None,
-                camera_frame,
-                robot_frame,
-            )
+            if runtime != "torch" or rerun or rerun_save is not None:
+                fail(
+                    "a library tracks with the torch runtime into its CSV, overlays and ROS outputs; "
+                    "Rerun and exports are per run"
+                )
+            src = open_source(source, split, objects)
+            camera = camera_for(tracker.trackers[tracker.object_names[0]], src)
+            names = {name: t.object_name for name, t in tracker.trackers.items()}
+            frames = Frames(camera_frame, robot_frame)
+            outputs = _track_outputs(lambda: LibraryPublished(frames, camera, names), ros_bag, rosbridge, ros_version)
+            _track_library(tracker, src, out, overlay, camera, max_frames, outputs)
             return
         chosen = objects or ([tracker.object_name, NOCLASS] if tracker.object_name else None)
         src = open_source(source, split, chosen)
@@ -1761,8 +1756,14 @@ def track_cmd(
             if size is None:
                 fail("an exported runtime is traced at one image size: give --image-size HxW")
             tracker = exported_tracker(tracker, out.parent / f"{out.stem}_{runtime}", size, runtime)
+        camera, name = camera_for(tracker, src), tracker.object_name
+        frames = Frames(camera=camera_frame, robot=robot_frame, object=name or "object")
         outputs = _track_outputs(
-            tracker, src, ros_bag, rosbridge, ros_version, rerun, rerun_save, camera_frame, robot_frame
+            lambda: Published(frames, camera, name),
+            ros_bag,
+            rosbridge,
+            ros_version,
+            (lambda: RerunOutput(camera, name, spawn=rerun, save=rerun_save)) if rerun or rerun_save else None,
         )
         s = track(
             tracker,
@@ -1789,47 +1790,11 @@ def track_cmd(
         )
 
 
-def _track_library(
-    tracker,
-    source,
-    split,
-    objects,
-    out,
-    overlay,
-    max_frames,
-    runtime,
-    ros_bag,
-    rosbridge,
-    ros_version,
-    rerun,
-    camera_frame,
-    robot_frame,
-) -> None:
+def _track_library(tracker, src, out, overlay, camera, max_frames, outputs) -> None:
     """``mfpose track LIB SOURCE``: every object of the library, frame by frame."""
     from mfpose.tracker.library import track_library
-    from mfpose.tracker.outputs import Frames, LibraryPublished, RosBagOutput, RosbridgeOutput
-    from mfpose.tracker.sources import open_source
-    from mfpose.tracker.track import camera_for, summary_path
+    from mfpose.tracker.track import summary_path
 
-    if runtime != "torch" or rerun:
-        fail(
-            "a library tracks with the torch runtime into its CSV, overlays and ROS outputs; "
-            "Rerun and exports are per run"
-        )
-    src = open_source(source, split, objects)
-    camera = camera_for(tracker.trackers[tracker.object_names[0]], src)
-    names = {name: t.object_name for name, t in tracker.trackers.items()}
-    outputs = []
-    try:
-        if ros_bag is not None:
-            outputs.append(RosBagOutput(ros_bag, LibraryPublished(Frames(camera_frame, robot_frame), camera, names)))
-        if rosbridge is not None:
-            published = LibraryPublished(Frames(camera_frame, robot_frame), camera, names)
-            outputs.append(RosbridgeOutput(rosbridge, published, ros_version))
-    except BaseException:
-        for o in outputs:
-            o.close()
-        raise
     s = track_library(
         tracker,
         src,
@@ -1869,23 +1834,20 @@ def _print_outputs(s: dict) -> None:
         console.print(f"{where} ({o['frames']} frames)", highlight=False)
 
 
-def _track_outputs(
-    tracker, source, ros_bag, rosbridge, ros_version, rerun, rerun_save, camera_frame, robot_frame
-) -> list:
-    """The outputs asked for, opened now so that a bad one fails before tracking starts."""
-    from mfpose.tracker.outputs import Frames, Published, RerunOutput, RosBagOutput, RosbridgeOutput
-    from mfpose.tracker.track import camera_for
+def _track_outputs(published, ros_bag, rosbridge, ros_version, rerun_output=None) -> list:
+    """The outputs asked for, opened now so that a bad one fails before tracking starts; ``published()``
+    makes what each ROS output sends (:class:`Published`, or :class:`LibraryPublished` for a library),
+    ``rerun_output()`` the Rerun output."""
+    from mfpose.tracker.outputs import RosBagOutput, RosbridgeOutput
 
-    camera, name = camera_for(tracker, source), tracker.object_name
-    frames = Frames(camera=camera_frame, robot=robot_frame, object=name or "object")
     outputs = []
     try:
         if ros_bag is not None:
-            outputs.append(RosBagOutput(ros_bag, Published(frames, camera, name)))
+            outputs.append(RosBagOutput(ros_bag, published()))
         if rosbridge is not None:
-            outputs.append(RosbridgeOutput(rosbridge, Published(frames, camera, name), ros_version))
-        if rerun or rerun_save is not None:
-            outputs.append(RerunOutput(camera, name, spawn=rerun, save=rerun_save))
+            outputs.append(RosbridgeOutput(rosbridge, published(), ros_version))
+        if rerun_output is not None:
+            outputs.append(rerun_output())
     except BaseException:
         for o in outputs:
             o.close()

@@ -104,11 +104,11 @@ class PresenceUnit:
 
     def cell_logits(self, maps: torch.Tensor) -> torch.Tensor:
         """``(N, C, h, w)`` -> ``(N, h, w)``."""
-        return torch.einsum("nchw,c->nhw", maps, self.weight) + self.bias
+        return PresenceHeads([""], [self]).cell_logits(maps)[:, 0]
 
     def probability(self, maps: torch.Tensor) -> torch.Tensor:
         """``(N, C, h, w)`` -> ``(N,)``."""
-        return torch.sigmoid(self.scale * self.cell_logits(maps).flatten(1).amax(1) + self.offset)
+        return PresenceHeads([""], [self])(maps)[:, 0]
 
     def to_state(self) -> dict:
         return {"weight": self.weight, "bias": self.bias, "scale": self.scale, "offset": self.offset}
