@@ -142,6 +142,12 @@ TRAINING_ENVIRONMENTS_OPTION = typer.Option(
 TARGETS_PER_ROUND_OPTION = typer.Option(
     None, help="A seeded subset of the grid's targets per training round, to hold the robot time (default all)."
 )
+NOCLASS_GRASPS_OPTION = typer.Option(
+    None,
+    "--noclass-grasps/--noclass-open",
+    help="Noclass rounds with the empty gripper as each object's grasp holds it, sharing the targets "
+    "(default: one open-gripper round per setting).",
+)
 WORKSPACE_OPTION = typer.Option(
     None, help="xmin,xmax,ymin,ymax,zmin,zmax (m, robot frame): refuse targets outside this box."
 )
@@ -169,6 +175,7 @@ def collect_sim_cmd(
     training_grasps: int | None = TRAINING_GRASPS_OPTION,
     training_environments: int | None = TRAINING_ENVIRONMENTS_OPTION,
     targets_per_round: int | None = TARGETS_PER_ROUND_OPTION,
+    noclass_grasps: bool | None = NOCLASS_GRASPS_OPTION,
     extra_objects: int | None = typer.Option(
         None,
         min=0,
@@ -198,6 +205,7 @@ def collect_sim_cmd(
             training_grasps=training_grasps,
             training_environments=training_environments,
             targets_per_round=targets_per_round,
+            noclass_grasps=noclass_grasps,
             extra_objects=extra_objects,
         )
         with writing(out):
@@ -212,7 +220,8 @@ def _print_collection(ds, out: Path) -> None:
 
     rounds = Table("object", "round", "environment", "grasp", "reached", "IK failures", title="Rounds")
     for r in ds.rounds:
-        rounds.add_row(r.object, str(r.round), r.environment, r.grasp or "-", str(r.reached), str(r.ik_failures))
+        grasp = r.grasp or (f"empty, as the {r.extra['hand']}'s" if r.extra.get("hand") else "-")
+        rounds.add_row(r.object, str(r.round), r.environment, grasp, str(r.reached), str(r.ik_failures))
     console.print(rounds)
     _print_summary(collection_summary(ds))
     console.print(f"wrote {len(ds.frames)} frames to {out}")
@@ -263,6 +272,7 @@ def collect_robot_cmd(
     training_grasps: int | None = TRAINING_GRASPS_OPTION,
     training_environments: int | None = TRAINING_ENVIRONMENTS_OPTION,
     targets_per_round: int | None = TARGETS_PER_ROUND_OPTION,
+    noclass_grasps: bool | None = NOCLASS_GRASPS_OPTION,
     workspace: str | None = WORKSPACE_OPTION,
     dry_run: bool = typer.Option(
         False, "--dry-run", help="Print the plan and plot the targets to OUT/plan/; connect to nothing, move nothing."
@@ -285,6 +295,7 @@ def collect_robot_cmd(
             training_grasps=training_grasps,
             training_environments=training_environments,
             targets_per_round=targets_per_round,
+            noclass_grasps=noclass_grasps,
         )
         hardware = _hardware(robot, robot_option, camera, camera_option)
         box = None if workspace is None else Workspace.parse(workspace)
@@ -305,12 +316,15 @@ def _write_plan(out: Path, cfg: CollectConfig, hardware, box) -> None:
     from mfpose.robot.protocol import plan_rounds
 
     setup = StaticSetup(cfg, hardware)
-    plans = plan_rounds(cfg.objects, setup.grasp_names, cfg.training_grasps, cfg.training_environments)
+    plans = plan_rounds(
+        cfg.objects, setup.grasp_names, cfg.training_grasps, cfg.training_environments, cfg.noclass_grasps
+    )
     with writing(out):
         doc = write_plan(out, cfg, setup.camera, plans, setup.origins, box)
     t = Table("object", "round", "setting", "grasp", "split", title="Plan")
     for r in doc["rounds"]:
-        t.add_row(r["object"], str(r["round"]), r["environment"], r["grasp"] or "-", r["split"])
+        grasp = r["grasp"] or (f"empty, as the {r['hand']}'s" if r.get("hand") else "-")
+        t.add_row(r["object"], str(r["round"]), r["environment"], grasp, r["split"])
     console.print(t)
     console.print(f"{plan_summary(doc)}\nwrote {out / 'targets.csv'}, {out / 'plan.json'}, {out / 'targets.png'}")
 

@@ -142,6 +142,11 @@ class CollectConfig(_Settings):
     a seeded ``targets_per_round`` of the grid's targets (all by default), so the robot time can be held
     equal; test2 and test2_bg rounds keep the whole grid. The defaults are the thesis' two rounds.
 
+    ``noclass_grasps`` (issue 14, gripper evidence): each setting's noclass round becomes one round per
+    object with the empty gripper closed as that object's grasp closes it, each visiting ``1/len(objects)``
+    of the targets (the same robot time). Then the gripper's look (the fingers' opening) no longer tells
+    an object from the empty hand, in SOL or MOL.
+
     ``extra_objects`` (a test set for object libraries, ``mfpose library evaluate``): in every round, that
     many of the collection's other objects stand on a table in view, at known poses (``extras.csv``), and
     every object's visible pixels go to ``gt_objects/``. The held object's frames and labels are as
@@ -166,6 +171,7 @@ class CollectConfig(_Settings):
     training_grasps: Annotated[int, Range(1, 7)] = 2
     training_environments: Annotated[int, Range(1, 5)] = 1
     targets_per_round: Annotated[int, Range(1)] | None = None
+    noclass_grasps: bool = False
     extra_objects: Natural = 0
 
     KIND = "collect"

@@ -108,6 +108,8 @@ class Arm:
         self.ask = ask
         self._gripper(False)  # open before approaching the object
         if plan.object == NOCLASS:
+            if plan.hand:  # the fingers' opening is the look to copy; an empty gripper closes further
+                ask(f"Set the empty gripper's fingers to the width they hold the {plan.hand} at, then confirm.")
             return None
         pose = self.grasps.get(plan.object, {}).get(plan.grasp)
         if pose is None:

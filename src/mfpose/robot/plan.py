@@ -54,6 +54,7 @@ def plan_document(cfg: CollectConfig, camera, plans: list[RoundPlan], origins: d
                 "environment": p.environment,
                 "grasp": p.grasp,
                 "split": p.split or "train/val/test",
+                **({"hand": p.hand} if p.hand else {}),
                 "D": None,  # to fill in: the end effector's pose with the gripper closed on the object at O
             }
             for p in plans

@@ -4,7 +4,8 @@
 Per object: rounds 1-2 in the "wall" setting with two grasps (split 75/10/15 into train / val / test),
 round 3 in the "room" with a third grasp (``test2``), round 4 in the room with round 1's grasp
 (``test2_bg``: background shift alone). One noclass round (empty gripper) per setting; the room's is
-``test2``. Each round: the object sits at its origin pose O, the robot grasps it and records its
+``test2``. With ``noclass_grasps`` each setting's noclass round is one per object, the empty gripper
+closed as that object's grasp closes it, on a share of the targets. Each round: the object sits at its origin pose O, the robot grasps it and records its
 end-effector pose D, then visits the conical grid of targets around the camera's axis; unreachable
 targets are skipped and counted. Labels are computed from the recorded E and D only
 (``relative_object_pose(E, D, O)``); a simulator's true object poses go to ``truth.csv`` for evaluation.
@@ -57,6 +58,7 @@ class RoundPlan:
     environment: str
     grasp: str | None  # None for noclass
     split: str | None  # None: split 75/10/15 into train/val/test
+    hand: str | None = None  # noclass: the object whose grasp the empty gripper copies (None: open)
 
     @property
     def key(self) -> str:
@@ -73,13 +75,15 @@ def plan_rounds(
     grasp_names: Callable[[str], list[str]],
     training_grasps: int = 2,
     training_environments: int = 1,
+    noclass_grasps: bool = False,
 ) -> list[RoundPlan]:
     """The rounds of a collection, in the order they are written.
 
     ``grasp_names(object)`` lists the robot's grasps: the third is test2's (as in the thesis), the
     others train. Per object, ``max(training_grasps, training_environments)`` training rounds cycle
     through the training grasps and settings; then test2 (the room, the test2 grasp) and test2_bg
-    (the room, the first grasp). One noclass round per training setting, and one in the room (test2).
+    (the room, the first grasp). One noclass round per training setting (``noclass_grasps``: one per
+    setting and object, the empty gripper as in that object's grasp), and one in the room (test2).
     """
     settings = training_settings(training_environments)
     plans = []
@@ -94,8 +98,13 @@ def plan_rounds(
         n = max(training_grasps, training_environments)
         plans += [RoundPlan(obj, i + 1, settings[i % len(settings)], train[i % len(train)], None) for i in range(n)]
         plans += [RoundPlan(obj, n + 1, "room", test2, "test2"), RoundPlan(obj, n + 2, "room", train[0], "test2_bg")]
-    plans += [RoundPlan(NOCLASS, j + 1, env, None, None) for j, env in enumerate(settings)]
-    return plans + [RoundPlan(NOCLASS, len(settings) + 1, "room", None, "test2")]
+    hands = objects if noclass_grasps else [None]
+    plans += [
+        RoundPlan(NOCLASS, j * len(hands) + k + 1, env, None, None, hand)
+        for j, env in enumerate(settings)
+        for k, hand in enumerate(hands)
+    ]
+    return plans + [RoundPlan(NOCLASS, len(settings) * len(hands) + 1, "room", None, "test2")]
 
 
 def default_grasp_names(obj: str) -> list[str]:
@@ -215,11 +224,10 @@ def collect_round(
         in_hand = getattr(robot, "grasp_in_hand", None)
 
         labels = [(k, j) for k in range(targets.shape[0]) for j in range(targets.shape[1])]
-        if targets_in_round(cfg, plan) < len(labels):
+        n_targets = targets_in_round(cfg, plan)
+        if n_targets < len(labels):
             # a seeded subset per training round, from its own stream (the round's draws stay as they are)
-            pick = round_rng(cfg.seed, plan.object, plan.round, "targets").choice(
-                len(labels), cfg.targets_per_round, False
-            )
+            pick = round_rng(cfg.seed, plan.object, plan.round, "targets").choice(len(labels), n_targets, False)
             labels = [labels[i] for i in sorted(pick)]
         if cfg.hz > 0:
             failures, samples = robot.sweep([targets[k, j] for k, j in labels], labels, cfg.hz, cfg.joint_speed, tick)
@@ -296,6 +304,7 @@ def collect_round(
             extra={
                 "split": plan.split or "train/val/test",
                 "grasp_in_hand": None if in_hand is None else np.asarray(in_hand).tolist(),
+                **({"hand": plan.hand} if plan.hand else {}),
             },
         ).to_json(),
     }
@@ -312,11 +321,15 @@ def _object_labels(mask, held: str, extra_masks: dict, classes: list[str]) -> np
 
 
 def targets_in_round(cfg: CollectConfig, plan: RoundPlan) -> int:
-    """How many of the grid's targets a round visits: ``targets_per_round`` for a training round, else all."""
+    """How many of the grid's targets a round visits: ``targets_per_round`` for a training round, else all;
+    a noclass round in an object's grasp takes its share of its setting's (``noclass_grasps``)."""
     n_pos, n_rot = cfg.grid_shape
+    n = n_pos * n_rot
     if plan.split is None and cfg.targets_per_round:
-        return min(cfg.targets_per_round, n_pos * n_rot)
-    return n_pos * n_rot
+        n = min(cfg.targets_per_round, n)
+    if plan.hand is not None:
+        n = -(-n // len(cfg.objects))
+    return n
 
 
 def _origin(robot, obj: str) -> np.ndarray:
@@ -401,6 +414,7 @@ def collect(
             getattr(robot, "grasp_names", default_grasp_names),
             cfg.training_grasps,
             cfg.training_environments,
+            cfg.noclass_grasps,
         )
         origins = {o: _origin(robot, o) for o in cfg.objects}
         c2r, K = np.asarray(camera.camera_to_robot, float), np.asarray(camera.K, float)
@@ -455,11 +469,12 @@ def _check_folder(cfg: CollectConfig, out: Path) -> None:
 
 
 def _round_prompt(plan: RoundPlan) -> str:
-    what = (
-        "empty the gripper (a noclass round)"
-        if plan.object == NOCLASS
-        else f"put the {plan.object} at its origin pose O (grasp {plan.grasp!r} follows)"
-    )
+    if plan.object != NOCLASS:
+        what = f"put the {plan.object} at its origin pose O (grasp {plan.grasp!r} follows)"
+    elif plan.hand:
+        what = f"empty the gripper (a noclass round in the {plan.hand}'s grasp)"
+    else:
+        what = "empty the gripper (a noclass round)"
     return f"Round {plan.round} of the {plan.object} in the {plan.environment!r} setting: set it up and {what}."
 
 

@@ -157,7 +157,7 @@ class SimRobot:
         return D
 
     def _show(self, q: np.ndarray) -> None:
-        self.world.set_joints(q, FINGER_OPENING[self.plan.object])
+        self.world.set_joints(q, FINGER_OPENING[self.plan.hand or self.plan.object])
         self.world.place_object(pose_compose(self.world.ee_pose(), self.grasp_in_hand) if self.holds else None)
         self.presenting = True
 
