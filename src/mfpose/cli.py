@@ -716,6 +716,9 @@ def regress_train(
     occluders: int | None = typer.Option(
         None, help="Real clutter: up to this many patches of other frames pasted over the object (default 0)."
     ),
+    rendered_views: Path | None = typer.Option(
+        None, help="Also train on these renders of the object model (the folder `mfpose model views` wrote)."
+    ),
     orientation_init: OrientationInit | None = typer.Option(
         None,
         case_sensitive=False,
@@ -757,6 +760,7 @@ def regress_train(
             rotate_deg=rotate_deg,
             camera_effects=camera_effects,
             occluders=occluders,
+            rendered_views=str(rendered_views) if rendered_views else None,
             orientation_init=orientation_init,
             seed=seed,
             threads=threads,
@@ -1413,6 +1417,49 @@ model_app = typer.Typer(
     help="The self-built object model: a voted visual hull from posed frames and masks.", no_args_is_help=True
 )
 app.add_typer(model_app, name="model")
+
+
+@model_app.command("views")
+def model_views_cmd(
+    data: Path = typer.Argument(..., help="The dataset the model was built from."),
+    model: Path = typer.Argument(..., help="The model's folder (RUN/model, `mfpose model build`)."),
+    out: Path = typer.Argument(..., help="A new folder for the views (a dataset of their own)."),
+    count: int = typer.Option(600, min=1, help="Views to render."),
+    max_deg: float = typer.Option(
+        30.0, min=0.0, max=180.0, help="Each view turns a training frame's orientation by up to this many degrees."
+    ),
+    backgrounds: Path | None = typer.Option(
+        None, help="Photos to show the views on (for a Regressor on raw images; default black, as segmented)."
+    ),
+    seed: int = typer.Option(0, help="Seed of the frames, turns and photo crops."),
+) -> None:
+    """Render the object model at orientations around and beyond the training frames' (issue 14), for
+    `mfpose regress train --rendered-views OUT`; OUT/contact_sheet.png shows them."""
+    from mfpose.data.contact_sheet import write_contact_sheet
+    from mfpose.data.dataset import Dataset, DatasetError
+    from mfpose.io import LOCK_NAME
+    from mfpose.model import ModelError, ObjectModel
+    from mfpose.model.views import write_rendered_views
+    from mfpose.regressor.predict import RegressorError
+    from mfpose.regressor.train import load_backgrounds
+    from mfpose.training import StageProgress
+
+    if out.exists() and any(p.name != LOCK_NAME for p in out.iterdir()):
+        fail(f"{out} is not empty; the views go to a new folder")
+    try:
+        ds = Dataset.load(data)
+        m = ObjectModel.load(model)
+        obj = m.card.get("object")
+        if obj not in ds.classes:
+            fail(f"{model / 'model.json'}: its object {obj!r} is not in {data}")
+        photos = load_backgrounds(backgrounds, ds.image_size) if backgrounds else None
+        with writing(out), StageProgress(True) as prog:
+            prog.stage("rendering views", count)
+            views = write_rendered_views(ds, m, obj, out, count, max_deg, seed, photos, prog.advance)
+            sheet = write_contact_sheet(views, out / "contact_sheet.png")
+    except (ModelError, DatasetError, RegressorError, ValueError) as e:
+        fail(str(e))
+    console.print(f"{count} views of the {obj} turned up to {max_deg:g}° -> {out} (sheet: {sheet})", highlight=False)
 
 
 @model_app.command("build")

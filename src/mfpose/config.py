@@ -428,6 +428,8 @@ class RegressorConfig(_Settings):
     segmented images of ``segmented_dir`` pasted on random crops of the photos in that folder, cut out
     by the masks of ``paste_masks`` (``<image path>.png``, object = 255; default: the non-black
     pixels), and evaluate / run on raw images (``input`` raw), so no Segmenter is needed at runtime.
+    ``rendered_views``: a dataset of the object model's renders (``mfpose model views``) trained on with
+    the training frames, as they are (on black for a segmented input, on photos for a raw one).
     """
 
     profile: Profile = "cpu"
@@ -465,6 +467,7 @@ class RegressorConfig(_Settings):
     rotate_deg: Annotated[float, Range(0, 180)] = 0.0
     camera_effects: Fraction = 0.0  # real photographs: blur, noise, JPEG, lighting, each with this probability
     occluders: Natural = 0  # real clutter: up to this many patches of other frames pasted over the object
+    rendered_views: str | None = None
     checkpoint_every: Count = 250
     seed: int = 0
     threads: Count = 2

@@ -29,7 +29,7 @@ from mfpose.data.augment import (
     rotate_in_plane,
     scale_pad_crop,
 )
-from mfpose.data.dataset import NOCLASS, Dataset, Frame
+from mfpose.data.dataset import NOCLASS, Dataset, DatasetError, Frame
 from mfpose.data.images import load_float_images
 from mfpose.data.masks import read_mask
 from mfpose.data.paths import frame_output
@@ -73,13 +73,17 @@ def load_backgrounds(folder: Path | str, size: tuple[int, int]) -> list[torch.Te
     return out
 
 
+def _non_black(images: torch.Tensor) -> torch.Tensor:
+    return (images.amax(1, keepdim=True) > 8 / 255).float()
+
+
 def object_masks(frames: list[Frame], images: torch.Tensor, cfg: RegressorConfig) -> torch.Tensor:
     """``(N, 1, H, W)`` object masks in ``[0, 1]`` of the segmented training ``images``: the ``paste_masks``
     files (``<image path>.png``), or the non-black pixels when there are none."""
     import cv2
 
     if not cfg.paste_masks:
-        return (images.amax(1, keepdim=True) > 8 / 255).float()
+        return _non_black(images)
     h, w = images.shape[-2:]
     out = torch.empty(len(frames), 1, h, w)
     for i, f in enumerate(frames):
@@ -90,6 +94,32 @@ def object_masks(frames: list[Frame], images: torch.Tensor, cfg: RegressorConfig
         )
         out[i, 0] = torch.from_numpy(cv2.resize(m.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA))
     return out
+
+
+def rendered_views(ds: Dataset, cfg: RegressorConfig, objects: set[str]) -> tuple[Dataset | None, list[Frame]]:
+    """The dataset of ``cfg.rendered_views`` (renders of the object model, :mod:`mfpose.model.views`) and its
+    training frames of ``objects``; ``(None, [])`` without. Its images and camera must be ``ds``'s: its labels
+    are poses relative to the same O, seen by the same camera."""
+    if not cfg.rendered_views:
+        return None, []
+    try:
+        views = Dataset.load(cfg.rendered_views)
+    except DatasetError as e:
+        raise RegressorError(f"--rendered-views: {e}") from None
+    where = Path(cfg.rendered_views) / "dataset.json"
+    if views.image_size != ds.image_size:
+        h, w = views.image_size
+        raise RegressorError(
+            f"{where}: views of {h}x{w} pixels; {ds.root}'s images are {ds.image_size[0]}x{ds.image_size[1]}"
+        )
+    same = [(views.K, ds.K), (views.camera_to_robot, ds.camera_to_robot)]
+    same += [(views.origin_pose(o), ds.origin_pose(o)) for o in objects if views.origin_pose(o) is not None]
+    if any(a is None or b is None or not np.allclose(a, b, atol=1e-6) for a, b in same):
+        raise RegressorError(f"{where}: rendered with another camera or origin pose than {ds.root}'s")
+    frames = [f for f in views.select("train") if f.object in objects and f.pose is not None]
+    if not frames:
+        raise RegressorError(f"{where}: no rendered training views of the {', '.join(sorted(objects))}")
+    return views, frames
 
 
 def make_cropper(ds: Dataset, cfg: RegressorConfig):
@@ -332,22 +362,27 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
     if ck_path.is_file():  # dropout draws from torch's RNG, restored too: resuming repeats the same run
         step, _, _ = restore_stage_checkpoint(load_checkpoint(ck_path), model, opt, None, gen)
 
-    shard = list(range(rank, len(train), world))
+    views, view_frames = rendered_views(ds, cfg, {f.object for f in train})
+    shard = list(range(rank, len(train) + len(view_frames), world))
+    real = [train[i] for i in shard if i < len(train)]
+    mine = real + [view_frames[i - len(train)] for i in shard if i >= len(train)]
     size = input_size(ds, cfg)
-    images = load_float_images(image_paths(ds, [train[i] for i in shard], cfg, training=True), ds.image_size, size)
+    paths = image_paths(ds, real, cfg, training=True) + [views.image_path(f) for f in mine[len(real) :]]
+    images = load_float_images(paths, ds.image_size, size)
     paste = None
     if cfg.paste_backgrounds and step < cfg.iterations:
-        paste = (object_masks([train[i] for i in shard], images, cfg), load_backgrounds(cfg.paste_backgrounds, size))
-    targets = poses[shard]
-    rotation = None if not cfg.rotate_deg else in_plane_rotation(ds, [train[i] for i in shard], size, cfg)
-    photo = photo_augmentation(ds, [train[i] for i in shard], size, cfg)
+        masks = torch.cat([object_masks(real, images[: len(real)], cfg), _non_black(images[len(real) :])])
+        paste = (masks, load_backgrounds(cfg.paste_backgrounds, size))
+    targets = torch.tensor(Dataset.poses(mine), dtype=torch.float32)
+    rotation = None if not cfg.rotate_deg else in_plane_rotation(ds, mine, size, cfg)
+    photo = photo_augmentation(ds, mine, size, cfg)
     cropper = make_cropper(ds, cfg)
     if cropper is not None:
         cropper.jitter = cfg.crop_jitter
     crop_of = (
         (lambda i: None)
         if cropper is None
-        else (lambda i: (cropper, targets[i, :3].numpy(), [train[shard[j]].object for j in i]))
+        else (lambda i: (cropper, targets[i, :3].numpy(), [mine[j].object for j in i]))
     )
     siblings = _Siblings(model)
     trainer = torch.nn.parallel.DistributedDataParallel(siblings) if world > 1 else siblings

@@ -5,10 +5,11 @@ Per object: rounds 1-2 in the "wall" setting with two grasps (split 75/10/15 int
 round 3 in the "room" with a third grasp (``test2``), round 4 in the room with round 1's grasp
 (``test2_bg``: background shift alone). One noclass round (empty gripper) per setting; the room's is
 ``test2``. With ``noclass_grasps`` each setting's noclass round is one per object, the empty gripper
-closed as that object's grasp closes it, on a share of the targets. Each round: the object sits at its origin pose O, the robot grasps it and records its
-end-effector pose D, then visits the conical grid of targets around the camera's axis; unreachable
-targets are skipped and counted. Labels are computed from the recorded E and D only
-(``relative_object_pose(E, D, O)``); a simulator's true object poses go to ``truth.csv`` for evaluation.
+closed as that object's grasp closes it, on a share of the targets. Each round: the object sits at
+its origin pose O, the robot grasps it and records its end-effector pose D, then visits the conical
+grid of targets around the camera's axis; unreachable targets are skipped and counted. Labels are
+computed from the recorded E and D only (``relative_object_pose(E, D, O)``); a simulator's true object
+poses go to ``truth.csv`` for evaluation.
 
 A round is the unit of work and of resumption: a finished round is saved under ``.rounds/`` and the
 dataset manifests are rewritten (atomically) after every round, so a killed collection leaves a valid
