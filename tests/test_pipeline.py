@@ -214,3 +214,23 @@ def test_refine_adds_the_model_and_refinement_stages_and_keeps_the_regressors_po
 def test_refine_needs_the_segmenter():
     with pytest.raises(ValueError, match="--refine"):
         tiny(refine=True, input="baseline")
+
+
+def test_rendered_views_train_the_regressor_on_renders_of_the_model(tiny_collection, first_run, tmp_path):
+    from mfpose.data.dataset import Dataset
+
+    run, shared = tmp_path / "views", first_run[0] / "shared"
+    result = run_pipeline(tiny_collection.root, run, tiny(rendered_views=6), shared=shared, show_progress=False)
+    names = [s["name"] for s in result.stages]
+    assert names.index("model") < names.index("views") < names.index("regress")
+    assert statuses(result)["views"] == "ran" and statuses(result)["label"] == "skipped"
+    views = Dataset.load(run / "views")
+    assert len(views.select("train", ["mug"])) == 6 and {f.environment for f in views.frames} == {"rendered"}
+    assert json.loads((run / "regressor" / "config.json").read_text())["rendered_views"] == str(run / "views")
+    again = run_pipeline(tiny_collection.root, run, tiny(rendered_views=6), shared=shared, show_progress=False)
+    assert set(statuses(again).values()) == {"skipped"}
+    more = run_pipeline(tiny_collection.root, run, tiny(rendered_views=8), shared=shared, show_progress=False)
+    assert statuses(more)["views"] == "ran" and statuses(more)["regress"] == "ran"  # the views are the input
+    assert len(Dataset.load(run / "views").frames) == 8
+    with pytest.raises(ValueError, match="--rendered-views"):
+        tiny(rendered_views=4, input="baseline")

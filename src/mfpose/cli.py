@@ -1316,6 +1316,12 @@ def pipeline_run_cmd(
         help="Also build the object model and refine the Regressor's poses with it (metrics: splits refined, "
         "regressor_splits the Regressor's own).",
     ),
+    rendered_views: int | None = typer.Option(
+        None, min=0, help="Also train the Regressor on this many renders of the object model (RUN/views; default 0)."
+    ),
+    rendered_views_deg: float | None = typer.Option(
+        None, help="Turn each rendered view up to this many degrees from a training orientation (default 30)."
+    ),
 ) -> None:
     """Train the Labeler, Segmenter and Regressor as needed and evaluate (SPEC §12)."""
     from mfpose.pipeline import load_pipeline_config, run_pipeline, stage_errors
@@ -1334,6 +1340,8 @@ def pipeline_run_cmd(
             paste_backgrounds=str(paste_backgrounds) if paste_backgrounds else None,
             seed=seed,
             refine=refine,
+            rendered_views=rendered_views,
+            rendered_views_deg=rendered_views_deg,
         )
         result = run_pipeline(data, run, cfg, shared=shared, log=_log)
     except stage_errors() as e:

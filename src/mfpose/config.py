@@ -513,7 +513,9 @@ class PipelineConfig(_Settings):
     Segmenter's classes (``sol``: ``object`` vs noclass;
     ``mol``: every object); ``object``: the Regressor's object, or ``all`` (MOL only; default: the
     dataset's only object, or ``all`` for MOL). ``refine``: also build the object model and refine the
-    Regressor's poses with it (:mod:`mfpose.refine`). ``labeler`` / ``segmenter`` / ``regressor`` /
+    Regressor's poses with it (:mod:`mfpose.refine`). ``rendered_views``: also build the model and
+    train the Regressor with this many renders of it, turned up to ``rendered_views_deg`` from the
+    training orientations (:mod:`mfpose.model.views`). ``labeler`` / ``segmenter`` / ``regressor`` /
     ``model`` / ``refiner``: overrides of any field of that stage's config. ``profile``: a stage
     profile (``tiny``, ``cpu``, ``thesis``) or ``demo`` (``cpu`` cut down so that ``mfpose demo`` finishes in minutes).
     """
@@ -526,6 +528,8 @@ class PipelineConfig(_Settings):
     paste_backgrounds: str | None = None
     seed: int = 0
     refine: bool = False
+    rendered_views: Natural = 0
+    rendered_views_deg: Annotated[float, Range(0, 180)] = 30.0
     labeler: dict = field(default_factory=dict)
     posed_labeler: dict = field(default_factory=dict)
     segmenter: dict = field(default_factory=dict)
@@ -547,6 +551,11 @@ class PipelineConfig(_Settings):
         if self.refine and (self.input == "baseline" or self.object == "all"):
             raise ValueError(
                 "--refine builds one object's model from the Labeler's masks and refines against the Segmenter's: "
+                "it needs --segmented or --paste-backgrounds and one object"
+            )
+        if self.rendered_views and (self.input == "baseline" or self.object == "all"):
+            raise ValueError(
+                "--rendered-views renders one object's model, carved from the Labeler's masks: "
                 "it needs --segmented or --paste-backgrounds and one object"
             )
 

@@ -8,8 +8,9 @@ experiments reuse (one per SOL object, one for MOL)::
     SHARED/sol-mug/ or SHARED/mol/   label:   labeler/, masks/, figures/labeler_*.png
                                      segment: segmenter/, segmented/, figures/segmenter_*.png
                                      metrics.json (labeler_iou, cam_iou, segmenter_iou)
-    RUN/regressor/                   regress: the Regressor's run (checkpoint, predictions, plots, metrics)
     SHARED/sol-mug/                  model:   model/ (the self-built object model and its retrieval index)
+    RUN/views/                       views:   renders of the model for the Regressor (--rendered-views)
+    RUN/regressor/                   regress: the Regressor's run (checkpoint, predictions, plots, metrics)
     RUN/refine/                      refine:  the tracker with refinement over every evaluated split
                                      (predictions.csv, metrics.json, overlays/)
     RUN/metrics.json                 evaluate: the Regressor's metrics with the shared stages' merged in;
@@ -61,12 +62,12 @@ PIPELINE_OWNED = {  # stage fields the pipeline sets from its own settings
     "labeler": ("setting", "object"),
     "posed_labeler": ("object",),
     "segmenter": ("setting", "object"),  # the Segmenter learns its Labeler's classes
-    "regressor": ("objects", "input", "segmented_dir", "paste_backgrounds", "paste_masks", "loss"),
+    "regressor": ("objects", "input", "segmented_dir", "paste_backgrounds", "paste_masks", "rendered_views", "loss"),
     "model": ("object",),
     "refiner": (),
 }
-NOT_STAMPED = {"regress": ("segmented_dir", "paste_masks", "paste_backgrounds", "threads")}  # paths (stamped by
-# their stage, or by what the folder holds) and speed
+# paths (stamped by their stage, or by what the folder holds) and speed
+NOT_STAMPED = {"regress": ("segmented_dir", "paste_masks", "paste_backgrounds", "rendered_views", "threads")}
 
 
 class PipelineError(ValueError):
@@ -154,8 +155,9 @@ def segmenter_config(cfg: PipelineConfig):
     )
 
 
-def regressor_config(cfg: PipelineConfig, group: Path | None) -> RegressorConfig:
+def regressor_config(cfg: PipelineConfig, group: Path | None, views: Path | None = None) -> RegressorConfig:
     owned = {
+        "rendered_views": None if views is None else str(views),
         "objects": cfg.object,
         "loss": cfg.loss,
         "input": "segmented" if cfg.input == "segmented" else "raw",
@@ -322,6 +324,16 @@ def _build_model(data: Path, group: Path, mcfg: ModelConfig) -> None:
     build_object_model(data, group, mcfg, out=group / "model", calibrate=silhouette_scale)
 
 
+def _render_views(data: Path, group: Path, out: Path, vcfg: dict) -> None:
+    from mfpose.model import ObjectModel
+    from mfpose.model.views import write_rendered_views
+
+    model = ObjectModel.load(group / "model")
+    write_rendered_views(
+        Dataset.load(data), model, model.card["object"], out, vcfg["count"], vcfg["max_deg"], vcfg["seed"]
+    )
+
+
 def _refine(data: Path, run: Path, rcfg: RefineConfig, show_progress: bool) -> None:
     from mfpose.tracker.evaluate import evaluate_tracker
 
@@ -379,7 +391,7 @@ def plan(data: Path, run: Path, cfg: PipelineConfig, shared: Path, show_progress
                 lambda: _segment(data, group, scfg, show_progress),
             ),
         ]
-    if cfg.refine:
+    if cfg.refine or cfg.rendered_views:
         mcfg = model_config(cfg)
         stages.append(
             Stage(
@@ -393,9 +405,16 @@ def plan(data: Path, run: Path, cfg: PipelineConfig, shared: Path, show_progress
                 {"calibrate": "silhouette_scale"},  # models built before the refiner's scale was calibrated rebuild
             )
         )
-    rcfg = regressor_config(cfg, group)
-    photos = {"paste_photos": _folder_listing(Path(cfg.paste_backgrounds))} if cfg.paste_backgrounds else {}
     upstream = ("segment",) if group is not None else ()
+    if cfg.rendered_views:
+        views = run / "views"
+        vcfg = {"count": cfg.rendered_views, "max_deg": cfg.rendered_views_deg, "seed": cfg.seed}
+        stages.append(
+            Stage("views", run, vcfg, ("model",), ("views",), (), lambda: _render_views(data, group, views, vcfg))
+        )
+        upstream = (*upstream, "views")
+    rcfg = regressor_config(cfg, group, run / "views" if cfg.rendered_views else None)
+    photos = {"paste_photos": _folder_listing(Path(cfg.paste_backgrounds))} if cfg.paste_backgrounds else {}
     stages += [
         Stage(
             "regress",
