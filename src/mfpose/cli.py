@@ -15,6 +15,7 @@ from mfpose.config import (
     Architecture,
     Backbone,
     CamClass,
+    CamVersus,
     CollectConfig,
     LabelerConfig,
     Loss,
@@ -1005,6 +1006,11 @@ def label_run_cmd(
     cam_class: CamClass | None = typer.Option(
         None, case_sensitive=False, help="CAM/CSM of the 'top' class (thesis) or the frame's known 'label'."
     ),
+    cam_versus: CamVersus | None = typer.Option(
+        None,
+        case_sensitive=False,
+        help="CAM/CSM of the class's logit ('none', thesis) or its margin over 'noclass' (default 'auto': MOL).",
+    ),
     full_resolution_cams: bool | None = typer.Option(
         None,
         "--full-resolution-cams/--training-size-cams",
@@ -1032,6 +1038,7 @@ def label_run_cmd(
     _set_threads(threads)
     overrides = dict(
         cam_class=cam_class,
+        cam_versus=cam_versus,
         full_resolution_cams=full_resolution_cams,
         cam_scale=cam_scale,
         cam_threshold=cam_threshold,

@@ -50,6 +50,7 @@ RotationHead = Literal["quat", "6d", "9d"]
 OrientationInit = Literal["mean", "random"]
 RegressorSplit = Literal["thesis", "positions"]
 CamClass = Literal["top", "label"]
+CamVersus = Literal["auto", "none", "noclass"]
 SegmenterModel = Literal["fast", "faithful"]
 
 
@@ -241,7 +242,10 @@ class LabelerConfig(_Settings):
     ``full_resolution_cams`` runs the classifier on the dataset image scaled by ``cam_scale`` at
     labelling time instead of at ``image_size`` (thesis §5.3.2). ``kinematic_prior`` keeps
     foreground seeds within ``prior_radius_m`` of the object's position projected from the robot's
-    pose and makes everything beyond ``prior_bg_factor`` radii background.
+    pose and makes everything beyond ``prior_bg_factor`` radii background. ``cam_versus``: the CAM and
+    CSM are of the class's logit (``none``, the thesis) or of its margin over noclass's (``noclass``):
+    softmax logits hold a term shared by every class (the gripper, in every frame), which only the
+    margin cancels; ``auto`` takes the margin with several objects (MOL) and the logit in SOL.
 
     Profiles: ``tiny`` (tests, seconds), ``cpu`` (this 2-core machine), ``thesis`` (the paper).
     """
@@ -277,6 +281,7 @@ class LabelerConfig(_Settings):
     checkpoint_every: Count = 250
     # Algorithm 1
     cam_class: CamClass = "top"  # "top": the highest scoring class (thesis); "label": the frame's known class
+    cam_versus: CamVersus = "auto"
     cam_threshold: Fraction = 0.35
     csm_std_factor: NonNegative = 4.0
     csm_blur_kernel: Count = 5

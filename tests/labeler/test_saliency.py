@@ -76,3 +76,31 @@ def test_cam_and_csm_of_the_top_class():
     other = cam_and_csm(model, img, cls=(s.top + 1) % 3)
     assert other.cls != s.top and other.top == s.top
     assert not any(isinstance(m, GuidedReLU) for m in model.modules())  # swapped back
+
+
+def test_the_margin_over_noclass_cancels_what_every_class_shares():
+    from mfpose.labeler.classifier import GapHiRes
+
+    torch.manual_seed(0)
+    model = GapHiRes(["noclass", "mug", "remote"], "efficientnet_lite0", "stride16", (8, 8), pretrained=False)
+    img = torch.rand(3, 48, 85)
+    own, margin = cam_and_csm(model, img, cls=2), cam_and_csm(model, img, cls=2, versus=0)
+    with torch.no_grad():  # a term every class's logit shares: the softmax cannot see it
+        model.fc8.weight += torch.randn_like(model.fc8.weight[:1])
+        model.fc8.bias += 0.5
+    own2, margin2 = cam_and_csm(model, img, cls=2), cam_and_csm(model, img, cls=2, versus=0)
+    assert np.allclose(margin.cam, margin2.cam, atol=1e-5) and np.allclose(margin.csm, margin2.csm, atol=1e-6)
+    assert not np.allclose(own.cam, own2.cam, atol=1e-3)  # the class's own CAM moves with it
+    assert np.allclose(margin.probs, margin2.probs, atol=1e-5)
+    same = cam_and_csm(model, img, cls=0, versus=0)  # noclass against itself: its own maps
+    assert np.allclose(same.cam, cam_and_csm(model, img, cls=0).cam)
+
+
+def test_auto_takes_the_margin_with_several_objects_only():
+    from mfpose.config import LabelerConfig
+    from mfpose.labeler.label import versus_class
+
+    mol, sol = ["noclass", "mug", "remote"], ["noclass", "mug"]
+    assert versus_class(mol, LabelerConfig()) == 0 and versus_class(sol, LabelerConfig()) is None
+    assert versus_class(mol, LabelerConfig(cam_versus="none")) is None
+    assert versus_class(sol, LabelerConfig(cam_versus="noclass")) == 0

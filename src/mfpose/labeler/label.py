@@ -26,6 +26,7 @@ if TYPE_CHECKING:
 
 ALGORITHM_FIELDS = (
     "cam_class",
+    "cam_versus",
     "cam_threshold",
     "csm_std_factor",
     "csm_blur_kernel",
@@ -104,6 +105,15 @@ class FrameLabel:
     prior: Prior | None
 
 
+def versus_class(classes: list[str], cfg: LabelerConfig) -> int | None:
+    """The class whose logit the saliency is taken against (``cam_versus``), or ``None``."""
+    from mfpose.data.dataset import NOCLASS
+
+    several = sum(c != NOCLASS for c in classes) > 1
+    wanted = cfg.cam_versus == "noclass" or (cfg.cam_versus == "auto" and several)
+    return classes.index(NOCLASS) if wanted and NOCLASS in classes else None
+
+
 def label_frame(model, cfg: LabelerConfig, ds: Dataset, frame: Frame) -> FrameLabel:
     """Algorithm 1 on one frame: CAM + CSM from the classifier, then the approximate mask."""
     from mfpose.data.dataset import read_image_checked
@@ -114,7 +124,7 @@ def label_frame(model, cfg: LabelerConfig, ds: Dataset, frame: Frame) -> FrameLa
     cls = None
     if cfg.cam_class == "label" and frame.object in model.classes:
         cls = model.classes.index(frame.object)
-    sal = cam_and_csm(model, classifier_input(image, cfg), cls)
+    sal = cam_and_csm(model, classifier_input(image, cfg), cls, versus_class(model.classes, cfg))
     prior = kinematic_prior(ds, frame, cfg) if cfg.kinematic_prior else None
     return FrameLabel(image, sal, approximate_mask(image, sal.cam, sal.csm, cfg, prior), prior)
 
@@ -132,6 +142,8 @@ def apply_overrides(cfg: LabelerConfig, overrides: dict | None) -> LabelerConfig
         setattr(c, k, v)
     if c.cam_class not in ("top", "label"):
         raise ValueError(f"cam_class {c.cam_class!r} must be 'top' or 'label'")
+    if c.cam_versus not in ("auto", "none", "noclass"):
+        raise ValueError(f"cam_versus {c.cam_versus!r} must be 'auto', 'none' or 'noclass'")
     return c
 
 

@@ -94,9 +94,10 @@ class Saliency:
     probs: np.ndarray
 
 
-def cam_and_csm(model: nn.Module, image: torch.Tensor, cls: int | None = None) -> Saliency:
+def cam_and_csm(model: nn.Module, image: torch.Tensor, cls: int | None = None, versus: int | None = None) -> Saliency:
     """CAM and guided-backprop CSM of one image ``(3, H, W)`` in ``[0, 1]`` for class ``cls``
-    (``None``: the top-scoring class, the thesis' choice). One forward and one backward pass.
+    (``None``: the top-scoring class, the thesis' choice); with ``versus``, of ``cls``'s margin over
+    that class (its CAM and logit subtracted; none when ``cls`` is it). One forward and one backward pass.
 
     ``model(images)`` must return ``(logits (B, K), cams (B, K, h, w))`` like :class:`GapHiRes`.
     """
@@ -108,9 +109,12 @@ def cam_and_csm(model: nn.Module, image: torch.Tensor, cls: int | None = None) -
             logits, cams = model(x)
             top = int(logits[0].argmax())
             k = top if cls is None else int(cls)
-            logits[0, k].backward()
+            cam, score = cams[0, k], logits[0, k]
+            if versus is not None and versus != k:
+                cam, score = cam - cams[0, versus], score - logits[0, versus]
+            score.backward()
     finally:
         model.train(was_training)
     grad = x.grad[0].permute(1, 2, 0).numpy().astype(np.float32)
     probs = F.softmax(logits[0].detach(), 0).numpy()
-    return Saliency(cam=cams[0, k].detach().numpy().astype(np.float32), csm=grad, cls=k, top=top, probs=probs)
+    return Saliency(cam=cam.detach().numpy().astype(np.float32), csm=grad, cls=k, top=top, probs=probs)
