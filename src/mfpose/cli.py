@@ -216,12 +216,17 @@ def collect_sim_cmd(
     _print_collection(ds, out)
 
 
+def _grasp_cell(grasp: str | None, hand: str | None) -> str:
+    """A round's grasp in a table: its name, the object a noclass round's empty gripper copies, or -."""
+    return grasp or (f"empty, as the {hand}'s" if hand else "-")
+
+
 def _print_collection(ds, out: Path) -> None:
     from mfpose.robot import collection_summary
 
     rounds = Table("object", "round", "environment", "grasp", "reached", "IK failures", title="Rounds")
     for r in ds.rounds:
-        grasp = r.grasp or (f"empty, as the {r.extra['hand']}'s" if r.extra.get("hand") else "-")
+        grasp = _grasp_cell(r.grasp, r.extra.get("hand"))
         rounds.add_row(r.object, str(r.round), r.environment, grasp, str(r.reached), str(r.ik_failures))
     console.print(rounds)
     _print_summary(collection_summary(ds))
@@ -324,8 +329,7 @@ def _write_plan(out: Path, cfg: CollectConfig, hardware, box) -> None:
         doc = write_plan(out, cfg, setup.camera, plans, setup.origins, box)
     t = Table("object", "round", "setting", "grasp", "split", title="Plan")
     for r in doc["rounds"]:
-        grasp = r["grasp"] or (f"empty, as the {r['hand']}'s" if r.get("hand") else "-")
-        t.add_row(r["object"], str(r["round"]), r["environment"], grasp, r["split"])
+        t.add_row(r["object"], str(r["round"]), r["environment"], _grasp_cell(r["grasp"], r.get("hand")), r["split"])
     console.print(t)
     console.print(f"{plan_summary(doc)}\nwrote {out / 'targets.csv'}, {out / 'plan.json'}, {out / 'targets.png'}")
 

@@ -406,14 +406,14 @@ def plan(data: Path, run: Path, cfg: PipelineConfig, shared: Path, show_progress
             )
         )
     upstream = ("segment",) if group is not None else ()
-    if cfg.rendered_views:
-        views = run / "views"
+    views = run / "views" if cfg.rendered_views else None
+    if views is not None:
         vcfg = {"count": cfg.rendered_views, "max_deg": cfg.rendered_views_deg, "seed": cfg.seed}
         stages.append(
             Stage("views", run, vcfg, ("model",), ("views",), (), lambda: _render_views(data, group, views, vcfg))
         )
         upstream = (*upstream, "views")
-    rcfg = regressor_config(cfg, group, run / "views" if cfg.rendered_views else None)
+    rcfg = regressor_config(cfg, group, views)
     photos = {"paste_photos": _folder_listing(Path(cfg.paste_backgrounds))} if cfg.paste_backgrounds else {}
     stages += [
         Stage(
