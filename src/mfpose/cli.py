@@ -183,6 +183,11 @@ def collect_sim_cmd(
         help="A multi-object test set: this many of the other objects stand on a table in view in every round "
         "(extras.csv, gt_objects/; default 0).",
     ),
+    robot_masks: bool | None = typer.Option(
+        None,
+        "--robot-masks/--no-robot-masks",
+        help="Also write the robot's visible pixels of every frame to gt_robot/ (evaluation only; default off).",
+    ),
     workers: int | None = typer.Option(None, min=1, help="Parallel simulator processes (default: one per CPU core)."),
 ) -> None:
     """Simulate the thesis' collection protocol with a Panda arm and write a dataset (resumable)."""
@@ -208,6 +213,7 @@ def collect_sim_cmd(
             targets_per_round=targets_per_round,
             noclass_grasps=noclass_grasps,
             extra_objects=extra_objects,
+            robot_masks=robot_masks,
         )
         with writing(out):
             ds = collect_sim(cfg, out, workers=workers)

@@ -152,6 +152,10 @@ class CollectConfig(_Settings):
     many of the collection's other objects stand on a table in view, at known poses (``extras.csv``), and
     every object's visible pixels go to ``gt_objects/``. The held object's frames and labels are as
     without; the extras' are evaluation only.
+
+    ``robot_masks`` (simulation, evaluation only; issue 14, gripper evidence): the robot's visible
+    pixels in every frame go to ``gt_robot/``, for measuring what the networks take from the gripper
+    (``benchmarks/gripper_painted_errors.py``). The frames are as without.
     """
 
     objects: list[str] = field(default_factory=lambda: ["mug", "pitcher", "remote"])
@@ -174,6 +178,7 @@ class CollectConfig(_Settings):
     targets_per_round: Annotated[int, Range(1)] | None = None
     noclass_grasps: bool = False
     extra_objects: Natural = 0
+    robot_masks: bool = False
 
     KIND = "collect"
 

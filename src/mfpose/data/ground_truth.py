@@ -1,4 +1,5 @@
-"""The simulator's ground truth: ``truth.csv`` and ``gt_masks/``. **For evaluation only.**
+"""The simulator's ground truth: ``truth.csv``, ``gt_masks/`` (and ``gt_objects/``, ``gt_robot/``). **For
+evaluation only.**
 
 The method is self-supervised: no Labeler, Segmenter or Regressor training code may import this
 module (a test checks it). Evaluation and validation use it.
@@ -36,6 +37,12 @@ def gt_objects_path(root: Path, frame: Frame) -> Path:
     return _truth_image(root, "gt_objects", frame)
 
 
+def gt_robot_path(root: Path, frame: Frame) -> Path:
+    """``gt_robot/<image path>.png``: the robot's visible pixels (gripper and arm links; ``collect sim
+    --robot-masks``), what painting the gripper out at its kinematic pose would cover."""
+    return _truth_image(root, "gt_robot", frame)
+
+
 def _truth_image(root: Path, folder: str, frame: Frame) -> Path:
     rel = Path(frame.image)
     if len(rel.parts) > 1 and rel.parts[0] == "images":
@@ -62,6 +69,11 @@ def load_object_labels(root: Path, frame: Frame) -> np.ndarray | None:
 def load_gt_mask(root: Path, frame: Frame) -> np.ndarray:
     """The ground-truth mask ``(H, W)`` bool of a frame (all False for a frame without the object)."""
     return read_mask(gt_mask_path(root, frame), what="ground-truth mask", hint=f"frame_id {frame.frame_id!r}")
+
+
+def load_gt_robot_mask(root: Path, frame: Frame) -> np.ndarray:
+    """The robot's visible pixels ``(H, W)`` bool of a frame (``gt_robot/``)."""
+    return read_mask(gt_robot_path(root, frame), what="robot mask", hint=f"frame_id {frame.frame_id!r}")
 
 
 def read_truth(root: Path) -> dict[str, np.ndarray]:

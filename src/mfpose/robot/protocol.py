@@ -38,7 +38,7 @@ from scipy.spatial.transform import Rotation
 
 from mfpose.config import CollectConfig, save_config
 from mfpose.data.dataset import NOCLASS, Dataset, Frame, Round, new_info, write_frames_csv
-from mfpose.data.ground_truth import gt_mask_path, gt_objects_path, write_extras, write_truth
+from mfpose.data.ground_truth import gt_mask_path, gt_objects_path, gt_robot_path, write_extras, write_truth
 from mfpose.data.paths import frame_output, inside
 from mfpose.data.schema import SPLITS
 from mfpose.geometry import relative_object_pose
@@ -214,7 +214,8 @@ def collect_round(
     rng = round_rng(cfg.seed, plan.object, plan.round)
     has_object = plan.object != NOCLASS
     O = _origin(robot, plan.object) if has_object else None
-    for folder in (out / top / plan.object / f"r{plan.round}" for top in ("images", "gt_masks", "gt_objects")):
+    for top in ("images", "gt_masks", "gt_objects", "gt_robot"):
+        folder = out / top / plan.object / f"r{plan.round}"
         shutil.rmtree(inside(out, folder.relative_to(out).as_posix(), "a round's images"), ignore_errors=True)
     robot.start_round(plan, rng)
     try:
@@ -260,6 +261,9 @@ def collect_round(
             write_image(frame_output(out, ".", frame), shot.image, cfg.jpeg_quality)
             if shot.mask is not None:
                 write_image(gt_mask_path(out, frame), shot.mask.astype(np.uint8) * 255)
+            robot_mask = getattr(shot, "robot_mask", None)
+            if cfg.robot_masks and robot_mask is not None:
+                write_image(gt_robot_path(out, frame), robot_mask.astype(np.uint8) * 255)
             extra_masks = getattr(shot, "extra_masks", None)
             if extra_masks:  # a multi-object scene: every object's pixels, and the extras' poses
                 write_image(gt_objects_path(out, frame), _object_labels(shot.mask, plan.object, extra_masks, classes))

@@ -292,3 +292,24 @@ def test_extra_objects_stand_still_in_view_with_their_truth(tiny_collection, mul
     assert all(np.allclose(p, ps[0]) for ps in per_round.values() for p in ps)  # it stands still in a round
     with pytest.raises(ValueError, match="extra_objects"):
         CollectConfig(objects=["mug"], extra_objects=1)
+
+
+def test_robot_masks_hold_the_gripper_and_leave_the_frames_alone(tmp_path):
+    from mfpose.data.ground_truth import load_gt_robot_mask
+    from mfpose.geometry import pose_compose, pose_inverse, project_points
+
+    settings = dict(objects=["mug"], image_size=(48, 85), grid="2x1", seed=0)
+    plain = collect_sim(CollectConfig(**settings), tmp_path / "plain", workers=1, show_progress=False)
+    ds = collect_sim(CollectConfig(**settings, robot_masks=True), tmp_path / "robot", workers=1, show_progress=False)
+    assert not (plain.root / "gt_robot").exists()
+    to_camera = pose_inverse(ds.camera_to_robot)
+    near = []
+    for a, f in zip(plain.frames, ds.frames):
+        assert a.frame_id == f.frame_id and ds.image_path(f).read_bytes() == plain.image_path(a).read_bytes()
+        robot = load_gt_robot_mask(ds.root, f)
+        assert not (robot & load_gt_mask(ds.root, f)).any()  # a pixel is the robot's or the object's
+        # the end effector (between the fingers) projects next to the robot's pixels
+        u, v = project_points(pose_compose(to_camera, f.ee_pose)[:3], ds.K)
+        ys, xs = np.nonzero(robot)
+        near.append(len(xs) > 0 and np.hypot(xs - u, ys - v).min() < 6)  # 7 % of the width
+    assert len(near) >= 10 and np.mean(near) > 0.9

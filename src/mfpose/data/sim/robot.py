@@ -212,12 +212,13 @@ class SimRobot:
 @dataclass
 class SimCapture:
     """A render, as :class:`mfpose.robot.interface.Capture`: RGB, the simulation's clock, the true mask
-    (and the extra objects' masks)."""
+    (and the extra objects' masks, and the robot's pixels: the gripper at its kinematic pose)."""
 
     image: np.ndarray
     stamp: float
     mask: np.ndarray
     extra_masks: dict[str, np.ndarray] = field(default_factory=dict)
+    robot_mask: np.ndarray | None = None
 
 
 class SimCamera:
@@ -233,7 +234,7 @@ class SimCamera:
     def grab(self) -> SimCapture:
         world = self.robot.world
         rgb, mask = world.render()
-        return SimCapture(rgb, self.robot.clock, mask, world.extra_masks)
+        return SimCapture(rgb, self.robot.clock, mask, world.extra_masks, world.robot_mask)
 
     def close(self) -> None:
         pass

@@ -468,7 +468,7 @@ class World:
 
     def render(self) -> tuple[np.ndarray, np.ndarray]:
         """RGB ``(H, W, 3)`` uint8 and the object's visible mask ``(H, W)`` bool; the extra objects'
-        visible masks are left in ``extra_masks``."""
+        visible masks are left in ``extra_masks``, the robot's (gripper and arm links) in ``robot_mask``."""
         light = lighting(self.env)
         cam = self.camera
         _, _, rgba, _, seg = p.getCameraImage(
@@ -488,4 +488,5 @@ class World:
         seg = np.reshape(np.asarray(seg), (cam.height, cam.width))
         mask = (seg == self.object) if self.object is not None else np.zeros(seg.shape, bool)
         self.extra_masks = {name: seg == body for name, (body, _) in self.extras.items()}
+        self.robot_mask = seg == self.robot
         return np.ascontiguousarray(rgb), mask
