@@ -234,3 +234,24 @@ def test_rendered_views_train_the_regressor_on_renders_of_the_model(tiny_collect
     assert len(Dataset.load(run / "views").frames) == 8
     with pytest.raises(ValueError, match="--rendered-views"):
         tiny(rendered_views=4, input="baseline")
+
+
+def test_an_ensemble_regressor_through_the_pipeline_and_stamps_that_survive_the_new_field(
+    tiny_collection, first_run, tmp_path
+):
+    from mfpose.pipeline import Stage, stage_stamp
+    from mfpose.regressor.predict import load_regressor
+
+    run, _ = first_run
+    copy = tmp_path / "copy"
+    shutil.copytree(run, copy)
+    r = run_pipeline(tiny_collection.root, copy, tiny(regressor={"threads": 1, "heads": 2}), show_progress=False)
+    assert statuses(r) == {"label": "skipped", "segment": "skipped", "regress": "ran", "evaluate": "ran"}
+    model = load_regressor(copy / "regressor")[0]
+    assert len(model.position.members) == len(model.orientation.members) == 2
+    assert r.metrics["splits"]["test"]["n"] > 0
+    # a run stamped before `heads` existed is up to date at heads = 1, and not at heads = 2
+    stage = lambda config: Stage("regress", copy, config, (), (), (), lambda: None)  # noqa: E731
+    before = {"iterations": 10, "seed": 0}
+    assert stage_stamp(stage({**before, "heads": 1}), [], "d") == stage_stamp(stage(before), [], "d")
+    assert stage_stamp(stage({**before, "heads": 2}), [], "d") != stage_stamp(stage(before), [], "d")

@@ -735,6 +735,9 @@ def regress_train(
         case_sensitive=False,
         help="mean: the rotation head starts at the training mean rotation (default); random: the thesis' start.",
     ),
+    heads: int | None = typer.Option(
+        None, min=1, help="An ensemble of this many sibling pairs on the one base; the pose is their mean (default 1)."
+    ),
     seed: int | None = typer.Option(None, help="Seed of initialisation, sampling and augmentation (default 0)."),
     threads: int | None = threads_option(),
 ) -> None:
@@ -773,6 +776,7 @@ def regress_train(
             occluders=occluders,
             rendered_views=str(rendered_views) if rendered_views else None,
             orientation_init=orientation_init,
+            heads=heads,
             seed=seed,
             threads=threads,
         )

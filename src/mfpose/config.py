@@ -440,6 +440,8 @@ class RegressorConfig(_Settings):
     pixels), and evaluate / run on raw images (``input`` raw), so no Segmenter is needed at runtime.
     ``rendered_views``: a dataset of the object model's renders (``mfpose model views``) trained on with
     the training frames, as they are (on black for a segmented input, on photos for a raw one).
+    ``heads``: a deep ensemble sharing the base (:class:`mfpose.regressor.siblings.SiblingEnsemble`);
+    the base runs once, each head adds its siblings' time.
     """
 
     profile: Profile = "cpu"
@@ -478,6 +480,7 @@ class RegressorConfig(_Settings):
     camera_effects: Fraction = 0.0  # real photographs: blur, noise, JPEG, lighting, each with this probability
     occluders: Natural = 0  # real clutter: up to this many patches of other frames pasted over the object
     rendered_views: str | None = None
+    heads: Count = 1  # > 1: an ensemble of sibling pairs on the one base, each its own init; the pose is their mean
     checkpoint_every: Count = 250
     seed: int = 0
     threads: Count = 2

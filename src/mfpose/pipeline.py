@@ -68,6 +68,9 @@ PIPELINE_OWNED = {  # stage fields the pipeline sets from its own settings
 }
 # paths (stamped by their stage, or by what the folder holds) and speed
 NOT_STAMPED = {"regress": ("segmented_dir", "paste_masks", "paste_backgrounds", "rendered_views", "threads")}
+# fields added after runs were stamped: left out of the stamp while they hold the value that keeps the
+# earlier behaviour, so an upgrade re-runs no finished stage
+UNSTAMPED_DEFAULTS = {"regress": {"heads": 1}}
 
 
 class PipelineError(ValueError):
@@ -478,8 +481,14 @@ def dataset_stamp(root: Path) -> str:
 
 
 def stage_stamp(stage: Stage, upstream: list[str], data_stamp: str) -> str:
-    """A hash of the stage's config (less ``NOT_STAMPED``), ``stamped``, its inputs' stamps and the dataset's."""
-    config = {k: v for k, v in stage.config.items() if k not in NOT_STAMPED.get(stage.name, ())}
+    """A hash of the stage's config (less ``NOT_STAMPED`` and ``UNSTAMPED_DEFAULTS``), ``stamped``, its
+    inputs' stamps and the dataset's."""
+    later = UNSTAMPED_DEFAULTS.get(stage.name, {})
+    config = {
+        k: v
+        for k, v in stage.config.items()
+        if k not in NOT_STAMPED.get(stage.name, ()) and not (k in later and v == later[k])
+    }
     doc = {
         "stage": stage.name,
         "version": STAGE_VERSION,

@@ -73,3 +73,44 @@ def test_rotation_head_can_start_at_a_given_rotation(base, head):
     _, out2 = m2(torch.rand(2, 3, 48, 85))
     err = roma.rotmat_geodesic_distance(roma.unitquat_to_rotmat(out2), roma.unitquat_to_rotmat(q))
     assert (err < 0.5).all()
+
+
+class _Fixed(torch.nn.Module):
+    """A member that outputs a given tensor whatever its input."""
+
+    def __init__(self, out):
+        super().__init__()
+        self.out = out
+
+    def forward(self, f):
+        return self.out
+
+
+def test_ensemble_rotation_mean_ignores_each_members_sign():
+    from mfpose.regressor.siblings import SiblingEnsemble
+
+    q = roma.random_unitquat(3)
+    near = roma.quat_product(roma.rotvec_to_unitquat(torch.tensor([[0.0, 0.0, 0.2]]).expand(3, 3)), q)
+    outs = iter([q, -near, near])  # the second member: the same rotation as the third, opposite sign
+    e = SiblingEnsemble(lambda: _Fixed(next(outs)), 3, rotation=True).eval()
+    mean = e(None)
+    assert torch.allclose(mean.norm(dim=-1), torch.ones(3), atol=1e-6)
+    # two members at +0.2 rad about z, one at 0: the mean lies between, nearer the pair (0.2 * 2/3 rad)
+    angle = roma.rotvec_geodesic_distance(roma.unitquat_to_rotvec(q), roma.unitquat_to_rotvec(mean))
+    assert torch.allclose(angle, torch.full((3,), 0.2 * 2 / 3), atol=1e-3)
+    same = SiblingEnsemble(lambda: _Fixed(-q), 2, rotation=True).eval()(None)  # equal members: that rotation
+    assert torch.allclose(roma.unitquat_to_rotmat(same), roma.unitquat_to_rotmat(q), atol=1e-6)
+
+
+def test_heads_are_separate_siblings_whose_mean_is_the_pose(base):
+    m = VGGSibs(base, width=16, heads=3).train()
+    x = torch.rand(4, 3, 48, 85)
+    p, q = m(x)
+    assert p.shape == (3, 4, 3) and q.shape == (3, 4, 4)  # training: every head's own output
+    assert not torch.allclose(p[0], p[1])  # each from its own initialisation
+    m.eval()
+    p, q = m(x)
+    assert p.shape == (4, 3) and q.shape == (4, 4)
+    f = base(x)
+    members = torch.stack([s(f) for s in m.position.members])
+    assert torch.allclose(p, members.mean(0), atol=1e-6)

@@ -267,3 +267,23 @@ def test_in_plane_rotation_trains_on_turned_copies_with_turned_labels(tiny_colle
     import_folder(ds.root, table, tmp_path / "nocam", object_name="mug")
     with pytest.raises(RegressorError, match="needs the dataset's camera model"):
         train_regressor(tmp_path / "nocam", tmp_path / "run2", cfg, show_progress=False)
+
+
+def test_an_ensemble_trains_every_head_and_predicts_their_mean(tiny_collection, tmp_path):
+    from mfpose.regressor.predict import build_model, load_regressor
+
+    cfg = tiny(heads=3, iterations=20)
+    run = train_regressor(tiny_collection.root, tmp_path / "heads", cfg, show_progress=False)
+    model = load_regressor(run)[0]
+    torch.manual_seed(cfg.seed)
+    untrained = build_model(cfg)  # the initialisation training started from
+    assert len(model.orientation.members) == 3
+    for sibling in ("position", "orientation"):
+        trained = [m.head[0].weight for m in getattr(model, sibling).members]
+        start = [m.head[0].weight for m in getattr(untrained, sibling).members]
+        assert all(not torch.allclose(a, b) for a, b in zip(trained, start))  # every head learnt
+        assert not torch.allclose(trained[0], trained[1])
+    m = evaluate_regressor(run)
+    assert m["splits"]["test"]["n"] > 0 and np.isfinite(m["splits"]["test"]["orientation_deg_mean"])
+    with pytest.raises(RegressorError, match="vggsibs"):
+        train_regressor(tiny_collection.root, tmp_path / "u", tiny(heads=2, architecture="unified"), False)

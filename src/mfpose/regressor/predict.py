@@ -103,7 +103,10 @@ def build_model(cfg: RegressorConfig) -> nn.Module:
             width=cfg.width,
             dropout=cfg.dropout,
             orientation_end=cfg.orientation_end,
+            heads=cfg.heads,
         )
+    if cfg.heads != 1:
+        raise RegressorError("heads > 1 needs the vggsibs architecture")
     if cfg.architecture == "unified":
         return UnifiedRegressor(base, width=cfg.width, dropout=cfg.dropout)
     raise RegressorError(f"unknown architecture {cfg.architecture!r}; choose vggsibs or unified")

@@ -9,6 +9,8 @@ sibling branches that share no weights:
   2020) head whose rotation matrix is returned as a quaternion.
 
 Both use batch-norm and dropout (keep 0.75). Adaptive pooling makes the model input-size agnostic.
+With ``heads > 1`` each sibling is an ensemble (:class:`SiblingEnsemble`) of that many copies on the
+one base, each from its own initialisation; the pose is their mean.
 Positions are predicted in the units of the training labels after standardisation; the caller keeps
 the mean and scale (see :mod:`mfpose.regressor.train`).
 """
@@ -139,6 +141,36 @@ def rotation_from_head(z: torch.Tensor, head: str) -> torch.Tensor:
     return roma.rotmat_to_unitquat(R)
 
 
+class SiblingEnsemble(nn.Module):
+    """``heads`` copies of a sibling on the same features, each from its own initialisation (a deep
+    ensemble sharing the base). Training: their outputs stacked ``(heads, B, D)``, each fitted on its
+    own; eval: their mean ``(B, D)``, for quaternions (``rotation``) sign-aligned to the first head and
+    renormalised (the chordal mean, exact for equal rotations).
+
+    >>> e = SiblingEnsemble(lambda: nn.Linear(2, 4), 3, rotation=True).eval()
+    >>> q = e(torch.rand(5, 2)); q.shape, bool(torch.allclose(q.norm(dim=-1), torch.ones(5)))
+    (torch.Size([5, 4]), True)
+    """
+
+    def __init__(self, make, heads: int, rotation: bool = False):
+        super().__init__()
+        self.members = nn.ModuleList(make() for _ in range(heads))
+        self.rotation = rotation
+
+    def forward(self, f: torch.Tensor) -> torch.Tensor:
+        out = torch.stack([m(f) for m in self.members])
+        if self.training:
+            return out
+        if not self.rotation:
+            return out.mean(0)
+        sign = torch.where((out * out[:1]).sum(-1, keepdim=True) < 0, -1.0, 1.0)
+        return F.normalize((out * sign).sum(0), dim=-1, eps=1e-8)
+
+    def start_at(self, q: torch.Tensor, weight_scale: float = 0.1) -> None:
+        for m in self.members:
+            m.start_at(q, weight_scale)
+
+
 class VGGSibs(nn.Module):
     """Shared base + position and orientation siblings.
 
@@ -159,14 +191,20 @@ class VGGSibs(nn.Module):
         width: int = 128,
         dropout: float = DROPOUT,
         orientation_end: str | None = None,
+        heads: int = 1,
     ):
         super().__init__()
         self.base = base
         self.orientation_end = orientation_end  # None: both siblings read the base's last layer
-        self.position = PositionSibling(base.channels, width, dropout=dropout)
-        self.orientation = OrientationSibling(
+        position = lambda: PositionSibling(base.channels, width, dropout=dropout)  # noqa: E731
+        orientation = lambda: OrientationSibling(  # noqa: E731
             base.channels_at(orientation_end), width, rotation_head=rotation_head, dropout=dropout
         )
+        if heads == 1:  # the thesis' model, and its checkpoints' parameter names
+            self.position, self.orientation = position(), orientation()
+        else:
+            self.position = SiblingEnsemble(position, heads)
+            self.orientation = SiblingEnsemble(orientation, heads, rotation=True)
 
     def orientation_features(self, images: torch.Tensor) -> torch.Tensor:
         return self.base(images, self.orientation_end)

@@ -423,6 +423,9 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
                     photo=photo if photo is None or photo[2] is None else (*photo[:2], photo[2][idx]),
                 )
             pred_p, pred_q = trainer(f_pos, f_ori)
+            if pred_p.dim() == 3:  # an ensemble (heads, B, ...): every head fits the same labels
+                labels = labels.repeat(pred_p.shape[0], 1)
+                pred_p, pred_q = pred_p.flatten(0, 1), pred_q.flatten(0, 1)
             lp, lq = pose_loss(cfg.loss, pred_p, pred_q, (labels[:, :3] - norm[0]) / norm[1], labels[:, 3:])
             opt.zero_grad(set_to_none=True)
             (lp + lq).backward()
