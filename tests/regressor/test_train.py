@@ -285,5 +285,14 @@ def test_an_ensemble_trains_every_head_and_predicts_their_mean(tiny_collection, 
         assert not torch.allclose(trained[0], trained[1])
     m = evaluate_regressor(run)
     assert m["splits"]["test"]["n"] > 0 and np.isfinite(m["splits"]["test"]["orientation_deg_mean"])
+    # the tracker runs it, and exports it with the mean inside the graph
+    from mfpose.data.dataset import read_image_checked
+    from mfpose.tracker import Tracker
+    from mfpose.tracker.export import exported_tracker
+
+    tracker = Tracker.load(run)
+    exported = exported_tracker(tracker, tmp_path / "export", tiny_collection.image_size, "torchscript")
+    image = read_image_checked(tiny_collection.image_path(tiny_collection.select("test2")[0]))
+    assert np.abs(tracker.update(image).raw_pose - exported.update(image).raw_pose).max() < 1e-5
     with pytest.raises(RegressorError, match="vggsibs"):
         train_regressor(tiny_collection.root, tmp_path / "u", tiny(heads=2, architecture="unified"), False)
