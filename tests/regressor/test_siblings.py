@@ -93,12 +93,14 @@ def test_ensemble_rotation_mean_ignores_each_members_sign():
     near = roma.quat_product(roma.rotvec_to_unitquat(torch.tensor([[0.0, 0.0, 0.2]]).expand(3, 3)), q)
     outs = iter([q, -near, near])  # the second member: the same rotation as the third, opposite sign
     e = SiblingEnsemble(lambda: _Fixed(next(outs)), 3, rotation=True).eval()
-    mean = e(None)
+    mean = e(torch.zeros(3, 1))
     assert torch.allclose(mean.norm(dim=-1), torch.ones(3), atol=1e-6)
     # two members at +0.2 rad about z, one at 0: the mean lies between, nearer the pair (0.2 * 2/3 rad)
     angle = roma.rotvec_geodesic_distance(roma.unitquat_to_rotvec(q), roma.unitquat_to_rotvec(mean))
     assert torch.allclose(angle, torch.full((3,), 0.2 * 2 / 3), atol=1e-3)
-    same = SiblingEnsemble(lambda: _Fixed(-q), 2, rotation=True).eval()(None)  # equal members: that rotation
+    same = SiblingEnsemble(lambda: _Fixed(-q), 2, rotation=True).eval()(
+        torch.zeros(3, 1)
+    )  # equal members: that rotation
     assert torch.allclose(roma.unitquat_to_rotmat(same), roma.unitquat_to_rotmat(q), atol=1e-6)
 
 
@@ -114,3 +116,14 @@ def test_heads_are_separate_siblings_whose_mean_is_the_pose(base):
     f = base(x)
     members = torch.stack([s(f) for s in m.position.members])
     assert torch.allclose(p, members.mean(0), atol=1e-6)
+
+
+def test_each_head_can_learn_from_its_own_batch(base):
+    m = VGGSibs(base, width=16, heads=2, dropout=0.0).train()
+    with torch.no_grad():
+        f = torch.stack([base(torch.rand(4, 3, 48, 85)), base(torch.rand(4, 3, 48, 85))])  # (heads, B, C, h, w)
+        p = m.position(f)
+        assert p.shape == (2, 4, 3)
+        for i, member in enumerate(m.position.members):
+            assert torch.allclose(p[i], member(f[i]), atol=1e-6)
+        assert not torch.allclose(m.position(f[0])[1], p[1])  # head 1 saw its own batch, not head 0's

@@ -142,10 +142,11 @@ def rotation_from_head(z: torch.Tensor, head: str) -> torch.Tensor:
 
 
 class SiblingEnsemble(nn.Module):
-    """``heads`` copies of a sibling on the same features, each from its own initialisation (a deep
-    ensemble sharing the base). Training: their outputs stacked ``(heads, B, D)``, each fitted on its
-    own; eval: their mean ``(B, D)``, for quaternions (``rotation``) sign-aligned to the first head and
-    renormalised (the chordal mean, exact for equal rotations).
+    """``heads`` copies of a sibling, each from its own initialisation (a deep ensemble sharing the
+    base). Training: their outputs stacked ``(heads, B, D)``, each fitted on its own, from the same
+    features ``(B, C, h, w)`` or each from its own batch ``(heads, B, C, h, w)``; eval: their mean
+    ``(B, D)``, for quaternions (``rotation``) sign-aligned to the first head and renormalised (the
+    chordal mean, exact for equal rotations).
 
     >>> e = SiblingEnsemble(lambda: nn.Linear(2, 4), 3, rotation=True).eval()
     >>> q = e(torch.rand(5, 2)); q.shape, bool(torch.allclose(q.norm(dim=-1), torch.ones(5)))
@@ -158,7 +159,8 @@ class SiblingEnsemble(nn.Module):
         self.rotation = rotation
 
     def forward(self, f: torch.Tensor) -> torch.Tensor:
-        out = torch.stack([m(f) for m in self.members])
+        own = f.dim() == 5  # a batch per head
+        out = torch.stack([m(f[i] if own else f) for i, m in enumerate(self.members)])
         if self.training:
             return out
         if not self.rotation:

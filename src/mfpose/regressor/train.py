@@ -406,10 +406,15 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
                 photo,
             )
 
+        batch = min(cfg.batch_size, len(shard))
+        # an ensemble on the cache: each head its own batches, as deep ensembles train their members
+        # (without the cache the heads share each batch: one base pass)
+        draw = (batch,) if cfg.heads == 1 or cache is None else (cfg.heads, batch)
+
         def train_step(i: int) -> dict[str, float]:
-            idx = torch.randint(0, len(shard), (min(cfg.batch_size, len(shard)),), generator=gen)
+            idx = torch.randint(0, len(shard), draw, generator=gen)
             if cache is not None:
-                k = torch.randint(0, cfg.augment_copies, (len(idx),), generator=gen)
+                k = torch.randint(0, cfg.augment_copies, idx.shape, generator=gen)
                 f_pos, f_ori, labels = cache[0][k, idx].float(), cache[1][k, idx].float(), cache[2][k, idx]
             else:
                 f_pos, f_ori, labels = augmented_features(
@@ -423,8 +428,8 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
                     photo=photo if photo is None or photo[2] is None else (*photo[:2], photo[2][idx]),
                 )
             pred_p, pred_q = trainer(f_pos, f_ori)
-            if pred_p.dim() == 3:  # an ensemble (heads, B, ...): every head fits the same labels
-                labels = labels.repeat(pred_p.shape[0], 1)
+            if pred_p.dim() == 3:  # an ensemble (heads, B, ...), on its own batches or on one
+                labels = labels.flatten(0, 1) if labels.dim() == 3 else labels.repeat(pred_p.shape[0], 1)
                 pred_p, pred_q = pred_p.flatten(0, 1), pred_q.flatten(0, 1)
             lp, lq = pose_loss(cfg.loss, pred_p, pred_q, (labels[:, :3] - norm[0]) / norm[1], labels[:, 3:])
             opt.zero_grad(set_to_none=True)
