@@ -1,6 +1,6 @@
 """The error of several Regressor runs averaged frame by frame (RESULTS, issue 14): positions averaged,
-quaternions sign-aligned to the first run's and renormalised (the chordal mean, as ``--heads`` does
-inside one model), from each run's ``predictions.csv``::
+rotations by their chordal L2 mean (:func:`mfpose.geometry.quat_average`), from each run's
+``predictions.csv``::
 
     python benchmarks/ensemble_of_runs.py runs/c64s0 runs/c64s1
 """
@@ -12,7 +12,8 @@ import sys
 
 import numpy as np
 
-from mfpose.geometry import rotation_error_deg
+from mfpose.evaluation.metrics import pose_error_summary
+from mfpose.geometry import quat_average
 
 POSITION, QUATERNION = ("x", "y", "z"), ("qx", "qy", "qz", "qw")
 
@@ -24,17 +25,13 @@ def main(runs: list[str]) -> None:
         ids = [i for i, r in first.items() if r["split"] == split]
         if not ids:
             continue
-        cm, deg = [], []
-        for i in ids:
-            true = np.array([float(first[i][f"true_{k}"]) for k in POSITION + QUATERNION])
-            pred = np.array([[float(t[i][f"pred_{k}"]) for k in POSITION + QUATERNION] for t in tables])
-            q = pred[:, 3:] * np.where(pred[:, 3:] @ pred[0, 3:] < 0, -1.0, 1.0)[:, None]
-            q = q.sum(0) / np.linalg.norm(q.sum(0))
-            cm.append(np.linalg.norm(pred[:, :3].mean(0) - true[:3]) * 100)
-            deg.append(rotation_error_deg(q, true[3:]))
+        true = np.array([[float(first[i][f"true_{k}"]) for k in POSITION + QUATERNION] for i in ids])
+        pred = np.array([[[float(t[i][f"pred_{k}"]) for k in POSITION + QUATERNION] for t in tables] for i in ids])
+        mean = np.concatenate([pred[:, :, :3].mean(1), np.stack([quat_average(q) for q in pred[:, :, 3:]])], 1)
+        s = pose_error_summary(mean, true)
         singles = [np.mean([float(t[i]["orientation_deg"]) for i in ids]) for t in tables]
         print(
-            f"{split} (n={len(ids)}): averaged {np.mean(cm):.2f} cm / {np.mean(deg):.2f}° | "
+            f"{split} (n={len(ids)}): averaged {s['position_cm_mean']:.2f} cm / {s['orientation_deg_mean']:.2f}° | "
             f"each alone {' '.join(f'{d:.2f}°' for d in singles)} (mean {np.mean(singles):.2f}°)"
         )
 

@@ -21,7 +21,7 @@ from mfpose.data.dataset import Dataset
 from mfpose.data.ground_truth import load_gt_robot_mask
 from mfpose.data.images import load_float_images
 from mfpose.data.paths import frame_output
-from mfpose.geometry import rotation_error_deg
+from mfpose.evaluation.metrics import pose_error_summary
 from mfpose.regressor.predict import load_regressor, predict_poses
 
 
@@ -44,7 +44,7 @@ def main(data: str, obj: str, runs: list[str]) -> None:
         truth = Dataset.poses(frames)
         robot = np.stack([load_gt_robot_mask(ds.root, f) for f in frames])
         raw = load_float_images([ds.image_path(f) for f in frames], ds.image_size)
-        cells = defaultdict(list)
+        errors, kept = defaultdict(list), []
         for model, cfg, norm, cropper in loaded:
             segmented = cfg.input == "segmented"
             images = (
@@ -54,20 +54,16 @@ def main(data: str, obj: str, runs: list[str]) -> None:
             )
             kind = "Segmented" if segmented else "Baseline"
             if segmented:  # how much of the robot the Segmenter lets through
-                kept = (images.amax(1).numpy() > 0.02) & robot
-                cells[f"{kind} robot px kept"].append(kept.sum() / max(robot.sum(), 1) * 100)
+                kept.append(((images.amax(1).numpy() > 0.02) & robot).sum() / max(robot.sum(), 1) * 100)
             for name, x in ((kind, images), (f"{kind} painted", painted(images, robot, segmented))):
-                pred = predict_poses(model, norm, x, cropper, [obj] * len(x))
-                cm = np.linalg.norm(pred[:, :3] - truth[:, :3], axis=1).mean() * 100
-                deg = np.mean([rotation_error_deg(a[3:], b[3:]) for a, b in zip(pred, truth)])
-                cells[name].append((cm, deg))
+                s = pose_error_summary(predict_poses(model, norm, x, cropper, [obj] * len(x)), truth)
+                errors[name].append((s["position_cm_mean"], s["orientation_deg_mean"]))
         text = []
-        for name, values in cells.items():
-            if name.endswith("kept"):
-                text.append(f"{name} {np.mean(values):.1f} %")
-            else:
-                cm, deg = np.mean(values, axis=0)
-                text.append(f"{name} {cm:.2f} cm / {deg:.2f}°")
+        for name, values in errors.items():
+            cm, deg = np.mean(values, axis=0)
+            text.append(f"{name} {cm:.2f} cm / {deg:.2f}°")
+        if kept:
+            text.append(f"robot pixels the Segmenter keeps {np.mean(kept):.1f} %")
         print(f"{split} (n={len(frames)}, robot {robot.mean() * 100:.1f} % of pixels): {' | '.join(text)}", flush=True)
 
 

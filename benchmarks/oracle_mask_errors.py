@@ -15,20 +15,20 @@ from mfpose.data.dataset import Dataset
 from mfpose.data.ground_truth import load_gt_mask
 from mfpose.data.images import load_float_images
 from mfpose.data.paths import frame_output
-from mfpose.geometry import rotation_error_deg
+from mfpose.evaluation.metrics import pose_error_summary
 from mfpose.regressor.predict import load_regressor, predict_poses
 
 
-def errors(run: str, images: torch.Tensor, truth: np.ndarray, obj: str) -> tuple[float, float]:
-    """Mean position (cm) and orientation (deg) error of the run's Regressor on ``images``."""
-    model, _, norm, cropper = load_regressor(run)
-    pred = predict_poses(model, norm, images, cropper, [obj] * len(images))
-    cm = np.linalg.norm(pred[:, :3] - truth[:, :3], axis=1) * 100
-    return float(cm.mean()), float(np.mean([rotation_error_deg(a[3:], b[3:]) for a, b in zip(pred, truth)]))
+def errors(regressor, images: torch.Tensor, truth: np.ndarray, obj: str) -> tuple[float, float]:
+    """Mean position (cm) and orientation (deg) error of a loaded Regressor on ``images``."""
+    model, _, norm, cropper = regressor
+    s = pose_error_summary(predict_poses(model, norm, images, cropper, [obj] * len(images)), truth)
+    return s["position_cm_mean"], s["orientation_deg_mean"]
 
 
 def main(data: str, obj: str, segmented: str, runs: list[str]) -> None:
     ds = Dataset.load(data)
+    regressors = [load_regressor(run) for run in runs]
     for split in ("test", "test2", "test2_bg"):
         frames = ds.select(split, [obj])
         truth = Dataset.poses(frames)
@@ -40,7 +40,7 @@ def main(data: str, obj: str, segmented: str, runs: list[str]) -> None:
         }
         cells = []
         for name, images in inputs.items():
-            cm, deg = np.mean([errors(run, images, truth, obj) for run in runs], axis=0)
+            cm, deg = np.mean([errors(r, images, truth, obj) for r in regressors], axis=0)
             cells.append(f"{name} {cm:.2f} cm / {deg:.2f}°")
         print(f"{split}: {' | '.join(cells)}")
 

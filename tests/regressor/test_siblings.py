@@ -98,9 +98,8 @@ def test_ensemble_rotation_mean_ignores_each_members_sign():
     # two members at +0.2 rad about z, one at 0: the mean lies between, nearer the pair (0.2 * 2/3 rad)
     angle = roma.rotvec_geodesic_distance(roma.unitquat_to_rotvec(q), roma.unitquat_to_rotvec(mean))
     assert torch.allclose(angle, torch.full((3,), 0.2 * 2 / 3), atol=1e-3)
-    same = SiblingEnsemble(lambda: _Fixed(-q), 2, rotation=True).eval()(
-        torch.zeros(3, 1)
-    )  # equal members: that rotation
+    same = SiblingEnsemble(lambda: _Fixed(-q), 2, rotation=True).eval()  # equal members: that rotation
+    same = same(torch.zeros(3, 1))
     assert torch.allclose(roma.unitquat_to_rotmat(same), roma.unitquat_to_rotmat(q), atol=1e-6)
 
 
