@@ -717,6 +717,11 @@ def regress_train(
     orientation_end: str | None = typer.Option(
         None, help="An earlier base layer for the orientation sibling, e.g. stride8."
     ),
+    allocentric: bool | None = typer.Option(
+        None,
+        "--allocentric/--no-allocentric",
+        help="With --orientation-crop: learn rotations along each object's viewing ray (default: off).",
+    ),
     dropout: float | None = typer.Option(None, help="Dropout probability of both siblings (thesis: 0.25)."),
     rotate_deg: float | None = typer.Option(
         None, help="Turn each augmented copy about the principal point by up to this many degrees, labels exactly."
@@ -770,6 +775,7 @@ def regress_train(
             orientation_crop=orientation_crop,
             crop_extent=crop_extent,
             orientation_end=orientation_end,
+            allocentric=allocentric,
             dropout=dropout,
             rotate_deg=rotate_deg,
             camera_effects=camera_effects,

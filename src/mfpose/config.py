@@ -474,6 +474,9 @@ class RegressorConfig(_Settings):
     orientation_crop: Natural = 0  # > 0: the orientation sibling sees an object-centred crop of this many pixels
     crop_extent: Positive = 0.30  # the crop's width in metres at the object's depth
     crop_jitter: NonNegative = 0.10  # training: shift/scale of the crop window, as a fraction of it
+    # the orientation sibling learns rotations along each object's viewing ray, turned back at inference
+    # (regressor.crop: a crop hides where in the image, so which ray, the object was seen along)
+    allocentric: bool = False
     # > 0: turn each augmented copy about the principal point by up to this many degrees, its label
     # with it (exact: a roll of the camera; data.augment.rotate_in_plane)
     rotate_deg: Annotated[float, Range(0, 180)] = 0.0

@@ -140,6 +140,16 @@ def test_orientation_crop_is_centred_on_the_object(tiny_collection, tmp_path):
     )
     m = evaluate_regressor(run)
     assert m["regressor"]["orientation_crop"] == 24 and np.isfinite(m["splits"]["test2"]["orientation_deg_mean"])
+    # the crop may be centred elsewhere (a refined or the true position): only the orientation changes
+    from mfpose.data.images import load_float_images
+    from mfpose.regressor.predict import load_regressor, predict_poses
+
+    model, _, norm, cropper = load_regressor(run)
+    images = load_float_images([ds.image_path(f) for f in frames], ds.image_size)
+    own = predict_poses(model, norm, images, cropper)
+    assert np.array_equal(predict_poses(model, norm, images, cropper, crop_positions=own[:, :3]), own)
+    moved = predict_poses(model, norm, images, cropper, crop_positions=own[:, :3] + [0.05, 0, 0])
+    assert np.array_equal(moved[:, :3], own[:, :3]) and not np.allclose(moved[:, 3:], own[:, 3:])
 
 
 def test_paste_on_backgrounds_keeps_the_object_and_replaces_the_rest(tiny_collection, tmp_path):

@@ -171,12 +171,19 @@ def load_regressor(run: Path):
 
 @torch.no_grad()
 def predict_poses(
-    model: nn.Module, norm, images: torch.Tensor, cropper=None, objects: list[str] | None = None, batch: int = 16
+    model: nn.Module,
+    norm,
+    images: torch.Tensor,
+    cropper=None,
+    objects: list[str] | None = None,
+    batch: int = 16,
+    crop_positions: np.ndarray | None = None,
 ) -> np.ndarray:
     """Poses ``(N, 7)`` of images ``(N, 3, H, W)`` in ``[0, 1]``.
 
     One pass through the base feeds both siblings; with a ``cropper``, a second pass on the crop around
-    the predicted position feeds the orientation sibling (``objects`` names each image's object).
+    the predicted position feeds the orientation sibling (``objects`` names each image's object), or
+    around ``crop_positions`` ``(N, 3)`` (label positions, e.g. a refined or the true one) when given.
     """
     model.eval()
     out = []
@@ -188,7 +195,8 @@ def predict_poses(
         else:
             p = model.position(model.base(x)) * norm[1] + norm[0]
             names = objects[i : i + batch] if objects is not None else [next(iter(cropper.origins))] * len(x)
-            q = model.orientation(model.orientation_features(cropper.crop(x, cropper.boxes(p.double().numpy(), names))))
+            at = p.double().numpy() if crop_positions is None else np.asarray(crop_positions)[i : i + batch]
+            q = cropper.orientation(model, x, at, names)
         out.append(torch.cat([p, q], 1))
     return torch.cat(out).double().numpy() if out else np.zeros((0, 7))
 

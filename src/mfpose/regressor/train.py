@@ -127,6 +127,8 @@ def make_cropper(ds: Dataset, cfg: RegressorConfig):
     from mfpose.regressor.crop import ObjectCropper
 
     if cfg.orientation_crop <= 0:
+        if cfg.allocentric:
+            raise RegressorError("--allocentric turns the orientation crop's rotations: it needs --orientation-crop")
         return None
     if cfg.architecture != "vggsibs":
         raise RegressorError("--orientation-crop feeds the orientation sibling: it needs --architecture vggsibs")
@@ -138,7 +140,7 @@ def make_cropper(ds: Dataset, cfg: RegressorConfig):
         )
     (h, w), (h2, w2) = ds.image_size, input_size(ds, cfg)
     K = np.diag([w2 / w, h2 / h, 1.0]) @ ds.K
-    return ObjectCropper(K, ds.camera_to_robot, origins, cfg.crop_extent, cfg.orientation_crop)
+    return ObjectCropper(K, ds.camera_to_robot, origins, cfg.crop_extent, cfg.orientation_crop, cfg.allocentric)
 
 
 # ----------------------------------------------------------------------------- model
@@ -356,7 +358,13 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
     train = splits["train"]
     poses = torch.tensor(Dataset.poses(train), dtype=torch.float32)
     norm = (poses[:, :3].mean(0), poses[:, :3].std(0).clamp_min(1e-6))
-    start_rotation(model, poses[:, 3:], cfg)
+    cropper = make_cropper(ds, cfg)
+    if cropper is not None:
+        cropper.jitter = cfg.crop_jitter
+    allocentric = cropper is not None and cropper.allocentric
+    start_rotation(
+        model, (cropper.to_allocentric(poses, [f.object for f in train]) if allocentric else poses)[:, 3:], cfg
+    )
     step = 0
     ck_path = run / "checkpoint.pt"
     if ck_path.is_file():  # dropout draws from torch's RNG, restored too: resuming repeats the same run
@@ -376,9 +384,6 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
     targets = torch.tensor(Dataset.poses(mine), dtype=torch.float32)
     rotation = None if not cfg.rotate_deg else in_plane_rotation(ds, mine, size, cfg)
     photo = photo_augmentation(ds, mine, size, cfg)
-    cropper = make_cropper(ds, cfg)
-    if cropper is not None:
-        cropper.jitter = cfg.crop_jitter
     crop_of = (
         (lambda i: None)
         if cropper is None
@@ -427,6 +432,10 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
                     rotation=None if rotation is None else (rotation[0], rotation[1][idx], *rotation[2:]),
                     photo=photo if photo is None or photo[2] is None else (*photo[:2], photo[2][idx]),
                 )
+            if allocentric:
+                shape = labels.shape
+                names = [mine[j].object for j in idx.flatten().tolist()]
+                labels = cropper.to_allocentric(labels.reshape(-1, 7), names).reshape(shape)
             pred_p, pred_q = trainer(f_pos, f_ori)
             if pred_p.dim() == 3:  # an ensemble (heads, B, ...), on its own batches or on one
                 labels = labels.flatten(0, 1) if labels.dim() == 3 else labels.repeat(pred_p.shape[0], 1)

@@ -123,8 +123,7 @@ class PoseNet(nn.Module):
             p = p * self.position_std + self.position_mean
         else:  # as predict_poses: the orientation sibling sees a crop around the predicted position (eager only)
             p = model.position(f) * self.position_std + self.position_mean
-            boxes = self.cropper.boxes(p.detach().double().cpu().numpy(), [self.object_name] * len(x))
-            q = model.orientation(model.orientation_features(self.cropper.crop(x, boxes)))
+            q = self.cropper.orientation(model, x, p.detach().double().cpu().numpy(), [self.object_name] * len(x))
         presence = torch.ones(len(x), dtype=p.dtype, device=p.device)
         if self.classifier is not None:
             if self.shares(h, w):
