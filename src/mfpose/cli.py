@@ -708,6 +708,9 @@ def regress_train(
         "--feature-cache/--no-feature-cache",
         help="Train on cached base features of augmented copies (default: the profile's).",
     ),
+    augment_copies: int | None = typer.Option(
+        None, min=1, help="How many augmented copies of each image the feature cache holds (cpu profile: 4)."
+    ),
     orientation_crop: int | None = typer.Option(
         None, help="Feed the orientation sibling an object-centred crop of N x N px (default 0: off)."
     ),
@@ -772,6 +775,7 @@ def regress_train(
             weights=str(weights) if weights else None,
             pretrained=pretrained,
             feature_cache=feature_cache,
+            augment_copies=augment_copies,
             orientation_crop=orientation_crop,
             crop_extent=crop_extent,
             orientation_end=orientation_end,
