@@ -93,9 +93,12 @@ def test_an_allocentric_regressor_trains_and_the_tracker_runs_it(tiny_collection
     assert cfg.allocentric and c.allocentric
     pred = predict_poses(model, norm, images, c)
     c.allocentric = False  # the same network's raw answers: the turn is applied at inference
-    assert not np.allclose(predict_poses(model, norm, images, c)[:, 3:], pred[:, 3:], atol=1e-4)
-    plain_pred = predict_poses(*[load_regressor(plain)[i] for i in (0, 2)], images, load_regressor(plain)[3])
-    assert not np.allclose(plain_pred[:, 3:], pred[:, 3:], atol=1e-4)  # and its targets in training
+    raw = predict_poses(model, norm, images, c)
+    assert not np.allclose(raw[:, 3:], pred[:, 3:], atol=1e-4)
+    plain_model, _, plain_norm, plain_cropper = load_regressor(plain)
+    plain_pred = predict_poses(plain_model, plain_norm, images, plain_cropper)
+    # and in training: the same seed and data without the option give another network
+    assert not np.allclose(plain_pred[:, 3:], raw[:, 3:], atol=1e-4)
     tracker = Tracker.load(allo)
     for f, want in zip(frames, pred):
         assert np.allclose(tracker.update(read_image_checked(ds.image_path(f))).raw_pose, want, atol=1e-5)
