@@ -11,7 +11,10 @@ splits once; its masks and poses are cached. Then refinement variants run on the
 - ``oracle start``: refined from the true pose on the simulator's masks (the model's own error:
   what is left when retrieval and the optimiser's start are perfect);
 - ``oracle retrieval``: the Regressor's start plus the training view nearest in orientation to the truth
-  (what a perfect retrieval would add).
+  (what a perfect retrieval would add);
+- ``8 spins``: the Regressor's start turned about the object's z axis (the mug's axis) by multiples of
+  45°, each refined, the best :func:`score` kept, or (``oracle pick``) the one nearest the truth: can the
+  score tell the spin that only the handle shows, and does a start near it settle there?
 
     python benchmarks/refine_ablation.py data/sim0 runs/grid/runs/sol-mug-segmented-mse+quatdif --splits test,test2
 """
@@ -31,7 +34,7 @@ from mfpose.config import RefineConfig
 from mfpose.data.contact_sheet import label_in_camera
 from mfpose.data.dataset import Dataset, read_image_checked
 from mfpose.data.ground_truth import load_gt_mask
-from mfpose.geometry import position_error_cm, rotation_error_deg
+from mfpose.geometry import position_error_cm, quat_multiply, rotation_error_deg
 from mfpose.refine import Refiner, along_ray
 from mfpose.refine.refiner import score
 from mfpose.tracker import Tracker
@@ -52,6 +55,19 @@ def cache(ds: Dataset, run: Path, splits: list[str]) -> dict:
     return out, tracker
 
 
+def best_spin(refiner: Refiner, image, mask, K, begin, truth=None, n=8):
+    """``begin`` turned about the object's z by ``k * 360 / n`` degrees, each refined: the best scoring
+    one, or with ``truth`` (a camera pose) the one nearest it in orientation."""
+    found = []
+    for k in range(n):
+        half = np.pi * k / n
+        start = np.concatenate([begin[:3], quat_multiply(begin[3:], [0, 0, np.sin(half), np.cos(half)])])
+        found.append(refiner.pose_refiner.refine(image, mask, K, start))
+    if truth is None:
+        return max(found, key=score)
+    return min(found, key=lambda r: rotation_error_deg(r.pose[None, 3:], truth[None, 3:])[0])
+
+
 def run_variant(name, cached, ds, tracker, refiner: Refiner | None, mask_source="segmenter", start="regressor"):
     camera, obj = tracker.camera, tracker.object_name
     K = camera.K_for(*ds.image_size)
@@ -67,7 +83,9 @@ def run_variant(name, cached, ds, tracker, refiner: Refiner | None, mask_source=
                 m = load_gt_mask(ds.root, f) if mask_source == "oracle" else mask
                 begin = truth_cam if start == "truth" else camera.in_camera(pose, obj)
                 t0 = time.perf_counter()
-                if start == "oracle_retrieval":
+                if start in ("spins", "spins_oracle"):
+                    refined = best_spin(refiner, image, m, K, begin, truth_cam if start == "spins_oracle" else None)
+                elif start == "oracle_retrieval":
                     errors = rotation_error_deg(
                         train_poses[:, 3:], np.broadcast_to(truth_cam[3:], (len(train_poses), 4))
                     )
@@ -141,6 +159,8 @@ def main() -> None:
         "outline+retrieval, oracle mask": (refiner(base), "oracle", "regressor+retrieval"),
         "outline, oracle mask, oracle retrieval": (refiner(base), "oracle", "oracle_retrieval"),
         "outline, oracle mask, start at the truth": (refiner(base), "oracle", "truth"),
+        "outline, 8 spins": (refiner(base), "segmenter", "spins"),
+        "outline, 8 spins, oracle pick": (refiner(base), "segmenter", "spins_oracle"),
     }
     chosen = args.only.split(";") if args.only else list(variants)
     results = {name: run_variant(name, cached, ds, tracker, *variants[name]) for name in chosen}

@@ -800,6 +800,27 @@ def regress_train(
         console.print(f"metrics: {run / 'metrics.json'}")
 
 
+@regress_app.command("merge")
+def regress_merge(
+    out: Path = typer.Argument(..., help="Run folder for the merged Regressor (new)."),
+    runs: list[Path] = typer.Argument(..., help="Two or more Regressor runs on the same base, siblings and crop."),
+) -> None:
+    """Merge Regressors trained apart (other seeds, other data) into one model whose pose is their mean,
+    and evaluate it; the tracker and exports run it like any Regressor."""
+    from mfpose.data.dataset import DatasetError
+    from mfpose.regressor.evaluate import evaluate_regressor
+    from mfpose.regressor.merge import merge_regressors
+    from mfpose.regressor.predict import RegressorError
+
+    try:
+        with writing(out):
+            metrics = evaluate_regressor(merge_regressors(runs, out))
+    except (RegressorError, DatasetError) as e:
+        fail(str(e))
+    _print_pose_metrics(metrics)
+    console.print(f"{len(runs)} runs merged; metrics: {out / 'metrics.json'}")
+
+
 def _print_pose_metrics(metrics: dict) -> None:
     t = Table(
         "split",

@@ -1,0 +1,88 @@
+import json
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from mfpose.cli import app
+from mfpose.config import RegressorConfig
+from mfpose.data.images import load_float_images
+from mfpose.regressor.merge import merge_regressors
+from mfpose.regressor.predict import RegressorError, image_paths, input_size, load_regressor, predict_poses
+from mfpose.regressor.train import train_regressor
+
+runner = CliRunner()
+
+
+def tiny(**kw):
+    return RegressorConfig.for_profile("tiny", objects="mug", threads=1, iterations=15, **kw)
+
+
+@pytest.fixture(scope="module")
+def members(tiny_collection, tmp_path_factory):
+    """Two runs trained apart: other seeds and other training frames (so other position means), and a
+    third with two heads of its own."""
+    root = tmp_path_factory.mktemp("members")
+    runs = {
+        "a": tiny(seed=0),
+        "b": tiny(seed=1, split="positions"),
+        "heads": tiny(seed=2, heads=2),
+    }
+    return {k: train_regressor(tiny_collection.root, root / k, cfg, show_progress=False) for k, cfg in runs.items()}
+
+
+def _predict(run, ds):
+    model, cfg, norm, cropper = load_regressor(run)
+    frames = ds.select(("test", "test2"), ["mug"])
+    images = load_float_images(image_paths(ds, frames, cfg), ds.image_size, input_size(ds, cfg))
+    return predict_poses(model, norm, images, cropper, [f.object for f in frames])
+
+
+def test_the_merged_model_predicts_its_members_mean_pose(tiny_collection, members, tmp_path):
+    a, b = _predict(members["a"], tiny_collection), _predict(members["b"], tiny_collection)
+    assert not np.allclose(load_regressor(members["a"])[2][0], load_regressor(members["b"])[2][0])  # other means
+    merged = merge_regressors([members["a"], members["b"]], tmp_path / "ab")
+    both = _predict(merged, tiny_collection)
+    assert np.abs(both[:, :3] - (a[:, :3] + b[:, :3]) / 2).max() < 1e-5  # each member's standardisation folded
+    sign = np.where((a[:, 3:] * b[:, 3:]).sum(1, keepdims=True) < 0, -1.0, 1.0)
+    q = a[:, 3:] + sign * b[:, 3:]
+    assert np.abs(both[:, 3:] - q / np.linalg.norm(q, axis=1, keepdims=True)).max() < 1e-5
+    assert json.loads((merged / "config.json").read_text())["merged_from"] == [str(members["a"]), str(members["b"])]
+
+
+def test_merge_takes_every_head_of_an_ensemble_and_the_tracker_runs_it(tiny_collection, members, tmp_path):
+    from mfpose.data.dataset import read_image_checked
+    from mfpose.tracker import Tracker
+
+    out = tmp_path / "m"
+    result = runner.invoke(app, ["regress", "merge", str(out), str(members["a"]), str(members["heads"])])
+    assert result.exit_code == 0, result.output
+    model = load_regressor(out)[0]
+    assert len(model.position.members) == len(model.orientation.members) == 3
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["splits"]["test2"]["n"] > 0
+    frame = tiny_collection.select("test2", ["mug"])[0]
+    image = read_image_checked(tiny_collection.image_path(frame))
+    pose = Tracker.load(out, data=tiny_collection.root).update(image).raw_pose
+    assert np.abs(pose - _predict(out, tiny_collection)[len(tiny_collection.select("test", ["mug"]))]).max() < 1e-4
+
+
+def test_runs_that_cannot_share_one_model_are_refused_by_name(tiny_collection, members, tmp_path):
+    cropped = train_regressor(tiny_collection.root, tmp_path / "crop", tiny(orientation_crop=16), show_progress=False)
+    with pytest.raises(RegressorError, match=f"{cropped}: its orientation_crop is 16"):
+        merge_regressors([members["a"], cropped], tmp_path / "x")
+    with pytest.raises(RegressorError, match="two or more"):
+        merge_regressors([members["a"]], tmp_path / "x")
+    assert not (tmp_path / "x").exists()
+
+
+def test_merge_never_overwrites_a_regressor(members, tmp_path):
+    out = tmp_path / "out"
+    merge_regressors([members["a"], members["b"]], out)
+    before = (out / "checkpoint.pt").read_bytes()
+    result = runner.invoke(app, ["regress", "merge", str(out), str(members["a"]), str(members["heads"])])
+    assert result.exit_code != 0 and "already holds a Regressor" in result.output
+    assert "Traceback" not in result.output
+    assert (out / "checkpoint.pt").read_bytes() == before
+    torch.load(out / "checkpoint.pt", weights_only=True)  # still a checkpoint
