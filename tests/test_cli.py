@@ -56,10 +56,10 @@ def test_the_thesis_profile_trains_vgg16_from_the_cli(tmp_path, monkeypatch):
 
 def test_regress_train_options_reach_the_config(tmp_path, monkeypatch):
     seen = _captured(monkeypatch, "mfpose.regressor.train", "train_regressor")
-    line = ["--augment-copies", "7", "--heads", "3", "--allocentric", "--orientation-crop", "64"]
+    line = ["--augment-copies", "7", "--heads", "3", "--members", "2", "--allocentric", "--orientation-crop", "64"]
     runner.invoke(app, ["regress", "train", str(tmp_path), str(tmp_path / "run"), "--profile", "cpu", *line])
     cfg = seen[0]
-    assert (cfg.augment_copies, cfg.heads, cfg.allocentric, cfg.orientation_crop) == (7, 3, True, 64)
+    assert (cfg.augment_copies, cfg.heads, cfg.members, cfg.allocentric, cfg.orientation_crop) == (7, 3, 2, True, 64)
     assert cfg.iterations == RegressorConfig.for_profile("cpu").iterations  # the rest is the profile's
 
 
@@ -89,6 +89,7 @@ BAD_VALUES = [  # (command line, what the sentence names)
     ("regress train {t}/d {t}/r --crop-extent 0", "crop_extent"),
     ("regress train {t}/d {t}/r --loss l1", "--loss"),
     ("regress train {t}/d {t}/r --augment-copies 0", "--augment-copies"),
+    ("regress train {t}/d {t}/r --members 0", "--members"),
     ("regress train {t}/d {t}/r --threads 0", "--threads"),
     ("track {t}/r {t}/d --out {t}/o.csv --max-frames -1", "--max-frames"),
     ("track {t}/r {t}/d --out {t}/o.csv --lost-threshold -1", "--lost-threshold"),

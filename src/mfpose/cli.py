@@ -746,6 +746,11 @@ def regress_train(
     heads: int | None = typer.Option(
         None, min=1, help="An ensemble of this many sibling pairs on the one base; the pose is their mean (default 1)."
     ),
+    members: int | None = typer.Option(
+        None,
+        min=1,
+        help="Train this many runs apart (seeds seed, seed+1, ...) in RUN/members and merge them (default 1).",
+    ),
     seed: int | None = typer.Option(None, help="Seed of initialisation, sampling and augmentation (default 0)."),
     threads: int | None = threads_option(),
 ) -> None:
@@ -787,6 +792,7 @@ def regress_train(
             rendered_views=str(rendered_views) if rendered_views else None,
             orientation_init=orientation_init,
             heads=heads,
+            members=members,
             seed=seed,
             threads=threads,
         )

@@ -441,7 +441,8 @@ class RegressorConfig(_Settings):
     ``rendered_views``: a dataset of the object model's renders (``mfpose model views``) trained on with
     the training frames, as they are (on black for a segmented input, on photos for a raw one).
     ``heads``: a deep ensemble sharing the base (:class:`mfpose.regressor.siblings.SiblingEnsemble`);
-    the base runs once, each head adds its siblings' time.
+    the base runs once, each head adds its siblings' time. ``members``: the same with runs trained
+    apart, each on its own data (:mod:`mfpose.regressor.merge`).
     """
 
     profile: Profile = "cpu"
@@ -484,6 +485,9 @@ class RegressorConfig(_Settings):
     occluders: Natural = 0  # real clutter: up to this many patches of other frames pasted over the object
     rendered_views: str | None = None
     heads: Count = 1  # > 1: an ensemble of sibling pairs on the one base, each its own init; the pose is their mean
+    # > 1: that many runs trained apart (seeds seed, seed + 1, ...; each its own augmented cache) in
+    # RUN/members/<k>, merged into one model of heads x members sibling pairs (regressor.merge)
+    members: Count = 1
     checkpoint_every: Count = 250
     seed: int = 0
     threads: Count = 2

@@ -86,3 +86,19 @@ def test_merge_never_overwrites_a_regressor(members, tmp_path):
     assert "Traceback" not in result.output
     assert (out / "checkpoint.pt").read_bytes() == before
     torch.load(out / "checkpoint.pt", weights_only=True)  # still a checkpoint
+
+
+def test_members_are_the_runs_of_their_seeds_merged_and_resume_without_retraining(tiny_collection, members, tmp_path):
+    run = train_regressor(tiny_collection.root, tmp_path / "m2", tiny(members=2), show_progress=False)
+    first = run / "members" / "0"
+    assert json.loads((run / "members" / "1" / "config.json").read_text())["seed"] == 1
+    assert (first / "metrics.json").is_file() and (run / "members" / "1" / "metrics.json").is_file()
+    # member 0 is the seed-0 run itself, and the run predicts what merging its members gives
+    assert np.abs(_predict(first, tiny_collection) - _predict(members["a"], tiny_collection)).max() < 1e-6
+    again = merge_regressors([first, run / "members" / "1"], tmp_path / "by_hand")
+    assert np.abs(_predict(run, tiny_collection) - _predict(again, tiny_collection)).max() < 1e-6
+    before = {p: p.stat().st_mtime_ns for p in run.rglob("checkpoint.pt")}
+    train_regressor(tiny_collection.root, run, tiny(members=2), show_progress=False)
+    assert {p: p.stat().st_mtime_ns for p in run.rglob("checkpoint.pt")} == before
+    with pytest.raises(RegressorError, match="other settings"):
+        train_regressor(tiny_collection.root, run, tiny(members=3), show_progress=False)

@@ -19,6 +19,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from mfpose.config import RegressorConfig
 from mfpose.io import save_stage_checkpoint, write_json
 from mfpose.regressor.predict import (
     CHECKPOINT_FORMAT,
@@ -63,9 +64,11 @@ def _fold_norm(position: nn.Module, norm, into) -> None:
     last.bias.copy_(((last.bias * std + mean - mean0) / std0).to(last.bias.dtype))
 
 
-def merge_regressors(runs: list[Path], out: Path) -> Path:
+def merge_regressors(runs: list[Path], out: Path, cfg: RegressorConfig | None = None) -> Path:
     """Write the Regressor of ``runs`` (two or more run folders) merged into one model to ``out``
-    (``checkpoint.pt``, ``config.json``); a :class:`RegressorError` names a run that cannot join."""
+    (``checkpoint.pt``, ``config.json``); a :class:`RegressorError` names a run that cannot join.
+    ``cfg``: the settings to record (``regress train --members``); default the first run's, with as
+    many ``heads`` as all runs have."""
     runs, out = [Path(r) for r in runs], Path(out)
     if len(runs) < 2:
         raise RegressorError("regress merge needs two or more Regressor runs")
@@ -80,11 +83,11 @@ def merge_regressors(runs: list[Path], out: Path) -> Path:
         raise RegressorError(f"{runs[0]}: its base was trained; only runs on one frozen pretrained base merge")
     base = first_model.base.state_dict()
     positions, orientations = [], []
-    for run, (model, cfg, norm, crop) in zip(runs, loaded):
+    for run, (model, its, norm, crop) in zip(runs, loaded):
         for name in SHARED_SETTINGS:
-            if getattr(cfg, name) != getattr(first_cfg, name):
+            if getattr(its, name) != getattr(first_cfg, name):
                 raise RegressorError(
-                    f"{run}: its {name} is {getattr(cfg, name)!r}, {runs[0]}'s {getattr(first_cfg, name)!r}; "
+                    f"{run}: its {name} is {getattr(its, name)!r}, {runs[0]}'s {getattr(first_cfg, name)!r}; "
                     "only Regressors of the same model and input merge"
                 )
         if _saved(run).get("image_size") != first_size:
@@ -97,7 +100,10 @@ def merge_regressors(runs: list[Path], out: Path) -> Path:
             _fold_norm(p, norm, first_norm)
             positions.append(p)
         orientations += _members(model.orientation)
-    cfg = dataclasses.replace(first_cfg, heads=len(positions))
+    if cfg is None:
+        cfg = dataclasses.replace(first_cfg, heads=len(positions), members=1)
+    elif cfg.heads * cfg.members != len(positions):
+        raise RegressorError(f"{out}: {cfg.heads} heads x {cfg.members} members, but the runs hold {len(positions)}")
     merged = build_model(cfg)
     merged.base.load_state_dict(base)
     for target, source in zip([*merged.position.members, *merged.orientation.members], [*positions, *orientations]):

@@ -103,10 +103,10 @@ def build_model(cfg: RegressorConfig) -> nn.Module:
             width=cfg.width,
             dropout=cfg.dropout,
             orientation_end=cfg.orientation_end,
-            heads=cfg.heads,
+            heads=cfg.heads * cfg.members,
         )
-    if cfg.heads != 1:
-        raise RegressorError("heads > 1 needs the vggsibs architecture")
+    if cfg.heads * cfg.members != 1:
+        raise RegressorError("heads or members > 1 need the vggsibs architecture")
     if cfg.architecture == "unified":
         return UnifiedRegressor(base, width=cfg.width, dropout=cfg.dropout)
     raise RegressorError(f"unknown architecture {cfg.architecture!r}; choose vggsibs or unified")

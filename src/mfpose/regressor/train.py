@@ -12,6 +12,7 @@ The run folder holds ``config.json`` (everything needed to repeat the run) and `
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -334,6 +335,27 @@ def _check_run_folder(run: Path, cfg: RegressorConfig) -> None:
             raise RegressorError(f"{run} holds a regressor trained with other settings; use a new run folder")
 
 
+def _train_members(data: Path, run: Path, cfg: RegressorConfig, rank: int, show_progress: bool) -> Path | None:
+    """``cfg.members`` runs trained apart in ``run/members/<k>`` (seed ``cfg.seed + k``: its own
+    initialisation, batches and augmented cache), each evaluated, then merged into ``run``; finished
+    members are kept when a run resumes."""
+    from mfpose.regressor.evaluate import evaluate_regressor
+    from mfpose.regressor.merge import merge_regressors
+
+    if cfg.architecture != "vggsibs" or not (cfg.pretrained or cfg.weights):
+        raise RegressorError("members > 1 need the vggsibs architecture on a frozen pretrained base")
+    folders = [run / "members" / str(k) for k in range(cfg.members)]
+    for k, folder in enumerate(folders):
+        member = dataclasses.replace(cfg, members=1, seed=cfg.seed + k)
+        if train_regressor(data, folder, member, show_progress) and not (folder / "metrics.json").is_file():
+            evaluate_regressor(folder, data)
+    if rank != 0:
+        return None
+    if not (run / "checkpoint.pt").is_file():
+        merge_regressors(folders, run, cfg)
+    return run
+
+
 def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: bool = True) -> Path | None:
     """Train (resuming from ``run/checkpoint.pt`` when present) to ``cfg.iterations`` steps.
 
@@ -346,6 +368,8 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
     ds = Dataset.load(data)
     splits = select_frames(ds, cfg)
     _check_run_folder(run, cfg)
+    if cfg.members > 1:
+        return _train_members(data, run, cfg, rank, show_progress)
     if rank == 0:
         write_json(
             run / "config.json", {**cfg.to_json(), "data": str(data), "image_size": list(ds.image_size)}
