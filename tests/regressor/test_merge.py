@@ -16,7 +16,7 @@ runner = CliRunner()
 
 
 def tiny(**kw):
-    return RegressorConfig.for_profile("tiny", objects="mug", threads=1, iterations=15, **kw)
+    return RegressorConfig.for_profile("tiny", objects="mug", threads=1, **{"iterations": 15, **kw})
 
 
 @pytest.fixture(scope="module")
@@ -77,7 +77,7 @@ def test_runs_that_cannot_share_one_model_are_refused_by_name(tiny_collection, m
     assert not (tmp_path / "x").exists()
 
 
-def test_merge_never_overwrites_a_regressor(members, tmp_path):
+def test_merge_never_overwrites_a_regressor_and_training_never_resumes_a_merged_one(tiny_collection, members, tmp_path):
     out = tmp_path / "out"
     merge_regressors([members["a"], members["b"]], out)
     before = (out / "checkpoint.pt").read_bytes()
@@ -86,6 +86,8 @@ def test_merge_never_overwrites_a_regressor(members, tmp_path):
     assert "Traceback" not in result.output
     assert (out / "checkpoint.pt").read_bytes() == before
     torch.load(out / "checkpoint.pt", weights_only=True)  # still a checkpoint
+    with pytest.raises(RegressorError, match="merged by `mfpose regress merge`"):  # its settings, but not resumable
+        train_regressor(tiny_collection.root, out, tiny(heads=2), show_progress=False)
 
 
 def test_members_are_the_runs_of_their_seeds_merged_and_resume_without_retraining(tiny_collection, members, tmp_path):
@@ -102,3 +104,9 @@ def test_members_are_the_runs_of_their_seeds_merged_and_resume_without_retrainin
     assert {p: p.stat().st_mtime_ns for p in run.rglob("checkpoint.pt")} == before
     with pytest.raises(RegressorError, match="other settings"):
         train_regressor(tiny_collection.root, run, tiny(members=3), show_progress=False)
+    # more iterations train the members on, and the run is merged again from them
+    poses = _predict(run, tiny_collection)
+    train_regressor(tiny_collection.root, run, tiny(members=2, iterations=20), show_progress=False)
+    assert json.loads((run / "config.json").read_text())["iterations"] == 20
+    assert torch.load(first / "checkpoint.pt", weights_only=True)["step"] == 20
+    assert not np.allclose(_predict(run, tiny_collection), poses)

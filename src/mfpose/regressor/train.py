@@ -330,9 +330,12 @@ def _check_run_folder(run: Path, cfg: RegressorConfig) -> None:
     """Refuse a run folder that holds a Regressor of other settings (more ``iterations`` resume it)."""
     saved = run / "config.json"
     if saved.is_file() and (run / "checkpoint.pt").is_file():
-        old = RegressorConfig.from_json(json.loads(saved.read_text()))
+        settings = json.loads(saved.read_text())
+        old = RegressorConfig.from_json(settings)
         if {**old.to_json(), "iterations": 0} != {**cfg.to_json(), "iterations": 0}:
             raise RegressorError(f"{run} holds a regressor trained with other settings; use a new run folder")
+        if "merged_from" in settings and cfg.members == 1:  # its optimiser is not one to resume
+            raise RegressorError(f"{run} holds Regressors merged by `mfpose regress merge`; train in a new run folder")
 
 
 def _train_members(data: Path, run: Path, cfg: RegressorConfig, rank: int, show_progress: bool) -> Path | None:
@@ -351,7 +354,10 @@ def _train_members(data: Path, run: Path, cfg: RegressorConfig, rank: int, show_
             evaluate_regressor(folder, data)
     if rank != 0:
         return None
-    if not (run / "checkpoint.pt").is_file():
+    merged = run / "checkpoint.pt"
+    if merged.is_file() and json.loads((run / "config.json").read_text()).get("iterations") != cfg.iterations:
+        merged.unlink()  # the members trained on (more iterations): merge them again
+    if not merged.is_file():
         merge_regressors(folders, run, cfg)
     return run
 
