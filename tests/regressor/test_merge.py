@@ -90,7 +90,7 @@ def test_merge_never_overwrites_a_regressor_and_training_never_resumes_a_merged_
         train_regressor(tiny_collection.root, out, tiny(heads=2), show_progress=False)
 
 
-def test_members_are_the_runs_of_their_seeds_merged_and_resume_without_retraining(tiny_collection, members, tmp_path):
+def test_members_are_their_seeds_runs_merged_and_grow_or_resume_without_retraining(tiny_collection, members, tmp_path):
     run = train_regressor(tiny_collection.root, tmp_path / "m2", tiny(members=2), show_progress=False)
     first = run / "members" / "0"
     assert json.loads((run / "members" / "1" / "config.json").read_text())["seed"] == 1
@@ -103,10 +103,16 @@ def test_members_are_the_runs_of_their_seeds_merged_and_resume_without_retrainin
     train_regressor(tiny_collection.root, run, tiny(members=2), show_progress=False)
     assert {p: p.stat().st_mtime_ns for p in run.rglob("checkpoint.pt")} == before
     with pytest.raises(RegressorError, match="other settings"):
-        train_regressor(tiny_collection.root, run, tiny(members=3), show_progress=False)
+        train_regressor(tiny_collection.root, run, tiny(members=2, seed=5), show_progress=False)
+    with pytest.raises(RegressorError, match="other settings"):  # a single run never becomes a merged one
+        train_regressor(tiny_collection.root, members["a"], tiny(members=2), show_progress=False)
+    # a third member joins: the first two are kept, and the run is their merge again
+    train_regressor(tiny_collection.root, run, tiny(members=3), show_progress=False)
+    assert all(p.stat().st_mtime_ns == t for p, t in before.items() if "members" in p.parts)
+    assert len(load_regressor(run)[0].orientation.members) == 3
     # more iterations train the members on, and the run is merged again from them
     poses = _predict(run, tiny_collection)
-    train_regressor(tiny_collection.root, run, tiny(members=2, iterations=20), show_progress=False)
+    train_regressor(tiny_collection.root, run, tiny(members=3, iterations=20), show_progress=False)
     assert json.loads((run / "config.json").read_text())["iterations"] == 20
     assert torch.load(first / "checkpoint.pt", weights_only=True)["step"] == 20
     assert not np.allclose(_predict(run, tiny_collection), poses)

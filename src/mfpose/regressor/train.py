@@ -332,7 +332,9 @@ def _check_run_folder(run: Path, cfg: RegressorConfig) -> None:
     if saved.is_file() and (run / "checkpoint.pt").is_file():
         settings = json.loads(saved.read_text())
         old = RegressorConfig.from_json(settings)
-        if {**old.to_json(), "iterations": 0} != {**cfg.to_json(), "iterations": 0}:
+        # more iterations train on; a run of members grows (or shrinks) by members of the next seeds
+        free = {"iterations": 0, **({"members": 0} if old.members > 1 and cfg.members > 1 else {})}
+        if {**old.to_json(), **free} != {**cfg.to_json(), **free}:
             raise RegressorError(f"{run} holds a regressor trained with other settings; use a new run folder")
         if "merged_from" in settings and cfg.members == 1:  # its optimiser is not one to resume
             raise RegressorError(f"{run} holds Regressors merged by `mfpose regress merge`; train in a new run folder")
@@ -355,8 +357,10 @@ def _train_members(data: Path, run: Path, cfg: RegressorConfig, rank: int, show_
     if rank != 0:
         return None
     merged = run / "checkpoint.pt"
-    if merged.is_file() and json.loads((run / "config.json").read_text()).get("iterations") != cfg.iterations:
-        merged.unlink()  # the members trained on (more iterations): merge them again
+    if merged.is_file():
+        saved = json.loads((run / "config.json").read_text())
+        if (saved.get("iterations"), saved.get("members")) != (cfg.iterations, cfg.members):
+            merged.unlink()  # the members trained on, or others join: merge them again
     if not merged.is_file():
         merge_regressors(folders, run, cfg)
     return run
