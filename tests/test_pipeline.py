@@ -236,7 +236,7 @@ def test_rendered_views_train_the_regressor_on_renders_of_the_model(tiny_collect
         tiny(rendered_views=4, input="baseline")
 
 
-def test_an_ensemble_regressor_through_the_pipeline_and_stamps_that_survive_the_new_field(
+def test_ensemble_regressors_through_the_pipeline_and_stamps_that_survive_the_new_fields(
     tiny_collection, first_run, tmp_path
 ):
     from mfpose.pipeline import Stage, stage_stamp
@@ -255,3 +255,11 @@ def test_an_ensemble_regressor_through_the_pipeline_and_stamps_that_survive_the_
     before = {"iterations": 10, "seed": 0}
     assert stage_stamp(stage({**before, "heads": 1}), [], "d") == stage_stamp(stage(before), [], "d")
     assert stage_stamp(stage({**before, "heads": 2}), [], "d") != stage_stamp(stage(before), [], "d")
+    assert stage_stamp(stage({**before, "members": 1}), [], "d") == stage_stamp(stage(before), [], "d")
+    # members trained apart, merged in the regress stage
+    members = tmp_path / "members"
+    shutil.copytree(run, members)
+    r = run_pipeline(tiny_collection.root, members, tiny(regressor={"threads": 1, "members": 2}), show_progress=False)
+    assert statuses(r)["regress"] == "ran" and (members / "regressor" / "members" / "1" / "metrics.json").is_file()
+    assert len(load_regressor(members / "regressor")[0].orientation.members) == 2
+    assert r.metrics["splits"]["test"]["n"] > 0
