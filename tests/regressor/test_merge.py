@@ -32,9 +32,9 @@ def members(tiny_collection, tmp_path_factory):
     return {k: train_regressor(tiny_collection.root, root / k, cfg, show_progress=False) for k, cfg in runs.items()}
 
 
-def _predict(run, ds):
+def _predict(run, ds, splits=("test", "test2")):
     model, cfg, norm, cropper = load_regressor(run)
-    frames = ds.select(("test", "test2"), ["mug"])
+    frames = ds.select(splits, ["mug"])
     images = load_float_images(image_paths(ds, frames, cfg), ds.image_size, input_size(ds, cfg))
     return predict_poses(model, norm, images, cropper, [f.object for f in frames])
 
@@ -65,7 +65,7 @@ def test_merge_takes_every_head_of_an_ensemble_and_the_tracker_runs_it(tiny_coll
     frame = tiny_collection.select("test2", ["mug"])[0]
     image = read_image_checked(tiny_collection.image_path(frame))
     pose = Tracker.load(out, data=tiny_collection.root).update(image).raw_pose
-    assert np.abs(pose - _predict(out, tiny_collection)[len(tiny_collection.select("test", ["mug"]))]).max() < 1e-4
+    assert np.abs(pose - _predict(out, tiny_collection, ("test2",))[0]).max() < 1e-4
 
 
 def test_runs_that_cannot_share_one_model_are_refused_by_name(tiny_collection, members, tmp_path):

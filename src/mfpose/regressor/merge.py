@@ -75,24 +75,25 @@ def merge_regressors(runs: list[Path], out: Path, cfg: RegressorConfig | None = 
     if (out / "checkpoint.pt").exists():
         raise RegressorError(f"{out} already holds a Regressor; merge into a new folder")
     loaded = [load_regressor(r) for r in runs]
+    saved = [_saved(r) for r in runs]
     first_model, first_cfg, first_norm, first_crop = loaded[0]
-    first_size = _saved(runs[0]).get("image_size")
+    first_size, first_crop_json = saved[0].get("image_size"), _crop_json(first_crop)
     if first_cfg.architecture != "vggsibs":
         raise RegressorError(f"{runs[0]}: only vggsibs Regressors merge (this one is {first_cfg.architecture})")
     if not (first_cfg.pretrained or first_cfg.weights):
         raise RegressorError(f"{runs[0]}: its base was trained; only runs on one frozen pretrained base merge")
     base = first_model.base.state_dict()
     positions, orientations = [], []
-    for run, (model, its, norm, crop) in zip(runs, loaded):
+    for run, (model, its, norm, crop), settings in zip(runs, loaded, saved):
         for name in SHARED_SETTINGS:
             if getattr(its, name) != getattr(first_cfg, name):
                 raise RegressorError(
                     f"{run}: its {name} is {getattr(its, name)!r}, {runs[0]}'s {getattr(first_cfg, name)!r}; "
                     "only Regressors of the same model and input merge"
                 )
-        if _saved(run).get("image_size") != first_size:
-            raise RegressorError(f"{run}: its images are {_saved(run).get('image_size')}, {runs[0]}'s {first_size}")
-        if (crop is None) != (first_crop is None) or (crop is not None and crop.to_json() != first_crop.to_json()):
+        if settings.get("image_size") != first_size:
+            raise RegressorError(f"{run}: its images are {settings.get('image_size')}, {runs[0]}'s {first_size}")
+        if _crop_json(crop) != first_crop_json:
             raise RegressorError(f"{run}: its crop (camera, object origins) differs from {runs[0]}'s")
         if any(not torch.equal(v, base[k]) for k, v in model.base.state_dict().items()):
             raise RegressorError(f"{run}: its base's weights differ from {runs[0]}'s")
@@ -123,11 +124,15 @@ def merge_regressors(runs: list[Path], out: Path, cfg: RegressorConfig | None = 
         True,
         position_mean=first_norm[0],
         position_std=first_norm[1],
-        crop=None if first_crop is None else first_crop.to_json(),
+        crop=first_crop_json,
     )
-    saved = {k: v for k, v in _saved(runs[0]).items() if k in ("data", "image_size")}
-    write_json(out / "config.json", {**cfg.to_json(), **saved, "merged_from": [str(r) for r in runs]})
+    where = {k: v for k, v in saved[0].items() if k in ("data", "image_size")}
+    write_json(out / "config.json", {**cfg.to_json(), **where, "merged_from": [str(r) for r in runs]})
     return out
+
+
+def _crop_json(cropper) -> dict | None:
+    return None if cropper is None else cropper.to_json()
 
 
 def _saved(run: Path) -> dict:

@@ -375,11 +375,11 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
     torch.set_num_threads(cfg.threads)
     rank, world = _dist()
     run = Path(run)
+    _check_run_folder(run, cfg)
+    if cfg.members > 1:  # each member loads the dataset itself
+        return _train_members(data, run, cfg, rank, show_progress)
     ds = Dataset.load(data)
     splits = select_frames(ds, cfg)
-    _check_run_folder(run, cfg)
-    if cfg.members > 1:
-        return _train_members(data, run, cfg, rank, show_progress)
     if rank == 0:
         write_json(
             run / "config.json", {**cfg.to_json(), "data": str(data), "image_size": list(ds.image_size)}
