@@ -9,12 +9,14 @@ from typer.testing import CliRunner
 import mfpose
 import mfpose.regressor.train
 from mfpose.cli import app
-from mfpose.config import PipelineConfig
-from mfpose.pipeline import PipelineError, load_pipeline_config, run_pipeline
+from mfpose.config import PipelineConfig, read_config_file
+from mfpose.pipeline import PipelineError, load_pipeline_config, plan, run_pipeline
 
 torch.set_num_threads(1)
 runner = CliRunner()
 STAGES = ["label", "segment", "regress", "evaluate"]
+BENCHMARK_CONFIGS = sorted((Path(__file__).parents[1] / "benchmarks").glob("*.toml"))
+assert BENCHMARK_CONFIGS, "benchmarks/*.toml not found"  # an empty parametrisation would skip, not fail
 
 
 def tiny(**kw) -> PipelineConfig:
@@ -118,6 +120,16 @@ def test_config_file_and_flags(tiny_collection, tmp_path):
         load_pipeline_config(toml)
     with pytest.raises(PipelineError, match="--object"):
         run_pipeline(tiny_collection.root, tmp_path / "r3", PipelineConfig(profile="tiny"), show_progress=False)
+
+
+@pytest.mark.parametrize("toml", BENCHMARK_CONFIGS, ids=lambda p: p.name)
+def test_every_shipped_benchmark_config_resolves_into_valid_stage_configs(tiny_collection, tmp_path, toml):
+    """The configs RESULTS' commands run: a misspelt setting or value would only show an hour into a run."""
+    cfg = load_pipeline_config(toml, object="mug", refine=True)
+    stages = plan(tiny_collection.root, tmp_path / "run", cfg, tmp_path / "shared", show_progress=False)
+    assert {"label", "segment", "model", "regress", "refine", "evaluate"} <= {s.name for s in stages}
+    regress = next(s for s in stages if s.name == "regress").config
+    assert all(regress[k] == v for k, v in read_config_file(toml).get("regressor", {}).items())
 
 
 def test_paste_backgrounds_trains_on_pasted_objects_and_runs_on_raw_images(tiny_collection, first_run, tmp_path):
