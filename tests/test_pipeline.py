@@ -122,6 +122,16 @@ def test_config_file_and_flags(tiny_collection, tmp_path):
         run_pipeline(tiny_collection.root, tmp_path / "r3", PipelineConfig(profile="tiny"), show_progress=False)
 
 
+def test_a_stage_never_clears_outputs_no_pipeline_made(tiny_collection, tmp_path):
+    run = tmp_path / "run"
+    mine = run / "regressor" / "checkpoint.pt"  # e.g. a Regressor trained by hand, put where the stage writes
+    mine.parent.mkdir(parents=True)
+    mine.write_text("mine")
+    with pytest.raises(PipelineError, match=r"regressor was not made by a pipeline .*stages/regress.json"):
+        run_pipeline(tiny_collection.root, run, tiny(input="baseline"), show_progress=False)
+    assert mine.read_text() == "mine"
+
+
 @pytest.mark.parametrize("toml", BENCHMARK_CONFIGS, ids=lambda p: p.name)
 def test_every_shipped_benchmark_config_resolves_into_valid_stage_configs(tiny_collection, tmp_path, toml):
     """The configs RESULTS' commands run: a misspelt setting or value would only show an hour into a run."""

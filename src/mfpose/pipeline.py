@@ -523,6 +523,13 @@ def run_stage(stage: Stage, stamp: str) -> tuple[str, float]:
         if record and record.get("stamp") == stamp and record.get("done"):
             return "skipped", 0.0
         resumed = bool(record and record.get("stamp") == stamp)
+        if record is None:  # outputs without a record were not made by a pipeline: never clear them
+            found = next((p for pattern in stage.outputs for p in sorted(stage.folder.glob(pattern))), None)
+            if found is not None:
+                raise PipelineError(
+                    f"{found} was not made by a pipeline (there is no {record_path}); "
+                    "move it away or use another run folder"
+                )
         if not resumed:
             _clear(stage)
         write_json(record_path, {"stage": stage.name, "stamp": stamp, "done": False, "config": stage.config})
