@@ -504,11 +504,15 @@ def _record_path(stage: Stage) -> Path:
     return stage.folder / "stages" / f"{stage.name}.json"
 
 
+def _outputs(stage: Stage) -> list[Path]:
+    """The files and folders of ``stage.folder`` that match the stage's output patterns."""
+    return [p for pattern in stage.outputs for p in sorted(stage.folder.glob(pattern))]
+
+
 def _clear(stage: Stage) -> None:
     """Remove a stage's outputs and its keys of ``folder/metrics.json`` (its stamp changed)."""
-    for pattern in stage.outputs:
-        for p in stage.folder.glob(pattern):
-            shutil.rmtree(p) if p.is_dir() else p.unlink()
+    for p in _outputs(stage):
+        shutil.rmtree(p) if p.is_dir() else p.unlink()
     metrics = stage.folder / "metrics.json"
     if stage.metrics and metrics.is_file():
         m = read_json_object(metrics, PipelineError)
@@ -524,10 +528,10 @@ def run_stage(stage: Stage, stamp: str) -> tuple[str, float]:
             return "skipped", 0.0
         resumed = bool(record and record.get("stamp") == stamp)
         if record is None:  # outputs without a record were not made by a pipeline: never clear them
-            found = next((p for pattern in stage.outputs for p in sorted(stage.folder.glob(pattern))), None)
-            if found is not None:
+            found = _outputs(stage)
+            if found:
                 raise PipelineError(
-                    f"{found} was not made by a pipeline (there is no {record_path}); "
+                    f"{found[0]} was not made by a pipeline (there is no {record_path}); "
                     "move it away or use another run folder"
                 )
         if not resumed:
