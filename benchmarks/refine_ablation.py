@@ -123,13 +123,14 @@ def main() -> None:
     ap.add_argument("--colour-weight", type=float, default=2.0)
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--only", default=None, help="variant names separated by semicolons")
+    ap.add_argument("--model", type=Path, default=None, help="an object model folder instead of the run's")
     args = ap.parse_args()
     torch.set_num_threads(2)
     ds = Dataset.load(args.data)
     cached, tracker = cache(ds, args.run, args.splits.split(","))
     from mfpose.runs import stage_folder
 
-    folder = stage_folder(args.run) / "model"
+    folder = args.model or stage_folder(args.run) / "model"
     base = RefineConfig()
     refiner = lambda cfg: Refiner.load(folder, cfg)  # noqa: E731
     variants = {

@@ -19,6 +19,7 @@ from mfpose.config import (
     CollectConfig,
     LabelerConfig,
     Loss,
+    MaskSource,
     OrientationInit,
     PipelineConfig,
     PipelineProfile,
@@ -1534,7 +1535,12 @@ def model_build_cmd(
     run: Path = typer.Argument(..., help="A Labeler run (RUN/masks/) or a pipeline run; the model goes to RUN/model/."),
     out: Path | None = typer.Option(None, help="Folder of the model (default RUN/model)."),
     masks: Path | None = typer.Option(
-        None, help="A folder of <image path>.png masks instead of the Labeler's (a real dataset's own)."
+        None, help="A folder of <image path>.png masks instead of the run's (a real dataset's own)."
+    ),
+    mask_source: MaskSource | None = typer.Option(
+        None,
+        help="Whose masks carve: segmenter (the run's Segmenter's predictions), labeler (RUN/masks), or auto "
+        "(the Segmenter's when the run has one; default).",
     ),
     object_name: str | None = typer.Option(
         None, "--object", help="The object (default: the run's Labeler's, or the dataset's only one)."
@@ -1559,7 +1565,13 @@ def model_build_cmd(
 
     try:
         cfg = ModelConfig.for_profile(
-            profile, object=object_name, voxel_mm=voxel_mm, vote=vote, min_views=min_views, max_views=max_views
+            profile,
+            object=object_name,
+            voxel_mm=voxel_mm,
+            vote=vote,
+            min_views=min_views,
+            max_views=max_views,
+            mask_source=mask_source,
         )
         with writing(run):
             card = build_object_model(data, run, cfg, out=out, masks=masks, log=_log, calibrate=silhouette_scale)

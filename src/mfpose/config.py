@@ -48,6 +48,7 @@ RegressorInput = Literal["raw", "segmented"]
 Architecture = Literal["vggsibs", "unified"]
 RotationHead = Literal["quat", "6d", "9d"]
 OrientationInit = Literal["mean", "random"]
+MaskSource = Literal["auto", "segmenter", "labeler"]
 RegressorSplit = Literal["thesis", "positions"]
 CamClass = Literal["top", "label"]
 CamVersus = Literal["auto", "none", "noclass"]
@@ -709,13 +710,15 @@ class SegmenterConfig(_Settings):
 class ModelConfig(_Settings):
     """Settings of ``mfpose model build``: the self-built object model (a voted visual hull).
 
-    The Labeler's masks of the ``object``'s frames in ``splits`` and their poses carve a grid of
+    The masks of the ``object``'s frames in ``splits`` and their poses carve a grid of
     ``voxel_mm`` cubes: a voxel is the object's when at least ``vote`` of the views that see it (and at
     least ``min_views`` do) have it inside their mask. The first pass searches the cube of half side
     ``search_half_extent_m`` around the object's frame origin. ``max_views`` spreads that many views
     evenly over the frames (all when fewer); they are also indexed for retrieval
-    (:mod:`mfpose.model.retrieval`, crops of ``retrieval_size`` pixels). Profiles: ``tiny`` (tests),
-    ``cpu``, ``thesis`` (the same).
+    (:mod:`mfpose.model.retrieval`, crops of ``retrieval_size`` pixels). ``mask_source``: whose masks
+    carve: ``segmenter`` (the run's Segmenter's predictions on the frames), ``labeler`` (its training
+    labels), ``auto`` (the Segmenter's when the run has one). Profiles: ``tiny`` (tests; the Labeler's
+    masks), ``cpu``, ``thesis`` (the same).
     """
 
     profile: Profile = "cpu"
@@ -729,13 +732,18 @@ class ModelConfig(_Settings):
     search_half_extent_m: Positive = 0.25
     max_views: Count = 400
     retrieval_size: Count = 96  # side (px) of the views' segmented crops that index them for retrieval
+    # the Labeler's masks drop a mug's thin handle in a tenth of the views, so a 0.95 vote carves it away; the
+    # Segmenter, trained on all of them, keeps it (benchmarks/RESULTS.md, issue 13: "the handle")
+    mask_source: MaskSource = "auto"
 
     KIND = "model"
 
     @classmethod
     def for_profile(cls, name: str, **overrides) -> ModelConfig:
         """The named size profile (``tiny``, ``cpu``, ``thesis``) with ``overrides`` (``None`` ignored)."""
-        profiles = {"tiny": dict(voxel_mm=5.0, min_views=3, max_views=60), "cpu": dict(), "thesis": dict()}
+        # tiny: the Labeler's masks, as a tests-sized Segmenter does not segment 48x85 images (IoU 0.03)
+        tiny = dict(voxel_mm=5.0, min_views=3, max_views=60, mask_source="labeler")
+        profiles = {"tiny": tiny, "cpu": dict(), "thesis": dict()}
         return cls._profile(name, profiles, overrides)
 
 

@@ -401,7 +401,7 @@ def plan(data: Path, run: Path, cfg: PipelineConfig, shared: Path, show_progress
                 "model",
                 group,
                 mcfg.to_json(),
-                ("label",),
+                ("label", "segment"),  # carved from the Segmenter's masks (ModelConfig.mask_source)
                 ("model",),
                 ("model",),
                 lambda: _build_model(data, group, mcfg),

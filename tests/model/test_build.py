@@ -52,6 +52,36 @@ def test_the_simulators_masks_are_refused_and_bad_masks_named(tiny_collection, t
     assert r.exit_code == 1 and f"{victim}: mask is 5x7" in " ".join(r.output.split()), r.output
 
 
+def test_the_model_is_carved_from_the_runs_segmenter_when_it_has_one(
+    object_runs, copy_run, tiny_collection, monkeypatch
+):
+    from mfpose.data.dataset import read_image_checked
+    from mfpose.data.ground_truth import load_gt_mask
+    from mfpose.segmenter.predict import Segmenter
+
+    ds, run = tiny_collection, copy_run(object_runs["mug"], "mug")
+    shutil.rmtree(run / "masks")  # so that only the Segmenter can have carved it
+    # a tests-sized Segmenter does not segment 48x85 images: its predictions are the simulator's masks
+    truth = {
+        read_image_checked(ds.image_path(f), ds.image_size).tobytes(): load_gt_mask(ds.root, f).astype(np.uint8)
+        for f in ds.select(["train", "val"], ["mug"])
+    }
+    monkeypatch.setattr(Segmenter, "predict", lambda self, images: np.stack([truth[i.tobytes()] for i in images]))
+    build = ["model", "build", str(ds.root), str(run), "--object", "mug", "--profile", "tiny"]
+    r = runner.invoke(app, [*build, "--mask-source", "labeler"])  # the tiny profile's default
+    assert r.exit_code == 1 and "no masks here" in r.output, r.output
+    r = runner.invoke(app, [*build, "--mask-source", "auto"])
+    assert r.exit_code == 0, r.output
+    model = ObjectModel.load(run / "model")
+    assert model.card["mask_source"] == "segmenter" and model.card["views"] > 3
+    assert json.loads((run / "metrics.json").read_text())["model"]["evaluation"]["model_to_mesh_mm"] < 15
+    labeler_only = _labeler_run(ds, tmp_path=run.parent / "labeler_only")
+    r = runner.invoke(app, [*build[:3], str(labeler_only), *build[4:], "--mask-source", "segmenter"])
+    assert r.exit_code == 1 and "no Segmenter here" in r.output and "Traceback" not in r.output, r.output
+    r = runner.invoke(app, [*build[:3], str(labeler_only), *build[4:], "--mask-source", "auto"])
+    assert r.exit_code == 0 and ObjectModel.load(labeler_only / "model").card["mask_source"] == "labeler", r.output
+
+
 LMO = Path(__file__).resolve().parents[3] / "shared" / "data" / "lmo-sample"
 if not LMO.is_dir():
     LMO = Path("/work/shared/data/lmo-sample")

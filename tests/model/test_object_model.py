@@ -4,7 +4,9 @@ import numpy as np
 import pytest
 
 from mfpose.config import ModelConfig
-from mfpose.model import ModelError, ObjectModel
+from mfpose.model import ModelError, ObjectModel, View
+from mfpose.model.carve import carve
+from mfpose.model.figure import look_at
 
 
 def _cfg(**kw) -> ModelConfig:
@@ -73,3 +75,21 @@ def test_no_agreeing_masks_is_one_sentence(box):
         view.mask[:] = False
     with pytest.raises(ModelError, match="masks"):
         ObjectModel.build(views, _cfg())
+
+
+def test_a_thin_part_that_no_coarse_voxel_lands_on_is_kept(box):
+    """A 6 mm rod sticking 4 cm out of the box (a mug's handle): the coarse pass's 1 cm voxels rarely land in
+    it, yet the fine pass must see all of it."""
+    rng = np.random.default_rng(0)
+    rod = (np.array([0.05, 0.0, 0.0]), np.array([0.02, 0.003, 0.003]))
+    views = []
+    for _ in range(40):
+        az, el = rng.uniform(0, 2 * np.pi), rng.uniform(-0.9, 0.9)
+        pose = look_at(0.4 * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)]))
+        mask, image = box.render(pose, [(np.zeros(3), box.HALF), rod])
+        views.append(View(box.K, pose, mask, image))
+    grid, field = carve(views, voxel=0.002, threshold=0.95, min_views=10, search_half_extent=0.25)
+    kept = grid.centres()[field.reshape(-1) >= 0.95]
+    assert kept[:, 0].max() > 0.066  # the rod's tip (0.07), not the edge of a box the coarse pass drew short
+    beyond = kept[kept[:, 0] > box.HALF[0] + 0.01]
+    assert np.abs(beyond[:, 1:]).max() < 0.007  # and beyond the box, only the 6 mm rod (its hull a little wider)

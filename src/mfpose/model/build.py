@@ -1,4 +1,5 @@
-"""``mfpose model build DATA RUN``: the object model from a dataset's posed frames and the Labeler's masks."""
+"""``mfpose model build DATA RUN``: the object model from a dataset's posed frames and masks (the Segmenter's,
+the Labeler's, or a folder's)."""
 
 from __future__ import annotations
 
@@ -38,20 +39,43 @@ def run_object(run: Path) -> str | None:
 
 
 def dataset_views(
-    ds: Dataset, frames: list[Frame], mask_of: Callable[[Frame], Path], images: bool = True
+    ds: Dataset, frames: list[Frame], mask_of: Callable[[Frame, np.ndarray], np.ndarray | None], images: bool = True
 ) -> tuple[list[View], int]:
-    """The posed, masked views of ``frames`` and how many had no mask (skipped)."""
+    """The posed, masked views of ``frames`` and how many had no mask (skipped): ``mask_of(frame, image)``
+    gives a frame's mask (H, W) bool, or None."""
     views, missing = [], 0
     for frame in frames:
-        pose, path = label_in_camera(ds, frame), mask_of(frame)
+        pose = label_in_camera(ds, frame)
         if pose is None:
             continue
-        if not path.is_file():
+        image = read_image_checked(ds.image_path(frame), ds.image_size)
+        mask = mask_of(frame, image)
+        if mask is None:
             missing += 1
             continue
-        image = read_image_checked(ds.image_path(frame), ds.image_size) if images else None
-        views.append(View(np.asarray(ds.K, np.float64), pose, read_mask(path, ds.image_size, ModelError), image))
+        views.append(View(np.asarray(ds.K, np.float64), pose, mask, image if images else None))
     return views, missing
+
+
+def folder_masks(ds: Dataset, folder: Path) -> Callable[[Frame, np.ndarray], np.ndarray | None]:
+    """Masks read from ``folder`` (:func:`mask_in`), None where a frame has none."""
+
+    def mask_of(frame: Frame, image: np.ndarray) -> np.ndarray | None:
+        path = mask_in(folder, frame)
+        return read_mask(path, ds.image_size, ModelError) if path.is_file() else None
+
+    return mask_of
+
+
+def segmenter_masks(run: Path, name: str) -> Callable[[Frame, np.ndarray], np.ndarray]:
+    """The masks of ``name`` that the run's Segmenter predicts on each image."""
+    from mfpose.segmenter.predict import Segmenter
+
+    segmenter = Segmenter.load(run)
+    if name not in segmenter.classes:
+        raise ModelError(f"{run / 'segmenter'}: the Segmenter does not know {name!r} ({', '.join(segmenter.classes)})")
+    index = list(segmenter.classes).index(name)
+    return lambda frame, image: segmenter.predict(image[None])[0] == index
 
 
 def mask_in(folder: Path, frame: Frame) -> Path:
@@ -83,9 +107,11 @@ def build_object_model(
     """Build, save and evaluate (against the simulator's object or a stored CAD model) the model of one
     object; returns the card.
 
-    ``masks``: a folder of ``<image path>.png`` masks instead of the Labeler's (a real dataset's own, e.g.
-    an imported BOP dataset's ``gt_masks/``); a simulated dataset's ``gt_masks/`` is refused (the
-    simulator's truth is for evaluation only). ``out``: default ``RUN/model``. ``calibrate(model, views)``
+    The masks are ``cfg.mask_source``'s: ``segmenter`` (what the run's Segmenter predicts on the frames),
+    ``labeler`` (``RUN/masks``), or ``auto`` (the Segmenter's when the run has one). ``masks``: a folder of
+    ``<image path>.png`` masks instead (a real dataset's own, e.g. an imported BOP dataset's ``gt_masks/``);
+    a simulated dataset's ``gt_masks/`` is refused (the simulator's truth is for evaluation only).
+    ``out``: default ``RUN/model``. ``calibrate(model, views)``
     may add to the model's card before it is saved (the refiner's scale, :mod:`mfpose.refine.calibrate`).
     """
     ds = Dataset.load(data)
@@ -93,19 +119,14 @@ def build_object_model(
     out = Path(out) if out is not None else run / "model"
     if ds.K is None:
         raise ModelError(f"{ds.root / 'dataset.json'}: no camera matrix K; the model needs the images' intrinsics")
-    folder = Path(masks) if masks is not None else labeler_masks(run)
-    if ds.info.get("source") == "sim" and folder.resolve() == (ds.root / "gt_masks").resolve():
-        raise ModelError(
-            f"{folder}: the simulator's ground-truth masks are for evaluation only; build from a Labeler run"
-        )
-    if not folder.is_dir():
-        raise ModelError(f"{folder}: no masks here; give a Labeler run (mfpose label run) or --masks DIR")
+    source, folder = _mask_source(ds, run, cfg, masks)
     objects = [c for c in ds.classes if c != NOCLASS]
     name = cfg.object or run_object(run) or (objects[0] if len(objects) == 1 else None)
     if name not in objects:
         raise ModelError(f"{ds.root}: object {name!r} is not in the dataset ({', '.join(objects)}); give --object")
+    mask_of = segmenter_masks(folder.parent, name) if source == "segmenter" else folder_masks(ds, folder)
     frames = spread([f for f in ds.select(cfg.splits, [name]) if f.pose is not None], cfg.max_views)
-    views, missing = dataset_views(ds, frames, lambda f: mask_in(folder, f))
+    views, missing = dataset_views(ds, frames, mask_of)
     if len(views) < cfg.min_views:
         raise ModelError(
             f"{folder}: {len(views)} of {len(frames)} {name} frames of {', '.join(cfg.splits)} have a mask "
@@ -114,7 +135,9 @@ def build_object_model(
     model = ObjectModel.build(views, cfg, log)
     if calibrate is not None:
         calibrate(model, views)
-    model.card.update(object=name, masks=str(folder), frames_without_mask=missing, data=str(ds.root.resolve()))
+    model.card.update(
+        object=name, masks=str(folder), mask_source=source, frames_without_mask=missing, data=str(ds.root.resolve())
+    )
     truth = reference(ds, name)
     if truth is not None:
         kind = "sim" if ds.info.get("source") == "sim" else "cad"
@@ -136,3 +159,26 @@ def build_object_model(
         },
     )
     return model.card
+
+
+def _mask_source(ds: Dataset, run: Path, cfg: ModelConfig, masks: Path | str | None) -> tuple[str, Path]:
+    """``(source, folder)``: whose masks carve the model (``segmenter``, ``labeler`` or a given ``folder``)
+    and where they are (the Segmenter's run folder, or the masks')."""
+    from mfpose.runs import stage_folder
+
+    if masks is None and cfg.mask_source != "labeler":
+        group = stage_folder(run)
+        if (group / "segmenter" / "checkpoint.pt").is_file():
+            return "segmenter", group / "segmenter"
+        if cfg.mask_source == "segmenter":
+            raise ModelError(
+                f"{group / 'segmenter'}: no Segmenter here (mfpose segment train); use --mask-source labeler"
+            )
+    folder = Path(masks) if masks is not None else labeler_masks(run)
+    if ds.info.get("source") == "sim" and folder.resolve() == (ds.root / "gt_masks").resolve():
+        raise ModelError(
+            f"{folder}: the simulator's ground-truth masks are for evaluation only; build from a Labeler run"
+        )
+    if not folder.is_dir():
+        raise ModelError(f"{folder}: no masks here; give a Labeler run (mfpose label run) or --masks DIR")
+    return ("folder" if masks is not None else "labeler"), folder

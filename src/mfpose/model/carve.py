@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from mfpose.geometry import quat_to_matrix
@@ -61,15 +62,23 @@ class VoxelGrid:
         return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
 
 
-def vote(points: np.ndarray, views: list[View]) -> tuple[np.ndarray, np.ndarray]:
+def vote(points: np.ndarray, views: list[View], reach: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """``(fraction, seen)`` per point (N,): the share of the views seeing it whose mask covers it, and
-    how many views see it."""
+    how many views see it. With ``reach`` (m) > 0 a mask covers a point that lies within ``reach`` of a
+    point it covers (to the pixel: the mask's distance, in pixels, against ``reach`` projected at the
+    point's depth)."""
     covered = np.zeros(len(points), np.int32)
     seen = np.zeros(len(points), np.int32)
     for view in views:
-        u, v, _, inside = view.project(points)
+        u, v, z, inside = view.project(points)
         seen += inside
-        covered[inside] += view.mask[v[inside], u[inside]]
+        if reach > 0:
+            outside = (~view.mask).astype(np.uint8)
+            distance = cv2.distanceTransform(outside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+            within = max(view.K[0, 0], view.K[1, 1]) * reach / z[inside] + 2  # +2: both ends' pixel rounding
+            covered[inside] += distance[v[inside], u[inside]] <= within
+        else:
+            covered[inside] += view.mask[v[inside], u[inside]]
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(seen > 0, covered / np.maximum(seen, 1), 0.0), seen
 
@@ -86,7 +95,9 @@ def carve(
     of ``grid.shape`` in [0, 1] (0 where fewer than ``min_views`` views see a voxel).
 
     A coarse pass over the cube of half side ``search_half_extent`` around the frame's origin finds the
-    object (the voxels voting at least ``threshold``); the fine pass covers that box and a margin.
+    object; the fine pass covers that box and a margin. The coarse pass votes on the masks grown by a
+    coarse voxel's reach in each view, so that it keeps every coarse voxel holding a point the fine pass
+    can keep: a thin part (a mug's handle) that no coarse centre lands on is not cut off by the box.
 
     >>> import numpy as np
     >>> K = np.array([[200.0, 0, 64], [0, 200.0, 64], [0, 0, 1]])
@@ -102,7 +113,7 @@ def carve(
     step = 2 * search_half_extent / coarse_voxels
     coarse = VoxelGrid.around(np.full(3, -search_half_extent), np.full(3, search_half_extent), step)
     centres = coarse.centres()
-    fraction, seen = vote(centres, views)
+    fraction, seen = vote(centres, views, reach=step * np.sqrt(3) / 2)
     kept = centres[(fraction >= threshold) & (seen >= min_views)]
     if not len(kept):
         raise ValueError(
