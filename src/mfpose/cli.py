@@ -1540,7 +1540,7 @@ def model_build_cmd(
     mask_source: MaskSource | None = typer.Option(
         None,
         help="Whose masks carve: segmenter (the run's Segmenter's predictions), labeler (RUN/masks), or auto "
-        "(the Segmenter's when the run has one; default).",
+        "(the Segmenter's when the run has one, unless the posed Labeler made the masks; default).",
     ),
     object_name: str | None = typer.Option(
         None, "--object", help="The object (default: the run's Labeler's, or the dataset's only one)."

@@ -717,8 +717,9 @@ class ModelConfig(_Settings):
     evenly over the frames (all when fewer); they are also indexed for retrieval
     (:mod:`mfpose.model.retrieval`, crops of ``retrieval_size`` pixels). ``mask_source``: whose masks
     carve: ``segmenter`` (the run's Segmenter's predictions on the frames), ``labeler`` (its training
-    labels), ``auto`` (the Segmenter's when the run has one). Profiles: ``tiny`` (tests; the Labeler's
-    masks), ``cpu``, ``thesis`` (the same).
+    labels), ``auto`` (the Segmenter's when the run has one, except after the posed Labeler, whose masks
+    are a hull's projections or the dataset's own). Profiles: ``tiny`` (tests; the Labeler's masks),
+    ``cpu``, ``thesis`` (the same).
     """
 
     profile: Profile = "cpu"

@@ -75,6 +75,10 @@ def test_the_model_is_carved_from_the_runs_segmenter_when_it_has_one(
     model = ObjectModel.load(run / "model")
     assert model.card["mask_source"] == "segmenter" and model.card["views"] > 3
     assert json.loads((run / "metrics.json").read_text())["model"]["evaluation"]["model_to_mesh_mm"] < 15
+    (run / "labeler").mkdir()  # the posed Labeler's masks (a hull's projections) are kept by auto
+    (run / "labeler" / "label_log.json").write_text(json.dumps({"method": "posed carving"}))
+    r = runner.invoke(app, [*build, "--mask-source", "auto"])
+    assert r.exit_code == 1 and "no masks here" in r.output, r.output
     labeler_only = _labeler_run(ds, tmp_path=run.parent / "labeler_only")
     r = runner.invoke(app, [*build[:3], str(labeler_only), *build[4:], "--mask-source", "segmenter"])
     assert r.exit_code == 1 and "no Segmenter here" in r.output and "Traceback" not in r.output, r.output

@@ -168,12 +168,13 @@ def _mask_source(ds: Dataset, run: Path, cfg: ModelConfig, masks: Path | str | N
 
     if masks is None and cfg.mask_source != "labeler":
         group = stage_folder(run)
-        if (group / "segmenter" / "checkpoint.pt").is_file():
-            return "segmenter", group / "segmenter"
-        if cfg.mask_source == "segmenter":
+        segmenter = (group / "segmenter" / "checkpoint.pt").is_file()
+        if cfg.mask_source == "segmenter" and not segmenter:
             raise ModelError(
                 f"{group / 'segmenter'}: no Segmenter here (mfpose segment train); use --mask-source labeler"
             )
+        if segmenter and (cfg.mask_source == "segmenter" or not _posed_labels(group)):
+            return "segmenter", group / "segmenter"
     folder = Path(masks) if masks is not None else labeler_masks(run)
     if ds.info.get("source") == "sim" and folder.resolve() == (ds.root / "gt_masks").resolve():
         raise ModelError(
@@ -182,3 +183,10 @@ def _mask_source(ds: Dataset, run: Path, cfg: ModelConfig, masks: Path | str | N
     if not folder.is_dir():
         raise ModelError(f"{folder}: no masks here; give a Labeler run (mfpose label run) or --masks DIR")
     return ("folder" if masks is not None else "labeler"), folder
+
+
+def _posed_labels(group: Path) -> bool:
+    """Whether the run's masks come from the posed Labeler (:mod:`mfpose.model.posed_masks`): a hull's
+    projections or the dataset's own, better than a Segmenter trained on a few of them (``auto`` keeps them)."""
+    log = group / "labeler" / "label_log.json"
+    return log.is_file() and "method" in read_json_object(log, ModelError)
