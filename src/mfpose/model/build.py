@@ -108,7 +108,8 @@ def build_object_model(
     object; returns the card.
 
     The masks are ``cfg.mask_source``'s: ``segmenter`` (what the run's Segmenter predicts on the frames),
-    ``labeler`` (``RUN/masks``), or ``auto`` (the Segmenter's when the run has one). ``masks``: a folder of
+    ``labeler`` (``RUN/masks``), or ``auto`` (the Segmenter's when the run has one, unless the posed Labeler
+    made the masks). ``masks``: a folder of
     ``<image path>.png`` masks instead (a real dataset's own, e.g. an imported BOP dataset's ``gt_masks/``);
     a simulated dataset's ``gt_masks/`` is refused (the simulator's truth is for evaluation only).
     ``out``: default ``RUN/model``. ``calibrate(model, views)``
