@@ -12,6 +12,8 @@ splits once; its masks and poses are cached. Then refinement variants run on the
   what is left when retrieval and the optimiser's start are perfect);
 - ``oracle retrieval``: the Regressor's start plus the training view nearest in orientation to the truth
   (what a perfect retrieval would add);
+- ``outline, prior D deg / C cm`` (``--priors "D,C;..."``): the outline with another prior on the change
+  from the start (a model that keeps the mug's handle gives its spin a gradient the prior may hold back);
 - ``8 spins``: the Regressor's start turned about the object's z axis (the mug's axis) by multiples of
   45°, each refined, the best :func:`score` kept, or (``oracle pick``) the one nearest the truth: can the
   score tell the spin that only the handle shows, and does a start near it settle there?
@@ -124,6 +126,9 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--only", default=None, help="variant names separated by semicolons")
     ap.add_argument("--model", type=Path, default=None, help="an object model folder instead of the run's")
+    ap.add_argument(
+        "--priors", default="", help='more "outline" variants with other priors: "DEG,CM;DEG,CM" (e.g. "30,5;60,5")'
+    )
     args = ap.parse_args()
     torch.set_num_threads(2)
     ds = Dataset.load(args.data)
@@ -163,7 +168,13 @@ def main() -> None:
         "outline, 8 spins": (refiner(base), "segmenter", "spins"),
         "outline, 8 spins, oracle pick": (refiner(base), "segmenter", "spins_oracle"),
     }
-    chosen = args.only.split(";") if args.only else list(variants)
+    for pair in filter(None, args.priors.split(";")):
+        deg, cm = (float(v) for v in pair.split(","))
+        prior = refiner(dataclasses.replace(base, prior_deg=deg, prior_cm=cm))
+        variants[f"outline, prior {deg:g} deg / {cm:g} cm"] = (prior, "segmenter", "regressor")
+    chosen = (args.only.split(";") if args.only else list(variants)) + [
+        v for v in variants if v.startswith("outline, prior ")
+    ]
     results = {name: run_variant(name, cached, ds, tracker, *variants[name]) for name in chosen}
     if args.out:
         args.out.write_text(json.dumps(results, indent=1))
