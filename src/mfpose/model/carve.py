@@ -120,6 +120,6 @@ def carve(
             f"no voxel within {search_half_extent:g} m of the object's origin is inside "
             f"{threshold:.0%} of the masks that see it"
         )
-    grid = VoxelGrid.around(kept.min(0) - step, kept.max(0) + step, voxel)  # a kept centre's voxel, and a margin
+    grid = VoxelGrid.around(kept.min(0) - 2 * step, kept.max(0) + 2 * step, voxel)
     fraction, seen = vote(grid.centres(), views)
     return grid, np.where(seen >= min_views, fraction, 0.0).reshape(grid.shape)
