@@ -39,7 +39,7 @@ def run_object(run: Path) -> str | None:
 
 
 def dataset_views(
-    ds: Dataset, frames: list[Frame], mask_of: Callable[[Frame, np.ndarray], np.ndarray | None], images: bool = True
+    ds: Dataset, frames: list[Frame], mask_of: Callable[[Frame, np.ndarray], np.ndarray | None]
 ) -> tuple[list[View], int]:
     """The posed, masked views of ``frames`` and how many had no mask (skipped): ``mask_of(frame, image)``
     gives a frame's mask (H, W) bool, or None."""
@@ -53,7 +53,7 @@ def dataset_views(
         if mask is None:
             missing += 1
             continue
-        views.append(View(np.asarray(ds.K, np.float64), pose, mask, image if images else None))
+        views.append(View(np.asarray(ds.K, np.float64), pose, mask, image))
     return views, missing
 
 
