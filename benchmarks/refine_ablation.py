@@ -19,11 +19,14 @@ splits once; its masks and poses are cached. Then refinement variants run on the
   score tell the spin that only the handle shows, and does a start near it settle there?
 
     python benchmarks/refine_ablation.py data/sim0 runs/grid/runs/sol-mug-segmented-mse+quatdif --splits test,test2
+
+``--frames CSV`` keeps every frame's label pose and errors per variant (for ``handle_errors.py``).
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import dataclasses
 import json
 import time
@@ -70,7 +73,10 @@ def best_spin(refiner: Refiner, image, mask, K, begin, truth=None, n=8):
     return min(found, key=lambda r: rotation_error_deg(r.pose[None, 3:], truth[None, 3:])[0])
 
 
-def run_variant(name, cached, ds, tracker, refiner: Refiner | None, mask_source="segmenter", start="regressor"):
+def run_variant(
+    name, cached, ds, tracker, refiner: Refiner | None, mask_source="segmenter", start="regressor", frames=None
+):
+    """The variant's errors per split; with ``frames`` (a list) each frame's label pose and errors appended."""
     camera, obj = tracker.camera, tracker.object_name
     K = camera.K_for(*ds.image_size)
     train_poses = np.stack([label_in_camera(ds, f) for f in ds.select(("train", "val"), [obj])])
@@ -106,6 +112,8 @@ def run_variant(name, cached, ds, tracker, refiner: Refiner | None, mask_source=
                 ious.append(refined.iou)
             pos.append(position_error_cm(label[None, :3], f.pose[None, :3])[0])
             rot.append(rotation_error_deg(label[None, 3:], f.pose[None, 3:])[0])
+            if frames is not None:
+                frames.append([name, split, f.frame_id, *np.round(label, 6), round(pos[-1], 3), round(rot[-1], 3)])
         result[split] = {
             "cm": float(np.mean(pos)),
             "deg": float(np.mean(rot)),
@@ -124,6 +132,7 @@ def main() -> None:
     ap.add_argument("--splits", default="test,test2_bg,test2")
     ap.add_argument("--colour-weight", type=float, default=2.0)
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--frames", type=Path, default=None, help="a CSV of every frame's pose and errors per variant")
     ap.add_argument("--only", default=None, help="variant names separated by semicolons")
     ap.add_argument("--model", type=Path, default=None, help="an object model folder instead of the run's")
     ap.add_argument(
@@ -167,6 +176,7 @@ def main() -> None:
         "outline, oracle mask, start at the truth": (refiner(base), "oracle", "truth"),
         "outline, 8 spins": (refiner(base), "segmenter", "spins"),
         "outline, 8 spins, oracle pick": (refiner(base), "segmenter", "spins_oracle"),
+        "outline, 8 spins, oracle mask": (refiner(base), "oracle", "spins"),
     }
     for pair in filter(None, args.priors.split(";")):
         deg, cm = (float(v) for v in pair.split(","))
@@ -175,9 +185,15 @@ def main() -> None:
     chosen = (args.only.split(";") if args.only else list(variants)) + [
         v for v in variants if v.startswith("outline, prior ")
     ]
-    results = {name: run_variant(name, cached, ds, tracker, *variants[name]) for name in chosen}
+    frames = [] if args.frames else None
+    results = {name: run_variant(name, cached, ds, tracker, *variants[name], frames=frames) for name in chosen}
     if args.out:
         args.out.write_text(json.dumps(results, indent=1))
+    if args.frames:
+        with open(args.frames, "w", newline="") as fh:
+            out = csv.writer(fh)
+            out.writerow(["variant", "split", "frame_id", "x", "y", "z", "qx", "qy", "qz", "qw", "cm", "deg"])
+            out.writerows(frames)
 
 
 if __name__ == "__main__":
