@@ -20,6 +20,7 @@ splits once; its masks and poses are cached. Then refinement variants run on the
 
     python benchmarks/refine_ablation.py data/sim0 runs/grid/runs/sol-mug-segmented-mse+quatdif --splits test,test2
 
+The variants start from the run's own refiner settings (its ``RUN/config.json``), else the defaults.
 ``--frames CSV`` keeps every frame's label pose and errors per variant (for ``handle_errors.py``).
 """
 
@@ -125,6 +126,13 @@ def run_variant(
     return result
 
 
+def run_refine_config(run: Path) -> RefineConfig:
+    """The refine stage's settings of a pipeline run (``RUN/config.json``), else the defaults."""
+    record = run / "config.json"
+    resolved = json.loads(record.read_text()).get("resolved", {}) if record.is_file() else {}
+    return RefineConfig.from_json(resolved["refine"]) if "refine" in resolved else RefineConfig()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("data", type=Path)
@@ -145,7 +153,8 @@ def main() -> None:
     from mfpose.runs import stage_folder
 
     folder = args.model or stage_folder(args.run) / "model"
-    base = RefineConfig()
+    base = run_refine_config(args.run)
+    print("base refiner:", json.dumps(base.to_json()), flush=True)
     refiner = lambda cfg: Refiner.load(folder, cfg)  # noqa: E731
     variants = {
         "regressor": (None, "segmenter", "regressor"),
