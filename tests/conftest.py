@@ -141,6 +141,20 @@ def box():
     return BoxScene()
 
 
+@pytest.fixture(scope="session")
+def box_views(box):
+    return box.views(40)
+
+
+@pytest.fixture(scope="session")
+def box_model(box_views):
+    """The object model carved from 40 views of the box (the refinement's tests)."""
+    from mfpose.config import ModelConfig
+    from mfpose.model import ObjectModel
+
+    return ObjectModel.build(box_views, ModelConfig.for_profile("tiny", voxel_mm=2.0, search_half_extent_m=0.08))
+
+
 @pytest.fixture
 def rng() -> np.random.Generator:
     """A fresh seeded generator per test: a test's numbers do not depend on which tests ran before it."""

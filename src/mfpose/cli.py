@@ -718,6 +718,10 @@ def regress_train(
     crop_extent: float | None = typer.Option(
         None, help="Width of that crop in metres at the object's depth (default 0.30)."
     ),
+    crop_jitter: float | None = typer.Option(
+        None,
+        help="Training: shift that crop by up to this fraction of its width and scale it by 1 ± it (default 0.10).",
+    ),
     orientation_end: str | None = typer.Option(
         None, help="An earlier base layer for the orientation sibling, e.g. stride8."
     ),
@@ -784,6 +788,7 @@ def regress_train(
             augment_copies=augment_copies,
             orientation_crop=orientation_crop,
             crop_extent=crop_extent,
+            crop_jitter=crop_jitter,
             orientation_end=orientation_end,
             allocentric=allocentric,
             dropout=dropout,

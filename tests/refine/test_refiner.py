@@ -3,23 +3,12 @@
 import numpy as np
 import pytest
 
-from mfpose.config import ModelConfig, RefineConfig
+from mfpose.config import RefineConfig
 from mfpose.geometry import quat_to_matrix, rotation_error_deg, rotvec_to_quat
-from mfpose.model import ObjectModel
 from mfpose.model.figure import look_at
 from mfpose.model.object_model import ModelError
 from mfpose.model.retrieval import BANK, RetrievalBank
 from mfpose.refine import Refined, Refiner, along_ray
-
-
-@pytest.fixture(scope="module")
-def box_views(box):
-    return box.views(40)
-
-
-@pytest.fixture(scope="module")
-def box_model(box_views):
-    return ObjectModel.build(box_views, ModelConfig.for_profile("tiny", voxel_mm=2.0, search_half_extent_m=0.08))
 
 
 @pytest.mark.parametrize("seed", range(4))

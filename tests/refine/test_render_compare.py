@@ -3,16 +3,11 @@
 import numpy as np
 import pytest
 
-from mfpose.config import ModelConfig, RefineConfig
+from mfpose.config import RefineConfig
 from mfpose.geometry import pose_compose, rotation_error_deg, rotvec_to_quat
 from mfpose.model import ObjectModel
 from mfpose.model.figure import look_at
 from mfpose.refine import refine_pose, silhouette_iou
-
-
-@pytest.fixture(scope="module")
-def box_model(box):
-    return ObjectModel.build(box.views(40), ModelConfig.for_profile("tiny", voxel_mm=2.0, search_half_extent_m=0.08))
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])

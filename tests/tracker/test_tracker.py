@@ -171,3 +171,73 @@ def test_the_tracker_is_importable_from_the_package_which_stays_light():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "mfpose.tracker.tracker"
+
+
+class _CropRegressor(torch.nn.Module):
+    """Stands in for a cropping Regressor: its pose is ``pose``; its orientation sibling, asked at any other
+    position, answers ``truth``'s orientation (it would, on a crop that shows the object as training's did)."""
+
+    def __init__(self, pose, truth, cropper):
+        super().__init__()
+        self.pose, self.truth, self.cropper, self.asked = pose, truth, cropper, []
+
+    def forward(self, x):
+        return torch.tensor(self.pose)[None], torch.ones(1)
+
+    def orientation_at(self, x, positions):
+        self.asked.append(np.asarray(positions[0]))
+        return torch.tensor(self.truth[3:])[None]
+
+
+@pytest.mark.parametrize("recrop", [True, False])
+def test_recrop_looks_again_where_refinement_moved_the_crop_beyond_its_training_jitter(
+    box, box_views, box_model, recrop
+):
+    from mfpose.config import RefineConfig, RegressorConfig
+    from mfpose.geometry import quat_multiply, rotation_error_deg, rotvec_to_quat
+    from mfpose.refine import Refiner
+    from mfpose.regressor.crop import ObjectCropper
+    from mfpose.tracker.overlay import CameraModel
+
+    identity = np.array([0, 0, 0, 0, 0, 0, 1.0])  # camera = robot = origin: labels are camera poses
+    camera = CameraModel(box.K, box.SIZE, identity, {"box": identity})
+    truth = box_views[11].pose
+    mask, image = box.render(truth)
+    labels = torch.from_numpy(mask.astype(np.int64))[None]
+    turned = quat_multiply(truth[3:], rotvec_to_quat(np.radians([0, 0, 40.0])))
+    cropper = ObjectCropper(box.K, identity, {"box": identity}, 0.2, 16)
+    refiner = Refiner(box_model, RefineConfig.for_profile("tiny", recrop=recrop))
+
+    def track(shift_cm):
+        net = _CropRegressor(np.r_[truth[:3] + [shift_cm / 100, 0, 0], turned], truth, cropper)
+        tracker = Tracker(
+            net,
+            lambda x: labels,
+            ["noclass", "box"],
+            "box",
+            camera=camera,
+            refiner=refiner,
+            regressor_config=RegressorConfig(crop_jitter=0.1),
+        )
+        return tracker.update(image), net
+
+    est, net = track(3.0)  # the crop window shifted by 0.15 of its width: beyond the training jitter of 0.1
+    first = refiner.refine(image, mask, box.K, net.pose, retrieve=False)
+    assert rotation_error_deg(first.pose[3:], truth[3:]) > 10  # the outline alone keeps most of the turn
+    if recrop:
+        assert len(net.asked) == 1 and np.allclose(net.asked[0], first.pose[:3])  # asked at the refined position
+        assert (
+            rotation_error_deg(est.raw_pose[3:], truth[3:]) < 3 and np.linalg.norm(est.raw_pose[:3] - truth[:3]) < 0.01
+        )
+    else:
+        assert not net.asked and np.allclose(est.raw_pose, first.pose)
+    assert not track(1.0)[1].asked  # 0.05 of the window: inside the jitter, so the first look stands
+    with pytest.raises(TrackerError, match="has none"):
+        Tracker(
+            lambda x: None,
+            lambda x: labels,
+            ["noclass", "box"],
+            "box",
+            camera=camera,
+            refiner=Refiner(box_model, RefineConfig.for_profile("tiny", recrop=True)),
+        )

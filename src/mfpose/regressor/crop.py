@@ -120,6 +120,21 @@ class ObjectCropper:
         )
         return torch.tensor(b, dtype=torch.float32)
 
+    def window_change(self, start: np.ndarray, end: np.ndarray, objects: list[str]) -> np.ndarray:
+        """``(B,)`` how far the crop window moves from label positions ``start`` to ``end`` ``(B, 3)``: the larger of
+        its centre's shift as a fraction of its width and its change of scale ``|w_end / w_start - 1|``, the units
+        of training's ``jitter`` (a crop moved by more than that shows the object as no training crop did).
+
+        >>> c = ObjectCropper(np.eye(3), [0, 0, 0, 0, 0, 0, 1.0], {"o": [0, 0, 1.0, 0, 0, 0, 1]}, 0.2, 8)
+        >>> moved = c.window_change(np.zeros((2, 3)), np.array([[0.02, 0, 0], [0, 0, 0.25]]), ["o"] * 2)
+        >>> [round(float(v), 3) for v in moved]  # shifted by a tenth of the 0.2 m window; 1.25x as far
+        [0.1, 0.2]
+        """
+        a, b = (self.boxes(p, objects).numpy().astype(np.float64) for p in (start, end))
+        width = a[:, 3] - a[:, 1]
+        shift = np.hypot(b[:, 1] + b[:, 3] - a[:, 1] - a[:, 3], b[:, 2] + b[:, 4] - a[:, 2] - a[:, 4]) / (2 * width)
+        return np.maximum(shift, np.abs((b[:, 3] - b[:, 1]) / width - 1))
+
     def crop(self, images: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
         """Bilinear crops ``(B, 3, size, size)``; outside the image is black (like the segmented inputs)."""
         return roi_align(images, boxes, output_size=self.size, spatial_scale=1.0, sampling_ratio=2, aligned=True)

@@ -34,18 +34,24 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from mfpose.config import RegressorConfig
 from mfpose.io import read_json_object
 from mfpose.tracker.filters import PoseFilter, make_filter
+
+if TYPE_CHECKING:
+    from mfpose.refine import Refined
 
 STAGES = ("preprocess", "segment", "regress", "refine", "filter")
 RETRIEVAL = ("lost", "always")  # when refinement also starts from retrieved training views
 SIZE_MISMATCH = ("resize", "refuse")  # what Tracker does with an image of another size than the run's
+RECROP_START = -1  # Refined.start of the pose refined from the re-cropped orientation (RefineConfig.recrop)
 
 
 class TrackerError(ValueError):
@@ -110,6 +116,17 @@ class PoseNet(nn.Module):
             self.classifier is not None
             and self.share_base
             and (self.classifier_size or (h, w)) == self.regressor_size(h, w)
+        )
+
+    def orientation_at(self, images: torch.Tensor, positions: np.ndarray) -> torch.Tensor:
+        """The orientation sibling's label quaternions ``(B, 4)`` on crops of ``images`` (as :meth:`forward`'s)
+        around label positions ``(B, 3)`` instead of its own predicted ones (a Regressor with a crop only)."""
+        if self.cropper is None:
+            raise TrackerError("this Regressor has no orientation crop (--orientation-crop) to move")
+        size = self.regressor_size(int(images.shape[-2]), int(images.shape[-1]))
+        x = images if size == tuple(images.shape[-2:]) else F.interpolate(images, size=size, mode="area")
+        return self.cropper.orientation(
+            self.regressor, x, np.asarray(positions, np.float64), [self.object_name] * len(x)
         )
 
     def forward(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -202,6 +219,11 @@ class Tracker:
         if refiner is not None and (segment_net is None or camera is None):
             raise TrackerError(
                 "refinement needs the Segmenter's mask and the dataset's camera model (K, camera_to_robot, origin)"
+            )
+        if refiner is not None and refiner.cfg.recrop and getattr(net, "cropper", None) is None:
+            raise TrackerError(
+                "recrop looks again with the Regressor's orientation crop; this Regressor has none "
+                "(train it with --orientation-crop, or set recrop = false)"
             )
         self.refiner, self.retrieval, self._was_lost = refiner, retrieval, True
         self.regressor_config = regressor_config  # the RegressorConfig of a run (Tracker.load); None otherwise
@@ -363,7 +385,7 @@ class Tracker:
         t = _lap(ms, "regress", t)
         regressed, iou = raw, float("nan")
         if self.refiner is not None:
-            raw, iou = self._refine(image, mask_in, raw, signals)
+            raw, iou = self._refine(image, mask_in, raw, signals, x)
             t = _lap(ms, "refine", t)
         confidence = min(signals.values()) if signals else 1.0
         lost = confidence < self.lost_threshold
@@ -377,18 +399,41 @@ class Tracker:
         ms["total"] = 1000 * (t - t0)
         return PoseEstimate(pose, confidence, lost, ms, raw, mask, signals, regressed, iou)
 
-    def _refine(self, image: np.ndarray, mask: np.ndarray, pose: np.ndarray, signals: dict) -> tuple[np.ndarray, float]:
-        """The refined label pose and its IoU; ``signals["refine"]`` its confidence (0 when nothing to refine)."""
+    def _refine(
+        self, image: np.ndarray, mask: np.ndarray, pose: np.ndarray, signals: dict, x: torch.Tensor
+    ) -> tuple[np.ndarray, float]:
+        """The refined label pose and its IoU; ``signals["refine"]`` its confidence (0 when nothing to refine).
+        ``x``: the networks' input, for the re-crop (:meth:`_recropped`)."""
         h, w = image.shape[:2]
         start = self.camera.in_camera(pose, self.object_name)
         if start is None:
             raise TrackerError(f"the camera model has no origin pose for {self.object_name!r}; refinement needs it")
         retrieve = self.retrieval == "always" or self._was_lost
-        refined = self.refiner.refine(image, mask, self.camera.K_for(h, w), start, retrieve=retrieve)
+        K = self.camera.K_for(h, w)
+        refined = self.refiner.refine(image, mask, K, start, retrieve=retrieve)
+        if refined.steps and self.refiner.cfg.recrop:
+            refined = self._recropped(image, mask, K, pose, refined, x)
         signals["refine"] = self.refiner.confidence(refined)
         if refined.steps == 0:  # nothing to refine against (an empty mask): the Regressor's pose stands
             return pose, refined.iou
         return self.camera.to_label(refined.pose, self.object_name), refined.iou
+
+    def _recropped(self, image, mask, K, pose: np.ndarray, refined: Refined, x: torch.Tensor) -> Refined:
+        """``RefineConfig.recrop``: when the refined position moves the orientation crop by more than the
+        Regressor's training jitter (``crop_jitter``; :meth:`ObjectCropper.window_change`), the crop the
+        orientation came from showed the object as no training crop did; the orientation sibling looks again
+        at the refined position, that pose is refined too, and the better scoring of the two is kept."""
+        position = self.camera.to_label(refined.pose, self.object_name)[:3]
+        jitter = self.regressor_config.crop_jitter if self.regressor_config is not None else RegressorConfig.crop_jitter
+        if self.net.cropper.window_change(pose[None, :3], position[None], [self.object_name])[0] <= jitter:
+            return refined
+        q = self.net.orientation_at(x, position[None])[0].double().numpy()
+        start = self.camera.in_camera(np.concatenate([position, q]), self.object_name)
+        from mfpose.refine.refiner import score
+
+        second = self.refiner.refine(image, mask, K, start, retrieve=False)
+        second.start = RECROP_START
+        return second if score(second) > score(refined) else refined
 
     def _fit(self, image: np.ndarray) -> np.ndarray:
         """``image`` at the run's size, or a :class:`TrackerError` (``on_size_mismatch="refuse"``)."""
