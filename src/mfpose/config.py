@@ -782,9 +782,10 @@ class RefineConfig(_Settings):
     # a mask start further in depth than this factor either way from the given pose is dropped: on a poor mask
     # (a fragment, a neighbour) the area ratio sends it metres away (the LM-O duck: 63 cm mean without it)
     mask_start_depth_ratio: Annotated[float, Range(1)] = 1.5
-    # the tracker: where the refined position moves the Regressor's orientation crop beyond its training jitter,
-    # look again with the crop there and refine that too, keeping the better scoring (a new grasp puts the
-    # Regressor's position 4 cm off and its crop with it; benchmarks/RESULTS.md, issue 13)
+    # the tracker: the Regressor's orientation crop follows the better position where it moves beyond the
+    # training jitter: the mask's centre before refinement, the refined position after (that start refined
+    # too, the better scoring kept); a new grasp puts the Regressor's position, and its crop, 4 cm off
+    # (benchmarks/RESULTS.md, issue 13, "the orientation crop follows")
     recrop: bool = False
     lost_iou: Fraction = 0.4
 

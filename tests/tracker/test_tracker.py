@@ -190,7 +190,7 @@ class _CropRegressor(torch.nn.Module):
 
 
 @pytest.mark.parametrize("recrop", [True, False])
-def test_recrop_looks_again_where_refinement_moved_the_crop_beyond_its_training_jitter(
+def test_recrop_looks_again_where_the_mask_or_refinement_moves_the_crop_beyond_its_training_jitter(
     box, box_views, box_model, recrop
 ):
     from mfpose.config import RefineConfig, RegressorConfig
@@ -208,8 +208,8 @@ def test_recrop_looks_again_where_refinement_moved_the_crop_beyond_its_training_
     cropper = ObjectCropper(box.K, identity, {"box": identity}, 0.2, 16)
     refiner = Refiner(box_model, RefineConfig.for_profile("tiny", recrop=recrop))
 
-    def track(shift_cm):
-        net = _CropRegressor(np.r_[truth[:3] + [shift_cm / 100, 0, 0], turned], truth, cropper)
+    def track(position):
+        net = _CropRegressor(np.r_[position, turned], truth, cropper)
         tracker = Tracker(
             net,
             lambda x: labels,
@@ -221,17 +221,23 @@ def test_recrop_looks_again_where_refinement_moved_the_crop_beyond_its_training_
         )
         return tracker.update(image), net
 
-    est, net = track(3.0)  # the crop window shifted by 0.15 of its width: beyond the training jitter of 0.1
-    first = refiner.refine(image, mask, box.K, net.pose, retrieve=False)
-    assert rotation_error_deg(first.pose[3:], truth[3:]) > 10  # the outline alone keeps most of the turn
+    # 3 cm to the side: the mask's centre moves the crop by 0.15 of its width, beyond the jitter of 0.1
+    est, net = track(truth[:3] + [0.03, 0, 0])
+    plain = refiner.refine(image, mask, box.K, net.pose, retrieve=False)
+    assert rotation_error_deg(plain.pose[3:], truth[3:]) > 10  # the outline alone keeps most of the turn
     if recrop:
-        assert len(net.asked) == 1 and np.allclose(net.asked[0], first.pose[:3])  # asked at the refined position
-        assert (
-            rotation_error_deg(est.raw_pose[3:], truth[3:]) < 3 and np.linalg.norm(est.raw_pose[:3] - truth[:3]) < 0.01
-        )
+        assert np.linalg.norm(net.asked[0] - truth[:3]) < 0.003  # the box's centre, at the Regressor's depth
+        assert rotation_error_deg(est.raw_pose[3:], truth[3:]) < 3
+        assert np.linalg.norm(est.raw_pose[:3] - truth[:3]) < 0.01
     else:
-        assert not net.asked and np.allclose(est.raw_pose, first.pose)
-    assert not track(1.0)[1].asked  # 0.05 of the window: inside the jitter, so the first look stands
+        assert not net.asked and np.allclose(est.raw_pose, plain.pose)
+    # 25 % too far along the right ray: the mask's centre says nothing, the refined depth scales the crop
+    est, net = track(1.25 * truth[:3])
+    if recrop:
+        deeper = refiner.refine(image, mask, box.K, net.pose, retrieve=False)
+        assert len(net.asked) == 1 and np.allclose(net.asked[0], deeper.pose[:3])  # at the refined position
+        assert rotation_error_deg(est.raw_pose[3:], truth[3:]) < 3
+    assert not track(truth[:3] + [0.01, 0, 0])[1].asked  # 0.05 of the window: inside the jitter
     with pytest.raises(TrackerError, match="has none"):
         Tracker(
             lambda x: None,

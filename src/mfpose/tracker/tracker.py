@@ -403,34 +403,55 @@ class Tracker:
         self, image: np.ndarray, mask: np.ndarray, pose: np.ndarray, signals: dict, x: torch.Tensor
     ) -> tuple[np.ndarray, float]:
         """The refined label pose and its IoU; ``signals["refine"]`` its confidence (0 when nothing to refine).
-        ``x``: the networks' input, for the re-crop (:meth:`_recropped`)."""
+        ``x``: the networks' input, for ``RefineConfig.recrop`` (:meth:`_looked_again`)."""
         h, w = image.shape[:2]
-        start = self.camera.in_camera(pose, self.object_name)
-        if start is None:
+        if self.camera.in_camera(pose, self.object_name) is None:
             raise TrackerError(f"the camera model has no origin pose for {self.object_name!r}; refinement needs it")
         retrieve = self.retrieval == "always" or self._was_lost
         K = self.camera.K_for(h, w)
-        refined = self.refiner.refine(image, mask, K, start, retrieve=retrieve)
-        if refined.steps and self.refiner.cfg.recrop:
-            refined = self._recropped(image, mask, K, pose, refined, x)
+        recrop = self.refiner.cfg.recrop
+        begin = self._looked_again(pose, self._mask_centre(mask, K, pose), x) if recrop else pose
+        refined = self.refiner.refine(image, mask, K, self.camera.in_camera(begin, self.object_name), retrieve=retrieve)
+        if refined.steps and recrop:
+            refined = self._recropped(image, mask, K, begin, refined, x)
         signals["refine"] = self.refiner.confidence(refined)
         if refined.steps == 0:  # nothing to refine against (an empty mask): the Regressor's pose stands
             return pose, refined.iou
         return self.camera.to_label(refined.pose, self.object_name), refined.iou
 
-    def _recropped(self, image, mask, K, pose: np.ndarray, refined: Refined, x: torch.Tensor) -> Refined:
-        """``RefineConfig.recrop``: when the refined position moves the orientation crop by more than the
-        Regressor's training jitter (``crop_jitter``; :meth:`ObjectCropper.window_change`), the crop the
-        orientation came from showed the object as no training crop did; the orientation sibling looks again
-        at the refined position, that pose is refined too, and the better scoring of the two is kept."""
-        position = self.camera.to_label(refined.pose, self.object_name)[:3]
+    def _mask_centre(self, mask: np.ndarray, K: np.ndarray, pose: np.ndarray) -> np.ndarray | None:
+        """The label position on the ray through the mask's centre at ``pose``'s depth; ``None`` for a mask
+        under 20 pixels."""
+        ys, xs = np.nonzero(mask)
+        if len(xs) < 20:
+            return None
+        ray = np.linalg.solve(K, [xs.mean() + 0.5, ys.mean() + 0.5, 1.0])
+        depth = self.camera.in_camera(pose, self.object_name)[2]
+        return self.camera.to_label(np.r_[ray * depth / ray[2], 0, 0, 0, 1.0], self.object_name)[:3]
+
+    def _looked_again(self, pose: np.ndarray, position: np.ndarray | None, x: torch.Tensor) -> np.ndarray:
+        """``pose`` with the orientation sibling's answer on a crop at label ``position`` when that crop lies
+        beyond the Regressor's training jitter (``crop_jitter``; :meth:`ObjectCropper.window_change`) from the
+        one ``pose``'s came from: that crop showed the object as no training crop did. Else ``pose``."""
         jitter = self.regressor_config.crop_jitter if self.regressor_config is not None else RegressorConfig.crop_jitter
-        if self.net.cropper.window_change(pose[None, :3], position[None], [self.object_name])[0] <= jitter:
-            return refined
-        q = self.net.orientation_at(x, position[None])[0].double().numpy()
-        start = self.camera.in_camera(np.concatenate([position, q]), self.object_name)
+        if (
+            position is None
+            or self.net.cropper.window_change(pose[None, :3], position[None], [self.object_name])[0] <= jitter
+        ):
+            return pose
+        return np.concatenate([pose[:3], self.net.orientation_at(x, position[None])[0].detach().double().numpy()])
+
+    def _recropped(self, image, mask, K, pose: np.ndarray, refined: Refined, x: torch.Tensor) -> Refined:
+        """After refinement (``RefineConfig.recrop``): where the refined position moves the orientation crop
+        beyond the training jitter (:meth:`_looked_again`), the sibling's answer there at the refined position
+        is refined too, and the better scoring of the two is kept."""
         from mfpose.refine.refiner import score
 
+        position = self.camera.to_label(refined.pose, self.object_name)[:3]
+        again = self._looked_again(pose, position, x)
+        if again is pose:
+            return refined
+        start = self.camera.in_camera(np.concatenate([position, again[3:]]), self.object_name)
         second = self.refiner.refine(image, mask, K, start, retrieve=False)
         second.start = RECROP_START
         return second if score(second) > score(refined) else refined
