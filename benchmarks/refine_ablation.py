@@ -36,7 +36,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from mfpose.config import RefineConfig
 from mfpose.data.contact_sheet import label_in_camera
 from mfpose.data.dataset import Dataset, read_image_checked
 from mfpose.data.ground_truth import load_gt_mask
@@ -44,6 +43,7 @@ from mfpose.geometry import position_error_cm, quat_multiply, rotation_error_deg
 from mfpose.refine import Refiner, along_ray
 from mfpose.refine.refiner import score
 from mfpose.tracker import Tracker
+from mfpose.tracker.tracker import run_refine_config
 
 
 def cache(ds: Dataset, run: Path, splits: list[str]) -> dict:
@@ -124,13 +124,6 @@ def run_variant(
     result["ms"] = float(np.median(times)) if times else None
     print(name, json.dumps(result), flush=True)
     return result
-
-
-def run_refine_config(run: Path) -> RefineConfig:
-    """The refine stage's settings of a pipeline run (``RUN/config.json``), else the defaults."""
-    record = run / "config.json"
-    resolved = json.loads(record.read_text()).get("resolved", {}) if record.is_file() else {}
-    return RefineConfig.from_json(resolved["refine"]) if "refine" in resolved else RefineConfig()
 
 
 def main() -> None:

@@ -194,7 +194,8 @@ def test_refine_adds_the_model_and_refinement_stages_and_keeps_the_regressors_po
 
     run = tmp_path / "refined"
     shared = first_run[0] / "shared"
-    result = run_pipeline(tiny_collection.root, run, tiny(refine=True), shared=shared, show_progress=False)
+    refined = tiny(refine=True, refiner={"prior_deg": 15.0})
+    result = run_pipeline(tiny_collection.root, run, refined, shared=shared, show_progress=False)
     assert statuses(result) == {
         "label": "skipped",  # the shared Labeler and Segmenter of the first run
         "segment": "skipped",
@@ -211,7 +212,7 @@ def test_refine_adds_the_model_and_refinement_stages_and_keeps_the_regressors_po
     assert len(rows) == sum(m["splits"][s]["n"] for s in m["splits"])
     assert any(r["regressor_x"] != r["refined_x"] for r in rows)  # refinement moved poses
     assert list((run / "refine" / "overlays").glob("test2_*.jpg"))
-    assert statuses(run_pipeline(tiny_collection.root, run, tiny(refine=True), shared=shared, show_progress=False)) == {
+    assert statuses(run_pipeline(tiny_collection.root, run, refined, shared=shared, show_progress=False)) == {
         s: "skipped" for s in ("label", "segment", "model", "regress", "refine", "evaluate")
     }
 
@@ -227,6 +228,7 @@ def test_refine_adds_the_model_and_refinement_stages_and_keeps_the_regressors_po
     assert set(summary["accuracy"]) == {"filtered", "raw", "regressor"}  # raw: refined; regressor: its own
 
     tracker = Tracker.load(run, refine=True)
+    assert tracker.refiner.cfg.prior_deg == 15.0  # tracking refines as the run's evaluation did
     frame = tiny_collection.select("test2", ["mug"])[0]
     est = tracker.update(read_image_checked(tiny_collection.image_path(frame), tiny_collection.image_size))
     assert "refine" in est.latency_ms and 0 <= est.refined_iou <= 1 and "refine" in est.signals

@@ -1785,7 +1785,6 @@ def _load_tracker(
     refine: bool = False,
     retrieval: str = "lost",
 ):
-    from mfpose.config import RefineConfig
     from mfpose.tracker import Tracker, make_filter
 
     return Tracker.load(
@@ -1796,7 +1795,6 @@ def _load_tracker(
         data=data,
         on_size_mismatch=on_size_mismatch,
         refine=refine,
-        refine_config=RefineConfig() if refine else None,
         retrieval=retrieval,
     )
 

@@ -260,8 +260,9 @@ class Tracker:
         ``on_size_mismatch``, ``report``: for images of another size than the Regressor's training
         images (:class:`Tracker`).
         ``refine``: refine every pose with the object model at ``RUN/model/`` (for a pipeline run, in its
-        shared group), with ``refine_config`` (a :class:`~mfpose.config.RefineConfig`; default the cpu
-        profile) and ``retrieval`` (:class:`Tracker`); it needs the Segmenter.
+        shared group), with ``refine_config`` (a :class:`~mfpose.config.RefineConfig`; default the run's own,
+        a pipeline run's ``[refiner]``, else the cpu profile) and ``retrieval`` (:class:`Tracker`); it needs
+        the Segmenter.
 
         An object library (``RUN/library.json``, :mod:`mfpose.library`) loads as a
         :class:`~mfpose.tracker.library.LibraryTracker`, whose ``track(image)`` returns a pose per object found.
@@ -307,7 +308,7 @@ class Tracker:
                 cfg.paste_backgrounds and (stages / "segmenter" / "checkpoint.pt").is_file()
             )
         segmenter = _load_segmenter(stages) if segment else None
-        refiner = _load_refiner(run, stages, refine_config) if refine else None
+        refiner = _load_refiner(run, stages, refine_config or run_refine_config(run)) if refine else None
         classifier, classifier_size, index, share = None, None, None, False
         if presence and segmenter is None and (stages / "labeler" / "checkpoint.pt").is_file():
             from mfpose.labeler.classifier import LabelerError, load_model
@@ -697,6 +698,22 @@ def _load_refiner(run: Path, stages: Path, cfg):
         raise TrackerError(str(e)) from None
 
 
+def run_refine_config(run: Path):
+    """The refiner settings a pipeline run refined with (``RUN/config.json``, resolved ``refine``), else the
+    cpu profile's: tracking a run refines as its evaluation did."""
+    from mfpose.config import RefineConfig
+
+    record = Path(run) / "config.json"
+    resolved = read_json_object(record, TrackerError).get("resolved") if record.is_file() else None
+    settings = resolved.get("refine") if isinstance(resolved, dict) else None
+    if not isinstance(settings, dict):
+        return RefineConfig()
+    try:
+        return RefineConfig.from_json(settings)
+    except (TypeError, ValueError) as e:
+        raise TrackerError(f"{record}: its refine settings do not read ({e})") from None
+
+
 def _same_base(a: nn.Module, b: nn.Module) -> bool:
     """Whether two backbones are one network: same cut, same weights and batch-norm statistics."""
     if (getattr(a, "name", None), getattr(a, "end", None)) != (getattr(b, "name", None), getattr(b, "end", None)):
@@ -750,4 +767,5 @@ __all__ = [
     "TrackerError",
     "STAGES",
     "check_image",
+    "run_refine_config",
 ]
