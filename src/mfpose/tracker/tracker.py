@@ -404,14 +404,18 @@ class Tracker:
         self, image: np.ndarray, mask: np.ndarray, pose: np.ndarray, signals: dict, x: torch.Tensor
     ) -> tuple[np.ndarray, float]:
         """The refined label pose and its IoU; ``signals["refine"]`` its confidence (0 when nothing to refine).
-        ``x``: the networks' input, for ``RefineConfig.recrop`` (:meth:`_looked_again`)."""
+        ``x``: the networks' input, for ``RefineConfig.recrop`` (:meth:`_crop_moved`)."""
         h, w = image.shape[:2]
         if self.camera.in_camera(pose, self.object_name) is None:
             raise TrackerError(f"the camera model has no origin pose for {self.object_name!r}; refinement needs it")
         retrieve = self.retrieval == "always" or self._was_lost
         K = self.camera.K_for(h, w)
         recrop = self.refiner.cfg.recrop
-        begin = self._looked_again(pose, self._mask_centre(mask, K, pose), x) if recrop else pose
+        begin = pose
+        if recrop:  # the mask's centre, at the Regressor's depth, may put the crop where training's were
+            centre = self._mask_centre(mask, K, pose)
+            if centre is not None and self._crop_moved(pose[:3], centre):
+                begin = np.concatenate([pose[:3], self._orientation_at(x, centre)])
         refined = self.refiner.refine(image, mask, K, self.camera.in_camera(begin, self.object_name), retrieve=retrieve)
         if refined.steps and recrop:
             refined = self._recropped(image, mask, K, begin, refined, x)
@@ -430,29 +434,27 @@ class Tracker:
         depth = self.camera.in_camera(pose, self.object_name)[2]
         return self.camera.to_label(np.r_[ray * depth / ray[2], 0, 0, 0, 1.0], self.object_name)[:3]
 
-    def _looked_again(self, pose: np.ndarray, position: np.ndarray | None, x: torch.Tensor) -> np.ndarray:
-        """``pose`` with the orientation sibling's answer on a crop at label ``position`` when that crop lies
-        beyond the Regressor's training jitter (``crop_jitter``; :meth:`ObjectCropper.window_change`) from the
-        one ``pose``'s came from: that crop showed the object as no training crop did. Else ``pose``."""
+    def _crop_moved(self, start: np.ndarray, end: np.ndarray) -> bool:
+        """Whether the orientation crop at label position ``end`` lies beyond the Regressor's training jitter
+        (``crop_jitter``; :meth:`ObjectCropper.window_change`) from the one at ``start``: such a crop showed the
+        object as no training crop did (``RefineConfig.recrop``)."""
         jitter = self.regressor_config.crop_jitter if self.regressor_config is not None else RegressorConfig.crop_jitter
-        if (
-            position is None
-            or self.net.cropper.window_change(pose[None, :3], position[None], [self.object_name])[0] <= jitter
-        ):
-            return pose
-        return np.concatenate([pose[:3], self.net.orientation_at(x, position[None])[0].detach().double().numpy()])
+        return bool(self.net.cropper.window_change(start[None], end[None], [self.object_name])[0] > jitter)
+
+    def _orientation_at(self, x: torch.Tensor, position: np.ndarray) -> np.ndarray:
+        """The orientation sibling's label quaternion ``(4,)`` on a crop of ``x`` at label ``position``."""
+        return self.net.orientation_at(x, position[None])[0].detach().double().numpy()
 
     def _recropped(self, image, mask, K, pose: np.ndarray, refined: Refined, x: torch.Tensor) -> Refined:
         """After refinement (``RefineConfig.recrop``): where the refined position moves the orientation crop
-        beyond the training jitter (:meth:`_looked_again`), the sibling's answer there at the refined position
-        is refined too, and the better scoring of the two is kept."""
+        beyond the training jitter (:meth:`_crop_moved`), the sibling's answer on a crop there, at the refined
+        position, is refined too, and the better scoring of the two is kept."""
         from mfpose.refine.refiner import score
 
         position = self.camera.to_label(refined.pose, self.object_name)[:3]
-        again = self._looked_again(pose, position, x)
-        if again is pose:
+        if not self._crop_moved(pose[:3], position):
             return refined
-        start = self.camera.in_camera(np.concatenate([position, again[3:]]), self.object_name)
+        start = self.camera.in_camera(np.concatenate([position, self._orientation_at(x, position)]), self.object_name)
         second = self.refiner.refine(image, mask, K, start, retrieve=False)
         second.start = RECROP_START
         return second if score(second) > score(refined) else refined
