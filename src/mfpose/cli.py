@@ -734,6 +734,11 @@ def regress_train(
     rotate_deg: float | None = typer.Option(
         None, help="Turn each augmented copy about the principal point by up to this many degrees, labels exactly."
     ),
+    pan_tilt_deg: float | None = typer.Option(
+        None,
+        help="Pan and tilt the camera of each augmented copy by up to this many degrees each (a homography), "
+        "labels exactly.",
+    ),
     camera_effects: float | None = typer.Option(
         None, help="Real photographs: blur, noise, JPEG and lighting, each with this probability (default 0)."
     ),
@@ -793,6 +798,7 @@ def regress_train(
             allocentric=allocentric,
             dropout=dropout,
             rotate_deg=rotate_deg,
+            pan_tilt_deg=pan_tilt_deg,
             camera_effects=camera_effects,
             occluders=occluders,
             rendered_views=str(rendered_views) if rendered_views else None,

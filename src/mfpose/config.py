@@ -479,9 +479,11 @@ class RegressorConfig(_Settings):
     # the orientation sibling learns rotations along each object's viewing ray, turned back at inference
     # (regressor.crop: a crop hides where in the image, so which ray, the object was seen along)
     allocentric: bool = False
-    # > 0: turn each augmented copy about the principal point by up to this many degrees, its label
-    # with it (exact: a roll of the camera; data.augment.rotate_in_plane)
+    # > 0: each augmented copy as seen by the camera turned about its centre, its label with it (exact:
+    # data.augment.turn_camera): a roll about the optical axis by up to rotate_deg (the image turns about the
+    # principal point), a tilt and a pan by up to pan_tilt_deg each (the object moves across the image)
     rotate_deg: Annotated[float, Range(0, 180)] = 0.0
+    pan_tilt_deg: Annotated[float, Range(0, 45)] = 0.0
     camera_effects: Fraction = 0.0  # real photographs: blur, noise, JPEG, lighting, each with this probability
     occluders: Natural = 0  # real clutter: up to this many patches of other frames pasted over the object
     rendered_views: str | None = None

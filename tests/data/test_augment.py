@@ -1,5 +1,7 @@
 """The one scale / pad-crop / mirror augmentation of the three trainers."""
 
+import numpy as np
+import pytest
 import torch
 
 from mfpose.data.augment import scale_pad_crop
@@ -25,27 +27,35 @@ def test_masks_move_with_their_images_and_the_draws_are_seeded():
     assert torch.equal(x, x2) and torch.equal(y, y2)
 
 
-def test_an_in_plane_rotation_moves_the_label_where_the_rotated_image_has_the_object(tiny_collection):
-    """Project the object's surface with the rotated label: the points land on the rotated true mask
-    (as often as the unrotated label's land on the unrotated mask), and with the opposite turn they do not."""
-    import numpy as np
+def _axis_turn(axis: int, deg: float, n: int) -> torch.Tensor:
+    q = torch.zeros(n, 4, dtype=torch.float64)
+    q[:, axis], q[:, 3] = np.sin(np.radians(deg) / 2), np.cos(np.radians(deg) / 2)
+    return q
 
-    from mfpose.data.augment import rotate_in_plane
+
+@pytest.mark.parametrize("stretch", [1, 2], ids=["square pixels", "fx twice fy"])
+def test_a_turned_camera_moves_the_label_where_the_turned_image_has_the_object(tiny_collection, stretch):
+    """Project the object's surface with the turned label: the points land on the turned true mask (as
+    often as the unturned label's land on the unturned mask), and with the opposite turn they do not;
+    for rolls, pans and tilts, with square pixels or not."""
+    from mfpose.data.augment import turn_camera
     from mfpose.data.ground_truth import load_gt_mask
-    from mfpose.geometry import pose_compose, pose_inverse, project_points, quat_rotate
+    from mfpose.geometry import pose_compose, pose_inverse, project_points, quat_inverse, quat_rotate
     from mfpose.model.evaluate import reference
 
     ds = tiny_collection
-    h, w = ds.image_size
+    h, w = ds.image_size[0], ds.image_size[1] * stretch
+    K = np.diag([stretch, 1.0, 1.0]) @ ds.K
+    K[0, 2] = (ds.K[0, 2] + 0.5) * stretch - 0.5  # pixel centres at integers, as project_points has them
     points = {o: reference(ds, o).surface(400)[0] for o in ("mug", "remote")}
 
     def hits(label_to_cam, label, obj, mask):
         pose = pose_compose(label_to_cam, label)
-        u, v = project_points(quat_rotate(pose[3:], points[obj]) + pose[:3], ds.K).T.round().astype(int)
+        u, v = project_points(quat_rotate(pose[3:], points[obj]) + pose[:3], K).T.round().astype(int)
         ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
         return ok.sum(), (mask[v[ok], u[ok]] > 0.5).mean() if ok.any() else 0.0
 
-    def off_centre(f):  # px from the principal point: there a wrong turn moves the object off its mask
+    def off_centre(f):  # px from the principal point: there a wrong roll moves the object off its mask
         c = pose_compose(pose_compose(pose_inverse(ds.camera_to_robot), ds.origin_pose(f.object)), f.pose)
         return np.linalg.norm(project_points(c[:3], ds.K) - ds.K[:2, 2])
 
@@ -53,18 +63,38 @@ def test_an_in_plane_rotation_moves_the_label_where_the_rotated_image_has_the_ob
     frames = [f for f in candidates if off_centre(f) > 12][:6]
     assert len(frames) == 6
     masks = torch.tensor(np.stack([load_gt_mask(ds.root, f) for f in frames]), dtype=torch.float32)
+    masks = masks.repeat_interleave(stretch, dim=2)
     A = np.stack([pose_compose(pose_inverse(ds.camera_to_robot), ds.origin_pose(f.object)) for f in frames])
     labels = torch.tensor(np.stack([f.pose for f in frames]))
     images = masks[:, None].repeat(1, 3, 1, 1)
-    for angle in (50.0, -120.0, 180.0):
-        turned, new = rotate_in_plane(images, labels, torch.tensor(A), ds.K, torch.full((6,), angle))
-        _, back = rotate_in_plane(images, labels, torch.tensor(A), ds.K, torch.full((6,), -angle))
+    turns = [(2, 50.0), (2, -120.0), (2, 180.0), (1, 7.0), (0, -7.0)]  # roll, roll, roll, pan, tilt
+    for axis, deg in turns:
+        q = _axis_turn(axis, deg, 6)
+        turned, new = turn_camera(images, labels, torch.tensor(A), K, q)
+        _, back = turn_camera(images, labels, torch.tensor(A), K, quat_inverse(q))
+        assert turned.shape == images.shape
         for i, f in enumerate(frames):
             base = hits(A[i], f.pose, f.object, masks[i].numpy())[1]
-            n, rotated = hits(A[i], new[i].numpy(), f.object, turned[i, 0].numpy())
-            assert n > 40 and rotated > base - 0.1, (angle, f.frame_id, base, rotated)
-            if abs(angle) < 180:  # the other way round misses
-                assert hits(A[i], back[i].numpy(), f.object, turned[i, 0].numpy())[1] < 0.5
+            n, seen = hits(A[i], new[i].numpy(), f.object, turned[i, 0].numpy())
+            assert n > 40 and seen > base - 0.1, (axis, deg, f.frame_id, base, seen)
+            if abs(deg) < 180:  # the other way round misses
+                assert hits(A[i], back[i].numpy(), f.object, turned[i, 0].numpy())[1] < 0.5, (axis, deg)
+
+
+def test_random_camera_turns_stay_within_their_limits_and_are_seeded():
+    from mfpose.data.augment import random_camera_turns
+    from mfpose.geometry import quat_rotate, rotation_error_deg
+
+    q = random_camera_turns(500, torch.Generator().manual_seed(4), 30.0, 10.0)
+    assert q.shape == (500, 4) and torch.allclose(q.norm(dim=1), torch.ones(500, dtype=q.dtype))
+    assert torch.equal(q, random_camera_turns(500, torch.Generator().manual_seed(4), 30.0, 10.0))
+    axis = quat_rotate(q.numpy(), np.array([0.0, 0.0, 1.0]))  # where the optical axis goes: pan and tilt only
+    off_axis = np.degrees(np.arccos(np.clip(axis[:, 2], -1, 1)))
+    assert off_axis.max() <= np.hypot(10, 10) + 1e-6 and off_axis.max() > 8
+    assert rotation_error_deg(q.numpy(), np.array([0, 0, 0, 1.0])).max() <= 30 + np.hypot(10, 10) + 1e-6
+    rolls = random_camera_turns(200, torch.Generator().manual_seed(4), 30.0)
+    assert np.allclose(quat_rotate(rolls.numpy(), np.array([0.0, 0.0, 1.0])), [0, 0, 1])  # a roll keeps the axis
+    assert rotation_error_deg(rolls.numpy(), np.array([0, 0, 0, 1.0])).max() > 25
 
 
 def test_camera_effects_change_images_reproducibly():

@@ -250,24 +250,26 @@ def test_a_checkpoint_of_the_older_layout_still_predicts_the_same(tiny_collectio
     assert np.array_equal(predict_poses(m_new, norm_new, images), predict_poses(m_old, norm_old, images))
 
 
-def test_in_plane_rotation_trains_on_turned_copies_with_turned_labels(tiny_collection, tmp_path):
+def test_turned_cameras_train_on_turned_copies_with_turned_labels(tiny_collection, tmp_path):
     from mfpose.geometry import rotation_error_deg
     from mfpose.regressor.predict import build_model
-    from mfpose.regressor.train import augmented_feature_cache, in_plane_rotation
+    from mfpose.regressor.train import augmented_feature_cache, camera_turns
 
     ds = tiny_collection
-    cfg = RegressorConfig.for_profile("tiny", objects="mug", rotate_deg=60.0, threads=1)
+    cfg = RegressorConfig.for_profile("tiny", objects="mug", rotate_deg=60.0, pan_tilt_deg=10.0, threads=1)
     frames = select_frames(ds, cfg)["train"][:6]
     labels = torch.tensor(Dataset.poses(frames), dtype=torch.float32)
     images = torch.rand(len(frames), 3, *ds.image_size)
-    rotation = in_plane_rotation(ds, frames, ds.image_size, cfg)
+    rotation = camera_turns(ds, frames, ds.image_size, cfg)
     torch.manual_seed(0)
     _, _, turned = augmented_feature_cache(
         build_model(cfg), images, labels, 2, torch.Generator().manual_seed(0), rotation=rotation
     )
     angles = rotation_error_deg(turned[..., 3:].numpy(), labels[None, :, 3:].numpy())
-    assert turned.shape == (2, 6, 7) and 0.5 < angles.max() <= 60.0 + 1e-3  # each copy its own turn, within range
-    assert not np.allclose(angles[0], angles[1])
+    assert turned.shape == (2, 6, 7) and 0.5 < angles.max() <= 60.0 + np.hypot(10, 10) + 1e-3  # within range
+    assert not np.allclose(angles[0], angles[1])  # each copy its own turn
+    moved = np.linalg.norm(turned[..., :3].numpy() - labels[None, :, :3].numpy(), axis=-1)
+    assert moved.min() > 1e-4  # a pan or tilt moves the object, not only turns it
     assert train_regressor(ds.root, tmp_path / "run", cfg, show_progress=False) == tmp_path / "run"
 
     from mfpose.data.importers.folder import import_folder
@@ -275,7 +277,7 @@ def test_in_plane_rotation_trains_on_turned_copies_with_turned_labels(tiny_colle
     table = tmp_path / "poses.csv"
     table.write_text("image,x,y,z,qx,qy,qz,qw\n" + "".join(f"{f.image},{','.join(map(str, f.pose))}\n" for f in frames))
     import_folder(ds.root, table, tmp_path / "nocam", object_name="mug")
-    with pytest.raises(RegressorError, match="needs the dataset's camera model"):
+    with pytest.raises(RegressorError, match="need the dataset's camera model"):
         train_regressor(tmp_path / "nocam", tmp_path / "run2", cfg, show_progress=False)
 
 

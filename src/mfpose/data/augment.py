@@ -1,5 +1,5 @@
 """The augmentations of the three trainers (thesis §4.3): colour; random scale + pad-crop + mirror; pasting;
-the label-exact in-plane rotation (:func:`rotate_in_plane`); and what real photographs have that the
+the label-exact turn of the camera (:func:`turn_camera`: a roll, pan or tilt); and what real photographs have that the
 simulator's renders do not (:func:`camera_effects`: blur, noise, JPEG, lighting; :func:`paste_occluders`).
 
 Images are float tensors in ``[0, 1]``, ``(B, 3, H, W)``. Every random transform takes a
@@ -106,57 +106,72 @@ def paste_on_backgrounds(
     return images * masks + crops * (1 - masks)
 
 
-def rotate_in_plane(
+def random_camera_turns(n: int, gen: torch.Generator, roll_deg: float, pan_tilt_deg: float = 0.0) -> torch.Tensor:
+    """``n`` rotations of the camera ``(n, 4)`` (xyzw): a roll about its optical axis by up to ``roll_deg``,
+    then a tilt about its x and a pan about its y axis by up to ``pan_tilt_deg`` each, uniform both ways.
+
+    >>> random_camera_turns(3, torch.Generator().manual_seed(0), 0.0).tolist()[0]
+    [0.0, 0.0, 0.0, 1.0]
+    """
+    from mfpose.geometry import quat_multiply
+
+    limits = torch.tensor([pan_tilt_deg, pan_tilt_deg, roll_deg], dtype=torch.float64)
+    half = torch.deg2rad((torch.rand(n, 3, generator=gen, dtype=torch.float64) * 2 - 1) * limits) / 2
+    q = torch.zeros(3, n, 4, dtype=torch.float64)
+    for axis in range(3):
+        q[axis, :, axis], q[axis, :, 3] = torch.sin(half[:, axis]), torch.cos(half[:, axis])
+    return quat_multiply(q[1], quat_multiply(q[0], q[2]))  # roll, then tilt, then pan
+
+
+def turn_camera(
     images: torch.Tensor,
     labels: torch.Tensor,
     label_to_camera: torch.Tensor,
     K,
-    angles_deg: torch.Tensor,
+    turns: torch.Tensor,
     fill: float = 0.0,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Images turned about the principal point and their labels with them, exactly.
+    """Images as a camera turned about its centre by ``turns`` would have seen them, and their labels, exactly.
 
-    Turning an image by θ (counter-clockwise as seen) about the principal point is what the image
-    would have been had the camera rolled by -θ about its optical axis (with square pixels, ``fx ==
-    fy``): every point of the scene moves by ``R = Rz(-θ)`` in the camera frame. The object's pose in
-    the camera ``A ∘ L`` (``A = label_to_camera = inverse(camera_to_robot) ∘ O``, ``L`` the label)
-    becomes ``R ∘ A ∘ L``, so the label becomes ``A⁻¹ ∘ R ∘ A ∘ L``. (A mirrored image is *not* exact:
-    it is the view of a mirrored object, a rotation of none.)
+    A camera that turns about its centre sees no new parallax: every point of the scene moves by ``R``
+    in the camera frame and every pixel by the homography ``K R K⁻¹`` (any pinhole ``K``, square pixels
+    or not). A roll (``R`` about the optical axis) turns the image about the principal point; a pan or
+    tilt moves the object across it and foreshortens it as that camera would. The object's pose in the
+    camera ``A ∘ L`` (``A = label_to_camera = inverse(camera_to_robot) ∘ O``, ``L`` the label) becomes
+    ``R ∘ A ∘ L``, so the label becomes ``A⁻¹ ∘ R ∘ A ∘ L``. (A mirrored image is *not* exact: it is the
+    view of a mirrored object, a rotation of none.) Lens distortion is not modelled.
 
     ``images`` ``(B, 3, H, W)`` in ``[0, 1]``; ``labels`` and ``label_to_camera`` ``(B, 7)``; ``K`` the
-    intrinsics ``(3, 3)`` at this ``H x W``; ``angles_deg`` ``(B,)``; corners filled with ``fill``.
-    Returns ``(images, labels)``.
+    intrinsics ``(3, 3)`` at this ``H x W`` (pixel centres at integer coordinates); ``turns`` ``(B, 4)``
+    (:func:`random_camera_turns`); what no pixel maps to is filled with ``fill``. Returns
+    ``(images, labels)``.
 
     >>> L = torch.tensor([[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]]); A = torch.tensor([[0.0, 0.0, 1.0, 0, 0, 0, 1]])
     >>> K = [[10.0, 0, 4], [0, 10.0, 4], [0, 0, 1]]
-    >>> _, L2 = rotate_in_plane(torch.zeros(1, 3, 8, 8), L, A, K, torch.tensor([90.0]))
-    >>> [round(float(v), 3) for v in L2[0, 3:]]  # a quarter turn about the camera's z axis
-    [0.0, 0.0, -0.707, 0.707]
+    >>> quarter = torch.tensor([[0.0, 0.0, 0.7071068, 0.7071068]])  # a quarter turn about the optical axis
+    >>> _, L2 = turn_camera(torch.zeros(1, 3, 8, 8), L, A, K, quarter)
+    >>> [round(float(v), 3) for v in L2[0]]
+    [0.0, 0.0, 0.0, 0.0, 0.0, 0.707, 0.707]
     """
-    from torchvision.transforms.v2 import InterpolationMode
-    from torchvision.transforms.v2 import functional as TF
+    from mfpose.geometry import pose_compose, pose_inverse, quat_to_matrix
 
-    from mfpose.geometry import pose_compose, pose_inverse
-
+    b, _, h, w = images.shape
+    if turns.shape != (b, 4):
+        raise ValueError(f"turns must be (B, 4) quaternions for B = {b} images, got {tuple(turns.shape)}")
     K = torch.as_tensor(K, dtype=torch.float64)
-    if abs(float(K[0, 0] - K[1, 1])) > 1e-6 * float(K[0, 0]):
-        raise ValueError(
-            f"an in-plane rotation is exact only with square pixels; this camera has fx {K[0, 0]:.3f}, fy {K[1, 1]:.3f}"
-        )
-    centre = [float(K[0, 2]), float(K[1, 2])]
-    out = (
-        torch.stack(
-            [
-                TF.rotate(img, float(a), interpolation=InterpolationMode.BILINEAR, center=centre, fill=fill)
-                for img, a in zip(images, angles_deg)
-            ]
-        )
-        if len(images)
-        else images
-    )
-    half = torch.deg2rad(-angles_deg.double()) / 2
-    R = torch.zeros(len(angles_deg), 7, dtype=torch.float64)
-    R[:, 5], R[:, 6] = torch.sin(half), torch.cos(half)
+    # each output pixel p' samples the source pixel K Rᵀ K⁻¹ p'
+    to_source = K @ quat_to_matrix(turns.double()).transpose(1, 2) @ torch.linalg.inv(K)
+    v, u = torch.meshgrid(torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64), indexing="ij")
+    src = torch.einsum("bij,nj->bni", to_source, torch.stack([u, v, torch.ones_like(u)], -1).reshape(-1, 3))
+    ahead = src[..., 2:] > 1e-9  # rays turned behind the camera see nothing
+    uv = torch.where(ahead, src[..., :2] / src[..., 2:].clamp(min=1e-9), torch.full_like(src[..., :2], -1e6))
+    size = torch.tensor([w, h], dtype=torch.float64)
+    grid = ((2 * uv + 1) / size - 1).reshape(b, h, w, 2).to(images.dtype)
+    # the image and a channel of ones in one sample: the ones say how much of each pixel came from the image
+    sampled = F.grid_sample(torch.cat([images, torch.ones_like(images[:, :1])], 1), grid, align_corners=False)
+    out = sampled[:, :-1] + fill * (1 - sampled[:, -1:])
+    R = torch.zeros(b, 7, dtype=torch.float64)
+    R[:, 3:] = turns.double()
     A = label_to_camera.double()
     new = pose_compose(pose_inverse(A), pose_compose(R, pose_compose(A, labels.double())))
     return out, new.to(labels.dtype)
@@ -259,7 +274,8 @@ __all__ = [
     "colour_jitter",
     "scale_pad_crop",
     "paste_on_backgrounds",
-    "rotate_in_plane",
+    "random_camera_turns",
+    "turn_camera",
     "camera_effects",
     "paste_occluders",
 ]

@@ -27,8 +27,9 @@ from mfpose.data.augment import (
     colour_jitter,
     paste_occluders,
     paste_on_backgrounds,
-    rotate_in_plane,
+    random_camera_turns,
     scale_pad_crop,
+    turn_camera,
 )
 from mfpose.data.dataset import NOCLASS, Dataset, DatasetError, Frame
 from mfpose.data.images import load_float_images
@@ -195,10 +196,10 @@ def augmented_features(
     and the copy's ``labels`` ``(B, 7)``.
 
     Pasted on a photo when ``paste = (masks, backgrounds)`` (:func:`paste_on_backgrounds`), colour
-    jitter for both siblings; with ``rotation = (max_deg, label_to_camera (B, 7), K, fill)`` turned
-    about the principal point by up to ``max_deg`` and the labels with it (:func:`rotate_in_plane`,
-    exact); then :func:`orientation_view` for the orientation one. With ``photo = (p, occluders, centres
-    (B, 2) or None)`` a real camera's effects and occluders come before the turn (:func:`camera_effects`,
+    jitter for both siblings; with ``rotation = (roll_deg, pan_tilt_deg, label_to_camera (B, 7), K, fill)``
+    seen by a camera turned by up to those angles and the labels with it (:func:`turn_camera`, exact);
+    then :func:`orientation_view` for the orientation one. With ``photo = (p, occluders, centres (B, 2) or
+    None)`` a real camera's effects and occluders come before the turn (:func:`camera_effects`,
     :func:`paste_occluders`). The base runs on ``batch`` images at a time (``None``: all at once).
     """
     coloured = colour_jitter(images if paste is None else paste_on_backgrounds(images, *paste, gen), gen)
@@ -206,9 +207,9 @@ def augmented_features(
         p, occluders, centres = photo
         coloured = paste_occluders(camera_effects(coloured, gen, p), gen, occluders, centres)[0]
     if rotation is not None:
-        max_deg, label_to_camera, K, fill = rotation
-        angles = (torch.rand(len(images), generator=gen) * 2 - 1) * max_deg
-        coloured, labels = rotate_in_plane(coloured, labels, label_to_camera, K, angles, fill)
+        roll_deg, pan_tilt_deg, label_to_camera, K, fill = rotation
+        turns = random_camera_turns(len(images), gen, roll_deg, pan_tilt_deg)
+        coloured, labels = turn_camera(coloured, labels, label_to_camera, K, turns, fill)
         if crop is not None:  # the crop follows the object to where the turn put it
             crop = (crop[0], labels[:, :3].numpy(), crop[2])
     f_pos = _in_batches(model.base, coloured, batch)
@@ -264,20 +265,21 @@ def augmented_feature_cache(
 # ----------------------------------------------------------------------------- training
 
 
-def in_plane_rotation(ds: Dataset, frames: list, size: tuple[int, int], cfg: RegressorConfig):
-    """``(max_deg, label_to_camera (N, 7), K at size, fill)`` for :func:`augmented_features`; the label is
-    mapped through the dataset's camera model, so a dataset without one is refused."""
+def camera_turns(ds: Dataset, frames: list, size: tuple[int, int], cfg: RegressorConfig):
+    """``(roll_deg, pan_tilt_deg, label_to_camera (N, 7), K at size, fill)`` for :func:`augmented_features`;
+    the label is mapped through the dataset's camera model, so a dataset without one is refused."""
     from mfpose.geometry import pose_compose, pose_inverse
 
     origins = {f.object: ds.origin_pose(f.object) for f in frames}
     if ds.K is None or ds.camera_to_robot is None or any(o is None for o in origins.values()):
         raise RegressorError(
-            f"{ds.root}: --rotate-deg needs the dataset's camera model (K, camera_to_robot, origin poses) "
-            "to turn the labels with the images"
+            f"{ds.root}: --rotate-deg and --pan-tilt-deg need the dataset's camera model (K, camera_to_robot, "
+            "origin poses) to turn the labels with the images"
         )
     to_cam = {o: pose_compose(pose_inverse(ds.camera_to_robot), origin) for o, origin in origins.items()}
     label_to_camera = torch.tensor(np.stack([to_cam[f.object] for f in frames]), dtype=torch.float32)
-    return cfg.rotate_deg, label_to_camera, input_K(ds, size), 0.5 if cfg.input == "raw" else 0.0
+    fill = 0.5 if cfg.input == "raw" else 0.0
+    return cfg.rotate_deg, cfg.pan_tilt_deg, label_to_camera, input_K(ds, size), fill
 
 
 def input_K(ds: Dataset, size: tuple[int, int]) -> np.ndarray:
@@ -416,7 +418,7 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
         masks = torch.cat([object_masks(real, images[: len(real)], cfg), _non_black(images[len(real) :])])
         paste = (masks, load_backgrounds(cfg.paste_backgrounds, size))
     targets = torch.tensor(Dataset.poses(mine), dtype=torch.float32)
-    rotation = None if not cfg.rotate_deg else in_plane_rotation(ds, mine, size, cfg)
+    rotation = camera_turns(ds, mine, size, cfg) if cfg.rotate_deg or cfg.pan_tilt_deg else None
     photo = photo_augmentation(ds, mine, size, cfg)
     crop_of = (
         (lambda i: None)
@@ -463,7 +465,7 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
                     gen,
                     crop_of(idx),
                     None if paste is None else (paste[0][idx], paste[1]),
-                    rotation=None if rotation is None else (rotation[0], rotation[1][idx], *rotation[2:]),
+                    rotation=None if rotation is None else (*rotation[:2], rotation[2][idx], *rotation[3:]),
                     photo=photo if photo is None or photo[2] is None else (*photo[:2], photo[2][idx]),
                 )
             if allocentric:
