@@ -739,6 +739,11 @@ def regress_train(
         help="Pan and tilt the camera of each augmented copy by up to this many degrees each (a homography), "
         "labels exactly.",
     ),
+    zoom: float | None = typer.Option(
+        None,
+        help="Show the object of each augmented copy up to 1 + ZOOM times nearer or farther along its ray, "
+        "labels with it (first order).",
+    ),
     camera_effects: float | None = typer.Option(
         None, help="Real photographs: blur, noise, JPEG and lighting, each with this probability (default 0)."
     ),
@@ -799,6 +804,7 @@ def regress_train(
             dropout=dropout,
             rotate_deg=rotate_deg,
             pan_tilt_deg=pan_tilt_deg,
+            zoom=zoom,
             camera_effects=camera_effects,
             occluders=occluders,
             rendered_views=str(rendered_views) if rendered_views else None,

@@ -484,6 +484,9 @@ class RegressorConfig(_Settings):
     # principal point), a tilt and a pan by up to pan_tilt_deg each (the object moves across the image)
     rotate_deg: Annotated[float, Range(0, 180)] = 0.0
     pan_tilt_deg: Annotated[float, Range(0, 45)] = 0.0
+    # > 0: and the object up to 1 + zoom times nearer or farther along its ray (to first order:
+    # data.augment.move_along_ray), so that the position sibling sees depths between the training ones
+    zoom: Annotated[float, Range(0, 1)] = 0.0
     camera_effects: Fraction = 0.0  # real photographs: blur, noise, JPEG, lighting, each with this probability
     occluders: Natural = 0  # real clutter: up to this many patches of other frames pasted over the object
     rendered_views: str | None = None

@@ -37,8 +37,8 @@ def _axis_turn(axis: int, deg: float, n: int) -> torch.Tensor:
 def test_a_turned_camera_moves_the_label_where_the_turned_image_has_the_object(tiny_collection, stretch):
     """Project the object's surface with the turned label: the points land on the turned true mask (as
     often as the unturned label's land on the unturned mask), and with the opposite turn they do not;
-    for rolls, pans and tilts, with square pixels or not."""
-    from mfpose.data.augment import turn_camera
+    for rolls, pans and tilts, with square pixels or not. The same for the object moved along its ray."""
+    from mfpose.data.augment import move_along_ray, turn_camera
     from mfpose.data.ground_truth import load_gt_mask
     from mfpose.geometry import pose_compose, pose_inverse, project_points, quat_inverse, quat_rotate
     from mfpose.model.evaluate import reference
@@ -67,6 +67,16 @@ def test_a_turned_camera_moves_the_label_where_the_turned_image_has_the_object(t
     A = np.stack([pose_compose(pose_inverse(ds.camera_to_robot), ds.origin_pose(f.object)) for f in frames])
     labels = torch.tensor(np.stack([f.pose for f in frames]))
     images = masks[:, None].repeat(1, 3, 1, 1)
+    for s in (0.7, 1.3):  # the object moved along its ray: its points land on the zoomed mask, to first order
+        zoomed, new = move_along_ray(images, labels, torch.tensor(A), K, torch.full((6,), s, dtype=torch.float64))
+        for i, f in enumerate(frames):
+            base = hits(A[i], f.pose, f.object, masks[i].numpy())[1]
+            seen = hits(A[i], new[i].numpy(), f.object, zoomed[i, 0].numpy())[1]
+            unmoved = hits(A[i], f.pose, f.object, zoomed[i, 0].numpy())[1]
+            camera = pose_compose(A[i], new[i].numpy())[:3], pose_compose(A[i], f.pose)[:3]
+            assert np.allclose(camera[0] * s, camera[1]) and seen > base - 0.1, (s, f.frame_id, base, seen)
+            if s < 1:  # the label left where it was spills off the shrunken object
+                assert unmoved < 0.6, (s, f.frame_id, unmoved)
     turns = [(2, 50.0), (2, -120.0), (2, 180.0), (1, 7.0), (0, -7.0)]  # roll, roll, roll, pan, tilt
     for axis, deg in turns:
         q = _axis_turn(axis, deg, 6)

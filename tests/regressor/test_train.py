@@ -250,26 +250,28 @@ def test_a_checkpoint_of_the_older_layout_still_predicts_the_same(tiny_collectio
     assert np.array_equal(predict_poses(m_new, norm_new, images), predict_poses(m_old, norm_old, images))
 
 
-def test_turned_cameras_train_on_turned_copies_with_turned_labels(tiny_collection, tmp_path):
-    from mfpose.geometry import rotation_error_deg
+def test_view_changes_train_on_moved_copies_with_moved_labels(tiny_collection, tmp_path):
+    from mfpose.geometry import pose_compose, rotation_error_deg
     from mfpose.regressor.predict import build_model
-    from mfpose.regressor.train import augmented_feature_cache, camera_turns
+    from mfpose.regressor.train import augmented_feature_cache, view_changes
 
     ds = tiny_collection
-    cfg = RegressorConfig.for_profile("tiny", objects="mug", rotate_deg=60.0, pan_tilt_deg=10.0, threads=1)
+    cfg = RegressorConfig.for_profile("tiny", objects="mug", rotate_deg=60.0, pan_tilt_deg=10.0, zoom=0.2, threads=1)
     frames = select_frames(ds, cfg)["train"][:6]
     labels = torch.tensor(Dataset.poses(frames), dtype=torch.float32)
     images = torch.rand(len(frames), 3, *ds.image_size)
-    rotation = camera_turns(ds, frames, ds.image_size, cfg)
+    view = view_changes(ds, frames, ds.image_size, cfg)
     torch.manual_seed(0)
-    _, _, turned = augmented_feature_cache(
-        build_model(cfg), images, labels, 2, torch.Generator().manual_seed(0), rotation=rotation
+    _, _, moved = augmented_feature_cache(
+        build_model(cfg), images, labels, 2, torch.Generator().manual_seed(0), view=view
     )
-    angles = rotation_error_deg(turned[..., 3:].numpy(), labels[None, :, 3:].numpy())
-    assert turned.shape == (2, 6, 7) and 0.5 < angles.max() <= 60.0 + np.hypot(10, 10) + 1e-3  # within range
+    angles = rotation_error_deg(moved[..., 3:].numpy(), labels[None, :, 3:].numpy())
+    assert moved.shape == (2, 6, 7) and 0.5 < angles.max() <= 60.0 + np.hypot(10, 10) + 1e-3  # within range
     assert not np.allclose(angles[0], angles[1])  # each copy its own turn
-    moved = np.linalg.norm(turned[..., :3].numpy() - labels[None, :, :3].numpy(), axis=-1)
-    assert moved.min() > 1e-4  # a pan or tilt moves the object, not only turns it
+    A = view[3][None].double()
+    depth = np.linalg.norm(pose_compose(A, moved.double())[..., :3], axis=-1)
+    ratio = depth / np.linalg.norm(pose_compose(A, labels.double()[None])[..., :3], axis=-1)
+    assert 1 / 1.2 - 1e-4 <= ratio.min() < 0.97 and 1.03 < ratio.max() <= 1.2 + 1e-4  # nearer and farther, in range
     assert train_regressor(ds.root, tmp_path / "run", cfg, show_progress=False) == tmp_path / "run"
 
     from mfpose.data.importers.folder import import_folder

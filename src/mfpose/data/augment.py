@@ -1,5 +1,6 @@
 """The augmentations of the three trainers (thesis §4.3): colour; random scale + pad-crop + mirror; pasting;
-the label-exact turn of the camera (:func:`turn_camera`: a roll, pan or tilt); and what real photographs have that the
+the label-exact turn of the camera (:func:`turn_camera`: a roll, pan or tilt) and the object moved along
+its ray (:func:`move_along_ray`, to first order); and what real photographs have that the
 simulator's renders do not (:func:`camera_effects`: blur, noise, JPEG, lighting; :func:`paste_occluders`).
 
 Images are float tensors in ``[0, 1]``, ``(B, 3, H, W)``. Every random transform takes a
@@ -155,26 +156,85 @@ def turn_camera(
     """
     from mfpose.geometry import pose_compose, pose_inverse, quat_to_matrix
 
-    b, _, h, w = images.shape
-    if turns.shape != (b, 4):
-        raise ValueError(f"turns must be (B, 4) quaternions for B = {b} images, got {tuple(turns.shape)}")
+    if turns.shape != (len(images), 4):
+        raise ValueError(f"turns must be (B, 4) quaternions for B = {len(images)} images, got {tuple(turns.shape)}")
     K = torch.as_tensor(K, dtype=torch.float64)
     # each output pixel p' samples the source pixel K Rᵀ K⁻¹ p'
-    to_source = K @ quat_to_matrix(turns.double()).transpose(1, 2) @ torch.linalg.inv(K)
-    v, u = torch.meshgrid(torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64), indexing="ij")
-    src = torch.einsum("bij,nj->bni", to_source, torch.stack([u, v, torch.ones_like(u)], -1).reshape(-1, 3))
-    ahead = src[..., 2:] > 1e-9  # rays turned behind the camera see nothing
-    uv = torch.where(ahead, src[..., :2] / src[..., 2:].clamp(min=1e-9), torch.full_like(src[..., :2], -1e6))
-    size = torch.tensor([w, h], dtype=torch.float64)
-    grid = ((2 * uv + 1) / size - 1).reshape(b, h, w, 2).to(images.dtype)
-    # the image and a channel of ones in one sample: the ones say how much of each pixel came from the image
-    sampled = F.grid_sample(torch.cat([images, torch.ones_like(images[:, :1])], 1), grid, align_corners=False)
-    out = sampled[:, :-1] + fill * (1 - sampled[:, -1:])
-    R = torch.zeros(b, 7, dtype=torch.float64)
+    out = _warp(images, K @ quat_to_matrix(turns.double()).transpose(1, 2) @ torch.linalg.inv(K), fill)
+    R = torch.zeros(len(images), 7, dtype=torch.float64)
     R[:, 3:] = turns.double()
     A = label_to_camera.double()
     new = pose_compose(pose_inverse(A), pose_compose(R, pose_compose(A, labels.double())))
     return out, new.to(labels.dtype)
+
+
+def random_zooms(n: int, gen: torch.Generator, zoom: float) -> torch.Tensor:
+    """``n`` factors ``(n,)`` log-uniform in ``[1 / (1 + zoom), 1 + zoom]``."""
+    return torch.exp(
+        (torch.rand(n, generator=gen, dtype=torch.float64) * 2 - 1) * float(torch.log1p(torch.tensor(zoom)))
+    )
+
+
+def move_along_ray(
+    images: torch.Tensor,
+    labels: torch.Tensor,
+    label_to_camera: torch.Tensor,
+    K,
+    scales: torch.Tensor,
+    fill: float = 0.0,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Images as if each object were ``s`` times nearer along its viewing ray, and their labels; to first order.
+
+    Moved along the ray through its origin, an object stays on that ray's pixel and its image grows by
+    ``s`` about it; its rotation in the camera does not change, its position becomes ``p / s``. That
+    holds to first order in the object's depth extent over its distance (weak perspective within the
+    object: 0.2 m deep, 0.8 m away and ``s`` 1.2, the relative sizes of its near and far parts are off
+    by about 5 %), and the background grows with it; so unlike :func:`turn_camera` this is
+    not exact, and the range should stay small.
+
+    ``images`` ``(B, 3, H, W)``; ``labels`` and ``label_to_camera`` ``(B, 7)``; ``K`` ``(3, 3)`` at this
+    ``H x W``; ``scales`` ``(B,)`` (:func:`random_zooms`). Returns ``(images, labels)``.
+
+    >>> L = torch.tensor([[0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]]); A = torch.tensor([[0.0, 0.0, 1.0, 0, 0, 0, 1]])
+    >>> K = [[10.0, 0, 4], [0, 10.0, 4], [0, 0, 1]]
+    >>> _, L2 = move_along_ray(torch.zeros(1, 3, 8, 8), L, A, K, torch.tensor([2.0]))
+    >>> [round(float(v), 3) for v in L2[0, :3]]  # (0.1, 0, 1) in the camera, halved; back in the label frame
+    [0.05, 0.0, -0.5]
+    """
+    from mfpose.geometry import pose_compose, pose_inverse
+
+    if scales.shape != (len(images),) or (scales <= 0).any():
+        raise ValueError(
+            f"scales must be (B,) positive factors for B = {len(images)} images, got {tuple(scales.shape)}"
+        )
+    K = torch.as_tensor(K, dtype=torch.float64)
+    A = label_to_camera.double()
+    in_camera = pose_compose(A, labels.double())
+    uvw = in_camera[:, :3] @ K.T
+    centre = uvw[:, :2] / uvw[:, 2:]
+    s = scales.double()
+    # each output pixel p' samples the source pixel centre + (p' - centre) / s
+    to_source = torch.zeros(len(images), 3, 3, dtype=torch.float64)
+    to_source[:, 0, 0] = to_source[:, 1, 1] = 1 / s
+    to_source[:, :2, 2] = centre * (1 - 1 / s)[:, None]
+    to_source[:, 2, 2] = 1
+    moved = in_camera.clone()
+    moved[:, :3] = in_camera[:, :3] / s[:, None]
+    return _warp(images, to_source, fill), pose_compose(pose_inverse(A), moved).to(labels.dtype)
+
+
+def _warp(images: torch.Tensor, to_source: torch.Tensor, fill: float) -> torch.Tensor:
+    """``images`` ``(B, 3, H, W)`` resampled (bilinear) where the homographies ``to_source`` ``(B, 3, 3)`` send
+    each output pixel (centres at integer coordinates); what falls outside, or behind the camera, is ``fill``."""
+    b, _, h, w = images.shape
+    v, u = torch.meshgrid(torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64), indexing="ij")
+    src = torch.einsum("bij,nj->bni", to_source, torch.stack([u, v, torch.ones_like(u)], -1).reshape(-1, 3))
+    ahead = src[..., 2:] > 1e-9
+    uv = torch.where(ahead, src[..., :2] / src[..., 2:].clamp(min=1e-9), torch.full_like(src[..., :2], -1e6))
+    grid = ((2 * uv + 1) / torch.tensor([w, h], dtype=torch.float64) - 1).reshape(b, h, w, 2).to(images.dtype)
+    # the image and a channel of ones in one sample: the ones say how much of each pixel came from the image
+    sampled = F.grid_sample(torch.cat([images, torch.ones_like(images[:, :1])], 1), grid, align_corners=False)
+    return sampled[:, :-1] + fill * (1 - sampled[:, -1:])
 
 
 BLUR_SIGMA_PX = (0.3, 1.5)  # motion and focus blur of a hand-held 640x480 camera, at the network's input
@@ -276,6 +336,8 @@ __all__ = [
     "paste_on_backgrounds",
     "random_camera_turns",
     "turn_camera",
+    "random_zooms",
+    "move_along_ray",
     "camera_effects",
     "paste_occluders",
 ]

@@ -25,9 +25,11 @@ from mfpose.config import RegressorConfig
 from mfpose.data.augment import (
     camera_effects,
     colour_jitter,
+    move_along_ray,
     paste_occluders,
     paste_on_backgrounds,
     random_camera_turns,
+    random_zooms,
     scale_pad_crop,
     turn_camera,
 )
@@ -189,15 +191,16 @@ def augmented_features(
     crop=None,
     paste=None,
     batch: int | None = None,
-    rotation=None,
+    view=None,
     photo=None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Base features of one augmented copy of ``images`` for the position and the orientation sibling,
     and the copy's ``labels`` ``(B, 7)``.
 
     Pasted on a photo when ``paste = (masks, backgrounds)`` (:func:`paste_on_backgrounds`), colour
-    jitter for both siblings; with ``rotation = (roll_deg, pan_tilt_deg, label_to_camera (B, 7), K, fill)``
-    seen by a camera turned by up to those angles and the labels with it (:func:`turn_camera`, exact);
+    jitter for both siblings; with ``view = (roll_deg, pan_tilt_deg, zoom, label_to_camera (B, 7), K, fill)``
+    seen by a camera turned by up to those angles (:func:`turn_camera`, exact) and with the object up to
+    ``1 + zoom`` times nearer or farther (:func:`move_along_ray`, to first order), the labels with them;
     then :func:`orientation_view` for the orientation one. With ``photo = (p, occluders, centres (B, 2) or
     None)`` a real camera's effects and occluders come before the turn (:func:`camera_effects`,
     :func:`paste_occluders`). The base runs on ``batch`` images at a time (``None``: all at once).
@@ -206,11 +209,16 @@ def augmented_features(
     if photo is not None:
         p, occluders, centres = photo
         coloured = paste_occluders(camera_effects(coloured, gen, p), gen, occluders, centres)[0]
-    if rotation is not None:
-        roll_deg, pan_tilt_deg, label_to_camera, K, fill = rotation
-        turns = random_camera_turns(len(images), gen, roll_deg, pan_tilt_deg)
-        coloured, labels = turn_camera(coloured, labels, label_to_camera, K, turns, fill)
-        if crop is not None:  # the crop follows the object to where the turn put it
+    if view is not None:
+        roll_deg, pan_tilt_deg, zoom, label_to_camera, K, fill = view
+        if roll_deg or pan_tilt_deg:
+            turns = random_camera_turns(len(images), gen, roll_deg, pan_tilt_deg)
+            coloured, labels = turn_camera(coloured, labels, label_to_camera, K, turns, fill)
+        if zoom:
+            coloured, labels = move_along_ray(
+                coloured, labels, label_to_camera, K, random_zooms(len(images), gen, zoom), fill
+            )
+        if crop is not None:  # the crop follows the object to where the view change put it
             crop = (crop[0], labels[:, :3].numpy(), crop[2])
     f_pos = _in_batches(model.base, coloured, batch)
     return f_pos, _in_batches(model.orientation_features, orientation_view(coloured, gen, crop), batch), labels
@@ -243,7 +251,7 @@ def augmented_feature_cache(
     crop=None,
     progress=None,
     paste=None,
-    rotation=None,
+    view=None,
     photo=None,
 ):
     """Base features of ``copies`` augmented versions of each image (:func:`augmented_features`):
@@ -252,7 +260,7 @@ def augmented_feature_cache(
     for _ in range(copies):
         with torch.no_grad():
             pos, ori, lab = augmented_features(
-                model, images, labels, gen, crop, paste, batch=16, rotation=rotation, photo=photo
+                model, images, labels, gen, crop, paste, batch=16, view=view, photo=photo
             )
         f_pos.append(pos.half())
         f_ori.append(ori.half())
@@ -265,21 +273,24 @@ def augmented_feature_cache(
 # ----------------------------------------------------------------------------- training
 
 
-def camera_turns(ds: Dataset, frames: list, size: tuple[int, int], cfg: RegressorConfig):
-    """``(roll_deg, pan_tilt_deg, label_to_camera (N, 7), K at size, fill)`` for :func:`augmented_features`;
-    the label is mapped through the dataset's camera model, so a dataset without one is refused."""
+def view_changes(ds: Dataset, frames: list, size: tuple[int, int], cfg: RegressorConfig):
+    """``(roll_deg, pan_tilt_deg, zoom, label_to_camera (N, 7), K at size, fill)`` for
+    :func:`augmented_features`, or ``None`` when all three are off; the label is mapped through the
+    dataset's camera model, so a dataset without one is refused."""
+    if not (cfg.rotate_deg or cfg.pan_tilt_deg or cfg.zoom):
+        return None
     from mfpose.geometry import pose_compose, pose_inverse
 
     origins = {f.object: ds.origin_pose(f.object) for f in frames}
     if ds.K is None or ds.camera_to_robot is None or any(o is None for o in origins.values()):
         raise RegressorError(
-            f"{ds.root}: --rotate-deg and --pan-tilt-deg need the dataset's camera model (K, camera_to_robot, "
-            "origin poses) to turn the labels with the images"
+            f"{ds.root}: --rotate-deg, --pan-tilt-deg and --zoom need the dataset's camera model (K, "
+            "camera_to_robot, origin poses) to move the labels with the images"
         )
     to_cam = {o: pose_compose(pose_inverse(ds.camera_to_robot), origin) for o, origin in origins.items()}
     label_to_camera = torch.tensor(np.stack([to_cam[f.object] for f in frames]), dtype=torch.float32)
     fill = 0.5 if cfg.input == "raw" else 0.0
-    return cfg.rotate_deg, cfg.pan_tilt_deg, label_to_camera, input_K(ds, size), fill
+    return cfg.rotate_deg, cfg.pan_tilt_deg, cfg.zoom, label_to_camera, input_K(ds, size), fill
 
 
 def input_K(ds: Dataset, size: tuple[int, int]) -> np.ndarray:
@@ -418,7 +429,7 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
         masks = torch.cat([object_masks(real, images[: len(real)], cfg), _non_black(images[len(real) :])])
         paste = (masks, load_backgrounds(cfg.paste_backgrounds, size))
     targets = torch.tensor(Dataset.poses(mine), dtype=torch.float32)
-    rotation = camera_turns(ds, mine, size, cfg) if cfg.rotate_deg or cfg.pan_tilt_deg else None
+    view = view_changes(ds, mine, size, cfg)
     photo = photo_augmentation(ds, mine, size, cfg)
     crop_of = (
         (lambda i: None)
@@ -443,7 +454,7 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
                 crop_of(torch.arange(len(shard))),
                 prog.advance,
                 paste,
-                rotation,
+                view,
                 photo,
             )
 
@@ -465,7 +476,7 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
                     gen,
                     crop_of(idx),
                     None if paste is None else (paste[0][idx], paste[1]),
-                    rotation=None if rotation is None else (*rotation[:2], rotation[2][idx], *rotation[3:]),
+                    view=None if view is None else (*view[:3], view[3][idx], *view[4:]),
                     photo=photo if photo is None or photo[2] is None else (*photo[:2], photo[2][idx]),
                 )
             if allocentric:
