@@ -18,6 +18,7 @@ from mfpose.data.dataset import Dataset
 from mfpose.data.images import load_float_images
 from mfpose.geometry import pose_compose, pose_inverse, project_points, quat_rotate
 from mfpose.model.evaluate import reference
+from mfpose.regressor.train import input_K
 
 COLUMNS, SIZE = 4, (240, 320)
 
@@ -26,7 +27,7 @@ def main(data: str, out: str) -> None:
     ds = Dataset.load(data)
     frames = ds.select(split="train")[:: max(1, len(ds.select(split="train")) // COLUMNS)][:COLUMNS]
     images = load_float_images([ds.image_path(f) for f in frames], ds.image_size, SIZE)
-    K = np.diag([SIZE[1] / ds.image_size[1], SIZE[0] / ds.image_size[0], 1.0]) @ ds.K
+    K = input_K(ds, SIZE)
     A = torch.tensor(
         np.stack([pose_compose(pose_inverse(ds.camera_to_robot), ds.origin_pose(f.object)) for f in frames])
     )

@@ -27,12 +27,6 @@ def test_masks_move_with_their_images_and_the_draws_are_seeded():
     assert torch.equal(x, x2) and torch.equal(y, y2)
 
 
-def _axis_turn(axis: int, deg: float, n: int) -> torch.Tensor:
-    q = torch.zeros(n, 4, dtype=torch.float64)
-    q[:, axis], q[:, 3] = np.sin(np.radians(deg) / 2), np.cos(np.radians(deg) / 2)
-    return q
-
-
 @pytest.mark.parametrize("stretch", [1, 2], ids=["square pixels", "fx twice fy"])
 def test_a_turned_camera_moves_the_label_where_the_turned_image_has_the_object(tiny_collection, stretch):
     """Project the object's surface with the turned label: the points land on the turned true mask (as
@@ -40,7 +34,7 @@ def test_a_turned_camera_moves_the_label_where_the_turned_image_has_the_object(t
     for rolls, pans and tilts, with square pixels or not. The same for the object moved along its ray."""
     from mfpose.data.augment import move_along_ray, turn_camera
     from mfpose.data.ground_truth import load_gt_mask
-    from mfpose.geometry import pose_compose, pose_inverse, project_points, quat_inverse, quat_rotate
+    from mfpose.geometry import pose_compose, pose_inverse, project_points, quat_inverse, quat_rotate, rotvec_to_quat
     from mfpose.model.evaluate import reference
 
     ds = tiny_collection
@@ -79,7 +73,7 @@ def test_a_turned_camera_moves_the_label_where_the_turned_image_has_the_object(t
                 assert unmoved < 0.6, (s, f.frame_id, unmoved)
     turns = [(2, 50.0), (2, -120.0), (2, 180.0), (1, 7.0), (0, -7.0)]  # roll, roll, roll, pan, tilt
     for axis, deg in turns:
-        q = _axis_turn(axis, deg, 6)
+        q = torch.from_numpy(rotvec_to_quat(np.tile(np.eye(3)[axis] * np.radians(deg), (6, 1))))
         turned, new = turn_camera(images, labels, torch.tensor(A), K, q)
         _, back = turn_camera(images, labels, torch.tensor(A), K, quat_inverse(q))
         assert turned.shape == images.shape

@@ -114,14 +114,14 @@ def random_camera_turns(n: int, gen: torch.Generator, roll_deg: float, pan_tilt_
     >>> random_camera_turns(3, torch.Generator().manual_seed(0), 0.0).tolist()[0]
     [0.0, 0.0, 0.0, 1.0]
     """
-    from mfpose.geometry import quat_multiply
+    import numpy as np
+
+    from mfpose.geometry import quat_multiply, rotvec_to_quat
 
     limits = torch.tensor([pan_tilt_deg, pan_tilt_deg, roll_deg], dtype=torch.float64)
-    half = torch.deg2rad((torch.rand(n, 3, generator=gen, dtype=torch.float64) * 2 - 1) * limits) / 2
-    q = torch.zeros(3, n, 4, dtype=torch.float64)
-    for axis in range(3):
-        q[axis, :, axis], q[axis, :, 3] = torch.sin(half[:, axis]), torch.cos(half[:, axis])
-    return quat_multiply(q[1], quat_multiply(q[0], q[2]))  # roll, then tilt, then pan
+    angles = torch.deg2rad((torch.rand(n, 3, generator=gen, dtype=torch.float64) * 2 - 1) * limits).numpy()
+    tilt, pan, roll = (torch.from_numpy(rotvec_to_quat(angles[:, [i]] * np.eye(3)[i])) for i in range(3))
+    return quat_multiply(pan, quat_multiply(tilt, roll))  # roll, then tilt, then pan
 
 
 def turn_camera(
@@ -201,7 +201,7 @@ def move_along_ray(
     >>> [round(float(v), 3) for v in L2[0, :3]]  # (0.1, 0, 1) in the camera, halved; back in the label frame
     [0.05, 0.0, -0.5]
     """
-    from mfpose.geometry import pose_compose, pose_inverse
+    from mfpose.geometry import pose_compose, pose_inverse, project_points
 
     if scales.shape != (len(images),) or (scales <= 0).any():
         raise ValueError(
@@ -210,8 +210,7 @@ def move_along_ray(
     K = torch.as_tensor(K, dtype=torch.float64)
     A = label_to_camera.double()
     in_camera = pose_compose(A, labels.double())
-    uvw = in_camera[:, :3] @ K.T
-    centre = uvw[:, :2] / uvw[:, 2:]
+    centre = torch.from_numpy(project_points(in_camera[:, :3].numpy(), K.numpy()))
     s = scales.double()
     # each output pixel p' samples the source pixel centre + (p' - centre) / s
     to_source = torch.zeros(len(images), 3, 3, dtype=torch.float64)
