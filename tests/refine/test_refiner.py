@@ -37,6 +37,21 @@ def test_retrieval_restarts_from_the_training_view_that_looks_like_the_frame(box
     assert rotation_error_deg(best.pose[3:], truth[3:]) < 5 < rotation_error_deg(alone.pose[3:], truth[3:])
 
 
+def test_retrieved_views_start_on_the_mask_when_the_given_position_is_far_off(box, box_views, box_model):
+    bank = RetrievalBank.build(box_views, 64)
+    truth = box_views[7].pose
+    mask, image = box.render(truth)
+    turn = rotvec_to_quat(np.radians(120) * np.array([0.0, 0.6, 0.8]))
+    wrong = np.concatenate([truth[:3] + [0.09, -0.05, 0.12], turn])  # 16 cm off and turned: a memorised pose
+    found = {}
+    for on_mask in (False, True):
+        cfg = RefineConfig.for_profile("tiny", retrieval=3, mask_start=on_mask)
+        found[on_mask] = Refiner(box_model, cfg, bank).refine(image, mask, box.K, wrong)
+    assert found[True].start > 1 and found[True].iou > found[False].iou
+    assert rotation_error_deg(found[True].pose[3:], truth[3:]) < 5 < rotation_error_deg(found[False].pose[3:], truth[3:])
+    assert np.linalg.norm(found[True].pose[:3] - truth[:3]) < 0.015
+
+
 def test_the_bank_round_trips_and_finds_a_view_by_its_own_picture(box_views, tmp_path):
     bank = RetrievalBank.build(box_views[:12], 64)
     bank.save(tmp_path)

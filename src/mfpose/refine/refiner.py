@@ -4,7 +4,8 @@
 ``refiner.refine(image, mask, K, pose)`` refines ``pose`` (the Regressor's, in the camera), with
 ``cfg.mask_start`` also that pose moved onto the mask, and, when
 ``retrieve``, as many starts as ``cfg.retrieval`` from the training views that look most like the frame,
-each turned so that it is seen along the ray of ``pose``'s position; the start whose refined pose
+each turned so that it is seen along the ray of ``pose``'s position (of the mask start's, moved onto the
+mask, when there is one); the start whose refined pose
 explains the frame best (:func:`score`: silhouette IoU and colour agreement) wins. ``confidence``
 maps its IoU to [0, 1] with 0.5 at ``cfg.lost_iou``, the tracker's lost threshold.
 """
@@ -96,14 +97,21 @@ class Refiner:
         self, image: np.ndarray | None, mask: np.ndarray, pose: np.ndarray, retrieve: bool, K: np.ndarray | None = None
     ) -> list[np.ndarray]:
         """``pose``; with ``cfg.mask_start`` (and ``K``) it moved onto the mask (:func:`mask_start`); when
-        ``retrieve`` (and an image and index are there), the retrieved views' starts."""
+        ``retrieve`` (and an image and index are there), the retrieved views' starts: at ``pose``'s position,
+        or, where it moved onto the mask, each view moved onto the mask in turn (a Regressor that memorised a
+        few real positions is 10 cm off, and a retrieved turn is no use there)."""
         starts = [np.asarray(pose, np.float64)]
+        moved = None
         if self.cfg.mask_start and K is not None:
-            moved = mask_start(self.model, starts[0], np.asarray(K, np.float64), mask, self.cfg.mask_start_depth_ratio)
+            K = np.asarray(K, np.float64)
+            moved = mask_start(self.model, starts[0], K, mask, self.cfg.mask_start_depth_ratio)
             if moved is not None:
                 starts.append(moved)
         if retrieve and self.cfg.retrieval and self.bank is not None and image is not None and pose[2] > 0:
-            starts += [along_ray(p, starts[0][:3]) for p in self.bank.nearest(image, mask, self.cfg.retrieval)]
+            for view in self.bank.nearest(image, mask, self.cfg.retrieval):
+                start = along_ray(view, (starts[0] if moved is None else moved)[:3])
+                settled = None if moved is None else mask_start(self.model, start, K, mask, self.cfg.mask_start_depth_ratio)
+                starts.append(start if settled is None else settled)
         return starts
 
     def refine(
