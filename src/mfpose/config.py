@@ -760,11 +760,11 @@ class RefineConfig(_Settings):
     Each start pose is refined by ``iterations`` Gauss-Newton steps on SE(3) on a ``crop`` x ``crop``
     window around the mask: the outline of ``vertices`` of the object model's vertices is pulled onto
     the mask's outline (its signed distance transform) and, with ``colour_weight`` > 0, the colours of
-    ``points`` visible vertices onto the image's. The starts are the Regressor's
-    pose and the ``retrieval`` training poses whose segmented crops look most like the frame (0: none;
-    with ``mask_start`` each is moved onto the mask); a retrieved start wins when its score (IoU times colour agreement) beats the Regressor's by
-    ``retrieval_margin``. A frame whose IoU is under ``lost_iou`` is lost (0.4: 1.4 % of the mug's
-    test2 frames, whose new grasp hides more of it; 0.5 lost 4.2 %).
+    ``points`` visible vertices onto the image's. The starts are the Regressor's pose and the
+    ``retrieval`` training poses whose segmented crops look most like the frame (0: none; with
+    ``mask_start`` each is moved onto the mask); a retrieved start wins when its score (IoU times colour
+    agreement) beats the Regressor's by ``retrieval_margin``. A frame whose IoU is under ``lost_iou`` is
+    lost (0.4: 1.4 % of the mug's test2 frames, whose new grasp hides more of it; 0.5 lost 4.2 %).
     """
 
     profile: Profile = "cpu"

@@ -48,7 +48,9 @@ def test_retrieved_views_start_on_the_mask_when_the_given_position_is_far_off(bo
         cfg = RefineConfig.for_profile("tiny", retrieval=3, mask_start=on_mask)
         found[on_mask] = Refiner(box_model, cfg, bank).refine(image, mask, box.K, wrong)
     assert found[True].start > 1 and found[True].iou > found[False].iou
-    assert rotation_error_deg(found[True].pose[3:], truth[3:]) < 5 < rotation_error_deg(found[False].pose[3:], truth[3:])
+    assert (
+        rotation_error_deg(found[True].pose[3:], truth[3:]) < 5 < rotation_error_deg(found[False].pose[3:], truth[3:])
+    )
     assert np.linalg.norm(found[True].pose[:3] - truth[:3]) < 0.015
 
 

@@ -110,7 +110,9 @@ class Refiner:
         if retrieve and self.cfg.retrieval and self.bank is not None and image is not None and pose[2] > 0:
             for view in self.bank.nearest(image, mask, self.cfg.retrieval):
                 start = along_ray(view, (starts[0] if moved is None else moved)[:3])
-                settled = None if moved is None else mask_start(self.model, start, K, mask, self.cfg.mask_start_depth_ratio)
+                settled = (
+                    None if moved is None else mask_start(self.model, start, K, mask, self.cfg.mask_start_depth_ratio)
+                )
                 starts.append(start if settled is None else settled)
         return starts
 
