@@ -67,3 +67,17 @@ def test_a_false_positive_far_from_the_object_is_left_out(box, box_model):
     mask[110:120, 0:20] = True  # a blob on the floor, as a Segmenter gives in a new room
     r = refine_pose(box_model, image, mask, box.K, truth)
     assert r.iou == pytest.approx(clean.iou, abs=0.02) and np.linalg.norm(r.pose[:3] - clean.pose[:3]) < 0.002
+
+
+def test_a_start_near_no_part_of_the_mask_keeps_its_largest_part():
+    from mfpose.refine.render_compare import object_region
+
+    mask = np.zeros((60, 80), bool)
+    mask[5:25, 5:30] = True  # the largest part
+    mask[40:45, 60:70] = True
+    mask[50:52, 2:4] = True
+    far = np.array([[75.0, 5.0], [78.0, 8.0]])  # the start projects into an empty corner
+    kept = object_region(mask, far)
+    assert kept.sum() == 20 * 25 and kept[5:25, 5:30].all()
+    near = np.array([[62.0, 41.0], [66.0, 43.0]])
+    assert (object_region(mask, near) == (mask & (np.arange(80) >= 40)[None] & (np.arange(60) >= 30)[:, None])).all()

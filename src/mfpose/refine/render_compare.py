@@ -111,7 +111,7 @@ def object_region(mask: np.ndarray, uv: np.ndarray, reach: float = 0.5) -> np.nd
     lo, hi = lo - reach * (hi - lo), hi + reach * (hi - lo)
     x0, y0, w, h = stats[1:, 0], stats[1:, 1], stats[1:, 2], stats[1:, 3]
     near = (x0 <= hi[0]) & (x0 + w >= lo[0]) & (y0 <= hi[1]) & (y0 + h >= lo[1])
-    keep = 1 + (np.flatnonzero(near) if near.any() else [int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))])
+    keep = 1 + (np.flatnonzero(near) if near.any() else np.argmax(stats[1:, cv2.CC_STAT_AREA], keepdims=True))
     return np.isin(labels, keep)
 
 
