@@ -108,11 +108,12 @@ class Refiner:
             if moved is not None:
                 starts.append(moved)
         if retrieve and self.cfg.retrieval and self.bank is not None and image is not None and pose[2] > 0:
+            anchor = starts[0] if moved is None else moved
             for view in self.bank.nearest(image, mask, self.cfg.retrieval):
-                start = along_ray(view, (starts[0] if moved is None else moved)[:3])
-                settled = (
-                    None if moved is None else mask_start(self.model, start, K, mask, self.cfg.mask_start_depth_ratio)
-                )
+                start = along_ray(view, anchor[:3])
+                settled = None
+                if moved is not None:  # at the depth where this view's own silhouette fills the mask
+                    settled = mask_start(self.model, start, K, mask, self.cfg.mask_start_depth_ratio)
                 starts.append(start if settled is None else settled)
         return starts
 
