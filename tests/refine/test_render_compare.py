@@ -81,3 +81,25 @@ def test_a_start_near_no_part_of_the_mask_keeps_its_largest_part():
     assert kept.sum() == 20 * 25 and kept[5:25, 5:30].all()
     near = np.array([[62.0, 41.0], [66.0, 43.0]])
     assert (object_region(mask, near) == (mask & (np.arange(80) >= 40)[None] & (np.arange(60) >= 30)[:, None])).all()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_pose_jacobian_is_the_residuals_derivative_under_the_update(seed):
+    """``_pose_jacobian`` against central differences of ``grad . project(exp(w) V + t + d)`` for a linear
+    image ``grad . (u, v)``: the steps Gauss-Newton takes move the residuals as it predicts."""
+    from mfpose.refine.render_compare import _exp, _pose_jacobian, _project
+
+    rng = np.random.default_rng(seed)
+    K = np.array([[300.0, 0, 48], [0, 280.0, 40], [0, 0, 1]])
+    V = rng.normal(0, 0.05, (10, 3))  # the turned points, about the object's origin
+    t = np.array([0.02, -0.03, 0.5])
+    grad = rng.normal(0, 1, (10, 2))
+
+    def residual(xi):
+        return np.einsum("nk,nk->n", grad, _project(V @ _exp(xi[3:]).T + t + xi[:3], K))
+
+    step = 1e-6
+    numeric = np.stack(
+        [(residual(step * np.eye(6)[i]) - residual(-step * np.eye(6)[i])) / (2 * step) for i in range(6)], 1
+    )
+    np.testing.assert_allclose(_pose_jacobian(grad, V + t, V, K), numeric, rtol=1e-5, atol=1e-6)

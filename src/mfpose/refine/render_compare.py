@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 
 from mfpose.config import RefineConfig
-from mfpose.geometry import matrix_to_quat, quat_to_matrix, quat_to_rotvec, rotvec_to_quat
+from mfpose.geometry import matrix_to_quat, quat_to_matrix
 from mfpose.model.object_model import ObjectModel
 from mfpose.model.render import depth_map, pixel_silhouette
 
@@ -154,13 +154,6 @@ def _huber(r: np.ndarray, delta: float) -> np.ndarray:
     return np.where(a <= delta, 1.0, delta / np.maximum(a, 1e-12))
 
 
-def _skew_rows(p: np.ndarray) -> np.ndarray:
-    """``-[p]x`` (N, 3, 3): d(exp(w) p)/dw at w = 0."""
-    z = np.zeros(len(p))
-    x, y, w = p.T
-    return -np.stack([np.stack([z, -w, y], 1), np.stack([w, z, -x], 1), np.stack([-y, x, z], 1)], 1)
-
-
 class PoseRefiner:
     """Gauss-Newton render-and-compare of one model: ``PoseRefiner(model, cfg).refine(image, mask, K, pose)``."""
 
@@ -181,7 +174,7 @@ class PoseRefiner:
         Kc = window.A @ K
         mask_c = window.warp(mask.astype(np.uint8) * 255) > 127
         sdf = signed_distance(mask_c)
-        target = (sdf, *np.gradient(sdf, axis=(1, 0)))  # and its d/du, d/dv
+        target = np.dstack([sdf, *np.gradient(sdf, axis=(1, 0))])  # (S, S, 3): the distance, its d/du, d/dv
         image_c = None if image is None else window.warp(image)  # the image on the window, warped once
         picture = None
         if image_c is not None and cfg.colour_weight > 0:
@@ -204,7 +197,7 @@ class PoseRefiner:
             xi = -np.linalg.solve(H + 1e-3 * np.diag(np.diag(H)) + 1e-6 * np.eye(6), g)
             xi[:3] *= min(1.0, MAX_STEP_DEPTH * t[2] / max(np.linalg.norm(xi[:3]), 1e-12))
             xi[3:] *= min(1.0, MAX_STEP_RAD / max(np.linalg.norm(xi[3:]), 1e-12))
-            R, t = quat_to_matrix(rotvec_to_quat(xi[3:])) @ R, t + xi[:3]
+            R, t = _exp(xi[3:]) @ R, t + xi[:3]
             if np.linalg.norm(xi[3:]) < 1e-4 and np.linalg.norm(xi[:3]) < 1e-5:
                 break
         vu, vv, vin = _pixels(_project(self.surface.vertices @ R.T + t, Kc), cfg.crop)
@@ -214,7 +207,6 @@ class PoseRefiner:
 
     def _outline_system(self, R, t, Kc, target) -> tuple[np.ndarray, np.ndarray, int] | None:
         """``(J^T W J, J^T W r, n)`` of the ``n`` outline residuals at ``(R, t)``; None without an outline."""
-        sdf, gu, gv = target
         size = self.cfg.crop
         V = self.surface.vertices @ R.T  # rotated, before translation: a rotation's lever arm about the origin
         uv = _project(V + t, Kc)
@@ -227,10 +219,9 @@ class PoseRefiner:
         u, v = uv[outline, 0], uv[outline, 1]
         # a vertex near the rendered outline should lie as far inside the mask's outline as inside the
         # rendered one (a pixel holding a vertex is the object's: half a pixel beyond it, on average)
-        r = bilinear(sdf, u, v) - bilinear(signed_distance(sil > 0), u, v) - SPLAT_REACH_PX
-        grad = np.stack([bilinear(gu, u, v), bilinear(gv, u, v)], 1)
-        Jp = _projection_jacobian(V[outline] + t, Kc)
-        J = np.einsum("nk,nkj->nj", grad, np.concatenate([Jp, Jp @ _skew_rows(V[outline])], 2))
+        at = bilinear(target, u, v)  # (n, 3)
+        r = at[:, 0] - bilinear(signed_distance(sil > 0), u, v) - SPLAT_REACH_PX
+        J = _pose_jacobian(at[:, 1:], V[outline] + t, V[outline], Kc)
         w = _huber(r, OUTLINE_HUBER_PX)
         return J.T @ (w[:, None] * J), J.T @ (w * r), len(r)
 
@@ -247,8 +238,7 @@ class PoseRefiner:
         u, v = uv[seen, 0], uv[seen, 1]
         r = (bilinear(img, u, v) - self.surface.colours[seen]).reshape(-1)  # (M * 3,)
         dI = np.stack([bilinear(iu, u, v), bilinear(iv, u, v)], 2)  # (M, 3, 2)
-        Jp = _projection_jacobian(cam[seen], Kc)
-        J = np.einsum("nck,nkj->ncj", dI, np.concatenate([Jp, Jp @ _skew_rows(P[seen])], 2)).reshape(-1, 6)
+        J = _pose_jacobian(dI.reshape(-1, 2), np.repeat(cam[seen], 3, 0), np.repeat(P[seen], 3, 0), Kc)
         # colour_weight: pixels of outline distance that one unit of colour (0-1) is worth, summed alike
         w = _huber(r, COLOUR_HUBER) * self.cfg.colour_weight**2 * n_outline / len(r)
         return J.T @ (w[:, None] * J), J.T @ (w * r)
@@ -292,8 +282,13 @@ def silhouette_iou(model: ObjectModel, pose: np.ndarray, K: np.ndarray, mask: np
     return float((rendered & mask).sum() / union) if union else 0.0
 
 
+# SO(3)'s exp and log by OpenCV's Rodrigues: the steps' rotations, a few microseconds each (scipy's take 0.2 ms)
 def _rotvec(R: np.ndarray) -> np.ndarray:
-    return quat_to_rotvec(matrix_to_quat(R))
+    return cv2.Rodrigues(R)[0].ravel()
+
+
+def _exp(w: np.ndarray) -> np.ndarray:
+    return cv2.Rodrigues(np.asarray(w, np.float64).reshape(3, 1))[0]
 
 
 def _project(cam: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -301,13 +296,16 @@ def _project(cam: np.ndarray, K: np.ndarray) -> np.ndarray:
     return cam[:, :2] / z * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
 
 
-def _projection_jacobian(cam: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """d(u, v)/d(camera point) (N, 2, 3) of a pinhole without skew."""
+def _pose_jacobian(grad: np.ndarray, cam: np.ndarray, lever: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """d(residual)/d(d, w) ``(N, 6)`` for residuals sampled at the projections of camera points ``cam`` (N, 3)
+    with image gradient ``grad`` (N, 2) (d/du, d/dv), under ``t <- t + d``, ``R <- exp(w) R``: ``a`` = d/d(point)
+    through a pinhole without skew; a turn ``w`` moves a point by ``w x lever`` (``lever`` = the point less
+    ``t``), so d/dw = ``lever x a``."""
     x, y, z = cam.T
     z = np.maximum(z, 1e-4)
-    zero = np.zeros_like(z)
-    fu, fv = K[0, 0], K[1, 1]
-    return np.stack([np.stack([fu / z, zero, -fu * x / z**2], 1), np.stack([zero, fv / z, -fv * y / z**2], 1)], 1)
+    gu, gv = grad[:, 0] * K[0, 0], grad[:, 1] * K[1, 1]
+    a = np.stack([gu / z, gv / z, -(gu * x + gv * y) / z**2], 1)
+    return np.concatenate([a, np.cross(lever, a)], 1)
 
 
 def _pixels(uv: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
