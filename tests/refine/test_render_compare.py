@@ -103,3 +103,17 @@ def test_the_pose_jacobian_is_the_residuals_derivative_under_the_update(seed):
         [(residual(step * np.eye(6)[i]) - residual(-step * np.eye(6)[i])) / (2 * step) for i in range(6)], 1
     )
     np.testing.assert_allclose(_pose_jacobian(grad, V + t, V, K), numeric, rtol=1e-5, atol=1e-6)
+
+
+def test_bilinear_sampling_is_exact_on_pixel_centres_and_linear_images_and_clamps_at_the_border():
+    from mfpose.refine.render_compare import bilinear
+
+    rng = np.random.default_rng(0)
+    a = rng.random((7, 9, 3))
+    iy, ix = rng.integers(0, 6, 20), rng.integers(0, 8, 20)  # the last row and column blend a thousandth in
+    np.testing.assert_allclose(bilinear(a, ix + 0.5, iy + 0.5), a[iy, ix], atol=1e-12)  # pixel i spans [i, i + 1)
+    ramp = 2.0 * np.arange(9)[None, :] + 3.0 * np.arange(7)[:, None]  # value at pixel centre (x, y): 2x + 3y
+    u, v = rng.uniform(0.5, 8.5, 50), rng.uniform(0.5, 6.5, 50)
+    np.testing.assert_allclose(bilinear(ramp, u, v), 2 * (u - 0.5) + 3 * (v - 0.5), atol=0.01)
+    np.testing.assert_allclose(bilinear(a, u, v)[:, 1], bilinear(a[..., 1], u, v))  # channels alike
+    np.testing.assert_allclose(bilinear(ramp, np.array([-5.0]), np.array([-5.0])), [0.0])  # the corner pixel's
