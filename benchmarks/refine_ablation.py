@@ -61,14 +61,16 @@ def cache(ds: Dataset, run: Path, splits: list[str]) -> dict:
     return out, tracker
 
 
+def spun(pose: np.ndarray, deg: float) -> np.ndarray:
+    """``pose`` (7,) turned about its own z axis (the mug's axis) by ``deg``."""
+    half = np.radians(deg) / 2
+    return np.concatenate([pose[:3], quat_multiply(pose[3:], [0, 0, np.sin(half), np.cos(half)])])
+
+
 def best_spin(refiner: Refiner, image, mask, K, begin, truth=None, n=8):
     """``begin`` turned about the object's z by ``k * 360 / n`` degrees, each refined: the best scoring
     one, or with ``truth`` (a camera pose) the one nearest it in orientation."""
-    found = []
-    for k in range(n):
-        half = np.pi * k / n
-        start = np.concatenate([begin[:3], quat_multiply(begin[3:], [0, 0, np.sin(half), np.cos(half)])])
-        found.append(refiner.pose_refiner.refine(image, mask, K, start))
+    found = [refiner.pose_refiner.refine(image, mask, K, spun(begin, 360 * k / n)) for k in range(n)]
     if truth is None:
         return max(found, key=score)
     return min(found, key=lambda r: rotation_error_deg(r.pose[None, 3:], truth[None, 3:])[0])

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.nn.functional as F
-from refine_ablation import cache
+from refine_ablation import cache, spun
 from torch import nn
 
 from mfpose.backbones import load_backbone
@@ -40,12 +40,6 @@ from mfpose.tracker.tracker import run_refine_config
 CROP = 64  # the window's side (px); the backbone sees it at twice that
 TAU_DEG = 5.0
 NOISE = dict(spin_deg=15.0, tilt_deg=5.0, cm=1.0)
-
-
-def spun(pose: np.ndarray, deg: float) -> np.ndarray:
-    """``pose`` (7,) turned about its own z axis by ``deg``."""
-    h = np.radians(deg) / 2
-    return np.concatenate([pose[:3], quat_multiply(pose[3:], [0, 0, np.sin(h), np.cos(h)])])
 
 
 def noisy(pose: np.ndarray, rng: np.random.Generator) -> np.ndarray:
