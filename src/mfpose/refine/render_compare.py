@@ -128,7 +128,7 @@ def bilinear(a: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     x, y = np.clip(u - 0.5, 0, w - 1.001), np.clip(v - 0.5, 0, h - 1.001)
     x0, y0 = x.astype(int), y.astype(int)
     fx, fy = x - x0, y - y0
-    flat, i = a.reshape(h * w, -1), y0 * w + x0  # one flat take per corner: 2x faster than a[y0, x0]
+    flat, i = a.reshape(h * w, -1), y0 * w + x0  # a flat take per corner: 1.2-1.7x a[y0, x0]
     if a.ndim == 3:
         fx, fy = fx[:, None], fy[:, None]
     else:
