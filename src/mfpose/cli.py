@@ -697,6 +697,9 @@ def regress_train(
         None, case_sensitive=False, help="quat (the thesis, default), 6d or 9d."
     ),
     iterations: int | None = typer.Option(None, help="Training steps (default: the profile's)."),
+    lr_final_fraction: float | None = typer.Option(
+        None, help="Decay both learning rates exponentially to this fraction of themselves (default 1: constant)."
+    ),
     image_scale: float | None = typer.Option(None, help="Resize images by this factor before the base (default 1)."),
     weights: Path | None = typer.Option(None, help="A local state dict for the backbone (e.g. VGG16 ImageNet)."),
     pretrained: bool | None = typer.Option(
@@ -791,6 +794,7 @@ def regress_train(
             architecture=architecture,
             rotation_head=rotation_head,
             iterations=iterations,
+            lr_final_fraction=lr_final_fraction,
             image_scale=image_scale,
             weights=str(weights) if weights else None,
             pretrained=pretrained,

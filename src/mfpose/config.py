@@ -471,6 +471,7 @@ class RegressorConfig(_Settings):
     batch_size: Count = 32
     lr_position: Positive = 1e-3
     lr_orientation: Positive = 5e-4
+    lr_final_fraction: Annotated[float, Range(0, 1, open_low=True)] = 1.0  # < 1: both rates decay to this fraction
     feature_cache: bool = True
     augment_copies: Count = 4
     orientation_crop: Natural = 0  # > 0: the orientation sibling sees an object-centred crop of this many pixels

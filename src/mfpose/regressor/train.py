@@ -49,7 +49,7 @@ from mfpose.regressor.predict import (
     load_checkpoint,
     select_frames,
 )
-from mfpose.training import StageProgress, train_steps
+from mfpose.training import StageProgress, exponential_decay, train_steps
 
 ORIENTATION_SCALE, ORIENTATION_PAD = (0.85, 1.15), 0.1  # the orientation sibling's spatial augmentation
 
@@ -162,11 +162,16 @@ def start_rotation(model: nn.Module, train_q: torch.Tensor, cfg: RegressorConfig
         model.orientation.start_at(torch.from_numpy(quat_average(train_q.double().numpy())))
 
 
-def optimizer_for(model: nn.Module, cfg: RegressorConfig) -> torch.optim.Optimizer:
-    """Adam, constant rates: 1e-3 for the position sibling, 5e-4 for the orientation sibling and the rest."""
+def optimizer_for(model: nn.Module, cfg: RegressorConfig):
+    """``(Adam, scheduler or None)``: ``lr_position`` for the position sibling, ``lr_orientation`` for the
+    orientation sibling and the rest, constant as in the thesis (``lr_final_fraction`` 1: no scheduler) or
+    decayed exponentially to ``lr_final_fraction`` of themselves over ``iterations``."""
     pos = [p for n, p in model.named_parameters() if p.requires_grad and n.startswith("position.")]
     rest = [p for n, p in model.named_parameters() if p.requires_grad and not n.startswith("position.")]
-    return torch.optim.Adam([{"params": pos, "lr": cfg.lr_position}, {"params": rest, "lr": cfg.lr_orientation}])
+    opt = torch.optim.Adam([{"params": pos, "lr": cfg.lr_position}, {"params": rest, "lr": cfg.lr_orientation}])
+    if cfg.lr_final_fraction == 1.0:
+        return opt, None
+    return opt, exponential_decay(opt, cfg.lr_final_fraction, cfg.iterations)
 
 
 class _Siblings(nn.Module):
@@ -312,14 +317,14 @@ def photo_augmentation(ds: Dataset, frames: list, size: tuple[int, int], cfg: Re
     return cfg.camera_effects, cfg.occluders, torch.tensor(uvw[:, :2] / uvw[:, 2:], dtype=torch.float32)
 
 
-def _save_checkpoint(path: Path, model, opt, step, gen, cfg, norm, cropper) -> None:
+def _save_checkpoint(path: Path, model, opt, scheduler, step, gen, cfg, norm, cropper) -> None:
     save_stage_checkpoint(
         path,
         CHECKPOINT_FORMAT,
         CHECKPOINT_VERSION,
         model,
         opt,
-        None,
+        scheduler,
         step,
         cfg.to_json(),
         gen,
@@ -400,7 +405,7 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
 
     torch.manual_seed(cfg.seed)
     model = build_model(cfg)
-    opt = optimizer_for(model, cfg)
+    opt, scheduler = optimizer_for(model, cfg)
     gen = torch.Generator().manual_seed(cfg.seed + 1)
     train = splits["train"]
     poses = torch.tensor(Dataset.poses(train), dtype=torch.float32)
@@ -415,7 +420,7 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
     step = 0
     ck_path = run / "checkpoint.pt"
     if ck_path.is_file():  # dropout draws from torch's RNG, restored too: resuming repeats the same run
-        step, _, _ = restore_stage_checkpoint(load_checkpoint(ck_path), model, opt, None, gen)
+        step, _, _ = restore_stage_checkpoint(load_checkpoint(ck_path), model, opt, scheduler, gen)
 
     views, view_frames = rendered_views(ds, cfg, {f.object for f in train})
     shard = list(range(rank, len(train) + len(view_frames), world))
@@ -491,11 +496,13 @@ def train_regressor(data: Path, run: Path, cfg: RegressorConfig, show_progress: 
             opt.zero_grad(set_to_none=True)
             (lp + lq).backward()
             opt.step()
+            if scheduler is not None:
+                scheduler.step()
             return {"position": lp.item(), "rotation": lq.item()}
 
         def save(steps: int, finished: bool) -> None:
             if rank == 0:
-                _save_checkpoint(ck_path, model, opt, steps, gen, cfg, norm, cropper)
+                _save_checkpoint(ck_path, model, opt, scheduler, steps, gen, cfg, norm, cropper)
 
         model.train()
         train_steps(train_step, step, cfg.iterations, cfg.checkpoint_every, save, prog, "training regressor")
