@@ -61,6 +61,32 @@ def test_resume_gives_the_same_model_as_an_uninterrupted_run(tiny_collection, tm
         train_regressor(tiny_collection.root, tmp_path / "b", tiny(loss="mse+mse"), show_progress=False)
 
 
+def test_the_rates_decay_to_their_final_fraction_and_an_interrupted_run_resumes_on_the_schedule(
+    tiny_collection, tmp_path, monkeypatch
+):
+    import mfpose.regressor.train as regressor_train
+    from mfpose.training import train_steps
+
+    def rates(run):
+        return [g["lr"] for g in load_checkpoint(run / "checkpoint.pt")["optimizer"]["param_groups"]]
+
+    constant, decayed = tiny(iterations=20), tiny(iterations=20, lr_final_fraction=0.1)
+    train_regressor(tiny_collection.root, tmp_path / "c", constant, show_progress=False)
+    assert rates(tmp_path / "c") == [constant.lr_position, constant.lr_orientation]
+    train_regressor(tiny_collection.root, tmp_path / "a", decayed, show_progress=False)
+    assert rates(tmp_path / "a") == pytest.approx([0.1 * decayed.lr_position, 0.1 * decayed.lr_orientation])
+
+    with monkeypatch.context() as m:  # stopped after 7 steps, between two checkpoints, then resumed
+        m.setattr(regressor_train, "train_steps", lambda *a, **kw: train_steps(*a, **kw, stop_after=7))
+        train_regressor(tiny_collection.root, tmp_path / "b", decayed, show_progress=False)
+    assert load_checkpoint(tmp_path / "b" / "checkpoint.pt")["step"] == 7
+    train_regressor(tiny_collection.root, tmp_path / "b", decayed, show_progress=False)
+    a, b = load_checkpoint(tmp_path / "a" / "checkpoint.pt"), load_checkpoint(tmp_path / "b" / "checkpoint.pt")
+    assert rates(tmp_path / "b") == pytest.approx(rates(tmp_path / "a"))
+    for k in a["model"]:
+        assert torch.allclose(a["model"][k].float(), b["model"][k].float(), atol=1e-6), k
+
+
 def test_positions_split_holds_out_whole_grid_positions(tiny_collection):
     s = select_frames(Dataset.load(tiny_collection.root), tiny(split="positions"))
     assert s["test"] and not {f.position_index for f in s["test"]} & {f.position_index for f in s["train"]}
