@@ -58,8 +58,8 @@ def test_an_interrupted_run_resumes_to_the_same_metrics(tiny_collection, first_r
     run, first = first_run
     save = mfpose.regressor.train._save_checkpoint
 
-    def save_then_stop(path, model, opt, step, *a):
-        save(path, model, opt, step, *a)
+    def save_then_stop(path, model, opt, scheduler, step, *a):
+        save(path, model, opt, scheduler, step, *a)
         if step == 10:
             raise KeyboardInterrupt  # as if killed after the first checkpoint of the regress stage
 

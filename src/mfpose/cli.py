@@ -832,6 +832,7 @@ def regress_train(
 def regress_merge(
     out: Path = typer.Argument(..., help="Run folder for the merged Regressor (new)."),
     runs: list[Path] = typer.Argument(..., help="Two or more Regressor runs on the same base, siblings and crop."),
+    threads: int | None = threads_option(),
 ) -> None:
     """Merge Regressors trained apart (other seeds, other data) into one model whose pose is their mean,
     and evaluate it; the tracker and exports run it like any Regressor."""
@@ -840,6 +841,7 @@ def regress_merge(
     from mfpose.regressor.merge import merge_regressors
     from mfpose.regressor.predict import RegressorError
 
+    _set_threads(threads)
     try:
         with writing(out):
             metrics = evaluate_regressor(merge_regressors(runs, out))

@@ -56,8 +56,15 @@ def test_merge_takes_every_head_of_an_ensemble_and_the_tracker_runs_it(tiny_coll
     from mfpose.tracker import Tracker
 
     out = tmp_path / "m"
-    result = runner.invoke(app, ["regress", "merge", str(out), str(members["a"]), str(members["heads"])])
-    assert result.exit_code == 0, result.output
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        line = ["regress", "merge", str(out), str(members["a"]), str(members["heads"]), "--threads", "1"]
+        result = runner.invoke(app, line)
+        assert result.exit_code == 0, result.output
+        assert torch.get_num_threads() == 1  # the evaluation ran on the threads asked for
+    finally:
+        torch.set_num_threads(before)
     model = load_regressor(out)[0]
     assert len(model.position.members) == len(model.orientation.members) == 3
     metrics = json.loads((out / "metrics.json").read_text())
