@@ -57,11 +57,11 @@ def test_the_thesis_profile_trains_vgg16_from_the_cli(tmp_path, monkeypatch):
 def test_regress_train_options_reach_the_config(tmp_path, monkeypatch):
     seen = _captured(monkeypatch, "mfpose.regressor.train", "train_regressor")
     line = ["--augment-copies", "7", "--heads", "3", "--members", "2", "--allocentric", "--orientation-crop", "64"]
-    line += ["--lr-final-fraction", "0.1"]
+    line += ["--lr-final-fraction", "0.1", "--crop-jitter", "0.25"]
     runner.invoke(app, ["regress", "train", str(tmp_path), str(tmp_path / "run"), "--profile", "cpu", *line])
     cfg = seen[0]
     assert (cfg.augment_copies, cfg.heads, cfg.members, cfg.allocentric, cfg.orientation_crop) == (7, 3, 2, True, 64)
-    assert cfg.lr_final_fraction == 0.1
+    assert (cfg.lr_final_fraction, cfg.crop_jitter) == (0.1, 0.25)
     assert cfg.iterations == RegressorConfig.for_profile("cpu").iterations  # the rest is the profile's
 
 

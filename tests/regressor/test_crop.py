@@ -76,7 +76,7 @@ def test_the_crops_rotation_is_turned_back_to_the_label_frame():
     )  # a cropper saved before the option reads as off
 
 
-def test_an_allocentric_regressor_trains_and_the_tracker_runs_it(tiny_collection, tmp_path):
+def test_an_allocentric_regressor_trains_and_the_tracker_runs_it(tiny_collection, tmp_path, monkeypatch):
     from mfpose.tracker import Tracker
 
     def tiny(**kw):
@@ -84,7 +84,18 @@ def test_an_allocentric_regressor_trains_and_the_tracker_runs_it(tiny_collection
             "tiny", objects="mug", threads=1, orientation_crop=24, orientation_end="stride8", **kw
         )
 
-    allo = train_regressor(tiny_collection.root, tmp_path / "allo", tiny(allocentric=True), show_progress=False)
+    jitters, boxes = [], ObjectCropper.boxes
+
+    def recorded(self, positions, objects, jitter=0.0, gen=None):
+        jitters.append(jitter)
+        return boxes(self, positions, objects, jitter, gen)
+
+    monkeypatch.setattr(ObjectCropper, "boxes", recorded)
+    allo = train_regressor(
+        tiny_collection.root, tmp_path / "allo", tiny(allocentric=True, crop_jitter=0.3), show_progress=False
+    )
+    monkeypatch.undo()
+    assert 0.3 in jitters  # the config's jitter reaches the training crops
     plain = train_regressor(tiny_collection.root, tmp_path / "plain", tiny(), show_progress=False)
     ds = Dataset.load(tiny_collection.root)
     frames = ds.select("test", ["mug"])[:4]
@@ -109,3 +120,18 @@ def test_an_allocentric_regressor_trains_and_the_tracker_runs_it(tiny_collection
             RegressorConfig.for_profile("tiny", objects="mug", threads=1, allocentric=True),
             show_progress=False,
         )
+
+
+def test_the_crop_jitter_shifts_and_scales_the_window_by_up_to_its_fraction():
+    c, positions = cropper(), np.tile([0.02, -0.03, 0.05], (2000, 1))
+    plain = c.boxes(positions, ["mug"] * len(positions)).numpy().astype(np.float64)
+    width = plain[:, 3] - plain[:, 1]
+    centre = lambda b: (b[:, 1:3] + b[:, 3:5]) / 2  # noqa: E731
+    for jitter in (0.1, 0.25):
+        gen = torch.Generator().manual_seed(0)
+        moved = c.boxes(positions, ["mug"] * len(positions), jitter=jitter, gen=gen).numpy().astype(np.float64)
+        shift = np.abs(centre(moved) - centre(plain)) / width[:, None]  # per image axis, in windows
+        scale = np.abs((moved[:, 3] - moved[:, 1]) / width - 1)
+        for change in (shift, scale):  # up to the jitter, and the whole range of it is used
+            assert change.max() <= jitter + 1e-4 and change.max() > 0.95 * jitter
+    assert np.array_equal(c.boxes(positions, ["mug"] * len(positions), jitter=0.0).numpy(), plain.astype(np.float32))
