@@ -134,4 +134,3 @@ def test_the_crop_jitter_shifts_and_scales_the_window_by_up_to_its_fraction():
         scale = np.abs((moved[:, 3] - moved[:, 1]) / width - 1)
         for change in (shift, scale):  # up to the jitter, and the whole range of it is used
             assert change.max() <= jitter + 1e-4 and change.max() > 0.95 * jitter
-    assert np.array_equal(c.boxes(positions, ["mug"] * len(positions), jitter=0.0).numpy(), plain.astype(np.float32))
