@@ -194,7 +194,7 @@ def test_refine_adds_the_model_and_refinement_stages_and_keeps_the_regressors_po
 
     run = tmp_path / "refined"
     shared = first_run[0] / "shared"
-    refined = tiny(refine=True, refiner={"prior_deg": 15.0})
+    refined = tiny(refine=True, refiner={"prior_deg": 15.0, "mask_threshold": 0.3})
     result = run_pipeline(tiny_collection.root, run, refined, shared=shared, show_progress=False)
     assert statuses(result) == {
         "label": "skipped",  # the shared Labeler and Segmenter of the first run
@@ -229,6 +229,7 @@ def test_refine_adds_the_model_and_refinement_stages_and_keeps_the_regressors_po
 
     tracker = Tracker.load(run, refine=True)
     assert tracker.refiner.cfg.prior_deg == 15.0  # tracking refines as the run's evaluation did
+    assert tracker.segment_net.object_threshold == 0.3
     frame = tiny_collection.select("test2", ["mug"])[0]
     est = tracker.update(read_image_checked(tiny_collection.image_path(frame), tiny_collection.image_size))
     assert "refine" in est.latency_ms and 0 <= est.refined_iou <= 1 and "refine" in est.signals

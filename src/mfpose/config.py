@@ -793,6 +793,12 @@ class RefineConfig(_Settings):
     # too, the better scoring kept); a new grasp puts the Regressor's position, and its crop, 4 cm off
     # (benchmarks/RESULTS.md, issue 13, "the orientation crop follows")
     recrop: bool = False
+    # the tracker's mask when it refines (the Regressor's cut-out and the outline): the pixels where the Segmenter
+    # gives some object more than this probability (None: its likeliest class). A Segmenter that learnt 20 real
+    # frames is less sure of views it never saw: on LM-O blocks:4 its likeliest class covers 0.78x the driller's
+    # silhouette on test (1.10x on its training frames) and the pose lands 12 cm too far; above 0.2, 0.99x
+    # (benchmarks/RESULTS.md, "A Segmenter less sure of views it never saw")
+    mask_threshold: Annotated[float, Range(0, 1, open_low=True, open_high=True)] | None = None
     lost_iou: Fraction = 0.4
 
     KIND = "refine"

@@ -70,7 +70,10 @@ PIPELINE_OWNED = {  # stage fields the pipeline sets from its own settings
 NOT_STAMPED = {"regress": ("segmented_dir", "paste_masks", "paste_backgrounds", "rendered_views", "threads")}
 # fields added after runs were stamped: left out of the stamp while they hold the value that keeps the
 # earlier behaviour, so an upgrade re-runs no finished stage
-UNSTAMPED_DEFAULTS = {"regress": {"heads": 1, "allocentric": False, "members": 1}}
+UNSTAMPED_DEFAULTS = {
+    "regress": {"heads": 1, "allocentric": False, "members": 1},
+    "refine": {"mask_threshold": None},
+}
 
 
 class PipelineError(ValueError):

@@ -25,10 +25,11 @@ def test_exported_runtime_gives_the_same_poses_as_pytorch(tiny_run, tiny_collect
         assert np.abs(a.raw_pose - b.raw_pose).max() < 1e-4 and abs(a.confidence - b.confidence) < 1e-4
 
 
-def test_exported_segmenter_gives_the_same_masks(stand_in_segmenter, tmp_path):
+@pytest.mark.parametrize("threshold", [None, 0.2])
+def test_exported_segmenter_gives_the_same_masks(stand_in_segmenter, tmp_path, threshold):
     import torch
 
-    net = SegmenterNet(stand_in_segmenter).eval()
+    net = SegmenterNet(stand_in_segmenter, threshold).eval()
     onnx = load_exported(export_module(net, torch.rand(1, 3, 32, 48), tmp_path / "segmenter.onnx"))
     x = torch.rand(1, 3, 32, 48)
     assert torch.equal(onnx(x), net(x)) and net(x).any()

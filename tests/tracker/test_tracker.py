@@ -162,6 +162,27 @@ def test_a_resized_input_gets_its_mask_at_its_own_size(random_posenet, stand_in_
     assert est.mask.shape == (96, 170) and est.mask[20:60, 40:100].all() and est.mask.sum() == 40 * 60
 
 
+def test_an_object_threshold_takes_the_pixels_that_some_object_is_likely_enough_to_hold(stand_in_segmenter):
+    # the stand-in's object probability is sigmoid(10 r - 5) of the red channel r: 0.05, 0.27, 0.73 here
+    x = torch.zeros(1, 3, 1, 3)
+    x[0, 0, 0] = torch.tensor([0.2, 0.4, 0.6])
+    assert SegmenterNet(stand_in_segmenter)(x).tolist() == [[[0, 0, 1]]]  # the likeliest class
+    assert SegmenterNet(stand_in_segmenter, 0.2)(x).tolist() == [[[0, 1, 1]]]
+    assert SegmenterNet(stand_in_segmenter, 0.04)(x).tolist() == [[[1, 1, 1]]]
+    noise = torch.rand(2, 3, 8, 8)
+    assert torch.equal(SegmenterNet(stand_in_segmenter, 0.5)(noise), SegmenterNet(stand_in_segmenter)(noise))
+
+    class ThreeClasses:  # background 0.5, the first object 0.2, the second 0.3, everywhere
+        model, classes = torch.nn.Identity(), ["background", "a", "b"]
+
+        def logits(self, images):
+            return torch.log(torch.tensor([0.5, 0.2, 0.3]))[None, :, None, None].expand(len(images), 3, 2, 2)
+
+    assert SegmenterNet(ThreeClasses())(x).unique().tolist() == [0]
+    assert SegmenterNet(ThreeClasses(), 0.45)(x).unique().tolist() == [2]  # the likelier object
+    assert SegmenterNet(ThreeClasses(), 0.55)(x).unique().tolist() == [0]
+
+
 def test_the_tracker_is_importable_from_the_package_which_stays_light():
     import subprocess
     import sys

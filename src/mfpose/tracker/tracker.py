@@ -157,15 +157,23 @@ class PoseNet(nn.Module):
 
 class SegmenterNet(nn.Module):
     """A Segmenter (``.logits``, ``.model``) as a module: images ``(B, 3, H, W)`` in [0, 1] -> class map
-    ``(B, H, W)``."""
+    ``(B, H, W)``: the likeliest class, or with ``object_threshold`` the likeliest object wherever the
+    probability of some object (1 less the background's) is above it (:class:`~mfpose.config.RefineConfig`'s
+    ``mask_threshold``)."""
 
-    def __init__(self, segmenter):
+    def __init__(self, segmenter, object_threshold: float | None = None):
         super().__init__()
         self.model = segmenter.model  # registered, so its weights travel with exports
         self._segmenter = segmenter
+        self.object_threshold = object_threshold
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        return self._segmenter.logits(images).argmax(1)
+        logits = self._segmenter.logits(images)
+        if self.object_threshold is None:
+            return logits.argmax(1)
+        p = logits.softmax(1)
+        objects = p[:, 1:].argmax(1) + 1
+        return objects * (p[:, 0] < 1 - self.object_threshold).to(objects.dtype)
 
 
 class Tracker:
@@ -324,7 +332,12 @@ class Tracker:
             model, norm, cfg.image_scale, classifier, classifier_size, index, share, cropper, object_name
         ).eval()
         seg_net, seg_classes = (
-            (None, None) if segmenter is None else (SegmenterNet(segmenter).eval(), list(segmenter.classes))
+            (None, None)
+            if segmenter is None
+            else (
+                SegmenterNet(segmenter, refiner.cfg.mask_threshold if refiner is not None else None).eval(),
+                list(segmenter.classes),
+            )
         )
         return cls(
             net,
