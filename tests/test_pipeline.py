@@ -236,6 +236,15 @@ def test_refine_adds_the_model_and_refinement_stages_and_keeps_the_regressors_po
     assert est.regressor_pose is not None and est.raw_pose.shape == (7,)
 
 
+def test_a_refine_stage_stamped_before_mask_threshold_stays_up_to_date_while_it_is_unset(tmp_path):
+    from mfpose.pipeline import Stage, stage_stamp
+
+    stage = lambda config: Stage("refine", tmp_path, config, (), (), (), lambda: None)  # noqa: E731
+    before = {"prior_deg": 10.0, "mask_start": True}
+    assert stage_stamp(stage({**before, "mask_threshold": None}), [], "d") == stage_stamp(stage(before), [], "d")
+    assert stage_stamp(stage({**before, "mask_threshold": 0.2}), [], "d") != stage_stamp(stage(before), [], "d")
+
+
 def test_refine_needs_the_segmenter():
     with pytest.raises(ValueError, match="--refine"):
         tiny(refine=True, input="baseline")
