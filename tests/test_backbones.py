@@ -86,3 +86,56 @@ def test_several_layers_from_one_pass_equal_separate_passes():
         assert torch.equal(low, bb(x, end="stride8")) and torch.equal(high, bb(x))
     with pytest.raises(ValueError, match="no earlier layer"):
         bb.features(x, ["pool3"])
+
+
+def _with_statistics(net: torch.nn.Module) -> torch.nn.Module:
+    """``net`` in eval mode with batch norms whose statistics and affine terms are not the identity's, so that
+    folding them has something to fold."""
+    gen = torch.Generator().manual_seed(0)
+    for m in net.modules():
+        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+            n = m.num_features
+            m.running_mean.copy_(torch.randn(n, generator=gen) * 0.1)
+            m.running_var.copy_(torch.rand(n, generator=gen) + 0.5)
+            m.weight.data.copy_(torch.rand(n, generator=gen) + 0.5)
+            m.bias.data.copy_(torch.randn(n, generator=gen) * 0.1)
+    return net.eval()
+
+
+def test_the_inference_copy_of_a_segmenter_folds_every_norm_and_gives_its_logits_at_any_size():
+    from mfpose.backbones import inference_copy
+    from mfpose.segmenter import FastSegmenter
+
+    net = _with_statistics(FastSegmenter(3, low_end="stride4", pretrained=False))
+    fast = inference_copy(net, torch.rand(1, 3, 48, 85))
+    norms = [n for n, m in fast.named_modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    assert norms == ["backbone.classifier.1"]  # every norm that runs follows a layer (ImageNet's head does not run)
+    assert any(isinstance(m, torch.nn.modules.batchnorm._BatchNorm) for m in net.modules())  # the original keeps its
+    assert all(p.is_contiguous(memory_format=torch.channels_last) for p in fast.parameters() if p.dim() == 4)
+    for size in [(48, 85), (37, 53), (64, 64)]:  # the padding of stride-1 convolutions holds at every size
+        x = torch.rand(2, 3, *size)
+        with torch.no_grad():
+            assert torch.allclose(fast(x), net(x), atol=1e-4, rtol=1e-4)
+
+
+class _ReadTwice(torch.nn.Module):
+    """A convolution whose output its norm and the sum both read: the norm cannot be folded into it."""
+
+    def __init__(self):
+        super().__init__()
+        self.conv, self.norm = torch.nn.Conv2d(3, 4, 3), torch.nn.BatchNorm2d(4)
+
+    def forward(self, x):
+        y = self.conv(x)
+        return self.norm(y) + y
+
+
+def test_a_norm_whose_layer_output_is_read_elsewhere_is_not_folded():
+    from mfpose.backbones import inference_copy
+
+    net = _with_statistics(_ReadTwice())
+    x = torch.rand(1, 3, 10, 12)
+    fast = inference_copy(net, x)
+    assert isinstance(fast.norm, torch.nn.BatchNorm2d)
+    with torch.no_grad():
+        assert torch.allclose(fast(x), net(x), atol=1e-6)

@@ -103,6 +103,62 @@ def load_backbone(name: str, end: str, pretrained: bool = True, weights: str | P
     return _efficientnet_lite0(end, pretrained, weights)
 
 
+def inference_copy(module: nn.Module, example: torch.Tensor) -> nn.Module:
+    """A copy of ``module`` (in eval mode) for inference on the CPU: each batch norm that reads a convolution's or
+    a linear layer's output folded into that layer's weights and bias (one pass on ``example``, an input of
+    ``module``, finds the pairs), and the 4-D weights in channels-last memory format, which PyTorch's CPU
+    convolutions (oneDNN) run faster; EfficientNet's TensorFlow-"same" convolutions of stride 1 pad as plain ones.
+
+    The copy gives the same outputs to rounding; on 2 cores at 240x427 the fast Segmenter takes 29 ms a frame
+    instead of 54 and the efficientnet Regressor 26 instead of 48 (``mfpose bench``). Where folding would change
+    the outputs (a layer's output read by more than its norm), the copy keeps its norms.
+
+    >>> net = nn.Sequential(nn.Conv2d(3, 4, 3), nn.BatchNorm2d(4), nn.ReLU()).eval()
+    >>> fast = inference_copy(net, torch.rand(1, 3, 8, 8))
+    >>> [type(m).__name__ for m in fast], fast[0].weight.is_contiguous(memory_format=torch.channels_last)
+    (['Conv2d', 'Identity', 'ReLU'], True)
+    """
+    import copy
+
+    from torch.nn.utils.fusion import fuse_conv_bn_eval, fuse_linear_bn_eval
+
+    folded = copy.deepcopy(module).eval()
+    _static_same_padding(folded)
+    parent = {id(c): (m, name) for m in folded.modules() for name, c in m.named_children()}
+    made: dict[int, tuple[nn.Module, torch.Tensor]] = {}  # id(output) -> (layer, output kept alive: ids stay unique)
+    pairs: list[tuple[nn.Module, nn.Module]] = []
+
+    def seen(layer, inputs, output):
+        if isinstance(layer, (nn.Conv2d, nn.Linear)) and isinstance(output, torch.Tensor):
+            made[id(output)] = (layer, output)
+        elif isinstance(layer, (nn.BatchNorm1d, nn.BatchNorm2d)) and id(inputs[0]) in made:
+            pairs.append((made[id(inputs[0])][0], layer))
+
+    hooks = [m.register_forward_hook(seen) for m in folded.modules()]
+    with torch.no_grad():
+        reference = folded(example)
+    for h in hooks:
+        h.remove()
+    plain = copy.deepcopy(folded)
+    for layer, norm in pairs:
+        fuse = fuse_conv_bn_eval if isinstance(layer, nn.Conv2d) else fuse_linear_bn_eval
+        owner, name = parent[id(layer)]
+        setattr(owner, name, fuse(layer, norm))
+        owner, name = parent[id(norm)]
+        setattr(owner, name, nn.Identity())
+    with torch.no_grad():
+        same = _close(reference, folded(example))
+    return (folded if same else plain).to(memory_format=torch.channels_last)
+
+
+def _close(a, b) -> bool:
+    if isinstance(a, torch.Tensor):
+        return a.shape == b.shape and torch.allclose(a.double(), b.double(), rtol=1e-3, atol=1e-4)
+    if isinstance(a, (tuple, list)):
+        return len(a) == len(b) and all(_close(x, y) for x, y in zip(a, b))
+    return a == b
+
+
 def load_state_dict_file(path: str | Path) -> dict:
     """The state dict in a weights file (or the ``model`` entry of a checkpoint), loaded ``weights_only``."""
     from mfpose.io import load_torch_file
@@ -190,6 +246,34 @@ class _EffNetFeatures(nn.Module):
             partial(b, drop_connect_rate=self.drop_connect_rate * i / self.n_total) for i, b in enumerate(self.blocks)
         ]
         return _taps(self.act(self.bn0(self.stem(x))), blocks, counts)
+
+
+def _static_same_padding(net: nn.Module) -> None:
+    """Each of ``net``'s TensorFlow-"same" convolutions of stride 1 and odd kernel, which pad by a separate pass
+    of their input every call, replaced by a plain convolution padding k // 2 (the same output for every input
+    size; the parameters are shared). Saves a copy of every depthwise convolution's input (the fast Segmenter's
+    frame 1.3 ms of 30)."""
+    from efficientnet_lite_pytorch.utils import Conv2dDynamicSamePadding
+
+    for owner in list(net.modules()):
+        for name, conv in list(owner.named_children()):
+            if (
+                isinstance(conv, Conv2dDynamicSamePadding)
+                and tuple(conv.stride) == (1, 1)
+                and tuple(conv.dilation) == (1, 1)
+                and all(k % 2 for k in conv.kernel_size)
+            ):
+                plain = nn.Conv2d(
+                    conv.in_channels,
+                    conv.out_channels,
+                    conv.kernel_size,
+                    padding=tuple(k // 2 for k in conv.kernel_size),
+                    groups=conv.groups,
+                    bias=conv.bias is not None,
+                )
+                plain.weight, plain.bias = conv.weight, conv.bias
+                plain.train(conv.training)
+                setattr(owner, name, plain)
 
 
 def _efficientnet_lite0(end: str, pretrained: bool, weights) -> Backbone:

@@ -12,7 +12,7 @@ from mfpose.tracker.tracker import SegmenterNet
 
 
 def test_tracker_gives_the_regressors_poses_with_one_shared_base(tiny_run, tiny_collection):
-    tracker = Tracker.load(tiny_run, filter="cv")
+    tracker, plain = Tracker.load(tiny_run, filter="cv"), Tracker.load(tiny_run, fold=False)
     assert tracker.presence_signal == "classifier" and tracker.object_name == "mug"
     assert tracker.net.share_base and tracker.net.classifier.backbone is None  # the head reads the Regressor's base
     assert tracker.camera is not None and tracker.stages() == ["preprocess", "regress", "filter"]
@@ -25,6 +25,10 @@ def test_tracker_gives_the_regressors_poses_with_one_shared_base(tiny_run, tiny_
         assert np.allclose(est.raw_pose, want, atol=1e-5)
         assert set(est.latency_ms) == {"preprocess", "regress", "filter", "total"} and 0 <= est.confidence <= 1
         assert abs(np.linalg.norm(est.pose[3:]) - 1) < 1e-6
+    # ... through copies made for the CPU (batch norms folded, channels-last weights), not the networks as loaded
+    norms = [[m for m in t.net.modules() if isinstance(m, torch.nn.BatchNorm2d)] for t in (tracker, plain)]
+    assert not norms[0] and norms[1]
+    assert all(p.is_contiguous(memory_format=torch.channels_last) for p in tracker.net.parameters() if p.dim() == 4)
 
 
 def test_noclass_frames_are_flagged_lost(tiny_run, tiny_collection):

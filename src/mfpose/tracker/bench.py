@@ -106,18 +106,18 @@ def build_config(name: str) -> Tracker:
     if name == "thesis":
         width = RegressorConfig.for_profile("thesis").width
         net = PoseNet(VGGSibs(load_backbone("vgg16", "pool3", pretrained=False), width=width), norm)
-        return Tracker(net.eval(), segmenter("thesis"), classes, "object")
+        return Tracker(net.eval(), segmenter("thesis"), classes, "object", fold=True)
     regressor = VGGSibs(
         load_backbone("efficientnet_lite0", "stride16", pretrained=False), width=RegressorConfig().width
     )
     if name in ("fast", "refine"):  # refine: its refinement is timed apart (bench_refinement)
-        return Tracker(PoseNet(regressor, norm).eval(), segmenter("cpu"), classes, "object")
+        return Tracker(PoseNet(regressor, norm).eval(), segmenter("cpu"), classes, "object", fold=True)
     if name == "paste":
         head = GapHiRes(
             ["noclass", "object"], "efficientnet_lite0", "stride16", LabelerConfig().head_channels, pretrained=False
         )
         net = PoseNet(regressor, norm, classifier=head, presence_index=1, share_base=True)
-        return Tracker(net.eval(), object_name="object", has_presence=True)
+        return Tracker(net.eval(), object_name="object", has_presence=True, fold=True)
     raise ValueError(f"unknown configuration {name!r}; choose from {', '.join(CONFIGS)}")
 
 

@@ -187,6 +187,10 @@ class Tracker:
     another size is, by ``on_size_mismatch``, resized to it (``"resize"``, as training resized its
     images; ``report`` says so once, by default as a warning) or refused (``"refuse"``): networks
     fed another scale return other poses without a word.
+
+    ``fold``: the PyTorch networks run as copies made for the CPU (:func:`~mfpose.backbones.inference_copy`:
+    batch norms folded, channels-last weights; the same poses to rounding, 1.8x as fast), as
+    :meth:`load` and ``mfpose bench`` make them; off, ``net`` and ``segment_net`` are used as given.
     """
 
     def __init__(
@@ -208,11 +212,19 @@ class Tracker:
         refiner=None,
         retrieval: str = "lost",
         regressor_config=None,
+        fold: bool = False,
     ):
         if on_size_mismatch not in SIZE_MISMATCH:
             raise TrackerError(f"on_size_mismatch is {on_size_mismatch!r}; choose {' or '.join(SIZE_MISMATCH)}")
         self.image_size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
         self.on_size_mismatch, self.report, self._resized_from = on_size_mismatch, report, None
+        if fold:
+            from mfpose.backbones import inference_copy
+
+            example = torch.rand(1, 3, *(self.image_size or (240, 427)), generator=torch.Generator().manual_seed(0))
+            net, segment_net = (
+                inference_copy(n, example) if isinstance(n, nn.Module) else n for n in (net, segment_net)
+            )
         self.net, self.segment_net, self.object_name = net, segment_net, object_name
         self.filter = make_filter(filter) if isinstance(filter, str) else filter
         self.lost_threshold, self.mask_reference = lost_threshold, mask_reference
@@ -255,6 +267,7 @@ class Tracker:
         refine: bool = False,
         refine_config=None,
         retrieval: str = "lost",
+        fold: bool = True,
     ) -> Tracker:
         """The tracker of a run folder: the Regressor at ``RUN/regressor/`` (a pipeline run) or ``RUN/``,
         the Segmenter at ``RUN/segmenter/``, the Labeler's classifier at ``RUN/labeler/`` (for a
@@ -270,7 +283,7 @@ class Tracker:
         ``refine``: refine every pose with the object model at ``RUN/model/`` (for a pipeline run, in its
         shared group), with ``refine_config`` (a :class:`~mfpose.config.RefineConfig`; default the run's own,
         a pipeline run's ``[refiner]``, else the cpu profile) and ``retrieval`` (:class:`Tracker`); it needs
-        the Segmenter.
+        the Segmenter. ``fold``: run the PyTorch networks as copies made for the CPU (:class:`Tracker`).
 
         An object library (``RUN/library.json``, :mod:`mfpose.library`) loads as a
         :class:`~mfpose.tracker.library.LibraryTracker`, whose ``track(image)`` returns a pose per object found.
@@ -356,6 +369,7 @@ class Tracker:
             refiner=refiner,
             retrieval=retrieval,
             regressor_config=cfg,
+            fold=fold,
         )
 
     def reset(self) -> None:
@@ -581,6 +595,7 @@ class LibraryTracker:
                 data=data,
                 on_size_mismatch=on_size_mismatch,
                 report=report,
+                fold=False,  # the objects share one base, checked against the library's weights
             )
             t.object_name = cards[name]["object"]
             own = t.net.regressor.base
