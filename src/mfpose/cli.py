@@ -1573,6 +1573,11 @@ def model_build_cmd(
     vote: float | None = typer.Option(
         None, help="Share of the views seeing a voxel that must have it in their mask (default 0.95)."
     ),
+    direction_kernel_deg: float | None = typer.Option(
+        None,
+        help="Each view votes by 1 / (the views within about this angle of its direction), so that the few views "
+        "across the common line of sight are not outvoted (0: all alike; default 15).",
+    ),
     min_views: int | None = typer.Option(None, help="Views that must see a voxel (default 10)."),
     max_views: int | None = typer.Option(
         None, help="Frames used at the most, spread over the training rounds (default 400)."
@@ -1592,6 +1597,7 @@ def model_build_cmd(
             object=object_name,
             voxel_mm=voxel_mm,
             vote=vote,
+            direction_kernel_deg=direction_kernel_deg,
             min_views=min_views,
             max_views=max_views,
             mask_source=mask_source,

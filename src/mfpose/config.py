@@ -718,9 +718,10 @@ class ModelConfig(_Settings):
 
     The masks of the ``object``'s frames in ``splits`` and their poses carve a grid of
     ``voxel_mm`` cubes: a voxel is the object's when at least ``vote`` of the views that see it (and at
-    least ``min_views`` do) have it inside their mask. The first pass searches the cube of half side
-    ``search_half_extent_m`` around the object's frame origin. ``max_views`` spreads that many views
-    evenly over the frames (all when fewer); they are also indexed for retrieval
+    least ``min_views`` do) have it inside their mask, each view weighted by 1 over the views looking from
+    within about ``direction_kernel_deg`` of its direction (:func:`~mfpose.model.carve.direction_weights`).
+    The first pass searches the cube of half side ``search_half_extent_m`` around the object's frame origin.
+    ``max_views`` spreads that many views evenly over the frames (all when fewer); they are also indexed for retrieval
     (:mod:`mfpose.model.retrieval`, crops of ``retrieval_size`` pixels). ``mask_source``: whose masks
     carve: ``segmenter`` (the run's Segmenter's predictions on the frames), ``labeler`` (its training
     labels), ``auto`` (the Segmenter's when the run has one, except after the posed Labeler, whose masks
@@ -735,6 +736,9 @@ class ModelConfig(_Settings):
     # a voxel just outside the object projects into the mask of every view looking through it at the object:
     # votes fall off slowly outside (a box from 40 views: 0.95 at 2 mm, 0.80 at 8 mm), so the vote is strict
     vote: Annotated[float, Range(0, 1, open_low=True)] = 0.95
+    # each view votes by 1 / (the views within about this angle of its direction; 0: all alike): the few views
+    # across a robot's common line of sight bound the object's depth (seed-0 mug: 6.07 -> 3.89 mm to its mesh)
+    direction_kernel_deg: NonNegative = 15.0
     min_views: Count = 10
     search_half_extent_m: Positive = 0.25
     max_views: Count = 400

@@ -93,3 +93,27 @@ def test_a_thin_part_that_no_coarse_voxel_lands_on_is_kept(box):
     assert kept[:, 0].max() > 0.066  # the rod's tip (0.07), not the edge of a box the coarse pass drew short
     beyond = kept[kept[:, 0] > box.HALF[0] + 0.01]
     assert np.abs(beyond[:, 1:]).max() < 0.007  # and beyond the box, only the 6 mm rod (its hull a little wider)
+
+
+def _views_from(box, directions) -> list:
+    views = []
+    for d in directions:
+        pose = look_at(0.4 * d / np.linalg.norm(d))
+        mask, image = box.render(pose, [(np.zeros(3), box.HALF)])
+        views.append(View(box.K, pose, mask, image))
+    return views
+
+
+def test_a_few_views_across_the_common_line_of_sight_bound_the_depth(box):
+    """As a robot turns an object: 60 views within 25 deg of +x, 6 from the sides. The plain vote lets the 60
+    outvote the 6, which alone bound the box along x; weighted by direction, the 6 count as the 60 do."""
+    rng = np.random.default_rng(0)
+    tilt = np.radians(rng.uniform(0, 25, 60))
+    turn = rng.uniform(0, 2 * np.pi, 60)
+    front = np.stack([np.cos(tilt), np.sin(tilt) * np.cos(turn), np.sin(tilt) * np.sin(turn)], 1)
+    sides = np.array([[0.2, 1, 0.1], [0.1, -1, 0.2], [0.2, 0.1, 1], [0.1, 0.2, -1], [0.3, 1, 1], [0.3, -1, -1.0]])
+    views = _views_from(box, [*front, *sides])
+    plain = ObjectModel.build(views, _cfg(direction_kernel_deg=0))
+    weighted = ObjectModel.build(views, _cfg())
+    assert plain.card["extent_m"][0] > 2 * box.HALF[0] + 0.008  # the depth along the common line of sight is left
+    assert np.all(np.abs(np.array(weighted.card["extent_m"]) - 2 * box.HALF) < 0.008)

@@ -62,25 +62,51 @@ class VoxelGrid:
         return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
 
 
-def vote(points: np.ndarray, views: list[View], reach: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """``(fraction, seen)`` per point (N,): the share of the views seeing it whose mask covers it, and
-    how many views see it. With ``reach`` (m) > 0 a mask covers a point that lies within ``reach`` of a
-    point it covers (to the pixel: the mask's distance, in pixels, against ``reach`` projected at the
-    point's depth)."""
-    covered = np.zeros(len(points), np.int32)
+def direction_weights(views: list[View], kernel_deg: float) -> np.ndarray:
+    """``(V,)`` weights of the views: 1 over the number of views looking at the object from within about
+    ``kernel_deg`` of each one's direction (a kernel on the camera's direction in the object's frame,
+    ``exp(-(1 - cos a) / (1 - cos kernel_deg))``); all 1 for ``kernel_deg`` 0.
+
+    A robot turning an object in its gripper sees some sides hundreds of times and others in a few views;
+    weighted so, the few that bound the object across the common line of sight are not outvoted.
+
+    >>> front = View(np.eye(3), np.array([0, 0, 1.0, 0, 0, 0, 1]), np.ones((2, 2), bool))
+    >>> side = View(np.eye(3), np.array([0, 0, 1.0, 0, np.sin(np.pi / 4), 0, np.cos(np.pi / 4)]), front.mask)
+    >>> direction_weights([front, front, front, side], 15.0).round(3).tolist()
+    [0.333, 0.333, 0.333, 1.0]
+    """
+    if kernel_deg <= 0:
+        return np.ones(len(views))
+    centres = np.stack([-quat_to_matrix(v.pose[3:]).T @ v.pose[:3] for v in views])  # the cameras, object frame
+    directions = centres / np.linalg.norm(centres, axis=1, keepdims=True)
+    sharpness = 1 / (1 - np.cos(np.radians(kernel_deg)))
+    return 1 / np.exp(sharpness * (directions @ directions.T - 1)).sum(1)
+
+
+def vote(
+    points: np.ndarray, views: list[View], reach: float = 0.0, weights: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(fraction, seen)`` per point (N,): the share of the views seeing it whose mask covers it (each view
+    counted by its ``weights`` entry, default 1), and how many views see it. With ``reach`` (m) > 0 a mask
+    covers a point that lies within ``reach`` of a point it covers (to the pixel: the mask's distance, in
+    pixels, against ``reach`` projected at the point's depth)."""
+    weights = np.ones(len(views)) if weights is None else np.asarray(weights, np.float64)
+    covered = np.zeros(len(points))
+    looking = np.zeros(len(points))  # the weights of the views that see each point
     seen = np.zeros(len(points), np.int32)
-    for view in views:
+    for view, weight in zip(views, weights):
         u, v, z, inside = view.project(points)
         seen += inside
+        looking += weight * inside
         if reach > 0:
             outside = (~view.mask).astype(np.uint8)
             distance = cv2.distanceTransform(outside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
             within = max(view.K[0, 0], view.K[1, 1]) * reach / z[inside] + 2  # +2: both ends' pixel rounding
-            covered[inside] += distance[v[inside], u[inside]] <= within
+            covered[inside] += weight * (distance[v[inside], u[inside]] <= within)
         else:
-            covered[inside] += view.mask[v[inside], u[inside]]
+            covered[inside] += weight * view.mask[v[inside], u[inside]]
     with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(seen > 0, covered / np.maximum(seen, 1), 0.0), seen
+        return np.where(seen > 0, covered / np.where(looking > 0, looking, 1), 0.0), seen
 
 
 def carve(
@@ -90,9 +116,11 @@ def carve(
     min_views: int,
     search_half_extent: float,
     coarse_voxels: int = 48,
+    direction_kernel_deg: float = 0.0,
 ) -> tuple[VoxelGrid, np.ndarray]:
     """The vote field of the object on a grid of side ``voxel`` around it: ``(grid, field)``, ``field``
-    of ``grid.shape`` in [0, 1] (0 where fewer than ``min_views`` views see a voxel).
+    of ``grid.shape`` in [0, 1] (0 where fewer than ``min_views`` views see a voxel). Each view votes with
+    its :func:`direction_weights` for ``direction_kernel_deg`` (0: every view alike).
 
     A coarse pass over the cube of half side ``search_half_extent`` around the frame's origin finds the
     object; the fine pass covers that box and a margin. The coarse pass votes on the masks grown by a
@@ -113,7 +141,8 @@ def carve(
     step = 2 * search_half_extent / coarse_voxels
     coarse = VoxelGrid.around(np.full(3, -search_half_extent), np.full(3, search_half_extent), step)
     centres = coarse.centres()
-    fraction, seen = vote(centres, views, reach=step * np.sqrt(3) / 2)
+    weights = direction_weights(views, direction_kernel_deg)
+    fraction, seen = vote(centres, views, reach=step * np.sqrt(3) / 2, weights=weights)
     kept = centres[(fraction >= threshold) & (seen >= min_views)]
     if not len(kept):
         raise ValueError(
@@ -121,5 +150,5 @@ def carve(
             f"{threshold:.0%} of the masks that see it"
         )
     grid = VoxelGrid.around(kept.min(0) - 2 * step, kept.max(0) + 2 * step, voxel)
-    fraction, seen = vote(grid.centres(), views)
+    fraction, seen = vote(grid.centres(), views, weights=weights)
     return grid, np.where(seen >= min_views, fraction, 0.0).reshape(grid.shape)

@@ -55,7 +55,14 @@ class ObjectModel:
 
         t0 = time.time()
         try:
-            grid, fraction = carve(views, cfg.voxel_mm / 1000, cfg.vote, cfg.min_views, cfg.search_half_extent_m)
+            grid, fraction = carve(
+                views,
+                cfg.voxel_mm / 1000,
+                cfg.vote,
+                cfg.min_views,
+                cfg.search_half_extent_m,
+                direction_kernel_deg=cfg.direction_kernel_deg,
+            )
         except ValueError as e:
             raise ModelError(str(e)) from None
         padded = np.pad(fraction, 1)  # a closed surface where the object touches the grid's edge
