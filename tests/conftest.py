@@ -148,11 +148,14 @@ def box_views(box):
 
 @pytest.fixture(scope="session")
 def box_model(box_views):
-    """The object model carved from 40 views of the box (the refinement's tests)."""
+    """The object model carved from 40 views of the box (the refinement's tests), by the plain vote: these tests
+    hold the model fixed. (Weighted by direction, the 40 random views move it by 0.1 mm, and from a start 25 %
+    too deep the refiner then settles 5.9 cm short of the truth rather than 2.8.)"""
     from mfpose.config import ModelConfig
     from mfpose.model import ObjectModel
 
-    return ObjectModel.build(box_views, ModelConfig.for_profile("tiny", voxel_mm=2.0, search_half_extent_m=0.08))
+    cfg = ModelConfig.for_profile("tiny", voxel_mm=2.0, search_half_extent_m=0.08, direction_kernel_deg=0)
+    return ObjectModel.build(box_views, cfg)
 
 
 @pytest.fixture

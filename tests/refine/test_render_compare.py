@@ -20,10 +20,8 @@ def test_refinement_recovers_a_perturbed_pose(box, box_model, seed):
     r = refine_pose(box_model, image, mask, box.K, start, RefineConfig(prior_deg=30))  # a weak hold on the start
     before, after = rotation_error_deg(start[3:], truth[3:]), rotation_error_deg(r.pose[3:], truth[3:])
     assert after < 3 and after < before / 2, (before, after)
-    # the camera looks along its z: depth is what a silhouette pins down least (the hull, a little larger than the
-    # box at its corners, fits the outline 12-16 mm too close)
-    error = r.pose[:3] - truth[:3]
-    assert np.linalg.norm(error[:2]) < 0.002 and abs(error[2]) < 0.02, error
+    error = r.pose[:3] - truth[:3]  # the camera looks along its z: depth is what a silhouette pins down least
+    assert np.linalg.norm(error[:2]) < 0.002 and abs(error[2]) < 0.015, error
     assert r.iou > silhouette_iou(box_model, truth, box.K, mask) - 0.05  # explains the mask as the true pose does
 
 

@@ -88,8 +88,9 @@ def bench_refinement(image_size: tuple[int, int], warmup: int, repeats: int) -> 
     return out
 
 
-def build_config(name: str) -> Tracker:
-    """A randomly initialised tracker of configuration ``name`` (one of :data:`CONFIGS`)."""
+def build_config(name: str, fold: bool = True) -> Tracker:
+    """A randomly initialised tracker of configuration ``name`` (one of :data:`CONFIGS`), its networks made for
+    the CPU as :meth:`Tracker.load` makes them (``fold``)."""
     from mfpose.backbones import load_backbone
     from mfpose.config import LabelerConfig, RegressorConfig, SegmenterConfig
     from mfpose.labeler.classifier import GapHiRes
@@ -106,18 +107,18 @@ def build_config(name: str) -> Tracker:
     if name == "thesis":
         width = RegressorConfig.for_profile("thesis").width
         net = PoseNet(VGGSibs(load_backbone("vgg16", "pool3", pretrained=False), width=width), norm)
-        return Tracker(net.eval(), segmenter("thesis"), classes, "object", fold=True)
+        return Tracker(net.eval(), segmenter("thesis"), classes, "object", fold=fold)
     regressor = VGGSibs(
         load_backbone("efficientnet_lite0", "stride16", pretrained=False), width=RegressorConfig().width
     )
     if name in ("fast", "refine"):  # refine: its refinement is timed apart (bench_refinement)
-        return Tracker(PoseNet(regressor, norm).eval(), segmenter("cpu"), classes, "object", fold=True)
+        return Tracker(PoseNet(regressor, norm).eval(), segmenter("cpu"), classes, "object", fold=fold)
     if name == "paste":
         head = GapHiRes(
             ["noclass", "object"], "efficientnet_lite0", "stride16", LabelerConfig().head_channels, pretrained=False
         )
         net = PoseNet(regressor, norm, classifier=head, presence_index=1, share_base=True)
-        return Tracker(net.eval(), object_name="object", has_presence=True, fold=True)
+        return Tracker(net.eval(), object_name="object", has_presence=True, fold=fold)
     raise ValueError(f"unknown configuration {name!r}; choose from {', '.join(CONFIGS)}")
 
 
@@ -128,7 +129,7 @@ def build_library(known: int, present: int, image_size: tuple[int, int]) -> Libr
 
     trackers, base = {}, None
     for k in range(known):
-        t = build_config("fast")
+        t = build_config("fast", fold=False)  # as LibraryTracker.load: one shared base, as the library holds it
         t.segment_input = True  # the library's objects are Segmented runs: the base reads the cut-out
         base = base or t.net.regressor.base
         t.net.regressor.base = base
