@@ -106,7 +106,11 @@ def test_the_inference_copy_of_a_segmenter_folds_every_norm_and_gives_its_logits
     from mfpose.backbones import inference_copy
     from mfpose.segmenter import FastSegmenter
 
-    net = _with_statistics(FastSegmenter(3, low_end="stride4", pretrained=False))
+    net = FastSegmenter(3, low_end="stride4", pretrained=False)
+    gen = torch.Generator().manual_seed(1)
+    for conv in (net.head.low_classifier, net.head.high_classifier):  # built at zero: logits that say nothing
+        conv.weight.data.copy_(torch.randn(conv.weight.shape, generator=gen) * 0.1)
+    net = _with_statistics(net)
     fast = inference_copy(net, torch.rand(1, 3, 48, 85))
     norms = [n for n, m in fast.named_modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
     assert norms == ["backbone.classifier.1"]  # every norm that runs follows a layer (ImageNet's head does not run)
