@@ -109,9 +109,10 @@ def inference_copy(module: nn.Module, example: torch.Tensor) -> nn.Module:
     ``module``, finds the pairs), and the 4-D weights in channels-last memory format, which PyTorch's CPU
     convolutions (oneDNN) run faster; EfficientNet's TensorFlow-"same" convolutions of stride 1 pad as plain ones.
 
-    The copy gives the same outputs to rounding; on 2 cores at 240x427 the fast Segmenter takes 29 ms a frame
-    instead of 54 and the efficientnet Regressor 26 instead of 48 (``mfpose bench``). Where folding would change
-    the outputs (a layer's output read by more than its norm), the copy keeps its norms.
+    The copy gives the same outputs to rounding; in the tracker on 2 cores at 240x427 the fast Segmenter takes
+    29 ms a frame instead of 59-63 and the efficientnet Regressor 25 instead of 36-44 (benchmarks/RESULTS.md,
+    session 27). Where folding would change the outputs (a layer's output read by more than its norm), the copy
+    keeps its norms.
 
     >>> net = nn.Sequential(nn.Conv2d(3, 4, 3), nn.BatchNorm2d(4), nn.ReLU()).eval()
     >>> fast = inference_copy(net, torch.rand(1, 3, 8, 8))
@@ -139,7 +140,6 @@ def inference_copy(module: nn.Module, example: torch.Tensor) -> nn.Module:
         reference = folded(example)
     for h in hooks:
         h.remove()
-    plain = copy.deepcopy(folded)
     for layer, norm in pairs:
         fuse = fuse_conv_bn_eval if isinstance(layer, nn.Conv2d) else fuse_linear_bn_eval
         owner, name = parent[id(layer)]
@@ -148,7 +148,10 @@ def inference_copy(module: nn.Module, example: torch.Tensor) -> nn.Module:
         setattr(owner, name, nn.Identity())
     with torch.no_grad():
         same = _close(reference, folded(example))
-    return (folded if same else plain).to(memory_format=torch.channels_last)
+    if not same:  # rare: copy again, unfolded, rather than keep an unfolded copy on every call
+        folded = copy.deepcopy(module).eval()
+        _static_same_padding(folded)
+    return folded.to(memory_format=torch.channels_last)
 
 
 def _close(a, b) -> bool:
