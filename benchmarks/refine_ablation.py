@@ -8,8 +8,9 @@ splits once; its masks and poses are cached. Then refinement variants run on the
 - ``outline+colour``: with the colour term (``--colour-weight``);
 - ``outline+retrieval``: the default (the Regressor's start + ``retrieval`` retrieved starts);
 - ``oracle mask``: the default on the simulator's masks instead of the Segmenter's (mask error);
-- ``oracle start``: refined from the true pose on the simulator's masks (the model's own error:
-  what is left when retrieval and the optimiser's start are perfect);
+- ``start at the truth``: refined from the true pose, on the Segmenter's masks (the floor the masks and the
+  model set) or on the simulator's / dataset's masks (``oracle mask``: the model's own error, what is left
+  when retrieval and the optimiser's start are perfect);
 - ``oracle retrieval``: the Regressor's start plus the training view nearest in orientation to the truth
   (what a perfect retrieval would add);
 - ``outline, prior D deg / C cm`` (``--priors "D,C;..."``): the outline with another prior on the change
@@ -177,6 +178,7 @@ def main() -> None:
         ),
         "outline+retrieval, oracle mask": (refiner(base), "oracle", "regressor+retrieval"),
         "outline, oracle mask, oracle retrieval": (refiner(base), "oracle", "oracle_retrieval"),
+        "outline, start at the truth": (refiner(base), "segmenter", "truth"),
         "outline, oracle mask, start at the truth": (refiner(base), "oracle", "truth"),
         "outline, 8 spins": (refiner(base), "segmenter", "spins"),
         "outline, 8 spins, oracle pick": (refiner(base), "segmenter", "spins_oracle"),

@@ -6,7 +6,7 @@ import stat
 import numpy as np
 import pytest
 
-from mfpose.io import atomic_write, read_json_object, write_image, write_json
+from mfpose.io import atomic_write, atomic_writes, read_json_object, write_image, write_json, write_texts
 
 
 def test_a_failed_write_keeps_the_old_file_and_leaves_no_temporary(tmp_path):
@@ -20,6 +20,24 @@ def test_a_failed_write_keeps_the_old_file_and_leaves_no_temporary(tmp_path):
         atomic_write(path, broken)
     assert read_json_object(path) == {"iou": 0.8}
     assert sorted(os.listdir(tmp_path)) == ["metrics.json"]
+
+
+def test_files_written_together_change_together(tmp_path):
+    """A collection's manifests are checked against each other: a failure while writing the last of them
+    must not leave the first already replaced (as writing them one by one did)."""
+    rounds, frames = tmp_path / "rounds.json", tmp_path / "frames.csv"
+    write_texts({rounds: "old rounds", frames: "old frames"})
+
+    def broken(p):
+        p.write_text("half")
+        raise KeyboardInterrupt  # killed while serialising the large CSV
+
+    with pytest.raises(KeyboardInterrupt):
+        atomic_writes({rounds: lambda p: p.write_text("new rounds"), frames: broken})
+    assert (rounds.read_text(), frames.read_text()) == ("old rounds", "old frames")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["frames.csv", "rounds.json"]
+    write_texts({rounds: "new rounds", frames: "new frames"})
+    assert (rounds.read_text(), frames.read_text()) == ("new rounds", "new frames")
 
 
 @pytest.mark.parametrize("umask", [0o022, 0o077])

@@ -27,18 +27,31 @@ def atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:
     >>> atomic_write(Path(d) / "a.txt", lambda p: p.write_text("hi")).read_text()
     'hi'
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp" + path.suffix)
-    os.close(fd)
+    return atomic_writes({Path(path): write})[0]
+
+
+def atomic_writes(writes: dict[Path, Callable[[Path], None]]) -> list[Path]:
+    """:func:`atomic_write` for files that must change together (manifests checked against each other):
+    every file is written to its temporary first, then all are renamed in order. A failure while writing
+    changes none of them; a kill leaves the old set or the new one but for the microseconds of the renames,
+    not the seconds of serialising a large CSV."""
+    temps: dict[Path, Path] = {}
     try:
-        write(Path(tmp))
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp's 0600 would hide results from the user's group
-        os.replace(tmp, path)
+        for path, write in writes.items():
+            path = Path(path)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp" + path.suffix)
+            os.close(fd)
+            temps[path] = Path(tmp)
+            write(temps[path])
+            os.chmod(tmp, 0o666 & ~_umask())  # mkstemp's 0600 would hide results from the user's group
+        for path, tmp in temps.items():
+            os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        for tmp in temps.values():
+            tmp.unlink(missing_ok=True)
         raise
-    return path
+    return list(temps)
 
 
 def _umask() -> int:
@@ -205,9 +218,19 @@ def write_text(path: str | Path, text: str) -> Path:
     return atomic_write(path, lambda p: p.write_text(text))
 
 
+def write_texts(texts: dict[Path, str]) -> list[Path]:
+    """Write each ``{path: text}`` atomically, the files together (:func:`atomic_writes`)."""
+    return atomic_writes({Path(path): (lambda p, t=text: p.write_text(t)) for path, text in texts.items()})
+
+
 def write_json(path: str | Path, obj: Any) -> Path:
     """Write ``obj`` as indented JSON to ``path`` atomically."""
-    return write_text(path, json.dumps(obj, indent=2, default=_json_default) + "\n")
+    return write_text(path, json_text(obj))
+
+
+def json_text(obj: Any) -> str:
+    """``obj`` as the indented JSON :func:`write_json` writes (numpy arrays and paths as lists and strings)."""
+    return json.dumps(obj, indent=2, default=_json_default) + "\n"
 
 
 def _json_default(o: Any) -> Any:

@@ -245,12 +245,17 @@ def new_info(
 
 
 def write_frames_csv(path: Path, frames: Sequence[Frame]) -> None:
+    write_text(path, frames_csv(frames))
+
+
+def frames_csv(frames: Sequence[Frame]) -> str:
+    """``frames.csv``'s text for ``frames``."""
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=list(FRAME_COLUMNS), lineterminator="\n")
     writer.writeheader()
     for f in frames:
         writer.writerow(f.row())
-    write_text(path, buf.getvalue())
+    return buf.getvalue()
 
 
 def read_info(path: Path) -> dict:

@@ -18,7 +18,6 @@ import numpy as np
 from mfpose.data.masks import read_mask
 from mfpose.data.paths import inside
 from mfpose.data.schema import POSE_COLUMNS, DatasetError, parse_pose
-from mfpose.io import write_text
 
 if TYPE_CHECKING:
     from mfpose.data.dataset import Frame
@@ -105,13 +104,14 @@ def _read_truth(path: Path) -> tuple[dict[str, np.ndarray], list[str]]:
     return truth, problems
 
 
-def write_truth(path: Path, truth: Sequence[tuple[str, np.ndarray]]) -> None:
+def truth_csv(truth: Sequence[tuple[str, np.ndarray]]) -> str:
+    """``truth.csv``'s text for ``(frame_id, pose (7,))`` rows."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(TRUTH_COLUMNS)
     for frame_id, pose in truth:
         w.writerow([frame_id, *(repr(float(v)) for v in pose)])
-    write_text(path, buf.getvalue())
+    return buf.getvalue()
 
 
 def read_extras(root: Path) -> dict[str, dict[str, np.ndarray]]:
@@ -139,13 +139,14 @@ def read_extras(root: Path) -> dict[str, dict[str, np.ndarray]]:
     return extras
 
 
-def write_extras(path: Path, rows: Sequence[tuple[str, str, np.ndarray]]) -> None:
+def extras_csv(rows: Sequence[tuple[str, str, np.ndarray]]) -> str:
+    """``extras.csv``'s text for ``(frame_id, object, label pose (7,))`` rows."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(EXTRAS_COLUMNS)
     for frame_id, obj, pose in rows:
         w.writerow([frame_id, obj, *(repr(float(v)) for v in pose)])
-    write_text(path, buf.getvalue())
+    return buf.getvalue()
 
 
 def validate_ground_truth(root: Path, frames: Sequence[Frame], size: tuple[int, int], check_images: bool) -> list[str]:

@@ -37,12 +37,12 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from mfpose.config import CollectConfig, save_config
-from mfpose.data.dataset import NOCLASS, Dataset, Frame, Round, new_info, write_frames_csv
-from mfpose.data.ground_truth import gt_mask_path, gt_objects_path, gt_robot_path, write_extras, write_truth
+from mfpose.data.dataset import NOCLASS, Dataset, Frame, Round, frames_csv, new_info
+from mfpose.data.ground_truth import extras_csv, gt_mask_path, gt_objects_path, gt_robot_path, truth_csv
 from mfpose.data.paths import frame_output, inside
 from mfpose.data.schema import SPLITS
 from mfpose.geometry import relative_object_pose
-from mfpose.io import LOCK_NAME, write_image, write_json
+from mfpose.io import LOCK_NAME, json_text, write_image, write_json, write_texts
 from mfpose.robot.interface import RobotError
 
 # The nominal "presenting" orientation of the end effector: gripper pointing down (the grid rotates it
@@ -613,15 +613,16 @@ def write_manifests(
         complete=len(rounds) == len(plans),
         collect_config=cfg.to_json(),
     )
-    ds = Dataset(root=out, info=info, frames=frames, rounds=rounds)
+    texts = {}
     if truth:
-        write_truth(out / "truth.csv", true_poses)
+        texts[out / "truth.csv"] = truth_csv(true_poses)
     if extras:
-        write_extras(out / "extras.csv", extras)
-    write_json(out / "rounds.json", {"rounds": [r.to_json() for r in rounds]})
-    write_frames_csv(out / "frames.csv", frames)
-    write_json(out / "dataset.json", info)  # last: its "complete" flag says the rest is written
-    return ds
+        texts[out / "extras.csv"] = extras_csv(extras)
+    texts[out / "rounds.json"] = json_text({"rounds": [r.to_json() for r in rounds]})
+    texts[out / "frames.csv"] = frames_csv(frames)
+    texts[out / "dataset.json"] = json_text(info)  # last: its "complete" flag says the rest is written
+    write_texts(texts)  # together: a kill while the collection goes on must leave manifests that agree
+    return Dataset(root=out, info=info, frames=frames, rounds=rounds)
 
 
 def collection_summary(ds: Dataset) -> list[dict]:
