@@ -143,3 +143,27 @@ def test_a_norm_whose_layer_output_is_read_elsewhere_is_not_folded():
     assert isinstance(fast.norm, torch.nn.BatchNorm2d)
     with torch.no_grad():
         assert torch.allclose(fast(x), net(x), atol=1e-6)
+
+
+def test_a_shared_base_is_read_as_it_is_not_copied_or_changed():
+    """An object library's networks read one base: each network's copy must keep that one instance."""
+    from mfpose.backbones import inference_copy
+
+    def block():
+        return torch.nn.Sequential(torch.nn.Conv2d(3, 4, 3), torch.nn.BatchNorm2d(4), torch.nn.ReLU())
+
+    base = _with_statistics(block())
+    head = _with_statistics(torch.nn.Sequential(torch.nn.Conv2d(4, 2, 1), torch.nn.BatchNorm2d(2)))
+    net = torch.nn.Sequential(base, head).eval()
+    x = torch.rand(1, 3, 10, 12)
+    with torch.no_grad():
+        want = net(x)
+    fast_base = inference_copy(base, x)
+    net[0] = fast_base
+    before = {k: v.clone() for k, v in fast_base.state_dict().items()}
+    fast = inference_copy(net, x, shared=(fast_base,))
+    assert fast[0] is fast_base and fast[1] is not head
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fast.modules())
+    assert all(torch.equal(before[k], v) for k, v in fast_base.state_dict().items())
+    with torch.no_grad():
+        assert torch.allclose(fast(x), want, atol=1e-5)

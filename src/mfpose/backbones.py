@@ -103,7 +103,7 @@ def load_backbone(name: str, end: str, pretrained: bool = True, weights: str | P
     return _efficientnet_lite0(end, pretrained, weights)
 
 
-def inference_copy(module: nn.Module, example: torch.Tensor) -> nn.Module:
+def inference_copy(module: nn.Module, example: torch.Tensor, shared: Sequence[nn.Module] = ()) -> nn.Module:
     """A copy of ``module`` (in eval mode) for inference on the CPU: each batch norm that reads a convolution's or
     a linear layer's output folded into that layer's weights and bias (one pass on ``example``, an input of
     ``module``, finds the pairs), and the 4-D weights in channels-last memory format, which PyTorch's CPU
@@ -112,7 +112,8 @@ def inference_copy(module: nn.Module, example: torch.Tensor) -> nn.Module:
     The copy gives the same outputs to rounding; in the tracker on 2 cores at 240x427 the fast Segmenter takes
     29 ms a frame instead of 59-63 and the efficientnet Regressor 25 instead of 36-44 (benchmarks/RESULTS.md,
     session 27). Where folding would change the outputs (a layer's output read by more than its norm), the copy
-    keeps its norms.
+    keeps its norms. ``shared``: submodules, inference copies themselves, that the copy reads as they are, not
+    copied (a base that several networks read, made into an inference copy once).
 
     >>> net = nn.Sequential(nn.Conv2d(3, 4, 3), nn.BatchNorm2d(4), nn.ReLU()).eval()
     >>> fast = inference_copy(net, torch.rand(1, 3, 8, 8))
@@ -123,8 +124,10 @@ def inference_copy(module: nn.Module, example: torch.Tensor) -> nn.Module:
 
     from torch.nn.utils.fusion import fuse_conv_bn_eval, fuse_linear_bn_eval
 
-    folded = copy.deepcopy(module).eval()
-    _static_same_padding(folded)
+    keep = {id(m): m for m in shared}  # deepcopy's memo: these stay the very same instances
+    inside = {id(m) for s in shared for m in s.modules()}
+    folded = copy.deepcopy(module, dict(keep)).eval()
+    _static_same_padding(folded, inside)
     parent = {id(c): (m, name) for m in folded.modules() for name, c in m.named_children()}
     made: dict[int, tuple[nn.Module, torch.Tensor]] = {}  # id(output) -> (layer, output kept alive: ids stay unique)
     pairs: list[tuple[nn.Module, nn.Module]] = []
@@ -135,7 +138,7 @@ def inference_copy(module: nn.Module, example: torch.Tensor) -> nn.Module:
         elif isinstance(layer, (nn.BatchNorm1d, nn.BatchNorm2d)) and id(inputs[0]) in made:
             pairs.append((made[id(inputs[0])][0], layer))
 
-    hooks = [m.register_forward_hook(seen) for m in folded.modules()]
+    hooks = [m.register_forward_hook(seen) for m in folded.modules() if id(m) not in inside]
     with torch.no_grad():
         reference = folded(example)
     for h in hooks:
@@ -149,8 +152,8 @@ def inference_copy(module: nn.Module, example: torch.Tensor) -> nn.Module:
     with torch.no_grad():
         same = _close(reference, folded(example))
     if not same:  # rare: copy again, unfolded, rather than keep an unfolded copy on every call
-        folded = copy.deepcopy(module).eval()
-        _static_same_padding(folded)
+        folded = copy.deepcopy(module, dict(keep)).eval()
+        _static_same_padding(folded, inside)
     return folded.to(memory_format=torch.channels_last)
 
 
@@ -251,14 +254,14 @@ class _EffNetFeatures(nn.Module):
         return _taps(self.act(self.bn0(self.stem(x))), blocks, counts)
 
 
-def _static_same_padding(net: nn.Module) -> None:
+def _static_same_padding(net: nn.Module, skip: set[int] = frozenset()) -> None:
     """Each of ``net``'s TensorFlow-"same" convolutions of stride 1 and odd kernel, which pad by a separate pass
     of their input every call, replaced by a plain convolution padding k // 2 (the same output for every input
-    size; the parameters are shared). Saves a copy of every depthwise convolution's input (the fast Segmenter's
-    frame 1.3 ms of 30)."""
+    size; the parameters are shared), but in the modules whose ids are in ``skip``. Saves a copy of every depthwise
+    convolution's input (the fast Segmenter's frame 1.3 ms of 30)."""
     from efficientnet_lite_pytorch.utils import Conv2dDynamicSamePadding
 
-    for owner in list(net.modules()):
+    for owner in [m for m in net.modules() if id(m) not in skip]:
         for name, conv in list(owner.named_children()):
             if (
                 isinstance(conv, Conv2dDynamicSamePadding)

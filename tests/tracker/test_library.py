@@ -3,6 +3,7 @@ import json
 import cv2
 import numpy as np
 import pytest
+import torch
 
 from mfpose.data.dataset import read_image_checked
 from mfpose.library import object_region
@@ -14,6 +15,8 @@ def test_one_base_pass_then_only_the_present_objects_heads(library_of_both, tiny
     assert isinstance(tracker, LibraryTracker) and tracker.object_names == ["mug", "remote"]
     bases = {id(t.net.regressor.base) for t in tracker.trackers.values()}
     assert bases == {id(tracker.base)}  # one shared base instance
+    regressors = [m for t in tracker.trackers.values() for m in t.net.modules()]  # made for the CPU, the base once
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in [*regressors, *tracker.base.modules()])
     ds = tiny_collection
     alone = {n: Tracker.load(library_of_both.folder(n), segment=True, presence=False) for n in tracker.object_names}
     for f in ds.select("test")[:6]:
@@ -45,8 +48,6 @@ def test_one_base_pass_then_only_the_present_objects_heads(library_of_both, tiny
 
 
 def test_a_changed_base_is_refused(library_of_both):
-    import torch
-
     path = library_of_both.folder("remote") / "regressor" / "checkpoint.pt"
     state = torch.load(path, weights_only=False)
     key = next(k for k in state["model"] if k.startswith("base."))

@@ -129,7 +129,7 @@ def build_library(known: int, present: int, image_size: tuple[int, int]) -> Libr
 
     trackers, base = {}, None
     for k in range(known):
-        t = build_config("fast", fold=False)  # as LibraryTracker.load: one shared base, as the library holds it
+        t = build_config("fast", fold=False)  # folded below as LibraryTracker.load does: the shared base once
         t.segment_input = True  # the library's objects are Segmented runs: the base reads the cut-out
         base = base or t.net.regressor.base
         t.net.regressor.base = base
@@ -141,7 +141,7 @@ def build_library(known: int, present: int, image_size: tuple[int, int]) -> Libr
     ]
     heads = PresenceHeads(list(trackers), units)
     h, w = image_size
-    return LibraryTracker(trackers, base, heads, (h, w))
+    return LibraryTracker(trackers, base, heads, (h, w), fold=True)
 
 
 def time_library(image_size: tuple[int, int], image: np.ndarray, warmup: int, repeats: int) -> dict:

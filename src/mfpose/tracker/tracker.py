@@ -31,7 +31,7 @@ from __future__ import annotations
 import copy
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -218,14 +218,9 @@ class Tracker:
             raise TrackerError(f"on_size_mismatch is {on_size_mismatch!r}; choose {' or '.join(SIZE_MISMATCH)}")
         self.image_size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
         self.on_size_mismatch, self.report, self._resized_from = on_size_mismatch, report, None
-        if fold:
-            from mfpose.backbones import inference_copy
-
-            example = torch.rand(1, 3, *(self.image_size or (240, 427)), generator=torch.Generator().manual_seed(0))
-            net, segment_net = (
-                inference_copy(n, example) if isinstance(n, nn.Module) else n for n in (net, segment_net)
-            )
         self.net, self.segment_net, self.object_name = net, segment_net, object_name
+        if fold:
+            self.fold()
         self.filter = make_filter(filter) if isinstance(filter, str) else filter
         self.lost_threshold, self.mask_reference = lost_threshold, mask_reference
         self.has_presence, self.segment_input, self.camera, self.runtime = has_presence, segment_input, camera, runtime
@@ -247,6 +242,16 @@ class Tracker:
             )
         self.refiner, self.retrieval, self._was_lost = refiner, retrieval, True
         self.regressor_config = regressor_config  # the RegressorConfig of a run (Tracker.load); None otherwise
+
+    def fold(self, shared: Sequence[nn.Module] = ()) -> None:
+        """Run the PyTorch networks as copies made for the CPU (:func:`~mfpose.backbones.inference_copy`),
+        reading the ``shared`` modules (inference copies themselves) as they are."""
+        from mfpose.backbones import inference_copy
+
+        example = _example_image(self.image_size or (240, 427))
+        self.net, self.segment_net = (
+            inference_copy(n, example, shared) if isinstance(n, nn.Module) else n for n in (self.net, self.segment_net)
+        )
 
     @property
     def presence_signal(self) -> str:
@@ -537,9 +542,17 @@ class LibraryTracker:
         input_size: tuple[int, int],
         presence_threshold: float = 0.5,
         gate_masks: bool = True,
+        fold: bool = False,
     ):
         if list(trackers) != list(heads.names):
             raise TrackerError(f"the presence heads name {heads.names}, the trackers {list(trackers)}")
+        if fold:  # the base once, then each object's networks reading that one copy
+            from mfpose.backbones import inference_copy
+
+            base = inference_copy(base, _example_image(tuple(input_size)))
+            for t in trackers.values():
+                t.net.regressor.base = base
+                t.fold(shared=(base,))
         self.trackers, self.base, self.heads = trackers, base.eval(), heads
         self.input_size, self.presence_threshold = tuple(input_size), presence_threshold
         self.gate_masks = gate_masks
@@ -564,12 +577,13 @@ class LibraryTracker:
         presence_threshold: float | None = None,
         objects: list[str] | None = None,
         gate_masks: bool = True,
+        fold: bool = True,
     ) -> LibraryTracker:
         """The tracker of the library at ``root`` (``objects``: a subset of its objects, default all).
 
         ``presence_threshold`` defaults to the one each object was added with (the largest, if they differ).
         ``gate_masks``: keep only the parts of each object's Segmenter mask that touch its region on the
-        presence map.
+        presence map. ``fold``: run the networks as copies made for the CPU, the shared base one copy.
         """
         from mfpose.library import Library, LibraryError, weights_hash
 
@@ -595,7 +609,7 @@ class LibraryTracker:
                 data=data,
                 on_size_mismatch=on_size_mismatch,
                 report=report,
-                fold=False,  # the objects share one base, checked against the library's weights
+                fold=False,  # the base is checked against the library's weight hash first, then folded once
             )
             t.object_name = cards[name]["object"]
             own = t.net.regressor.base
@@ -611,7 +625,7 @@ class LibraryTracker:
         threshold = presence_threshold
         if threshold is None:
             threshold = max(float(c.get("presence", {}).get("threshold", 0.5)) for c in cards.values())
-        tracker = cls(trackers, base, heads, lib.base.input_size, threshold, gate_masks)
+        tracker = cls(trackers, base, heads, lib.base.input_size, threshold, gate_masks, fold=fold)
         tracker.report = report
         return tracker
 
@@ -657,6 +671,11 @@ class LibraryTracker:
         ms["total"] = 1000 * (time.perf_counter() - t0)
         self.last_latency_ms = ms
         return found
+
+
+def _example_image(size: tuple[int, int]) -> torch.Tensor:
+    """The fixed random image ``(1, 3, H, W)`` that :func:`~mfpose.backbones.inference_copy` checks its copies on."""
+    return torch.rand(1, 3, *size, generator=torch.Generator().manual_seed(0))
 
 
 def check_image(image) -> None:
