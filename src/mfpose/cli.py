@@ -851,7 +851,7 @@ def regress_merge(
     console.print(f"{len(runs)} runs merged; metrics: {out / 'metrics.json'}")
 
 
-def _print_pose_metrics(metrics: dict) -> None:
+def _print_pose_metrics(metrics: dict, title: str = "Pose errors (baseline: predict the training mean pose)") -> None:
     t = Table(
         "split",
         "n",
@@ -863,7 +863,7 @@ def _print_pose_metrics(metrics: dict) -> None:
         "10cm/10°",
         "baseline cm",
         "baseline deg",
-        title="Pose errors (baseline: predict the training mean pose)",
+        title=title,
     )
     for split, m in metrics["splits"].items():
         b = metrics["mean_pose_baseline"].get(split, {})
@@ -889,11 +889,18 @@ def evaluate_cmd(
     compare: Path | None = typer.Option(
         None, help="A BOP results CSV (another method's poses) to score on exactly the same frames."
     ),
+    held: bool = typer.Option(
+        False,
+        "--held",
+        help="Also the poses of the object held in the gripper: each round's grasp from its frames so far "
+        "with the robot's kinematics (frames.csv's gripper poses).",
+    ),
 ) -> None:
     """Per-split pose errors, the mean-pose baseline, predictions.csv, plots; merged into RUN/metrics.json.
 
     On a `mfpose import bop` dataset also BOP's re / te, ADD(-S) at 10 % of the diameter and 5 cm / 5°,
-    for each of mfpose's poses and the --compare file, side by side (RUN/metrics.json "bop")."""
+    for each of mfpose's poses and the --compare file, side by side (RUN/metrics.json "bop"). With --held, the
+    refined poses (else the Regressor's) made into held ones (mfpose.tracker.held; RUN/metrics.json "held")."""
     from mfpose.data.dataset import Dataset, DatasetError
     from mfpose.data.importers import ImporterError
     from mfpose.evaluation.evaluate import merge_metrics
@@ -913,12 +920,27 @@ def evaluate_cmd(
             if ds.info.get("source") == "bop" or compare is not None:
                 bop = _bop_metrics(ds, run, pipeline_run, compare)
                 metrics = merge_metrics(run, {"bop": bop})
+            if held:
+                metrics = merge_metrics(run, {"held": _held_metrics(ds, run, pipeline_run)})
     except (RegressorError, DatasetError, ImporterError, FileNotFoundError) as e:
         fail(str(e))
     _print_pose_metrics(metrics)
+    if held:
+        title = f"Held in the gripper ({metrics['held']['poses']} poses, each round's grasp from its frames so far)"
+        _print_pose_metrics({**metrics, "splits": metrics["held"]["splits"]}, title)
     if bop:
         _print_bop_metrics(bop)
     console.print(f"metrics: {run / 'metrics.json'}; predictions: {run / 'predictions.csv'}; plots: {run / 'plots'}")
+
+
+def _held_metrics(ds, run: Path, pipeline_run: bool) -> dict:
+    from mfpose.tracker.held import evaluate_held
+
+    refined = run / "refine" / "predictions.csv"
+    if pipeline_run and refined.is_file():
+        return {"poses": "refined", "splits": evaluate_held(ds, refined, "refined")}
+    predictions = run / ("regressor" if pipeline_run else ".") / "predictions.csv"
+    return {"poses": "regressor", "splits": evaluate_held(ds, predictions, "pred")}
 
 
 def _bop_metrics(ds, run: Path, pipeline_run: bool, compare: Path | None) -> dict:
@@ -1880,6 +1902,12 @@ def track_cmd(
     rerun_save: Path | None = typer.Option(None, help="Record the Rerun log to this .rrd file."),
     camera_frame: str = typer.Option("camera", help="ROS frame id of the camera's optical frame."),
     robot_frame: str = typer.Option("base", help="ROS frame id of the robot's base (parent of the camera)."),
+    held: bool = typer.Option(
+        False,
+        "--held",
+        help="The object is held in the gripper: each pose from the grasp its round's frames so far give, with "
+        "the robot's kinematics (a dataset split's gripper poses); replaces --filter.",
+    ),
     threads: int = threads_option(2),
 ) -> None:
     """Track the object through a stream: a pose, confidence, lost flag and stage latencies per frame."""
@@ -1899,6 +1927,8 @@ def track_cmd(
         tracker = _load_tracker(
             run, filter_name, segment, lost_threshold, data, gate, on_size_mismatch, refine, retrieval
         )
+        if held and (isinstance(tracker, LibraryTracker) or filter_name != "none"):
+            fail("--held tracks one object in the gripper, and its poses replace a filter's: no library, no --filter")
         if isinstance(tracker, LibraryTracker):
             if runtime != "torch" or rerun or rerun_save is not None:
                 fail(
@@ -1923,6 +1953,17 @@ def track_cmd(
                 fail("an exported runtime is traced at one image size: give --image-size HxW")
             tracker = exported_tracker(tracker, out.parent / f"{out.stem}_{runtime}", size, runtime)
         camera, name = camera_for(tracker, src), tracker.object_name
+        holding = None
+        if held:
+            from mfpose.tracker.held import HeldObject
+
+            origin = None if camera is None else camera.origins.get(name)
+            if origin is None or src.dataset is None:
+                fail(
+                    f"--held needs a dataset split as SOURCE (its frames' gripper poses) and the origin pose of "
+                    f"{name!r} in its dataset.json"
+                )
+            holding = HeldObject(origin)
         frames = Frames(camera=camera_frame, robot=robot_frame, object=name or "object")
         outputs = _track_outputs(
             lambda: Published(frames, camera, name),
@@ -1939,6 +1980,7 @@ def track_cmd(
             max_frames=max_frames,
             report=lambda m: err.print(f"warning: {m}", highlight=False),
             outputs=outputs,
+            held=holding,
         )
     except (TrackerError, SourceError, OutputError, ValueError, OSError) as e:
         fail(str(e))

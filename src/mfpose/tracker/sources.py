@@ -34,7 +34,8 @@ class SourceError(ValueError):
 
 @dataclass
 class SourceFrame:
-    """One frame of a stream; ``truth`` (the label ``(7,)``) and ``object`` only from a dataset split;
+    """One frame of a stream; ``truth`` (the label ``(7,)``), ``object``, ``ee_pose`` (the gripper's pose
+    ``(7,)`` in the robot's frame) and ``grasp`` (its round, ``object-rROUND``) only from a dataset split;
     ``stamp`` (seconds, increasing) only from a live camera."""
 
     index: int
@@ -44,6 +45,8 @@ class SourceFrame:
     truth: np.ndarray | None = None
     object: str | None = None
     stamp: float | None = None
+    ee_pose: np.ndarray | None = None
+    grasp: str | None = None
 
 
 class FolderSource:
@@ -167,7 +170,9 @@ class DatasetSource:
                 image, error = read_image_checked(self.dataset.image_path(f), self.dataset.image_size), None
             except DatasetError as e:
                 image, error = None, str(e)
-            yield SourceFrame(i, f.frame_id, image, error, truth, f.object)
+            yield SourceFrame(
+                i, f.frame_id, image, error, truth, f.object, ee_pose=f.ee_pose, grasp=f"{f.object}-r{f.round}"
+            )
 
 
 def open_source(spec: str | Path, split: str | None = None, objects: Sequence[str] | None = None):

@@ -24,8 +24,9 @@ from mfpose.data.dataset import NOCLASS, POSE_COLUMNS
 from mfpose.evaluation.metrics import pose_error_summary
 from mfpose.geometry import position_error_cm, quat_inverse, quat_multiply, rotation_error_deg
 from mfpose.io import write_json, write_text
+from mfpose.tracker.held import HeldObject
 from mfpose.tracker.overlay import CameraModel, OverlayWriter, draw_estimate
-from mfpose.tracker.tracker import Tracker
+from mfpose.tracker.tracker import Tracker, TrackerError
 
 
 def track(
@@ -38,10 +39,15 @@ def track(
     report: Callable[[str], None] = print,
     progress: bool = True,
     outputs: Sequence = (),
+    held: HeldObject | None = None,
 ) -> dict:
     """Track every frame of ``source`` (:mod:`mfpose.tracker.sources`); write ``out`` (CSV) and its
     summary JSON, overlays to ``overlay`` (a folder, or a ``.mp4``), and each frame to ``outputs``
     (:mod:`mfpose.tracker.outputs`: ROS bag, rosbridge, Rerun; closed here); returns the summary.
+
+    ``held``: the object is held in the gripper: each frame's pose becomes the held pose
+    (:mod:`mfpose.tracker.held`: its grasp from the frames of its round so far that are not lost, with their
+    gripper poses, a dataset split's ``ee_*``), lost frames included (the kinematics still place the object).
 
     Outputs are stamped with the time tracking started plus the frame's own stamp (a live camera's) or
     its index at the source's frame rate (10 fps when it has none), so stamps increase frame by frame.
@@ -58,9 +64,22 @@ def track(
     t_start, last, interrupted = time.perf_counter(), None, False
     start_ns, period = time.time_ns(), 1.0 / (source.fps or 10.0)
     try:
+        grasp = None
         for frame in readable_frames(source, max_frames, report, skipped, progress):
             est = tracker.update(frame.image, dt=1.0 if last is None else float(frame.index - last))
             last = frame.index
+            if held is not None:
+                if frame.ee_pose is None:
+                    raise TrackerError(
+                        f"{frame.name}: no gripper pose with the frame; a held object needs a dataset split as source"
+                    )
+                if frame.grasp != grasp:  # a new round: a new grasp
+                    held.reset()
+                    grasp = frame.grasp
+                if not est.lost:
+                    held.add(est.raw_pose, frame.ee_pose)
+                if (pose := held.pose(frame.ee_pose)) is not None:
+                    est.pose = pose
             rows.append(
                 [
                     frame.index,
@@ -94,14 +113,14 @@ def track(
     w.writerow(["frame", "name", *POSE_COLUMNS, "confidence", "lost", *(f"{s}_ms" for s in stages), "total_ms"])
     w.writerows(rows)
     write_text(out, buf.getvalue())
-    summary = summarise(records, stages, wall)
+    summary = summarise(records, stages, wall, held is not None)
     summary.update(
         {
             "skipped": skipped,
             "interrupted": interrupted,
             "runtime": tracker.runtime,
             "presence_signal": tracker.presence_signal,
-            "filter": tracker.filter.name,
+            "filter": "held" if held is not None else tracker.filter.name,
             "csv": str(out),
             "overlay": None if overlay is None else str(overlay),
             "outputs": [o.describe() for o in outputs],
@@ -142,8 +161,9 @@ def summary_path(out: Path | str) -> Path:
     return out.with_name(out.stem + ".summary.json")
 
 
-def summarise(records: list, stages: list[str], wall_s: float) -> dict:
-    """Speed, lost counts and (with labels) accuracy and jitter of ``records`` ``[(SourceFrame, PoseEstimate)]``."""
+def summarise(records: list, stages: list[str], wall_s: float, held: bool = False) -> dict:
+    """Speed, lost counts and (with labels) accuracy and jitter of ``records`` ``[(SourceFrame, PoseEstimate)]``;
+    ``held``: their ``pose`` is the held one (reported as ``held``, not ``filtered``)."""
     n = len(records)
     s: dict = {"frames": n, "lost": sum(e.lost for _, e in records)}
     if n:
@@ -154,7 +174,8 @@ def summarise(records: list, stages: list[str], wall_s: float) -> dict:
         s["wall_fps"] = float(n / wall_s) if wall_s > 0 else None
     kept = [(f, e) for f, e in records if not e.lost]
     refined = any(np.isfinite(e.refined_iou) for _, e in records)  # "raw" is then the refined pose
-    kinds = (("filtered", "pose"), ("raw", "raw_pose"), ("regressor", "regressor_pose"))[: 3 if refined else 2]
+    kinds = (("held" if held else "filtered", "pose"), ("raw", "raw_pose"), ("regressor", "regressor_pose"))
+    kinds = kinds[: 3 if refined else 2]
     s["jitter"] = {key: jitter([getattr(e, attr) for _, e in kept]) for key, attr in kinds}
     labelled = [(f, e) for f, e in records if f.truth is not None]
     if labelled:

@@ -1,0 +1,168 @@
+"""The object held in the gripper: one grasp for every frame, from the images and the robot's kinematics.
+
+While the robot holds the object, the transform from its gripper to the object does not change. A label
+pose is ``L = O^-1 E D^-1 O`` (``E`` the gripper's pose in the robot's frame, ``O`` the object's origin pose,
+``D`` the round's grasp record; the labels the collection computes, tested against the simulator's truth), so
+each frame's estimated label pose ``L_i`` measures that one transform, ``G_i = E_i^-1 O L_i O^-1``.
+:func:`robust_grasp` takes the geodesic medoid of their rotations, then the chordal mean of those within
+``inlier_deg`` of it, and the median of their positions: frames whose pose is off by a wrong turn of the object
+(a mug's handle it cannot see) do not move it. A frame's held pose is ``O^-1 E G O``: every frame of the grasp
+gets the one error of ``G`` instead of its own.
+
+:class:`HeldObject` does this online, from the frames so far (``Tracker.update(image, ee_pose=...)``);
+:func:`held_poses` offline for a whole split, each frame from the frames of its grasp up to it (the same
+causal estimate). A new grasp (the next round of a collection) needs :meth:`HeldObject.reset`.
+
+>>> O = np.array([0.5, 0, 0.2, 0, 0, 0, 1.0]); G = np.array([0, 0, 0.05, 0, 0, np.sin(0.15), np.cos(0.15)])
+>>> E = [np.array([0.4, 0.1 * i, 0.3, 0, 0, 0, 1.0]) for i in range(3)]
+>>> held = HeldObject(O); held.add(label_from_grasp(E[0], G, O), E[0])
+>>> bool(np.allclose(held.pose(E[2]), label_from_grasp(E[2], G, O)))
+True
+"""
+
+from __future__ import annotations
+
+from collections.abc import Hashable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from mfpose.geometry import pose_compose, pose_inverse, quat_average
+
+
+def grasp_from_label(pose: np.ndarray, ee_pose: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """The gripper-to-object transform ``(7,)`` ``E^-1 O L O^-1`` that a label pose ``L`` implies."""
+    return pose_compose(pose_inverse(ee_pose), pose_compose(origin, pose_compose(pose, pose_inverse(origin))))
+
+
+def label_from_grasp(ee_pose: np.ndarray, grasp: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """The label pose ``(7,)`` ``O^-1 E G O`` of the object held by ``grasp`` at the gripper pose ``E``."""
+    return pose_compose(pose_inverse(origin), pose_compose(ee_pose, pose_compose(grasp, origin)))
+
+
+def robust_grasp(grasps: np.ndarray, inlier_deg: float = 20.0) -> np.ndarray:
+    """One grasp ``(7,)`` from measurements ``(N, 7)``: the rotations' geodesic medoid refined to the chordal
+    mean of those within ``inlier_deg`` of it (three rounds), the positions' median."""
+    grasps = np.asarray(grasps, np.float64)
+    if grasps.ndim != 2 or grasps.shape[1] != 7 or not len(grasps):
+        raise ValueError(f"grasps must be (N, 7) with N >= 1, not {grasps.shape}")
+    q = grasps[:, 3:] / np.linalg.norm(grasps[:, 3:], axis=1, keepdims=True)
+    apart = np.degrees(2 * np.arccos(np.clip(np.abs(q @ q.T), 0, 1)))  # (N, N) angles between the measurements
+    mean = q[int(np.argmin(np.median(apart, axis=1)))]
+    for _ in range(3):
+        near = np.degrees(2 * np.arccos(np.clip(np.abs(q @ mean), 0, 1))) <= inlier_deg
+        mean = quat_average(q[near]) if near.any() else mean
+    return np.concatenate([np.median(grasps[:, :3], axis=0), mean])
+
+
+class HeldObject:
+    """The grasp of the held object from the frames so far: :meth:`add` each frame's label pose with its gripper
+    pose; :meth:`pose` gives the held label pose at a gripper pose (``None`` before the first frame).
+    ``window``: keep only the last this many measurements (a grasp that slips); ``None``: all since :meth:`reset`.
+    """
+
+    def __init__(self, origin: np.ndarray, inlier_deg: float = 20.0, window: int | None = None):
+        origin = np.asarray(origin, np.float64)
+        if origin.shape != (7,):
+            raise ValueError(f"origin must be a pose (7,), not {origin.shape}")
+        self.origin, self.inlier_deg, self.window = origin, inlier_deg, window
+        self.grasps: list[np.ndarray] = []
+        self.grasp: np.ndarray | None = None
+
+    def reset(self) -> None:
+        """Forget the grasp (the object was put down or grasped again)."""
+        self.grasps, self.grasp = [], None
+
+    def add(self, pose: np.ndarray, ee_pose: np.ndarray) -> None:
+        """One frame's label pose ``(7,)`` measured at the gripper pose ``ee_pose`` ``(7,)``."""
+        self.grasps.append(grasp_from_label(np.asarray(pose, np.float64), np.asarray(ee_pose, np.float64), self.origin))
+        if self.window is not None:
+            self.grasps = self.grasps[-self.window :]
+        self.grasp = robust_grasp(np.stack(self.grasps), self.inlier_deg)
+
+    def pose(self, ee_pose: np.ndarray) -> np.ndarray | None:
+        """The held object's label pose ``(7,)`` at the gripper pose ``ee_pose``; ``None`` with no grasp yet."""
+        if self.grasp is None:
+            return None
+        return label_from_grasp(np.asarray(ee_pose, np.float64), self.grasp, self.origin)
+
+
+def held_poses(
+    poses: np.ndarray,
+    ee_poses: np.ndarray,
+    origin: np.ndarray,
+    grasps: Sequence[Hashable],
+    used: np.ndarray | None = None,
+    inlier_deg: float = 20.0,
+) -> np.ndarray:
+    """Each frame's held label pose ``(N, 7)``, from the frames of its grasp up to and including it, in the order
+    given (the order they were seen). ``grasps``: each frame's grasp (a collection's round); ``used`` ``(N,)``
+    bool: the frames whose pose measures the grasp (not lost); a frame before its grasp's first measurement keeps
+    its own pose."""
+    poses, ee_poses = np.asarray(poses, np.float64), np.asarray(ee_poses, np.float64)
+    if poses.shape != ee_poses.shape or poses.ndim != 2 or poses.shape[1:] != (7,) or len(grasps) != len(poses):
+        raise ValueError(f"poses {poses.shape}, gripper poses {ee_poses.shape} and {len(grasps)} grasps must agree")
+    used = np.ones(len(poses), bool) if used is None else np.asarray(used, bool)
+    held: dict[Hashable, HeldObject] = {}
+    out = poses.copy()
+    for i, key in enumerate(grasps):
+        h = held.setdefault(key, HeldObject(origin, inlier_deg))
+        if used[i]:
+            h.add(poses[i], ee_poses[i])
+        if h.grasp is not None:
+            out[i] = h.pose(ee_poses[i])
+    return out
+
+
+def evaluate_held(ds, predictions: Path | str, prefix: str = "refined", inlier_deg: float = 20.0) -> dict:
+    """Per split, the errors (:func:`~mfpose.evaluation.evaluate.split_metrics`) of the held poses made from a
+    ``predictions.csv``'s ``<prefix>_*`` poses (:func:`held_poses`: each frame from the frames of its round up to
+    it, in the dataset's order, lost frames not measuring) with the gripper poses of ``ds`` (a
+    :class:`~mfpose.data.dataset.Dataset`); a :class:`~mfpose.data.schema.DatasetError` names a dataset without them."""
+    from mfpose.data.importers.bop_results import read_predictions
+    from mfpose.data.schema import DatasetError
+    from mfpose.evaluation.evaluate import split_metrics
+
+    poses, splits = read_predictions(predictions, prefix)
+    lost = _lost_frames(Path(predictions))
+    frames = {f.frame_id: f for f in ds.frames}
+    out = {}
+    for split, ids in splits.items():
+        chosen = sorted((frames[i] for i in ids if i in frames), key=lambda f: (f.object, f.round, f.t))
+        if not chosen:
+            continue
+        origin = ds.origin_pose(chosen[0].object)
+        if origin is None or any(f.ee_pose is None or not np.isfinite(f.ee_pose).all() for f in chosen):
+            raise DatasetError(
+                f"{ds.root}: no gripper pose or object origin for the {split} frames; the held pose needs both"
+            )
+        held = np.concatenate(
+            [
+                held_poses(
+                    np.stack([poses[f.frame_id] for f in group]),
+                    np.stack([f.ee_pose for f in group]),
+                    ds.origin_pose(obj),
+                    [f.round for f in group],
+                    np.array([f.frame_id not in lost for f in group]),
+                    inlier_deg,
+                )
+                for obj, group in _by_object(chosen)
+            ]
+        )
+        out[split] = split_metrics(held, np.stack([f.pose for f in chosen]))
+    return out
+
+
+def _by_object(frames: list) -> list[tuple[str, list]]:
+    groups: dict[str, list] = {}
+    for f in frames:
+        groups.setdefault(f.object, []).append(f)
+    return list(groups.items())
+
+
+def _lost_frames(path: Path) -> set[str]:
+    """The frames a refine stage's ``predictions.csv`` flags lost (none without its ``lost`` column)."""
+    import csv
+
+    with path.open(newline="") as fh:
+        return {r["frame_id"] for r in csv.DictReader(fh) if r.get("lost") == "1"}

@@ -1,0 +1,167 @@
+"""The object held in the gripper: one grasp from many frames' poses and the robot's kinematics."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from mfpose.cli import app
+from mfpose.geometry import (
+    position_error_cm,
+    quat_average,
+    quat_multiply,
+    random_quaternions,
+    rotation_error_deg,
+    rotvec_to_quat,
+)
+from mfpose.tracker.held import (
+    HeldObject,
+    evaluate_held,
+    grasp_from_label,
+    held_poses,
+    label_from_grasp,
+    robust_grasp,
+)
+from mfpose.tracker.track import summary_path
+
+ORIGIN = np.array([0.55, -0.05, 0.25, *rotvec_to_quat([0.2, -0.1, 0.4])])
+GRASP = np.array([0.01, -0.02, 0.06, *rotvec_to_quat([0.3, 1.1, -0.2])])
+
+
+def _gripper_poses(rng, n):
+    return np.concatenate([rng.uniform([0.3, -0.3, 0.2], [0.7, 0.3, 0.6], (n, 3)), random_quaternions(n, rng)], 1)
+
+
+def _turned(pose, rng, deg, axis=None):
+    """``pose`` turned by ``deg`` about ``axis`` of its own frame (default a random one)."""
+    axis = rng.normal(size=3) if axis is None else np.asarray(axis, float)
+    turn = rotvec_to_quat(np.radians(deg) * axis / np.linalg.norm(axis))
+    return np.concatenate([pose[:3], quat_multiply(pose[3:], turn)])
+
+
+def test_label_and_grasp_are_inverse_and_sign_invariant(rng):
+    for ee, grasp in zip(_gripper_poses(rng, 20), _gripper_poses(rng, 20)):
+        label = label_from_grasp(ee, grasp, ORIGIN)
+        back = grasp_from_label(label, ee, ORIGIN)
+        assert position_error_cm(back[:3], grasp[:3]) < 1e-6 and rotation_error_deg(back[3:], grasp[3:]) < 1e-5
+        flipped = np.concatenate([label[:3], -label[3:]])  # q and -q: the same turn
+        assert rotation_error_deg(grasp_from_label(flipped, ee, ORIGIN)[3:], grasp[3:]) < 1e-5
+
+
+def test_frames_off_by_a_wrong_turn_do_not_move_the_grasp(rng):
+    """70 % of the frames near the truth (1 deg, 3 mm), 30 % turned about the object's z axis by 60-120 deg (a mug's
+    handle it cannot see)."""
+    ee = _gripper_poses(rng, 100)
+    labels = []
+    for i, e in enumerate(ee):
+        label = label_from_grasp(e, GRASP, ORIGIN)
+        label = (
+            _turned(label, rng, rng.uniform(60, 120), [0, 0, 1])
+            if i % 10 < 3
+            else _turned(label, rng, rng.uniform(0, 1))
+        )
+        labels.append(label + np.r_[rng.normal(0, 0.003, 3) * (i % 10 >= 3), np.zeros(4)])
+    measured = np.stack([grasp_from_label(p, e, ORIGIN) for p, e in zip(labels, ee)])
+    grasp = robust_grasp(measured)
+    assert rotation_error_deg(grasp[3:], GRASP[3:]) < 0.5 and position_error_cm(grasp[:3], GRASP[:3]) < 0.5
+    assert rotation_error_deg(quat_average(measured[:, 3:]), GRASP[3:]) > 5  # a plain mean is dragged away
+    held = held_poses(np.stack(labels), ee, ORIGIN, ["r1"] * len(ee))
+    true = np.stack([label_from_grasp(e, GRASP, ORIGIN) for e in ee])
+    per_frame = rotation_error_deg(np.stack(labels)[:, 3:], true[:, 3:])
+    assert rotation_error_deg(held[20:, 3:], true[20:, 3:]).max() < 2 < per_frame[20:].mean() / 10
+
+
+def test_held_poses_are_causal_per_round_and_skip_lost_frames(rng):
+    ee = _gripper_poses(rng, 12)
+    labels = np.stack([_turned(label_from_grasp(e, GRASP, ORIGIN), rng, 3) for e in ee])
+    rounds = ["r1"] * 6 + ["r2"] * 6
+    held = held_poses(labels, ee, ORIGIN, rounds)
+    assert np.allclose(held[0], labels[0]) and np.allclose(held[6], labels[6])  # each round from its own frame
+    later = labels.copy()
+    later[4] = _turned(later[4], rng, 170)
+    changed = held_poses(later, ee, ORIGIN, rounds)
+    assert np.allclose(changed[:4], held[:4]) and np.allclose(changed[6:], held[6:])  # no look ahead or across
+    used = np.ones(12, bool)
+    used[4] = False  # lost: it measures nothing, yet gets the held pose
+    assert np.allclose(held_poses(later, ee, ORIGIN, rounds, used)[5], held_poses(labels, ee, ORIGIN, rounds, used)[5])
+    first_lost = held_poses(labels, ee, ORIGIN, rounds, np.r_[False, np.ones(11, bool)])
+    assert np.allclose(first_lost[0], labels[0])  # no measurement yet: its own pose
+    h = HeldObject(ORIGIN)
+    assert h.pose(ee[0]) is None
+    h.add(labels[0], ee[0])
+    h.reset()
+    assert h.pose(ee[0]) is None
+    with pytest.raises(ValueError, match="must agree"):
+        held_poses(labels, ee[:3], ORIGIN, rounds)
+
+
+def _write_predictions(path, frames, poses, lost=None):
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(
+            ["frame_id", "split", "object", *(f"refined_{c}" for c in ("x", "y", "z", "qx", "qy", "qz", "qw")), "lost"]
+        )
+        for i, (f, p) in enumerate(zip(frames, poses)):
+            w.writerow([f.frame_id, f.split, f.object, *p, int(lost is not None and lost[i])])
+
+
+def test_a_split_evaluated_held_beats_its_frames_on_the_collections_own_kinematics(tiny_collection, tmp_path, rng):
+    """The tiny collection's labels come from its E and D: each round's frames, every fourth turned by 90-150 deg
+    about the mug's axis and the rest by up to 5 deg, are held to the one grasp they agree on."""
+    ds = tiny_collection
+    frames = ds.select(("train", "test2"), ["mug"])  # several frames a round
+    noisy = [
+        _turned(f.pose, rng, rng.uniform(90, 150), [0, 0, 1]) if i % 4 == 1 else _turned(f.pose, rng, rng.uniform(0, 5))
+        for i, f in enumerate(frames)
+    ]
+    _write_predictions(tmp_path / "predictions.csv", frames, noisy)
+    held = evaluate_held(ds, tmp_path / "predictions.csv")
+    assert set(held) == {"train", "test2"}
+    for split, m in held.items():
+        own = [rotation_error_deg(p[3:], f.pose[3:]) for f, p in zip(frames, noisy) if f.split == split]
+        assert m["n"] == len(own) and m["orientation_deg_mean"] < np.mean(own) / 2
+
+
+def test_cli_track_held_equals_the_offline_held_poses_of_its_own_raw_track(tiny_run, tiny_collection, tmp_path):
+    """Online (``mfpose track --held``) and offline (:func:`held_poses`, what ``evaluate --held`` uses) agree."""
+    runner = CliRunner()
+    args = ["track", str(tiny_run), f"{tiny_collection.root}:test2", "--threads", "1"]
+    r = runner.invoke(app, [*args, "--out", str(tmp_path / "held.csv"), "--held"])
+    assert r.exit_code == 0, r.output
+    s = json.loads(summary_path(tmp_path / "held.csv").read_text())
+    assert s["filter"] == "held" and set(s["accuracy"]) == {"held", "raw"}
+    assert runner.invoke(app, [*args, "--out", str(tmp_path / "raw.csv")]).exit_code == 0
+    by_id = {f.frame_id: f for f in tiny_collection.frames}
+    cols = ("x", "y", "z", "qx", "qy", "qz", "qw")
+    raw, held = ([r for r in csv.DictReader((tmp_path / n).open())] for n in ("raw.csv", "held.csv"))
+    frames = [by_id[r["name"]] for r in raw]
+    assert {f.object for f in frames} == {"mug", "noclass"} and [r["lost"] for r in raw] == [r["lost"] for r in held]
+    expected = held_poses(
+        np.array([[float(r[c]) for c in cols] for r in raw]),
+        np.stack([f.ee_pose for f in frames]),
+        tiny_collection.origin_pose("mug"),
+        [(f.object, f.round) for f in frames],
+        np.array([r["lost"] == "0" for r in raw]),
+    )
+    got = np.array([[float(r[c]) for c in cols] for r in held])
+    assert position_error_cm(got[:, :3], expected[:, :3]).max() < 1e-3
+    assert rotation_error_deg(got[:, 3:], expected[:, 3:]).max() < 1e-2
+    filtered = runner.invoke(app, [*args, "--out", str(tmp_path / "f.csv"), "--held", "--filter", "cv"])
+    assert filtered.exit_code == 1 and "no --filter" in filtered.output
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    (photos / "a.png").write_bytes(tiny_collection.image_path(tiny_collection.frames[0]).read_bytes())
+    folder = runner.invoke(app, ["track", str(tiny_run), str(photos), "--out", str(tmp_path / "x.csv"), "--held"])
+    assert folder.exit_code == 1 and "--held needs a dataset split" in folder.output
+
+
+def test_cli_evaluate_held_adds_the_held_errors_to_the_runs_metrics(tiny_run, copy_run):
+    run = copy_run(tiny_run, "run")
+    r = CliRunner().invoke(app, ["evaluate", str(run), "--held"])
+    assert r.exit_code == 0, r.output
+    assert "Held in the gripper (regressor poses" in r.output
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert metrics["held"]["poses"] == "regressor" and set(metrics["held"]["splits"]) <= set(metrics["splits"])
+    assert all(metrics["held"]["splits"][s]["n"] == metrics["splits"][s]["n"] for s in metrics["held"]["splits"])
