@@ -1955,7 +1955,7 @@ def track_cmd(
         camera, name = camera_for(tracker, src), tracker.object_name
         holding = None
         if held:
-            from mfpose.tracker.held import HeldObject
+            from mfpose.tracker.held import HeldObject, check_kinematics
 
             origin = None if camera is None else camera.origins.get(name)
             if origin is None or src.dataset is None:
@@ -1963,6 +1963,7 @@ def track_cmd(
                     f"--held needs a dataset split as SOURCE (its frames' gripper poses) and the origin pose of "
                     f"{name!r} in its dataset.json"
                 )
+            check_kinematics(src.dataset)
             holding = HeldObject(origin)
         frames = Frames(camera=camera_frame, robot=robot_frame, object=name or "object")
         outputs = _track_outputs(
@@ -1982,7 +1983,7 @@ def track_cmd(
             outputs=outputs,
             held=holding,
         )
-    except (TrackerError, SourceError, OutputError, ValueError, OSError) as e:
+    except (TrackerError, SourceError, OutputError, ValueError, OSError) as e:  # DatasetError is a ValueError
         fail(str(e))
     _print_track_summary(s)
     console.print(

@@ -8,6 +8,8 @@ import pytest
 from typer.testing import CliRunner
 
 from mfpose.cli import app
+from mfpose.data.dataset import Dataset
+from mfpose.data.schema import DatasetError
 from mfpose.geometry import (
     position_error_cm,
     quat_average,
@@ -122,6 +124,10 @@ def test_a_split_evaluated_held_beats_its_frames_on_the_collections_own_kinemati
     for split, m in held.items():
         own = [rotation_error_deg(p[3:], f.pose[3:]) for f, p in zip(frames, noisy) if f.split == split]
         assert m["n"] == len(own) and m["orientation_deg_mean"] < np.mean(own) / 2
+    imported = Dataset.load(ds.root)
+    imported.info["source"] = "bop"  # its frames.csv repeats the labels as gripper poses: held would be the truth
+    with pytest.raises(DatasetError, match="no gripper poses of a robot"):
+        evaluate_held(imported, tmp_path / "predictions.csv")
 
 
 def test_cli_track_held_equals_the_offline_held_poses_of_its_own_raw_track(tiny_run, tiny_collection, tmp_path):

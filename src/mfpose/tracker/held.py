@@ -29,6 +29,21 @@ import numpy as np
 
 from mfpose.geometry import pose_compose, pose_inverse, quat_average
 
+# dataset sources whose frames' gripper poses stand in for the labels (no robot held the object): a held pose
+# made from them would be the label itself
+NO_KINEMATICS = ("bop", "folder")
+
+
+def check_kinematics(ds) -> None:
+    """A :class:`~mfpose.data.schema.DatasetError` for a dataset whose gripper poses are no robot's."""
+    from mfpose.data.schema import DatasetError
+
+    if ds.info.get("source") in NO_KINEMATICS:
+        raise DatasetError(
+            f"{ds.root}: an 'import {ds.info['source']}' dataset has no gripper poses of a robot (its frames.csv "
+            "repeats the labels there); the held pose needs a robot's collection"
+        )
+
 
 def grasp_from_label(pose: np.ndarray, ee_pose: np.ndarray, origin: np.ndarray) -> np.ndarray:
     """The gripper-to-object transform ``(7,)`` ``E^-1 O L O^-1`` that a label pose ``L`` implies."""
@@ -123,6 +138,7 @@ def evaluate_held(ds, predictions: Path | str, prefix: str = "refined", inlier_d
     from mfpose.data.schema import DatasetError
     from mfpose.evaluation.evaluate import split_metrics
 
+    check_kinematics(ds)
     poses, splits = read_predictions(predictions, prefix)
     lost = _lost_frames(Path(predictions))
     frames = {f.frame_id: f for f in ds.frames}
