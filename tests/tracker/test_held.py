@@ -66,13 +66,33 @@ def test_frames_off_by_a_wrong_turn_do_not_move_the_grasp(rng):
         )
         labels.append(label + np.r_[rng.normal(0, 0.003, 3) * (i % 10 >= 3), np.zeros(4)])
     measured = np.stack([grasp_from_label(p, e, ORIGIN) for p, e in zip(labels, ee)])
-    grasp = robust_grasp(measured)
+    grasp = robust_grasp(np.stack(labels), ee, ORIGIN)
     assert rotation_error_deg(grasp[3:], GRASP[3:]) < 0.5 and position_error_cm(grasp[:3], GRASP[:3]) < 0.5
     assert rotation_error_deg(quat_average(measured[:, 3:]), GRASP[3:]) > 5  # a plain mean is dragged away
     held = held_poses(np.stack(labels), ee, ORIGIN, ["r1"] * len(ee))
     true = np.stack([label_from_grasp(e, GRASP, ORIGIN) for e in ee])
     per_frame = rotation_error_deg(np.stack(labels)[:, 3:], true[:, 3:])
     assert rotation_error_deg(held[20:, 3:], true[20:, 3:]).max() < 2 < per_frame[20:].mean() / 10
+
+
+def test_frames_turned_wrong_at_the_right_place_do_not_move_the_held_positions(rng):
+    """Every frame at the right position, turned by up to 3 deg, and 40 % of them by 60-120 deg about the mug's
+    axis: the held positions stay where the frames saw the object. The grasps the frames imply scatter (each
+    turn times the lever from the robot's base to the object) and their median follows the wrong ones."""
+    ee = _gripper_poses(rng, 40)
+    true = [_turned(label_from_grasp(e, GRASP, ORIGIN), rng, rng.uniform(0, 3)) for e in ee]
+    labels = np.stack(
+        [_turned(t, rng, rng.uniform(60, 120), [0, 0, 1]) if i % 5 < 2 else t for i, t in enumerate(true)]
+    )
+    grasp = robust_grasp(labels, ee, ORIGIN)
+    held = np.stack([label_from_grasp(e, grasp, ORIGIN) for e in ee])
+    assert position_error_cm(held[:, :3], labels[:, :3]).max() < 0.1
+    own = np.stack([grasp_from_label(p, e, ORIGIN) for p, e in zip(labels, ee)])
+    naive = np.concatenate([np.median(own[:, :3], axis=0), grasp[3:]])
+    off = position_error_cm(np.stack([label_from_grasp(e, naive, ORIGIN)[:3] for e in ee]), labels[:, :3])
+    assert off.mean() > 1
+    with pytest.raises(ValueError, match="must be"):
+        robust_grasp(labels[:, :3], ee, ORIGIN)
 
 
 def test_held_poses_are_causal_per_round_and_skip_lost_frames(rng):

@@ -5,8 +5,9 @@ pose is ``L = O^-1 E D^-1 O`` (``E`` the gripper's pose in the robot's frame, ``
 ``D`` the round's grasp record; the labels the collection computes, tested against the simulator's truth), so
 each frame's estimated label pose ``L_i`` measures that one transform, ``G_i = E_i^-1 O L_i O^-1``.
 :func:`robust_grasp` takes the geodesic medoid of their rotations, then the chordal mean of those within
-``inlier_deg`` of it, and the median of their positions: frames whose pose is off by a wrong turn of the object
-(a mug's handle it cannot see) do not move it. A frame's held pose is ``O^-1 E G O``: every frame of the grasp
+``inlier_deg`` of it, and the median of the positions that put the object, so turned, where each frame saw it:
+frames whose pose is off by a wrong turn of the object (a mug's handle it cannot see) do not move it. A frame's
+held pose is ``O^-1 E G O``: every frame of the grasp
 gets the one error of ``G`` instead of its own.
 
 :class:`HeldObject` does this online, from the frames so far (``Tracker.update(image, ee_pose=...)``);
@@ -55,19 +56,28 @@ def label_from_grasp(ee_pose: np.ndarray, grasp: np.ndarray, origin: np.ndarray)
     return pose_compose(pose_inverse(origin), pose_compose(ee_pose, pose_compose(grasp, origin)))
 
 
-def robust_grasp(grasps: np.ndarray, inlier_deg: float = 20.0) -> np.ndarray:
-    """One grasp ``(7,)`` from measurements ``(N, 7)``: the rotations' geodesic medoid refined to the chordal
-    mean of those within ``inlier_deg`` of it (three rounds), the positions' median."""
-    grasps = np.asarray(grasps, np.float64)
-    if grasps.ndim != 2 or grasps.shape[1] != 7 or not len(grasps):
-        raise ValueError(f"grasps must be (N, 7) with N >= 1, not {grasps.shape}")
+def robust_grasp(poses: np.ndarray, ee_poses: np.ndarray, origin: np.ndarray, inlier_deg: float = 20.0) -> np.ndarray:
+    """One grasp ``(7,)`` from frames' label poses ``(N, 7)`` at gripper poses ``(N, 7)``. Its rotation: the
+    geodesic medoid of the grasps' rotations the frames imply, refined to the chordal mean of those within
+    ``inlier_deg`` of it (three rounds). Its position: the median of the positions that put the object, so
+    turned, where each frame saw it; not of the frames' own grasps, whose positions carry each frame's error in
+    turn times the lever from the robot's base to the object (5 deg at 0.5 m: 4 cm)."""
+    poses, ee_poses = np.asarray(poses, np.float64), np.asarray(ee_poses, np.float64)
+    if poses.ndim != 2 or poses.shape[1:] != (7,) or not len(poses) or ee_poses.shape != poses.shape:
+        raise ValueError(f"poses {poses.shape} and gripper poses {ee_poses.shape} must be (N, 7) with N >= 1")
+    grasps = np.stack([grasp_from_label(p, e, origin) for p, e in zip(poses, ee_poses)])
     q = grasps[:, 3:] / np.linalg.norm(grasps[:, 3:], axis=1, keepdims=True)
     apart = np.degrees(2 * np.arccos(np.clip(np.abs(q @ q.T), 0, 1)))  # (N, N) angles between the measurements
     mean = q[int(np.argmin(np.median(apart, axis=1)))]
     for _ in range(3):
         near = np.degrees(2 * np.arccos(np.clip(np.abs(q @ mean), 0, 1))) <= inlier_deg
         mean = quat_average(q[near]) if near.any() else mean
-    return np.concatenate([np.median(grasps[:, :3], axis=0), mean])
+    turn = np.concatenate([np.zeros(3), mean])
+    positions = [
+        grasp_from_label(np.concatenate([p[:3], label_from_grasp(e, turn, origin)[3:]]), e, origin)[:3]
+        for p, e in zip(poses, ee_poses)
+    ]
+    return np.concatenate([np.median(positions, axis=0), mean])
 
 
 class HeldObject:
@@ -81,19 +91,20 @@ class HeldObject:
         if origin.shape != (7,):
             raise ValueError(f"origin must be a pose (7,), not {origin.shape}")
         self.origin, self.inlier_deg, self.window = origin, inlier_deg, window
-        self.grasps: list[np.ndarray] = []
+        self.measured: list[tuple[np.ndarray, np.ndarray]] = []  # (label pose, gripper pose) per frame
         self.grasp: np.ndarray | None = None
 
     def reset(self) -> None:
         """Forget the grasp (the object was put down or grasped again)."""
-        self.grasps, self.grasp = [], None
+        self.measured, self.grasp = [], None
 
     def add(self, pose: np.ndarray, ee_pose: np.ndarray) -> None:
         """One frame's label pose ``(7,)`` measured at the gripper pose ``ee_pose`` ``(7,)``."""
-        self.grasps.append(grasp_from_label(np.asarray(pose, np.float64), np.asarray(ee_pose, np.float64), self.origin))
+        self.measured.append((np.asarray(pose, np.float64), np.asarray(ee_pose, np.float64)))
         if self.window is not None:
-            self.grasps = self.grasps[-self.window :]
-        self.grasp = robust_grasp(np.stack(self.grasps), self.inlier_deg)
+            self.measured = self.measured[-self.window :]
+        poses, ee_poses = (np.stack(m) for m in zip(*self.measured))
+        self.grasp = robust_grasp(poses, ee_poses, self.origin, self.inlier_deg)
 
     def pose(self, ee_pose: np.ndarray) -> np.ndarray | None:
         """The held object's label pose ``(7,)`` at the gripper pose ``ee_pose``; ``None`` with no grasp yet."""
