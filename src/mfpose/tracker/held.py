@@ -7,10 +7,10 @@ each frame's estimated label pose ``L_i`` measures that one transform, ``G_i = E
 :func:`robust_grasp` takes the geodesic medoid of their rotations, then the chordal mean of those within
 ``inlier_deg`` of it, and the median of the positions that put the object, so turned, where each frame saw it:
 frames whose pose is off by a wrong turn of the object (a mug's handle it cannot see) do not move it. A frame's
-held pose is ``O^-1 E G O``: every frame of the grasp
-gets the one error of ``G`` instead of its own.
+held pose is ``O^-1 E G O``: every frame of the grasp gets the one error of ``G`` instead of its own.
 
-:class:`HeldObject` does this online, from the frames so far (``Tracker.update(image, ee_pose=...)``);
+:class:`HeldObject` does this online, from the frames so far (``mfpose track --held``: each tracked frame's
+``raw_pose`` with its gripper pose);
 :func:`held_poses` offline for a whole split, each frame from the frames of its grasp up to it (the same
 causal estimate). A new grasp (the next round of a collection) needs :meth:`HeldObject.reset`.
 
