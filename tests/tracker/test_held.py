@@ -110,6 +110,11 @@ def test_held_poses_are_causal_per_round_and_skip_lost_frames(rng):
     assert np.allclose(held_poses(later, ee, ORIGIN, rounds, used)[5], held_poses(labels, ee, ORIGIN, rounds, used)[5])
     first_lost = held_poses(labels, ee, ORIGIN, rounds, np.r_[False, np.ones(11, bool)])
     assert np.allclose(first_lost[0], labels[0])  # no measurement yet: its own pose
+    slipped = _turned(GRASP, rng, 40)  # the grasp the first frames saw, before the object slipped in the hand
+    h = HeldObject(ORIGIN, window=3)
+    for i, e in enumerate(ee[:6]):
+        h.add(label_from_grasp(e, slipped if i < 3 else GRASP, ORIGIN), e)
+    assert rotation_error_deg(h.grasp[3:], GRASP[3:]) < 1e-4  # only the last three count
     h = HeldObject(ORIGIN)
     assert h.pose(ee[0]) is None
     h.add(labels[0], ee[0])

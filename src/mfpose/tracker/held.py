@@ -47,12 +47,13 @@ def check_kinematics(ds) -> None:
 
 
 def grasp_from_label(pose: np.ndarray, ee_pose: np.ndarray, origin: np.ndarray) -> np.ndarray:
-    """The gripper-to-object transform ``(7,)`` ``E^-1 O L O^-1`` that a label pose ``L`` implies."""
+    """The gripper-to-object transform ``(..., 7)`` ``E^-1 O L O^-1`` that label poses ``L`` imply (broadcast)."""
     return pose_compose(pose_inverse(ee_pose), pose_compose(origin, pose_compose(pose, pose_inverse(origin))))
 
 
 def label_from_grasp(ee_pose: np.ndarray, grasp: np.ndarray, origin: np.ndarray) -> np.ndarray:
-    """The label pose ``(7,)`` ``O^-1 E G O`` of the object held by ``grasp`` at the gripper pose ``E``."""
+    """The label poses ``(..., 7)`` ``O^-1 E G O`` of the object held by ``grasp`` at gripper poses ``E``
+    (broadcast)."""
     return pose_compose(pose_inverse(origin), pose_compose(ee_pose, pose_compose(grasp, origin)))
 
 
@@ -65,28 +66,26 @@ def robust_grasp(poses: np.ndarray, ee_poses: np.ndarray, origin: np.ndarray, in
     poses, ee_poses = np.asarray(poses, np.float64), np.asarray(ee_poses, np.float64)
     if poses.ndim != 2 or poses.shape[1:] != (7,) or not len(poses) or ee_poses.shape != poses.shape:
         raise ValueError(f"poses {poses.shape} and gripper poses {ee_poses.shape} must be (N, 7) with N >= 1")
-    grasps = np.stack([grasp_from_label(p, e, origin) for p, e in zip(poses, ee_poses)])
-    q = grasps[:, 3:] / np.linalg.norm(grasps[:, 3:], axis=1, keepdims=True)
-    apart = np.degrees(2 * np.arccos(np.clip(np.abs(q @ q.T), 0, 1)))  # (N, N) angles between the measurements
-    mean = q[int(np.argmin(np.median(apart, axis=1)))]
+    q = grasp_from_label(poses, ee_poses, origin)[:, 3:]
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    apart = np.abs(q @ q.T)  # (N, N) |cos| of half the angles between the measurements: larger is nearer
+    mean = q[int(np.argmax(np.median(apart, axis=1)))]
     for _ in range(3):
         near = np.degrees(2 * np.arccos(np.clip(np.abs(q @ mean), 0, 1))) <= inlier_deg
         mean = quat_average(q[near]) if near.any() else mean
-    turn = np.concatenate([np.zeros(3), mean])
-    positions = [
-        grasp_from_label(np.concatenate([p[:3], label_from_grasp(e, turn, origin)[3:]]), e, origin)[:3]
-        for p, e in zip(poses, ee_poses)
-    ]
+    turned = label_from_grasp(ee_poses, np.concatenate([np.zeros(3), mean]), origin)[:, 3:]
+    positions = grasp_from_label(np.concatenate([poses[:, :3], turned], axis=1), ee_poses, origin)[:, :3]
     return np.concatenate([np.median(positions, axis=0), mean])
 
 
 class HeldObject:
     """The grasp of the held object from the frames so far: :meth:`add` each frame's label pose with its gripper
     pose; :meth:`pose` gives the held label pose at a gripper pose (``None`` before the first frame).
-    ``window``: keep only the last this many measurements (a grasp that slips); ``None``: all since :meth:`reset`.
+    ``window``: keep only the last this many measurements (a grasp that slips, and a bounded cost: 300 take about
+    4 ms a frame on 2 cores); ``None``: all since :meth:`reset`.
     """
 
-    def __init__(self, origin: np.ndarray, inlier_deg: float = 20.0, window: int | None = None):
+    def __init__(self, origin: np.ndarray, inlier_deg: float = 20.0, window: int | None = 300):
         origin = np.asarray(origin, np.float64)
         if origin.shape != (7,):
             raise ValueError(f"origin must be a pose (7,), not {origin.shape}")
