@@ -24,11 +24,12 @@ True
 from __future__ import annotations
 
 from collections.abc import Hashable, Sequence
+from itertools import groupby
 from pathlib import Path
 
 import numpy as np
 
-from mfpose.geometry import pose_compose, pose_inverse, quat_average
+from mfpose.geometry import pose_compose, pose_inverse, quat_average, relative_object_pose
 
 # dataset sources whose frames' gripper poses stand in for the labels (no robot held the object): a held pose
 # made from them would be the label itself
@@ -53,8 +54,8 @@ def grasp_from_label(pose: np.ndarray, ee_pose: np.ndarray, origin: np.ndarray) 
 
 def label_from_grasp(ee_pose: np.ndarray, grasp: np.ndarray, origin: np.ndarray) -> np.ndarray:
     """The label poses ``(..., 7)`` ``O^-1 E G O`` of the object held by ``grasp`` at gripper poses ``E``
-    (broadcast)."""
-    return pose_compose(pose_inverse(origin), pose_compose(ee_pose, pose_compose(grasp, origin)))
+    (broadcast): the collection's label with ``D = G^-1``."""
+    return relative_object_pose(ee_pose, pose_inverse(grasp), origin)
 
 
 def robust_grasp(poses: np.ndarray, ee_poses: np.ndarray, origin: np.ndarray, inlier_deg: float = 20.0) -> np.ndarray:
@@ -155,35 +156,21 @@ def evaluate_held(ds, predictions: Path | str, prefix: str = "refined", inlier_d
     out = {}
     for split, ids in splits.items():
         chosen = sorted((frames[i] for i in ids if i in frames), key=lambda f: (f.object, f.round, f.t))
-        if not chosen:
-            continue
-        origin = ds.origin_pose(chosen[0].object)
-        if origin is None or any(f.ee_pose is None or not np.isfinite(f.ee_pose).all() for f in chosen):
-            raise DatasetError(
-                f"{ds.root}: no gripper pose or object origin for the {split} frames; the held pose needs both"
-            )
-        held = np.concatenate(
-            [
-                held_poses(
-                    np.stack([poses[f.frame_id] for f in group]),
-                    np.stack([f.ee_pose for f in group]),
-                    ds.origin_pose(obj),
-                    [f.round for f in group],
-                    np.array([f.frame_id not in lost for f in group]),
-                    inlier_deg,
+        held = []
+        for obj, group in groupby(chosen, key=lambda f: f.object):
+            group = list(group)
+            origin = ds.origin_pose(obj)
+            if origin is None or any(f.ee_pose is None or not np.isfinite(f.ee_pose).all() for f in group):
+                raise DatasetError(
+                    f"{ds.root}: no gripper pose or origin of {obj!r} for the {split} frames; the held pose needs both"
                 )
-                for obj, group in _by_object(chosen)
-            ]
-        )
-        out[split] = split_metrics(held, np.stack([f.pose for f in chosen]))
+            used = np.array([f.frame_id not in lost for f in group])
+            poses_of = np.stack([poses[f.frame_id] for f in group])
+            ee = np.stack([f.ee_pose for f in group])
+            held.append(held_poses(poses_of, ee, origin, [f.round for f in group], used, inlier_deg))
+        if held:
+            out[split] = split_metrics(np.concatenate(held), np.stack([f.pose for f in chosen]))
     return out
-
-
-def _by_object(frames: list) -> list[tuple[str, list]]:
-    groups: dict[str, list] = {}
-    for f in frames:
-        groups.setdefault(f.object, []).append(f)
-    return list(groups.items())
 
 
 def _lost_frames(path: Path) -> set[str]:
