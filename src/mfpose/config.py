@@ -719,7 +719,9 @@ class ModelConfig(_Settings):
     The masks of the ``object``'s frames in ``splits`` and their poses carve a grid of
     ``voxel_mm`` cubes: a voxel is the object's when at least ``vote`` of the views that see it (and at
     least ``min_views`` do) have it inside their mask, each view weighted by 1 over the views looking from
-    within about ``direction_kernel_deg`` of its direction (:func:`~mfpose.model.carve.direction_weights`).
+    within about ``direction_kernel_deg`` of its direction (:func:`~mfpose.model.carve.direction_weights`);
+    or when the views of one grasp (a round) keep it at ``grasp_vote`` and all views at ``grasp_floor``
+    (:func:`~mfpose.model.carve.grasp_vote`: the hand hides part of the object in every view of a grasp).
     The first pass searches the cube of half side ``search_half_extent_m`` around the object's frame origin.
     ``max_views`` spreads that many views evenly over the frames (all when fewer); they are also indexed for retrieval
     (:mod:`mfpose.model.retrieval`, crops of ``retrieval_size`` pixels). ``mask_source``: whose masks
@@ -739,6 +741,11 @@ class ModelConfig(_Settings):
     # each view votes by 1 / (the views within about this angle of its direction; 0: all alike): the few views
     # across a robot's common line of sight bound the object's depth (seed-0 mug: 6.07 -> 3.89 mm to its mesh)
     direction_kernel_deg: NonNegative = 15.0
+    # the robot's hand hides the same part of the object in every view of a grasp, and a vote over all views
+    # carves it away: a voxel that some grasp's views keep at grasp_vote stays where all views give it at least
+    # grasp_floor (seed-0 pitcher, the hand over its top in one grasp: 6.10 -> 3.32 mm to its mesh; 0: off)
+    grasp_vote: Fraction = 0.99
+    grasp_floor: Fraction = 0.8
     min_views: Count = 10
     search_half_extent_m: Positive = 0.25
     max_views: Count = 400

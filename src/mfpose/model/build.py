@@ -53,7 +53,7 @@ def dataset_views(
         if mask is None:
             missing += 1
             continue
-        views.append(View(np.asarray(ds.K, np.float64), pose, mask, image))
+        views.append(View(np.asarray(ds.K, np.float64), pose, mask, image, grasp=frame.round))
     return views, missing
 
 

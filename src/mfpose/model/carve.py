@@ -4,12 +4,16 @@ Conventions: points are ``(N, 3)`` metres in the object's frame; a view's ``pose
 object's pose in the OpenCV camera frame (``x`` right, ``y`` down, ``z`` forward), ``K`` ``(3, 3)`` its
 intrinsics and ``mask`` ``(H, W)`` bool the object's pixels. Intersecting the masks (the classic hull)
 loses the object wherever one mask misses it; voting keeps a voxel that most views agree on, so a few
-bad masks, and the gripper (elsewhere on the object in each grasp), are carved away.
+bad masks, and the gripper (elsewhere on the object in each grasp), are carved away. But a robot's hand hides
+the same part of the object in every view of a grasp, so a strict vote over all views carves what it hides
+too; a voxel that the views of one grasp keep is kept where the others only disagree a little (``grasp_vote``).
 """
 
 from __future__ import annotations
 
+from collections.abc import Hashable
 from dataclasses import dataclass
+from functools import partial
 
 import cv2
 import numpy as np
@@ -20,12 +24,14 @@ from mfpose.geometry import quat_to_matrix
 @dataclass
 class View:
     """One posed, masked image: ``K`` (3, 3), ``pose`` (7,) object in camera, ``mask`` (H, W) bool,
-    ``image`` (H, W, 3) uint8 or ``None``."""
+    ``image`` (H, W, 3) uint8 or ``None``, and the ``grasp`` it was taken in (a collection's round: the views
+    of one grasp share the hand's place on the object; ``None``: all one)."""
 
     K: np.ndarray
     pose: np.ndarray
     mask: np.ndarray
     image: np.ndarray | None = None
+    grasp: Hashable | None = None
 
     def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(u, v, z, inside)`` of ``points`` (N, 3): integer pixel column and row, depth (m), and whether
@@ -109,6 +115,49 @@ def vote(
         return np.where(seen > 0, covered / np.where(looking > 0, looking, 1), 0.0), seen
 
 
+def grasp_vote(
+    points: np.ndarray,
+    views: list[View],
+    level: float,
+    grasp_level: float | None,
+    floor: float,
+    min_views: int,
+    reach: float = 0.0,
+    kernel_deg: float = 0.0,
+) -> np.ndarray:
+    """``(N,)`` a vote field whose ``level`` set bounds the object: the points that at least ``level`` of all
+    views have in their mask, and (``grasp_level`` not ``None``, views of two or more grasps) those that the
+    views of some grasp have at ``grasp_level`` where all views give them at least ``floor``. Each vote counts
+    only points seen by ``min_views`` views (of all, or of the grasp) and weights the views by their
+    :func:`direction_weights` for ``kernel_deg`` among the views voting; ``reach`` as :func:`vote`'s.
+
+    The field is ``max(all, min(grasp + level - grasp_level, all + level - floor))``: continuous, so
+    that marching cubes at ``level`` finds the surface between voxels.
+
+    >>> K = np.array([[100.0, 0, 8], [0, 100.0, 8], [0, 0, 1]])
+    >>> full, hidden = np.ones((16, 16), bool), np.zeros((16, 16), bool)
+    >>> at = np.array([0, 0, 1.0, 0, 0, 0, 1])
+    >>> views = [View(K, at, full, grasp=1)] * 9 + [View(K, at, full, grasp=2)] * 7
+    >>> views += [View(K, at, hidden, grasp=2)] * 2  # grasp 2's hand hides it in two views
+    >>> point = np.zeros((1, 3))
+    >>> round(float(vote(point, views)[0][0]), 3)  # 16 of 18: a vote of 0.95 carves it
+    0.889
+    >>> bool(grasp_vote(point, views, 0.95, None, 0.8, 1)[0] >= 0.95), bool(grasp_vote(point, views, 0.95, 0.99, 0.8, 1)[0] >= 0.95)
+    (False, True)
+    """
+    fraction, seen = vote(points, views, reach, direction_weights(views, kernel_deg))
+    fraction = np.where(seen >= min_views, fraction, 0.0)
+    grasps = list(dict.fromkeys(v.grasp for v in views))
+    if grasp_level is None or len(grasps) < 2:
+        return fraction
+    best = np.zeros(len(points))
+    for grasp in grasps:
+        own = [v for v in views if v.grasp == grasp]
+        f, s = vote(points, own, reach, direction_weights(own, kernel_deg))
+        best = np.maximum(best, np.where(s >= min_views, f, 0.0))
+    return np.maximum(fraction, np.minimum(best + level - grasp_level, fraction + level - floor))
+
+
 def carve(
     views: list[View],
     voxel: float,
@@ -117,10 +166,13 @@ def carve(
     search_half_extent: float,
     coarse_voxels: int = 48,
     direction_kernel_deg: float = 0.0,
+    grasp_threshold: float | None = None,
+    grasp_floor: float = 0.0,
 ) -> tuple[VoxelGrid, np.ndarray]:
     """The vote field of the object on a grid of side ``voxel`` around it: ``(grid, field)``, ``field``
-    of ``grid.shape`` in [0, 1] (0 where fewer than ``min_views`` views see a voxel). Each view votes with
-    its :func:`direction_weights` for ``direction_kernel_deg`` (0: every view alike).
+    of ``grid.shape`` in [0, 1], the object where it is at least ``threshold`` (:func:`grasp_vote`, with
+    ``grasp_threshold`` and ``grasp_floor``; 0 where fewer than ``min_views`` views see a voxel). Each view
+    votes with its :func:`direction_weights` for ``direction_kernel_deg`` (0: every view alike).
 
     A coarse pass over the cube of half side ``search_half_extent`` around the frame's origin finds the
     object; the fine pass covers that box and a margin. The coarse pass votes on the masks grown by a
@@ -141,14 +193,20 @@ def carve(
     step = 2 * search_half_extent / coarse_voxels
     coarse = VoxelGrid.around(np.full(3, -search_half_extent), np.full(3, search_half_extent), step)
     centres = coarse.centres()
-    weights = direction_weights(views, direction_kernel_deg)
-    fraction, seen = vote(centres, views, reach=step * np.sqrt(3) / 2, weights=weights)
-    kept = centres[(fraction >= threshold) & (seen >= min_views)]
+    field = partial(
+        grasp_vote,
+        views=views,
+        level=threshold,
+        grasp_level=grasp_threshold,
+        floor=grasp_floor,
+        min_views=min_views,
+        kernel_deg=direction_kernel_deg,
+    )
+    kept = centres[field(centres, reach=step * np.sqrt(3) / 2) >= threshold]
     if not len(kept):
         raise ValueError(
             f"no voxel within {search_half_extent:g} m of the object's origin is inside "
             f"{threshold:.0%} of the masks that see it"
         )
     grid = VoxelGrid.around(kept.min(0) - 2 * step, kept.max(0) + 2 * step, voxel)
-    fraction, seen = vote(grid.centres(), views, weights=weights)
-    return grid, np.where(seen >= min_views, fraction, 0.0).reshape(grid.shape)
+    return grid, field(grid.centres()).reshape(grid.shape)

@@ -62,6 +62,8 @@ class ObjectModel:
                 cfg.min_views,
                 cfg.search_half_extent_m,
                 direction_kernel_deg=cfg.direction_kernel_deg,
+                grasp_threshold=cfg.grasp_vote or None,
+                grasp_floor=cfg.grasp_floor,
             )
         except ValueError as e:
             raise ModelError(str(e)) from None
