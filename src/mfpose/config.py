@@ -720,8 +720,9 @@ class ModelConfig(_Settings):
     ``voxel_mm`` cubes: a voxel is the object's when at least ``vote`` of the views that see it (and at
     least ``min_views`` do) have it inside their mask, each view weighted by 1 over the views looking from
     within about ``direction_kernel_deg`` of its direction (:func:`~mfpose.model.carve.direction_weights`);
-    or when the views of one grasp (a round) keep it at ``grasp_vote`` and all views at ``grasp_floor``
-    (:func:`~mfpose.model.carve.grasp_vote`: the hand hides part of the object in every view of a grasp).
+    or when the views of one grasp (a round) keep it at ``grasp_vote``, all views at ``grasp_floor``, and it lies
+    further than ``hand_radius_m`` from that grasp's gripper (:func:`~mfpose.model.carve.grasp_vote`: the hand
+    hides part of the object in every view of a grasp).
     The first pass searches the cube of half side ``search_half_extent_m`` around the object's frame origin.
     ``max_views`` spreads that many views evenly over the frames (all when fewer); they are also indexed for retrieval
     (:mod:`mfpose.model.retrieval`, crops of ``retrieval_size`` pixels). ``mask_source``: whose masks
@@ -746,6 +747,8 @@ class ModelConfig(_Settings):
     # grasp_floor (seed-0 pitcher, the hand over its top in one grasp: 6.10 -> 3.32 mm to its mesh; 0: off)
     grasp_vote: Fraction = 0.99
     grasp_floor: Fraction = 0.8
+    # a grasp keeps nothing this near its own gripper: its fingers may be in every one of its masks
+    hand_radius_m: NonNegative = 0.05
     min_views: Count = 10
     search_half_extent_m: Positive = 0.25
     max_views: Count = 400

@@ -1,4 +1,5 @@
-"""The object model: a carved box is the box, a moving gripper is voted away, files round-trip."""
+"""The object model: a carved box is the box, a moving gripper is voted away, a hand that hides part of it in one
+grasp does not dent it, files round-trip."""
 
 import numpy as np
 import pytest
@@ -10,7 +11,10 @@ from mfpose.model.figure import look_at
 
 
 def _cfg(**kw) -> ModelConfig:
-    return ModelConfig.for_profile("tiny", **{"voxel_mm": 2.0, "search_half_extent_m": 0.08, **kw})
+    """The tiny profile at 2 mm around the 6 cm box, whose fingers reach 2 cm from where they hold it."""
+    return ModelConfig.for_profile(
+        "tiny", **{"voxel_mm": 2.0, "search_half_extent_m": 0.08, "hand_radius_m": 0.02, **kw}
+    )
 
 
 def test_a_carved_box_matches_the_box(box):
@@ -37,6 +41,51 @@ def test_voting_carves_away_a_gripper_that_moves_between_grasps(box):
     assert voted.card["extent_m"][0] < clean.card["extent_m"][0] + 0.008  # the 2 cm fingers are gone, but a rim
     everything = ObjectModel.build(views, _cfg(vote=0.45))
     assert everything.card["extent_m"][0] > 2 * box.HALF[0] + 0.02  # a loose vote keeps both fingers
+
+
+def _hand_views(box, n: int = 60) -> list:
+    """``n`` views in two grasps; in the second a hand (a plate 6 mm over the top face) hides the box's top
+    from the views above it: the object's mask leaves the hand out. The first holds the box at its -x end."""
+    rng = np.random.default_rng(0)
+    hand = (np.array([0.0, 0, box.HALF[2] + 0.012]), np.array([0.02, 0.025, 0.006]))
+    holds = [np.array([-0.04, 0, 0]), hand[0]]
+    views = []
+    for i in range(n):
+        az, el = rng.uniform(0, 2 * np.pi), rng.uniform(-0.9, 0.9)
+        pose = look_at(0.4 * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)]))
+        mask, image = box.render(pose, [(np.zeros(3), box.HALF)] + ([hand] if i % 2 else []))
+        views.append(View(box.K, pose, mask & (image != 128).any(-1), image, i % 2, holds[i % 2]))  # the hand: grey
+    return views
+
+
+def _top_centre(model: ObjectModel) -> float:
+    """The highest vertex over the middle of the box's top face (m)."""
+    x, y, z = model.vertices.T
+    return float(z[(np.abs(x) < 0.01) & (np.abs(y) < 0.01)].max())
+
+
+def test_a_hand_that_hides_part_of_the_object_in_one_grasp_does_not_dent_it(box):
+    views = _hand_views(box)
+    assert _top_centre(ObjectModel.build(views, _cfg(grasp_vote=0))) < box.HALF[2] - 0.008  # all views: a dent
+    kept = ObjectModel.build(views, _cfg())
+    assert abs(_top_centre(kept) - box.HALF[2]) < 0.002  # the first grasp's views keep the top
+    assert np.all(np.abs(np.array(kept.card["extent_m"]) - 2 * box.HALF) < 0.008)  # and nothing grows
+    for view in views:  # one grasp: nothing to tell the hand's views apart, the plain vote
+        view.grasp = 0
+    one = ObjectModel.build(views, _cfg())
+    assert np.array_equal(one.vertices, ObjectModel.build(views, _cfg(grasp_vote=0)).vertices)
+
+
+def test_a_gripper_in_one_grasp_s_masks_is_still_carved_away(box):
+    """The grasp vote keeps what one grasp's views all have, but not near that grasp's own hand: a finger in the
+    masks of one grasp (half the views, and next to the box: 0.9 of all views cover it) is carved away."""
+    views = box.views(40, gripper=True)
+    for i, view in enumerate(views):  # box.views puts the finger at +x in odd views, at -x in even ones
+        view.grasp, view.hand = i % 2, np.array([0.04 if i % 2 else -0.04, 0, 0])
+    voted, clean = ObjectModel.build(views, _cfg()), ObjectModel.build(box.views(40), _cfg())
+    assert voted.card["extent_m"][0] < clean.card["extent_m"][0] + 0.008
+    anywhere = ObjectModel.build(views, _cfg(hand_radius_m=0))
+    assert anywhere.card["extent_m"][0] > clean.card["extent_m"][0] + 0.01  # vouched for by its own grasp
 
 
 def test_a_few_bad_masks_do_not_cut_the_object(box):

@@ -40,7 +40,11 @@ from mfpose.data.schema import (  # noqa: F401  (re-exported: the format's names
     DatasetError,
     parse_pose,
 )
+from mfpose.geometry import pose_compose, pose_inverse
 from mfpose.io import read_json_object, write_json, write_text
+
+# dataset sources whose frames' gripper poses stand in for the labels (no robot held the object)
+NO_KINEMATICS = ("bop", "folder")
 
 
 @dataclass
@@ -181,6 +185,20 @@ class Dataset:
     def origin_pose(self, obj: str) -> np.ndarray | None:
         o = (self.info.get("objects") or {}).get(obj, {}).get("origin_pose")
         return None if o is None else np.asarray(o, dtype=np.float64)
+
+    @property
+    def has_kinematics(self) -> bool:
+        """Whether the frames' gripper poses are a robot's (not an import's copy of the labels)."""
+        return self.info.get("source") not in NO_KINEMATICS
+
+    def hand_in_object(self, frame: Frame) -> np.ndarray | None:
+        """Where the gripper holds the object in ``frame``: the gripper's position ``(3,)`` in the object's
+        frame (m), ``(O ∘ label)^-1 ∘ E``, the same for every frame of a grasp; ``None`` without a robot's
+        kinematics, a label or the origin pose."""
+        O = self.origin_pose(frame.object)
+        if not self.has_kinematics or frame.pose is None or O is None:
+            return None
+        return pose_compose(pose_inverse(pose_compose(O, frame.pose)), frame.ee_pose)[:3]
 
     def image_path(self, frame: Frame) -> Path:
         """The frame's image file, inside the dataset folder (else a :class:`DatasetError` naming the row)."""

@@ -53,7 +53,9 @@ def dataset_views(
         if mask is None:
             missing += 1
             continue
-        views.append(View(np.asarray(ds.K, np.float64), pose, mask, image, grasp=frame.round))
+        hand = ds.hand_in_object(frame)  # None without a robot's kinematics: then all one grasp
+        grasp = None if hand is None else frame.round
+        views.append(View(np.asarray(ds.K, np.float64), pose, mask, image, grasp=grasp, hand=hand))
     return views, missing
 
 

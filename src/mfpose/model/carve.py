@@ -24,14 +24,15 @@ from mfpose.geometry import quat_to_matrix
 @dataclass
 class View:
     """One posed, masked image: ``K`` (3, 3), ``pose`` (7,) object in camera, ``mask`` (H, W) bool,
-    ``image`` (H, W, 3) uint8 or ``None``, and the ``grasp`` it was taken in (a collection's round: the views
-    of one grasp share the hand's place on the object; ``None``: all one)."""
+    ``image`` (H, W, 3) uint8 or ``None``, the ``grasp`` it was taken in (a collection's round: the views
+    of one grasp share the hand's place on the object; ``None``: all one) and that place, ``hand``."""
 
     K: np.ndarray
     pose: np.ndarray
     mask: np.ndarray
     image: np.ndarray | None = None
     grasp: Hashable | None = None
+    hand: np.ndarray | None = None  # (3,) where the gripper holds the object in this view, object frame (m)
 
     def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(u, v, z, inside)`` of ``points`` (N, 3): integer pixel column and row, depth (m), and whether
@@ -124,11 +125,13 @@ def grasp_vote(
     min_views: int,
     reach: float = 0.0,
     kernel_deg: float = 0.0,
+    hand_radius: float = 0.0,
 ) -> np.ndarray:
     """``(N,)`` a vote field whose ``level`` set bounds the object: the points that at least ``level`` of all
     views have in their mask, and (``grasp_level`` not ``None``, views of two or more grasps) those that the
-    views of some grasp have at ``grasp_level`` where all views give them at least ``floor``. Each vote counts
-    only points seen by ``min_views`` views (of all, or of the grasp) and weights the views by their
+    views of some grasp have at ``grasp_level`` where all views give them at least ``floor`` and that lie
+    further than ``hand_radius`` from that grasp's ``hand`` (its fingers may be in all its masks). Each vote
+    counts only points seen by ``min_views`` views (of all, or of the grasp) and weights the views by their
     :func:`direction_weights` for ``kernel_deg`` among the views voting; ``reach`` as :func:`vote`'s.
 
     The field is ``max(all, min(grasp + level - grasp_level, all + level - floor))``: continuous, so
@@ -154,7 +157,10 @@ def grasp_vote(
     for grasp in grasps:
         own = [v for v in views if v.grasp == grasp]
         f, s = vote(points, own, reach, direction_weights(own, kernel_deg))
-        best = np.maximum(best, np.where(s >= min_views, f, 0.0))
+        vouched = s >= min_views
+        if own[0].hand is not None:
+            vouched &= np.linalg.norm(points - own[0].hand, axis=1) > hand_radius
+        best = np.maximum(best, np.where(vouched, f, 0.0))
     return np.maximum(fraction, np.minimum(best + level - grasp_level, fraction + level - floor))
 
 
@@ -168,10 +174,11 @@ def carve(
     direction_kernel_deg: float = 0.0,
     grasp_threshold: float | None = None,
     grasp_floor: float = 0.0,
+    hand_radius: float = 0.0,
 ) -> tuple[VoxelGrid, np.ndarray]:
     """The vote field of the object on a grid of side ``voxel`` around it: ``(grid, field)``, ``field``
     of ``grid.shape`` in [0, 1], the object where it is at least ``threshold`` (:func:`grasp_vote`, with
-    ``grasp_threshold`` and ``grasp_floor``; 0 where fewer than ``min_views`` views see a voxel). Each view
+    ``grasp_threshold``, ``grasp_floor`` and ``hand_radius``; 0 where fewer than ``min_views`` views see a voxel). Each view
     votes with its :func:`direction_weights` for ``direction_kernel_deg`` (0: every view alike).
 
     A coarse pass over the cube of half side ``search_half_extent`` around the frame's origin finds the
@@ -201,6 +208,7 @@ def carve(
         floor=grasp_floor,
         min_views=min_views,
         kernel_deg=direction_kernel_deg,
+        hand_radius=hand_radius,
     )
     kept = centres[field(centres, reach=step * np.sqrt(3) / 2) >= threshold]
     if not len(kept):

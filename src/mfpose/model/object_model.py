@@ -64,6 +64,7 @@ class ObjectModel:
                 direction_kernel_deg=cfg.direction_kernel_deg,
                 grasp_threshold=cfg.grasp_vote or None,
                 grasp_floor=cfg.grasp_floor,
+                hand_radius=cfg.hand_radius_m,
             )
         except ValueError as e:
             raise ModelError(str(e)) from None

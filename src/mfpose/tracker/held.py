@@ -31,16 +31,13 @@ import numpy as np
 
 from mfpose.geometry import pose_compose, pose_inverse, quat_average, relative_object_pose
 
-# dataset sources whose frames' gripper poses stand in for the labels (no robot held the object): a held pose
-# made from them would be the label itself
-NO_KINEMATICS = ("bop", "folder")
-
 
 def check_kinematics(ds) -> None:
-    """A :class:`~mfpose.data.schema.DatasetError` for a dataset whose gripper poses are no robot's."""
+    """A :class:`~mfpose.data.schema.DatasetError` for a dataset whose gripper poses are no robot's: a held pose
+    made from them would be the label itself."""
     from mfpose.data.schema import DatasetError
 
-    if ds.info.get("source") in NO_KINEMATICS:
+    if not ds.has_kinematics:
         raise DatasetError(
             f"{ds.root}: an 'import {ds.info['source']}' dataset has no gripper poses of a robot (its frames.csv "
             "repeats the labels there); the held pose needs a robot's collection"
