@@ -145,8 +145,8 @@ def grasp_vote(
     >>> point = np.zeros((1, 3))
     >>> round(float(vote(point, views)[0][0]), 3)  # 16 of 18: a vote of 0.95 carves it
     0.889
-    >>> bool(grasp_vote(point, views, 0.95, None, 0.8, 1)[0] >= 0.95), bool(grasp_vote(point, views, 0.95, 0.99, 0.8, 1)[0] >= 0.95)
-    (False, True)
+    >>> [bool(grasp_vote(point, views, 0.95, g, 0.8, 1)[0] >= 0.95) for g in (None, 0.99)]  # grasp 1 keeps it
+    [False, True]
     """
     fraction, seen = vote(points, views, reach, direction_weights(views, kernel_deg))
     fraction = np.where(seen >= min_views, fraction, 0.0)
@@ -178,8 +178,8 @@ def carve(
 ) -> tuple[VoxelGrid, np.ndarray]:
     """The vote field of the object on a grid of side ``voxel`` around it: ``(grid, field)``, ``field``
     of ``grid.shape`` in [0, 1], the object where it is at least ``threshold`` (:func:`grasp_vote`, with
-    ``grasp_threshold``, ``grasp_floor`` and ``hand_radius``; 0 where fewer than ``min_views`` views see a voxel). Each view
-    votes with its :func:`direction_weights` for ``direction_kernel_deg`` (0: every view alike).
+    ``grasp_threshold``, ``grasp_floor`` and ``hand_radius``; 0 where fewer than ``min_views`` views see a
+    voxel). Each view votes with its :func:`direction_weights` for ``direction_kernel_deg`` (0: every view alike).
 
     A coarse pass over the cube of half side ``search_half_extent`` around the frame's origin finds the
     object; the fine pass covers that box and a margin. The coarse pass votes on the masks grown by a
