@@ -1600,6 +1600,14 @@ def model_build_cmd(
         help="Each view votes by 1 / (the views within about this angle of its direction), so that the few views "
         "across the common line of sight are not outvoted (0: all alike; default 15).",
     ),
+    grasp_vote: float | None = typer.Option(
+        None,
+        help="A voxel that this share of one grasp's views has in their mask stays where all views give it "
+        "--grasp-floor and it lies beyond --hand-radius-m of that grasp's gripper: the hand hides part of the "
+        "object in every view of a grasp (0: off; default 0.99).",
+    ),
+    grasp_floor: float | None = typer.Option(None, help="See --grasp-vote (default 0.8)."),
+    hand_radius_m: float | None = typer.Option(None, help="See --grasp-vote (m, default 0.05)."),
     min_views: int | None = typer.Option(None, help="Views that must see a voxel (default 10)."),
     max_views: int | None = typer.Option(
         None, help="Frames used at the most, spread over the training rounds (default 400)."
@@ -1620,6 +1628,9 @@ def model_build_cmd(
             voxel_mm=voxel_mm,
             vote=vote,
             direction_kernel_deg=direction_kernel_deg,
+            grasp_vote=grasp_vote,
+            grasp_floor=grasp_floor,
+            hand_radius_m=hand_radius_m,
             min_views=min_views,
             max_views=max_views,
             mask_source=mask_source,

@@ -153,3 +153,24 @@ def test_a_frames_csv_cut_at_a_row_boundary_is_invalid(copy):
     assert len(problems) == 1 and f"round {last.round} of {last.object!r} has" in problems[0], problems
     assert "rounds.json says" in problems[0]
     assert "rounds.json says" in problems_of(copy)
+
+
+def test_the_hand_holds_the_object_at_one_place_per_grasp(tiny_collection, copy):
+    """``hand_in_object``: the gripper in the object's frame, fixed while the robot holds it (one round), and
+    elsewhere after a new grasp; an import without a robot's kinematics has none."""
+    ds = Dataset.load(tiny_collection.root)
+    by_round = {}
+    for f in ds.frames:
+        if f.pose is not None:
+            by_round.setdefault((f.object, f.round), []).append(ds.hand_in_object(f))
+    hands = {key: np.stack(h) for key, h in by_round.items()}
+    assert all(np.abs(h - h[0]).max() < 1e-6 for h in hands.values())
+    grasp = {(r.object, r.round): r.grasp for r in ds.rounds}
+    for (o1, r1), a in hands.items():
+        for (o2, r2), b in hands.items():
+            if o1 == o2 and r1 < r2:  # a round in a new room repeats a grasp: the same place
+                assert (np.linalg.norm(a[0] - b[0]) < 1e-6) == (grasp[o1, r1] == grasp[o2, r2])
+    assert len(set(grasp.values())) > 1
+    info = dict(ds.info, source="bop")
+    imported = Dataset(root=ds.root, info=info, frames=ds.frames, rounds=ds.rounds)
+    assert not imported.has_kinematics and imported.hand_in_object(ds.frames[0]) is None

@@ -126,7 +126,8 @@ def build_object_model(
     objects = [c for c in ds.classes if c != NOCLASS]
     name = cfg.object or run_object(run) or (objects[0] if len(objects) == 1 else None)
     if name not in objects:
-        raise ModelError(f"{ds.root}: object {name!r} is not in the dataset ({', '.join(objects)}); give --object")
+        which = "the run names no object" if name is None else f"object {name!r} is not in the dataset"
+        raise ModelError(f"{ds.root}: {which} ({', '.join(objects)}); give --object")
     mask_of = segmenter_masks(folder.parent, name) if source == "segmenter" else folder_masks(ds, folder)
     frames = spread([f for f in ds.select(cfg.splits, [name]) if f.pose is not None], cfg.max_views)
     views, missing = dataset_views(ds, frames, mask_of)
