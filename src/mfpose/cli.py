@@ -1607,7 +1607,7 @@ def model_build_cmd(
         "object in every view of a grasp (0: off; default 0.99).",
     ),
     grasp_floor: float | None = typer.Option(None, help="See --grasp-vote (default 0.8)."),
-    hand_radius_m: float | None = typer.Option(None, help="See --grasp-vote (m, default 0.05)."),
+    hand_radius_m: float | None = typer.Option(None, help="See --grasp-vote (m, default 0.02)."),
     min_views: int | None = typer.Option(None, help="Views that must see a voxel (default 10)."),
     max_views: int | None = typer.Option(
         None, help="Frames used at the most, spread over the training rounds (default 400)."

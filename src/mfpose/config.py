@@ -747,8 +747,9 @@ class ModelConfig(_Settings):
     # grasp_floor (seed-0 pitcher, the hand over its top in one grasp: 6.10 -> 3.32 mm to its mesh; 0: off)
     grasp_vote: Fraction = 0.99
     grasp_floor: Fraction = 0.8
-    # a grasp keeps nothing this near its own gripper: its fingers may be in every one of its masks
-    hand_radius_m: NonNegative = 0.05
+    # a grasp keeps nothing this near its own gripper, whose fingers may be in every one of its masks (the
+    # pitcher: 3.32 mm to its mesh at 0, 3.35 at 0.02, 3.94 at 0.05, where one grasp's hand hides the other's)
+    hand_radius_m: NonNegative = 0.02
     min_views: Count = 10
     search_half_extent_m: Positive = 0.25
     max_views: Count = 400

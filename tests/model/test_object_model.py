@@ -11,10 +11,7 @@ from mfpose.model.figure import look_at
 
 
 def _cfg(**kw) -> ModelConfig:
-    """The tiny profile at 2 mm around the 6 cm box, whose fingers reach 2 cm from where they hold it."""
-    return ModelConfig.for_profile(
-        "tiny", **{"voxel_mm": 2.0, "search_half_extent_m": 0.08, "hand_radius_m": 0.02, **kw}
-    )
+    return ModelConfig.for_profile("tiny", **{"voxel_mm": 2.0, "search_half_extent_m": 0.08, **kw})
 
 
 def test_a_carved_box_matches_the_box(box):
