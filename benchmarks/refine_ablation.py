@@ -15,6 +15,8 @@ splits once; its masks and poses are cached. Then refinement variants run on the
   (what a perfect retrieval would add);
 - ``outline, prior D deg / C cm`` (``--priors "D,C;..."``): the outline with another prior on the change
   from the start (a model that keeps the mug's handle gives its spin a gradient the prior may hold back);
+- ``outline, N iterations`` (``--iterations "N,..."``): more or fewer Gauss-Newton steps (is the start's
+  error left because the optimiser stops short?);
 - ``8 spins``: the Regressor's start turned about the object's z axis (the mug's axis) by multiples of
   45°, each refined, the best :func:`score` kept, or (``oracle pick``) the one nearest the truth: can the
   score tell the spin that only the handle shows, and does a start near it settle there?
@@ -139,6 +141,7 @@ def main() -> None:
     ap.add_argument("--frames", type=Path, default=None, help="a CSV of every frame's pose and errors per variant")
     ap.add_argument("--only", default=None, help="variant names separated by semicolons")
     ap.add_argument("--model", type=Path, default=None, help="an object model folder instead of the run's")
+    ap.add_argument("--iterations", default="", help='more "outline" variants with other step counts: "24,48"')
     ap.add_argument(
         "--priors", default="", help='more "outline" variants with other priors: "DEG,CM;DEG,CM" (e.g. "30,5;60,5")'
     )
@@ -184,13 +187,19 @@ def main() -> None:
         "outline, 8 spins, oracle pick": (refiner(base), "segmenter", "spins_oracle"),
         "outline, 8 spins, oracle mask": (refiner(base), "oracle", "spins"),
     }
+    extra = []  # the --priors and --iterations variants: run with --only's too
     for pair in filter(None, args.priors.split(";")):
         deg, cm = (float(v) for v in pair.split(","))
-        prior = refiner(dataclasses.replace(base, prior_deg=deg, prior_cm=cm))
-        variants[f"outline, prior {deg:g} deg / {cm:g} cm"] = (prior, "segmenter", "regressor")
-    chosen = (args.only.split(";") if args.only else list(variants)) + [
-        v for v in variants if v.startswith("outline, prior ")
-    ]
+        extra.append(f"outline, prior {deg:g} deg / {cm:g} cm")
+        variants[extra[-1]] = (refiner(dataclasses.replace(base, prior_deg=deg, prior_cm=cm)), "segmenter", "regressor")
+    for steps in filter(None, args.iterations.split(",")):
+        extra.append(f"outline, {int(steps)} iterations")
+        variants[extra[-1]] = (refiner(dataclasses.replace(base, iterations=int(steps))), "segmenter", "regressor")
+    chosen = args.only.split(";") if args.only else [v for v in variants if v not in extra]
+    unknown = [v for v in chosen if v not in variants]
+    if unknown:
+        ap.error(f"no variant {unknown[0]!r}; the variants are: {'; '.join(variants)}")
+    chosen += extra
     frames = [] if args.frames else None
     results = {name: run_variant(name, cached, ds, tracker, *variants[name], frames=frames) for name in chosen}
     if args.out:
