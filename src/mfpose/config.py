@@ -814,6 +814,10 @@ class RefineConfig(_Settings):
     # silhouette on test (1.10x on its training frames) and the pose lands 12 cm too far; above 0.2, 0.99x
     # (benchmarks/RESULTS.md, "A Segmenter less sure of views it never saw")
     mask_threshold: Annotated[float, Range(0, 1, open_low=True, open_high=True)] | None = None
+    # the tracker: where the Regressor's members agree on the turn (each within this angle of their mean; 0: off),
+    # the turn is theirs and refinement gives the position. From a start that good the refiner settles a few
+    # degrees off, in the valley the outline leaves about the object's axis (seed-0 pitcher test 5.12 -> 4.2 deg)
+    agreed_deg: NonNegative = 0.0
     lost_iou: Fraction = 0.4
 
     KIND = "refine"

@@ -32,6 +32,7 @@ import copy
 import time
 import warnings
 from collections.abc import Callable, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -411,7 +412,9 @@ class Tracker:
             mask = mask_in = mask_t.numpy()  # mask_in: at the size the networks saw (the image's, fitted)
             mask = _resized_mask(mask, size)  # the mask of the image as given
             t = _lap(ms, "segment", t)
-        pose_t, presence = self.net(x)
+        agreed = self.refiner is not None and self.refiner.cfg.agreed_deg > 0
+        with members_seen(self.net if agreed else None) as members:
+            pose_t, presence = self.net(x)
         raw = pose_t[0].double().numpy()
         if self.has_presence:
             signals["classifier"] = float(presence[0])
@@ -419,6 +422,8 @@ class Tracker:
         regressed, iou = raw, float("nan")
         if self.refiner is not None:
             raw, iou = self._refine(image, mask_in, raw, signals, x)
+            if agreed and raw is not regressed and members_spread_deg(members) <= self.refiner.cfg.agreed_deg:
+                raw = np.concatenate([raw[:3], regressed[3:]])  # RefineConfig.agreed_deg: the members' turn
             t = _lap(ms, "refine", t)
         confidence = min(signals.values()) if signals else 1.0
         lost = confidence < self.lost_threshold
@@ -671,6 +676,41 @@ class LibraryTracker:
         ms["total"] = 1000 * (time.perf_counter() - t0)
         self.last_latency_ms = ms
         return found
+
+
+@contextmanager
+def members_seen(net: nn.Module | None):
+    """While open, the unit quaternions ``(heads, B, 4)`` that the members of ``net``'s orientation ensemble
+    (a Regressor trained with ``members`` > 1) give, one entry per call, in the yielded list; nothing for
+    ``None``, a single orientation sibling or an exported network."""
+    from mfpose.regressor.siblings import SiblingEnsemble
+
+    seen: list[torch.Tensor] = []
+    ensemble = getattr(getattr(net, "regressor", None), "orientation", None)
+    if not isinstance(ensemble, SiblingEnsemble) or not ensemble.rotation:
+        yield seen
+        return
+    outputs: list[torch.Tensor] = []
+    hooks = [m.register_forward_hook(lambda _m, _i, out: outputs.append(out)) for m in ensemble.members]
+    try:
+        yield seen
+    finally:
+        for h in hooks:
+            h.remove()
+    heads = len(ensemble.members)
+    seen.extend(torch.stack(outputs[i : i + heads]) for i in range(0, len(outputs) - heads + 1, heads))
+
+
+def members_spread_deg(members: list[torch.Tensor]) -> float:
+    """The largest angle (deg) between a member's rotation and the members' chordal mean, in the first call
+    :func:`members_seen` recorded (first image); ``inf`` when none was recorded or its outputs are not
+    quaternions."""
+    if not members or members[0].shape[-1] != 4:
+        return float("inf")
+    q = F.normalize(members[0][:, 0].double(), dim=-1)  # (heads, 4)
+    q = q * torch.where((q * q[:1]).sum(-1, keepdim=True) < 0, -1.0, 1.0)
+    mean = F.normalize(q.sum(0), dim=-1)
+    return float(torch.rad2deg(2 * torch.arccos((q @ mean).abs().clamp(max=1))).max())
 
 
 def _example_image(size: tuple[int, int]) -> torch.Tensor:
