@@ -5,6 +5,7 @@ import torch
 from mfpose.data.dataset import NOCLASS, Dataset, read_image_checked
 from mfpose.data.images import load_float_images
 from mfpose.regressor.predict import load_regressor, predict_poses
+from mfpose.regressor.siblings import SiblingEnsemble
 from mfpose.tracker import Tracker, TrackerError
 from mfpose.tracker.sources import DatasetSource
 from mfpose.tracker.track import summarise
@@ -272,3 +273,85 @@ def test_recrop_looks_again_where_the_mask_or_refinement_moves_the_crop_beyond_i
             camera=camera,
             refiner=Refiner(box_model, RefineConfig.for_profile("tiny", recrop=True)),
         )
+
+
+class _Member(torch.nn.Module):
+    """An orientation sibling that answers one quaternion ``(4,)`` whatever it sees."""
+
+    def __init__(self, q):
+        super().__init__()
+        self.q = torch.tensor(q, dtype=torch.float32)
+
+    def forward(self, f):
+        return self.q[None].expand(len(f), 4)
+
+
+class _EnsembleRegressor(torch.nn.Module):
+    """Stands in for a PoseNet whose Regressor has three orientation members (``regressor.orientation``, a
+    SiblingEnsemble): its pose is ``position`` and the members' chordal mean."""
+
+    def __init__(self, position, quats):
+        super().__init__()
+        members = iter([_Member(q) for q in quats])
+        self.regressor = torch.nn.Module()
+        self.regressor.orientation = SiblingEnsemble(lambda: next(members), len(quats), rotation=True).eval()
+        self.position = torch.tensor(position, dtype=torch.float32)
+
+    def forward(self, x):
+        q = self.regressor.orientation(torch.zeros(len(x), 1))
+        return torch.cat([self.position[None].expand(len(x), 3), q], 1), torch.ones(len(x))
+
+
+def test_members_that_agree_keep_their_turn_and_refinement_gives_the_position(box, box_views, box_model):
+    from mfpose.config import RefineConfig
+    from mfpose.geometry import quat_multiply, rotation_error_deg, rotvec_to_quat
+    from mfpose.refine import Refiner
+    from mfpose.tracker.overlay import CameraModel
+
+    identity = np.array([0, 0, 0, 0, 0, 0, 1.0])  # camera = robot = origin: labels are camera poses
+    camera = CameraModel(box.K, box.SIZE, identity, {"box": identity})
+    truth = box_views[11].pose
+    mask, image = box.render(truth)
+    labels = torch.from_numpy(mask.astype(np.int64))[None]
+    tilted = quat_multiply(truth[3:], rotvec_to_quat(np.radians([8.0, 0, 0])))  # the outline sees a tilt
+    start = np.r_[truth[:3] + [0.01, 0, 0], tilted]
+
+    def track(turns, agreed_deg):
+        quats = [quat_multiply(tilted, rotvec_to_quat(np.radians(t))) for t in turns]
+        refiner = Refiner(box_model, RefineConfig.for_profile("tiny", agreed_deg=agreed_deg))
+        tracker = Tracker(
+            _EnsembleRegressor(start[:3], quats),
+            lambda x: labels,
+            ["noclass", "box"],
+            "box",
+            camera=camera,
+            refiner=refiner,
+        )
+        return tracker.update(image)
+
+    plain = Refiner(box_model, RefineConfig.for_profile("tiny")).refine(image, mask, box.K, start, retrieve=False)
+    assert rotation_error_deg(plain.pose[3:], tilted) > 1  # refinement turns the start (by 2 deg)
+    close = [[0.5, 0, 0], [-0.5, 0, 0], [0, 0.5, 0]]  # within 0.6 deg of their mean
+    est = track(close, agreed_deg=3.0)
+    assert rotation_error_deg(est.raw_pose[3:], est.regressor_pose[3:]) < 1e-4  # the members' turn
+    own = Refiner(box_model, RefineConfig.for_profile("tiny")).refine(image, mask, box.K, est.regressor_pose, False)
+    assert np.allclose(est.raw_pose[:3], own.pose[:3], atol=1e-6)  # the refined position
+    assert np.linalg.norm(est.raw_pose[:3] - truth[:3]) < np.linalg.norm(start[:3] - truth[:3])
+    apart = [[10.0, 0, 0], [-10.0, 0, 0], [0, 10.0, 0]]  # 6-8 deg from their mean: they do not agree
+    for turns, agreed in ((apart, 3.0), (close, 0.0)):
+        est = track(turns, agreed)
+        assert rotation_error_deg(est.raw_pose[3:], est.regressor_pose[3:]) > 1  # the refined turn
+
+
+def test_the_members_spread_is_the_farthest_member_from_their_mean(rng):
+    from mfpose.geometry import quat_multiply, rotvec_to_quat
+    from mfpose.tracker.tracker import members_spread_deg
+
+    q = rotvec_to_quat(rng.normal(size=3))
+    turned = [quat_multiply(q, rotvec_to_quat(np.radians([0, 0, a]))) for a in (-6.0, 0.0, 6.0)]
+    members = torch.tensor(np.stack(turned))[:, None]  # (heads, B=1, 4)
+    assert abs(members_spread_deg([members]) - 6.0) < 1e-6
+    flipped = members * torch.tensor([1.0, -1.0, 1.0])[:, None, None]  # q and -q are one rotation
+    assert abs(members_spread_deg([flipped]) - 6.0) < 1e-6
+    assert members_spread_deg([members[:, :, :1].expand(3, 1, 4)]) < 1e-3  # all one: they agree
+    assert members_spread_deg([]) == float("inf")  # a single sibling, an exported network: no vote
