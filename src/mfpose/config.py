@@ -818,6 +818,12 @@ class RefineConfig(_Settings):
     # the turn is theirs and refinement gives the position. From a start that good the refiner settles a few
     # degrees off, in the valley the outline leaves about the object's axis (seed-0 pitcher test 5.12 -> 4.2 deg)
     agreed_deg: NonNegative = 0.0
+    # the tracker: where the members disagree (one over spin_spread_deg from their mean), the turn is in doubt and
+    # the start turned by -spin_deg and +spin_deg about the object's z axis (up, as it stood at its origin pose)
+    # is refined too, the best scoring kept (0: off; without members, never). The seed-0 pitcher's new grasp
+    # hides its handle and leaves its turn about the axis open (test2 16.31 -> 14.5 deg, offline)
+    spin_deg: NonNegative = 0.0
+    spin_spread_deg: NonNegative = 8.0
     lost_iou: Fraction = 0.4
 
     KIND = "refine"

@@ -355,3 +355,30 @@ def test_the_members_spread_is_the_farthest_member_from_their_mean(rng):
     assert abs(members_spread_deg([flipped]) - 6.0) < 1e-6
     assert members_spread_deg([members[:, :, :1].expand(3, 1, 4)]) < 1e-3  # all one: they agree
     assert members_spread_deg([]) == float("inf")  # a single sibling, an exported network: no vote
+
+
+def test_members_that_disagree_search_the_turn_about_the_objects_axis(box, box_views, box_model):
+    from mfpose.config import RefineConfig
+    from mfpose.geometry import quat_multiply, rotation_error_deg, rotvec_to_quat
+    from mfpose.refine import Refiner
+    from mfpose.tracker.overlay import CameraModel
+
+    identity = np.array([0, 0, 0, 0, 0, 0, 1.0])  # camera = robot = origin: labels are camera poses
+    camera = CameraModel(box.K, box.SIZE, identity, {"box": identity})
+    truth = box_views[11].pose
+    mask, image = box.render(truth)
+    labels = torch.from_numpy(mask.astype(np.int64))[None]
+    turned = quat_multiply(truth[3:], rotvec_to_quat(np.radians([0, 0, 40.0])))  # 40 deg about the box's z
+
+    def track(turns, **cfg):
+        quats = [quat_multiply(turned, rotvec_to_quat(np.radians(t))) for t in turns]
+        refiner = Refiner(box_model, RefineConfig.for_profile("tiny", **cfg))
+        net = _EnsembleRegressor(truth[:3] + [0.005, 0, 0], quats)
+        return Tracker(net, lambda x: labels, ["noclass", "box"], "box", camera=camera, refiner=refiner).update(image)
+
+    apart = [[6.0, 0, 0], [-6.0, 0, 0], [0, 6.0, 0]]  # 4-5 deg from their mean
+    assert rotation_error_deg(track(apart).raw_pose[3:], truth[3:]) > 10  # the outline alone keeps the turn
+    found = track(apart, spin_deg=40.0, spin_spread_deg=3.0)
+    assert rotation_error_deg(found.raw_pose[3:], truth[3:]) < 3  # the start turned back by 40 deg settles there
+    close = [[0.5, 0, 0], [-0.5, 0, 0], [0, 0.5, 0]]  # agreeing members: no search
+    assert rotation_error_deg(track(close, spin_deg=40.0, spin_spread_deg=3.0).raw_pose[3:], truth[3:]) > 10

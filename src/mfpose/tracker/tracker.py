@@ -43,6 +43,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from mfpose.config import RegressorConfig
+from mfpose.geometry import quat_multiply
 from mfpose.io import read_json_object
 from mfpose.tracker.filters import PoseFilter, make_filter
 
@@ -53,6 +54,7 @@ STAGES = ("preprocess", "segment", "regress", "refine", "filter")
 RETRIEVAL = ("lost", "always")  # when refinement also starts from retrieved training views
 SIZE_MISMATCH = ("resize", "refuse")  # what Tracker does with an image of another size than the run's
 RECROP_START = -1  # Refined.start of the pose refined from the re-cropped orientation (RefineConfig.recrop)
+SPIN_START_BELOW, SPIN_START_ABOVE = -2, -3  # ... from the start turned about the object's z (RefineConfig.spin_deg)
 
 
 class TrackerError(ValueError):
@@ -412,17 +414,18 @@ class Tracker:
             mask = mask_in = mask_t.numpy()  # mask_in: at the size the networks saw (the image's, fitted)
             mask = _resized_mask(mask, size)  # the mask of the image as given
             t = _lap(ms, "segment", t)
-        agreed = self.refiner is not None and self.refiner.cfg.agreed_deg > 0
-        with members_seen(self.net if agreed else None) as members:
+        voting = self.refiner is not None and (self.refiner.cfg.agreed_deg > 0 or self.refiner.cfg.spin_deg > 0)
+        with members_seen(self.net if voting else None) as members:
             pose_t, presence = self.net(x)
         raw = pose_t[0].double().numpy()
+        spread = members_spread_deg(members)  # inf without members: no vote
         if self.has_presence:
             signals["classifier"] = float(presence[0])
         t = _lap(ms, "regress", t)
         regressed, iou = raw, float("nan")
         if self.refiner is not None:
-            raw, iou = self._refine(image, mask_in, raw, signals, x)
-            if agreed and raw is not regressed and members_spread_deg(members) <= self.refiner.cfg.agreed_deg:
+            raw, iou = self._refine(image, mask_in, raw, signals, x, spread)
+            if raw is not regressed and spread <= self.refiner.cfg.agreed_deg:
                 raw = np.concatenate([raw[:3], regressed[3:]])  # RefineConfig.agreed_deg: the members' turn
             t = _lap(ms, "refine", t)
         confidence = min(signals.values()) if signals else 1.0
@@ -438,10 +441,17 @@ class Tracker:
         return PoseEstimate(pose, confidence, lost, ms, raw, mask, signals, regressed, iou)
 
     def _refine(
-        self, image: np.ndarray, mask: np.ndarray, pose: np.ndarray, signals: dict, x: torch.Tensor
+        self,
+        image: np.ndarray,
+        mask: np.ndarray,
+        pose: np.ndarray,
+        signals: dict,
+        x: torch.Tensor,
+        spread: float = float("inf"),
     ) -> tuple[np.ndarray, float]:
         """The refined label pose and its IoU; ``signals["refine"]`` its confidence (0 when nothing to refine).
-        ``x``: the networks' input, for ``RefineConfig.recrop`` (:meth:`_crop_moved`)."""
+        ``x``: the networks' input, for ``RefineConfig.recrop`` (:meth:`_crop_moved`); ``spread``: how far the
+        Regressor's members are apart (:func:`members_spread_deg`), for ``RefineConfig.spin_deg``."""
         h, w = image.shape[:2]
         if self.camera.in_camera(pose, self.object_name) is None:
             raise TrackerError(f"the camera model has no origin pose for {self.object_name!r}; refinement needs it")
@@ -456,6 +466,9 @@ class Tracker:
         refined = self.refiner.refine(image, mask, K, self.camera.in_camera(begin, self.object_name), retrieve=retrieve)
         if refined.steps and recrop:
             refined = self._recropped(image, mask, K, begin, refined, x)
+        spin = self.refiner.cfg.spin_deg
+        if refined.steps and spin > 0 and self.refiner.cfg.spin_spread_deg < spread < float("inf"):
+            refined = self._spun(image, mask, K, begin, refined, spin)
         signals["refine"] = self.refiner.confidence(refined)
         if refined.steps == 0:  # nothing to refine against (an empty mask): the Regressor's pose stands
             return pose, refined.iou
@@ -495,6 +508,20 @@ class Tracker:
         second = self.refiner.refine(image, mask, K, start, retrieve=False)
         second.start = RECROP_START
         return second if score(second) > score(refined) else refined
+
+    def _spun(self, image, mask, K, pose: np.ndarray, refined: Refined, deg: float) -> Refined:
+        """``RefineConfig.spin_deg``: label ``pose`` turned by -``deg`` and +``deg`` about the object's z axis, each
+        refined; the best scoring of those and ``refined``."""
+        from mfpose.refine.refiner import score
+
+        best = refined
+        for sign, start in ((-1, SPIN_START_BELOW), (1, SPIN_START_ABOVE)):
+            half = np.radians(sign * deg) / 2
+            turned = np.concatenate([pose[:3], quat_multiply(pose[3:], [0.0, 0.0, np.sin(half), np.cos(half)])])
+            found = self.refiner.refine(image, mask, K, self.camera.in_camera(turned, self.object_name), retrieve=False)
+            found.start = start
+            best = found if score(found) > score(best) else best
+        return best
 
     def _fit(self, image: np.ndarray) -> np.ndarray:
         """``image`` at the run's size, or a :class:`TrackerError` (``on_size_mismatch="refuse"``)."""
