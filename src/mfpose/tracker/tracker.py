@@ -20,7 +20,9 @@ keeps its raw pose but restarts the filter, so re-detection starts from a fresh 
 any presence signal the confidence is 1 and nothing is ever lost (``presence_signal == "none"``).
 With refinement, the refined silhouette's IoU with the mask is a signal too (0.5 at the refiner's
 ``lost_iou``), and the refinement starts from retrieved training views as well when the previous frame
-was lost (``retrieval="lost"``: re-detection) or on every frame (``"always"``: frames unrelated).
+was lost (``retrieval="lost"``: re-detection) or on every frame (``"always"``: frames unrelated). A Regressor
+of several members votes on the turn: where they agree it stands (``RefineConfig.agreed_deg``), where they
+disagree refinement also starts from it turned about the object's axis (``spin_deg``).
 
 Poses are the Regressor's: the object's pose relative to its origin pose O (the dataset's labels,
 ``[x, y, z, qx, qy, qz, qw]``, metres, xyzw).
