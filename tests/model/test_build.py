@@ -110,3 +110,26 @@ def test_model_build_on_real_bop_frames_is_near_the_cad_model(tmp_path):
     assert r.exit_code == 0, r.output
     e = json.loads((run / "metrics.json").read_text())["model"]["evaluation"]
     assert e["reference"] == "cad" and e["model_to_mesh_mm"] < 6, e  # 34 real posed views of the LM-O driller
+
+
+def test_views_of_rounds_with_one_grasp_vote_as_one_grasp(tiny_collection):
+    """A grasp repeated in a new room holds the object at the same place (its hand hides the same part):
+    its rounds' views are one grasp for the grasp vote; an import without kinematics is all one."""
+    import dataclasses
+
+    from mfpose.data.dataset import Dataset
+    from mfpose.model.build import dataset_views
+
+    ds = Dataset.load(tiny_collection.root)
+    first = {}
+    for f in ds.frames:
+        first.setdefault((f.object, f.round), f)
+    mug = [f for (o, _), f in sorted(first.items()) if o == "mug"]
+    views, _ = dataset_views(ds, mug, lambda f, image: np.ones(image.shape[:2], bool))
+    name = {r.round: r.grasp for r in ds.rounds if r.object == "mug"}
+    for f, v in zip(mug, views):
+        assert v.grasp == name[f.round] and v.hand is not None
+    assert len({v.grasp for v in views}) == len(set(name.values())) < len(views)
+    imported = dataclasses.replace(ds, info=dict(ds.info, source="bop"))
+    views, _ = dataset_views(imported, mug, lambda f, image: np.ones(image.shape[:2], bool))
+    assert all(v.grasp is None and v.hand is None for v in views)

@@ -44,6 +44,8 @@ def dataset_views(
     """The posed, masked views of ``frames`` and how many had no mask (skipped): ``mask_of(frame, image)``
     gives a frame's mask (H, W) bool, or None."""
     views, missing = [], 0
+    # a grasp repeated in another setting holds the object at the same place: its rounds are one grasp
+    grasp_of = {(r.object, r.round): r.grasp or r.round for r in ds.rounds}
     for frame in frames:
         pose = label_in_camera(ds, frame)
         if pose is None:
@@ -54,7 +56,7 @@ def dataset_views(
             missing += 1
             continue
         hand = ds.hand_in_object(frame)  # None without a robot's kinematics: then all one grasp
-        grasp = None if hand is None else frame.round
+        grasp = None if hand is None else grasp_of.get((frame.object, frame.round), frame.round)
         views.append(View(np.asarray(ds.K, np.float64), pose, mask, image, grasp=grasp, hand=hand))
     return views, missing
 
