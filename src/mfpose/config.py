@@ -720,9 +720,9 @@ class ModelConfig(_Settings):
     ``voxel_mm`` cubes: a voxel is the object's when at least ``vote`` of the views that see it (and at
     least ``min_views`` do) have it inside their mask, each view weighted by 1 over the views looking from
     within about ``direction_kernel_deg`` of its direction (:func:`~mfpose.model.carve.direction_weights`);
-    or when the views of one grasp (its rounds in every setting) keep it at ``grasp_vote``, all views at ``grasp_floor``, and it lies
-    further than ``hand_radius_m`` from that grasp's gripper (:func:`~mfpose.model.carve.grasp_vote`: the hand
-    hides part of the object in every view of a grasp).
+    or when the views of one grasp (its rounds in every setting) keep it at ``grasp_vote``, all views at
+    ``grasp_floor``, and it lies further than ``hand_radius_m`` from that grasp's gripper
+    (:func:`~mfpose.model.carve.grasp_vote`: the hand hides part of the object in every view of a grasp).
     The first pass searches the cube of half side ``search_half_extent_m`` around the object's frame origin.
     ``max_views`` spreads that many views evenly over the frames (all when fewer); they are also indexed for retrieval
     (:mod:`mfpose.model.retrieval`, crops of ``retrieval_size`` pixels). ``mask_source``: whose masks
