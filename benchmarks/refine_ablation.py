@@ -42,11 +42,11 @@ import torch
 from mfpose.data.contact_sheet import label_in_camera
 from mfpose.data.dataset import Dataset, read_image_checked
 from mfpose.data.ground_truth import load_gt_mask
-from mfpose.geometry import position_error_cm, quat_multiply, rotation_error_deg
+from mfpose.geometry import position_error_cm, rotation_error_deg
 from mfpose.refine import Refiner, along_ray
 from mfpose.refine.refiner import score
 from mfpose.tracker import Tracker
-from mfpose.tracker.tracker import run_refine_config
+from mfpose.tracker.tracker import run_refine_config, spun
 
 
 def cache(ds: Dataset, run: Path, splits: list[str]) -> dict:
@@ -62,12 +62,6 @@ def cache(ds: Dataset, run: Path, splits: list[str]) -> dict:
             rows.append((f, image, est.mask, est.raw_pose))
         out[split] = rows
     return out, tracker
-
-
-def spun(pose: np.ndarray, deg: float) -> np.ndarray:
-    """``pose`` (7,) turned about its own z axis (the mug's axis) by ``deg``."""
-    half = np.radians(deg) / 2
-    return np.concatenate([pose[:3], quat_multiply(pose[3:], [0, 0, np.sin(half), np.cos(half)])])
 
 
 def best_spin(refiner: Refiner, image, mask, K, begin, truth=None, n=8):

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.nn.functional as F
-from refine_ablation import cache, spun
+from refine_ablation import cache
 from torch import nn
 
 from mfpose.backbones import load_backbone
@@ -35,7 +35,7 @@ from mfpose.model.render import render_points
 from mfpose.refine import Refiner
 from mfpose.refine.render_compare import Window
 from mfpose.runs import stage_folder
-from mfpose.tracker.tracker import run_refine_config
+from mfpose.tracker.tracker import run_refine_config, spun
 
 CROP = 64  # the window's side (px); the backbone sees it at twice that
 TAU_DEG = 5.0

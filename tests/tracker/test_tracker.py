@@ -199,6 +199,18 @@ def test_the_tracker_is_importable_from_the_package_which_stays_light():
     assert out.strip() == "mfpose.tracker.tracker"
 
 
+def _box_seen(box, box_views):
+    """``(camera, truth, mask, image, labels)``: the box at one of its views' poses, with camera = robot = origin
+    (labels are camera poses) and the Segmenter's class map its true mask."""
+    from mfpose.tracker.overlay import CameraModel
+
+    identity = np.array([0, 0, 0, 0, 0, 0, 1.0])
+    camera = CameraModel(box.K, box.SIZE, identity, {"box": identity})
+    truth = box_views[11].pose
+    mask, image = box.render(truth)
+    return camera, truth, mask, image, torch.from_numpy(mask.astype(np.int64))[None]
+
+
 class _CropRegressor(torch.nn.Module):
     """Stands in for a cropping Regressor: its pose is ``pose``; its orientation sibling, asked at any other
     position, answers ``truth``'s orientation (it would, on a crop that shows the object as training's did)."""
@@ -223,13 +235,9 @@ def test_recrop_looks_again_where_the_mask_or_refinement_moves_the_crop_beyond_i
     from mfpose.geometry import quat_multiply, rotation_error_deg, rotvec_to_quat
     from mfpose.refine import Refiner
     from mfpose.regressor.crop import ObjectCropper
-    from mfpose.tracker.overlay import CameraModel
 
-    identity = np.array([0, 0, 0, 0, 0, 0, 1.0])  # camera = robot = origin: labels are camera poses
-    camera = CameraModel(box.K, box.SIZE, identity, {"box": identity})
-    truth = box_views[11].pose
-    mask, image = box.render(truth)
-    labels = torch.from_numpy(mask.astype(np.int64))[None]
+    camera, truth, mask, image, labels = _box_seen(box, box_views)
+    identity = camera.camera_to_robot
     turned = quat_multiply(truth[3:], rotvec_to_quat(np.radians([0, 0, 40.0])))
     cropper = ObjectCropper(box.K, identity, {"box": identity}, 0.2, 16)
     refiner = Refiner(box_model, RefineConfig.for_profile("tiny", recrop=recrop))
@@ -302,32 +310,30 @@ class _EnsembleRegressor(torch.nn.Module):
         return torch.cat([self.position[None].expand(len(x), 3), q], 1), torch.ones(len(x))
 
 
+def _track_members(box_model, seen, position, quats, **cfg):
+    """The first estimate of a refining tracker whose Regressor has members answering ``quats``; ``seen``:
+    ``(camera, labels, image)`` of :func:`_box_seen`; ``cfg``: the tiny RefineConfig's overrides."""
+    from mfpose.config import RefineConfig
+    from mfpose.refine import Refiner
+
+    camera, labels, image = seen
+    refiner = Refiner(box_model, RefineConfig.for_profile("tiny", **cfg))
+    net = _EnsembleRegressor(position, quats)
+    return Tracker(net, lambda x: labels, ["noclass", "box"], "box", camera=camera, refiner=refiner).update(image)
+
+
 def test_members_that_agree_keep_their_turn_and_refinement_gives_the_position(box, box_views, box_model):
     from mfpose.config import RefineConfig
     from mfpose.geometry import quat_multiply, rotation_error_deg, rotvec_to_quat
     from mfpose.refine import Refiner
-    from mfpose.tracker.overlay import CameraModel
 
-    identity = np.array([0, 0, 0, 0, 0, 0, 1.0])  # camera = robot = origin: labels are camera poses
-    camera = CameraModel(box.K, box.SIZE, identity, {"box": identity})
-    truth = box_views[11].pose
-    mask, image = box.render(truth)
-    labels = torch.from_numpy(mask.astype(np.int64))[None]
+    camera, truth, mask, image, labels = _box_seen(box, box_views)
     tilted = quat_multiply(truth[3:], rotvec_to_quat(np.radians([8.0, 0, 0])))  # the outline sees a tilt
     start = np.r_[truth[:3] + [0.01, 0, 0], tilted]
 
     def track(turns, agreed_deg):
         quats = [quat_multiply(tilted, rotvec_to_quat(np.radians(t))) for t in turns]
-        refiner = Refiner(box_model, RefineConfig.for_profile("tiny", agreed_deg=agreed_deg))
-        tracker = Tracker(
-            _EnsembleRegressor(start[:3], quats),
-            lambda x: labels,
-            ["noclass", "box"],
-            "box",
-            camera=camera,
-            refiner=refiner,
-        )
-        return tracker.update(image)
+        return _track_members(box_model, (camera, labels, image), start[:3], quats, agreed_deg=agreed_deg)
 
     plain = Refiner(box_model, RefineConfig.for_profile("tiny")).refine(image, mask, box.K, start, retrieve=False)
     assert rotation_error_deg(plain.pose[3:], tilted) > 1  # refinement turns the start (by 2 deg)
@@ -353,28 +359,19 @@ def test_the_members_spread_is_the_farthest_member_from_their_mean(rng):
     assert abs(members_spread_deg([members]) - 6.0) < 1e-6
     flipped = members * torch.tensor([1.0, -1.0, 1.0])[:, None, None]  # q and -q are one rotation
     assert abs(members_spread_deg([flipped]) - 6.0) < 1e-6
-    assert members_spread_deg([members[:, :, :1].expand(3, 1, 4)]) < 1e-3  # all one: they agree
+    assert members_spread_deg([members[:1].expand(3, 1, 4)]) < 1e-3  # three of one: they agree
     assert members_spread_deg([]) == float("inf")  # a single sibling, an exported network: no vote
 
 
 def test_members_that_disagree_search_the_turn_about_the_objects_axis(box, box_views, box_model):
-    from mfpose.config import RefineConfig
     from mfpose.geometry import quat_multiply, rotation_error_deg, rotvec_to_quat
-    from mfpose.refine import Refiner
-    from mfpose.tracker.overlay import CameraModel
 
-    identity = np.array([0, 0, 0, 0, 0, 0, 1.0])  # camera = robot = origin: labels are camera poses
-    camera = CameraModel(box.K, box.SIZE, identity, {"box": identity})
-    truth = box_views[11].pose
-    mask, image = box.render(truth)
-    labels = torch.from_numpy(mask.astype(np.int64))[None]
+    camera, truth, mask, image, labels = _box_seen(box, box_views)
     turned = quat_multiply(truth[3:], rotvec_to_quat(np.radians([0, 0, 40.0])))  # 40 deg about the box's z
 
     def track(turns, **cfg):
         quats = [quat_multiply(turned, rotvec_to_quat(np.radians(t))) for t in turns]
-        refiner = Refiner(box_model, RefineConfig.for_profile("tiny", **cfg))
-        net = _EnsembleRegressor(truth[:3] + [0.005, 0, 0], quats)
-        return Tracker(net, lambda x: labels, ["noclass", "box"], "box", camera=camera, refiner=refiner).update(image)
+        return _track_members(box_model, (camera, labels, image), truth[:3] + [0.005, 0, 0], quats, **cfg)
 
     apart = [[6.0, 0, 0], [-6.0, 0, 0], [0, 6.0, 0]]  # 4-5 deg from their mean
     assert rotation_error_deg(track(apart).raw_pose[3:], truth[3:]) > 10  # the outline alone keeps the turn

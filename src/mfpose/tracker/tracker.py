@@ -45,7 +45,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from mfpose.config import RegressorConfig
-from mfpose.geometry import quat_multiply
+from mfpose.geometry import pose_compose, rotvec_to_quat
 from mfpose.io import read_json_object
 from mfpose.tracker.filters import PoseFilter, make_filter
 
@@ -427,7 +427,8 @@ class Tracker:
         regressed, iou = raw, float("nan")
         if self.refiner is not None:
             raw, iou = self._refine(image, mask_in, raw, signals, x, spread)
-            if raw is not regressed and spread <= self.refiner.cfg.agreed_deg:
+            agreed = self.refiner.cfg.agreed_deg
+            if raw is not regressed and agreed > 0 and spread <= agreed:
                 raw = np.concatenate([raw[:3], regressed[3:]])  # RefineConfig.agreed_deg: the members' turn
             t = _lap(ms, "refine", t)
         confidence = min(signals.values()) if signals else 1.0
@@ -518,9 +519,8 @@ class Tracker:
 
         best = refined
         for sign, start in ((-1, SPIN_START_BELOW), (1, SPIN_START_ABOVE)):
-            half = np.radians(sign * deg) / 2
-            turned = np.concatenate([pose[:3], quat_multiply(pose[3:], [0.0, 0.0, np.sin(half), np.cos(half)])])
-            found = self.refiner.refine(image, mask, K, self.camera.in_camera(turned, self.object_name), retrieve=False)
+            turned = self.camera.in_camera(spun(pose, sign * deg), self.object_name)
+            found = self.refiner.refine(image, mask, K, turned, retrieve=False)
             found.start = start
             best = found if score(found) > score(best) else best
         return best
@@ -705,6 +705,15 @@ class LibraryTracker:
         ms["total"] = 1000 * (time.perf_counter() - t0)
         self.last_latency_ms = ms
         return found
+
+
+def spun(pose: np.ndarray, deg: float) -> np.ndarray:
+    """``pose`` ``(7,)`` turned by ``deg`` about the object's own z axis (a mug's or pitcher's axis).
+
+    >>> bool(np.allclose(spun(np.array([1.0, 2, 3, 0, 0, 0, 1]), 90), [1, 2, 3, 0, 0, np.sqrt(0.5), np.sqrt(0.5)]))
+    True
+    """
+    return pose_compose(pose, np.r_[0.0, 0.0, 0.0, rotvec_to_quat([0.0, 0.0, np.radians(deg)])])
 
 
 @contextmanager
