@@ -1,12 +1,25 @@
 """Atomic writes and the one-sentence errors of the readers."""
 
 import os
+import signal
 import stat
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from mfpose.io import atomic_write, atomic_writes, read_json_object, write_image, write_json, write_texts
+from mfpose.io import (
+    atomic_write,
+    atomic_writes,
+    folder_lock,
+    read_json_object,
+    write_image,
+    write_json,
+    write_texts,
+)
 
 
 def test_a_failed_write_keeps_the_old_file_and_leaves_no_temporary(tmp_path):
@@ -38,6 +51,29 @@ def test_files_written_together_change_together(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["frames.csv", "rounds.json"]
     write_texts({rounds: "new rounds", frames: "new frames"})
     assert (rounds.read_text(), frames.read_text()) == ("new rounds", "new frames")
+
+
+def test_the_next_writer_removes_what_a_killed_write_left(tmp_path):
+    """A kill -9 between writing a manifest's temporary and renaming it leaves the temporary; the folder's
+    next writer (who holds its lock) removes it, and nothing else (a resumed collection must equal a clean one)."""
+    writer = (
+        "import time; from mfpose.io import atomic_write\n"
+        f"atomic_write({str(tmp_path / 'frames.csv')!r}, lambda p: (p.write_text('half'), time.sleep(60)))"
+    )
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1] / "src")}
+    proc = subprocess.Popen([sys.executable, "-c", writer], env=env)
+    deadline = time.time() + 60
+    while not list(tmp_path.glob(".frames.csv.*.tmp.csv")) and time.time() < deadline:
+        time.sleep(0.02)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert len(list(tmp_path.glob(".frames.csv.*.tmp.csv"))) == 1
+    mine = ["notes.tmp.txt", ".frames.csv.bak", "frames.tmp.csv"]  # the user's, however alike
+    for name in mine:
+        (tmp_path / name).write_text("keep")
+    (tmp_path / "images").mkdir()
+    with folder_lock(tmp_path):
+        assert sorted(p.name for p in tmp_path.iterdir()) == sorted([".mfpose.lock", "images", *mine])
 
 
 @pytest.mark.parametrize("umask", [0o022, 0o077])

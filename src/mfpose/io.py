@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import sys
 import tempfile
 from collections.abc import Callable
@@ -52,6 +53,25 @@ def atomic_writes(writes: dict[Path, Callable[[Path], None]]) -> list[Path]:
             tmp.unlink(missing_ok=True)
         raise
     return list(temps)
+
+
+# mkstemp's names in atomic_writes: "." + the file's name + "." + 8 random characters + ".tmp" + its suffix
+_TEMP_NAME = re.compile(r"\..+\.[a-z0-9_]{8}\.tmp(\.[^.]+)?")
+
+
+def remove_stale_temps(folder: str | Path) -> list[Path]:
+    """Delete the temporaries that :func:`atomic_writes` left in ``folder`` (not below it) when a kill
+    stopped it between writing and renaming; the removed paths. Only for the folder's one writer
+    (:func:`folder_lock`): another writer's temporaries are live.
+
+    >>> import tempfile; d = Path(tempfile.mkdtemp()); _ = (d / ".frames.csv.ab12cd_9.tmp.csv").write_text("")
+    >>> [p.name for p in remove_stale_temps(d)], list(d.iterdir())
+    (['.frames.csv.ab12cd_9.tmp.csv'], [])
+    """
+    stale = [p for p in Path(folder).iterdir() if _TEMP_NAME.fullmatch(p.name) and p.is_file()]
+    for path in stale:
+        path.unlink(missing_ok=True)
+    return stale
 
 
 def _umask() -> int:
@@ -292,7 +312,8 @@ def folder_lock(folder: str | Path):
     """Hold ``folder/.mfpose.lock`` while a command writes ``folder`` (created if need be).
 
     A second writer gets :class:`FolderInUse` at once, naming the holder's pid and command, instead
-    of interleaving its files with the first one's. The lock dies with its process (``kill -9`` too).
+    of interleaving its files with the first one's. The lock dies with its process (``kill -9`` too);
+    the temporaries a killed writer left are removed when the next one takes the lock.
 
     >>> import tempfile; d = Path(tempfile.mkdtemp())
     >>> with folder_lock(d):
@@ -319,6 +340,7 @@ def folder_lock(folder: str | Path):
         fh.truncate()
         fh.write(f"pid {os.getpid()}: {' '.join([Path(sys.argv[0]).name, *sys.argv[1:]])}")
         fh.flush()
+        remove_stale_temps(folder)
         yield
     finally:
         fh.truncate(0)  # a finished writer leaves an empty lock file: a folder's bytes do not depend on its pid

@@ -42,7 +42,7 @@ from mfpose.data.ground_truth import extras_csv, gt_mask_path, gt_objects_path, 
 from mfpose.data.paths import frame_output, inside
 from mfpose.data.schema import SPLITS
 from mfpose.geometry import relative_object_pose
-from mfpose.io import LOCK_NAME, json_text, write_image, write_json, write_texts
+from mfpose.io import LOCK_NAME, json_text, remove_stale_temps, write_image, write_json, write_texts
 from mfpose.robot.interface import RobotError
 
 # The nominal "presenting" orientation of the end effector: gripper pointing down (the grid rotates it
@@ -438,6 +438,8 @@ def collect(
             source=getattr(robot, "source", "robot"),
             truth=hasattr(robot, "true_object_pose"),
         )
+        if (out / ".rounds").is_dir():
+            remove_stale_temps(out / ".rounds")  # a kill while saving a round: the round is redone
         todo = [p for p in plans if not (out / ".rounds" / f"{p.key}.json").is_file()]
         if todo and simulated:
             robot.close()
