@@ -211,6 +211,7 @@ def test_refine_adds_the_model_and_refinement_stages_and_keeps_the_regressors_po
     rows = list(csv.DictReader((run / "refine" / "predictions.csv").open()))
     assert len(rows) == sum(m["splits"][s]["n"] for s in m["splits"])
     assert any(r["regressor_x"] != r["refined_x"] for r in rows)  # refinement moved poses
+    assert {r["members_deg"] for r in rows} == {""}  # one member: no vote
     assert list((run / "refine" / "overlays").glob("test2_*.jpg"))
     assert statuses(run_pipeline(tiny_collection.root, run, refined, shared=shared, show_progress=False)) == {
         s: "skipped" for s in ("label", "segment", "model", "regress", "refine", "evaluate")

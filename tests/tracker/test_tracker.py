@@ -340,6 +340,7 @@ def test_members_that_agree_keep_their_turn_and_refinement_gives_the_position(bo
     close = [[0.5, 0, 0], [-0.5, 0, 0], [0, 0.5, 0]]  # within 0.6 deg of their mean
     est = track(close, agreed_deg=3.0)
     assert rotation_error_deg(est.raw_pose[3:], est.regressor_pose[3:]) < 1e-4  # the members' turn
+    assert 0.3 < est.members_deg < 0.6  # the spread the vote read, reported with the estimate
     own = Refiner(box_model, RefineConfig.for_profile("tiny")).refine(image, mask, box.K, est.regressor_pose, False)
     assert np.allclose(est.raw_pose[:3], own.pose[:3], atol=1e-6)  # the refined position
     assert np.linalg.norm(est.raw_pose[:3] - truth[:3]) < np.linalg.norm(start[:3] - truth[:3])
@@ -347,6 +348,7 @@ def test_members_that_agree_keep_their_turn_and_refinement_gives_the_position(bo
     for turns, agreed in ((apart, 3.0), (close, 0.0)):
         est = track(turns, agreed)
         assert rotation_error_deg(est.raw_pose[3:], est.regressor_pose[3:]) > 1  # the refined turn
+    assert est.members_deg == float("inf")  # agreed_deg = 0: no vote, nothing read
 
 
 def test_the_members_spread_is_the_farthest_member_from_their_mean(rng):

@@ -109,6 +109,7 @@ def _write_predictions(path: Path, rows) -> None:
             "iou",
             "confidence",
             "lost",
+            "members_deg",
         ]
     )
     for f, split, e in rows:
@@ -122,6 +123,7 @@ def _write_predictions(path: Path, rows) -> None:
         w.writerow(
             [f.frame_id, split, f.object, *(f"{v:.6f}" for v in (*t, *g, *r)), *(f"{v:.4f}" for v in errors)]
             + [f"{e.refined_iou:.4f}", f"{e.confidence:.4f}", int(e.lost)]
+            + [f"{e.members_deg:.4f}" if np.isfinite(e.members_deg) else ""]
         )
     write_text(path, buf.getvalue())
 

@@ -67,7 +67,9 @@ class TrackerError(ValueError):
 class PoseEstimate:
     """One frame's result. ``pose`` ``(7,)`` is filtered, ``raw_pose`` before the filter (the refined pose with
     refinement), ``regressor_pose`` the Regressor's own; ``refined_iou`` the refinement's score (nan without);
-    ``latency_ms`` maps each stage (and ``total``) to milliseconds; ``mask`` ``(H, W)`` bool when segmented."""
+    ``latency_ms`` maps each stage (and ``total``) to milliseconds; ``mask`` ``(H, W)`` bool when segmented;
+    ``members_deg`` the farthest orientation member from the members' mean (:func:`members_spread_deg`), inf
+    where the refiner holds no vote (``agreed_deg``, ``spin_deg``) or the Regressor has no members."""
 
     pose: np.ndarray
     confidence: float
@@ -79,6 +81,7 @@ class PoseEstimate:
     regressor_pose: np.ndarray | None = None
     refined_iou: float = float("nan")
     object: str | None = None  # the library's name of the object (LibraryTracker); None for one object
+    members_deg: float = float("inf")
 
 
 class PoseNet(nn.Module):
@@ -441,7 +444,7 @@ class Tracker:
             pose = self.filter(raw, dt)
         t = _lap(ms, "filter", t)
         ms["total"] = 1000 * (t - t0)
-        return PoseEstimate(pose, confidence, lost, ms, raw, mask, signals, regressed, iou)
+        return PoseEstimate(pose, confidence, lost, ms, raw, mask, signals, regressed, iou, members_deg=spread)
 
     def _refine(
         self,
