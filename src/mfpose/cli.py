@@ -859,6 +859,8 @@ def _print_pose_metrics(metrics: dict, title: str = "Pose errors (baseline: pred
         "cm median",
         "deg mean",
         "deg median",
+        "depth cm",
+        "across cm",
         "5cm/5°",
         "10cm/10°",
         "baseline cm",
@@ -874,6 +876,9 @@ def _print_pose_metrics(metrics: dict, title: str = "Pose errors (baseline: pred
             f"{m['position_cm_median']:.2f}",
             f"{m['orientation_deg_mean']:.2f}",
             f"{m['orientation_deg_median']:.2f}",
+            # along the line of sight (signed: + too far) and across it; none where the camera is unknown
+            f"{m['depth_cm_mean']:.2f} ({m['depth_cm_signed_mean']:+.2f})" if "depth_cm_mean" in m else "-",
+            f"{m['lateral_cm_mean']:.2f}" if "lateral_cm_mean" in m else "-",
             f"{m['acc_5cm_5deg']:.2f}",
             f"{m['acc_10cm_10deg']:.2f}",
             f"{b.get('position_cm_mean', float('nan')):.2f}",

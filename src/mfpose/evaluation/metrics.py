@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mfpose.geometry import position_error_cm, quat_average, rotation_error_deg
+from mfpose.geometry import position_error_cm, quat_average, quat_rotate, rotation_error_deg
 from mfpose.io import read_json_object
 
 SPLIT_TABLES = ("splits", "regressor_splits", "mean_pose_baseline")  # metrics.json: {split: {metric: number}}
@@ -50,6 +50,35 @@ def pose_error_summary(pred: np.ndarray, true: np.ndarray) -> dict[str, float | 
         "orientation_deg_median": float(np.median(rot)),
         "acc_5cm_5deg": float(np.mean((pos <= 5) & (rot <= 5))),
         "acc_10cm_10deg": float(np.mean((pos <= 10) & (rot <= 10))),
+    }
+
+
+def depth_error_summary(pred: np.ndarray, true: np.ndarray, to_camera: np.ndarray) -> dict[str, float]:
+    """The position error split along the camera's line of sight to the true position (depth: what one
+    view measures worst) and across it: ``pred``, ``true`` ``(N, 7)`` label poses, ``to_camera`` ``(N, 7)``
+    the pose ``A`` of each frame with ``A ∘ label`` the object in the camera (``inverse(camera_to_robot) ∘ O``).
+    ``depth_cm_signed_mean`` > 0: too far.
+
+    >>> eye = np.array([[0, 0, 0, 0, 0, 0, 1.0]])
+    >>> s = depth_error_summary(np.array([[0.03, 0, 1.04, 0, 0, 0, 1]]), np.array([[0, 0, 1.0, 0, 0, 0, 1]]), eye)
+    >>> round(s["depth_cm_signed_mean"], 6), round(s["lateral_cm_mean"], 6)
+    (4.0, 3.0)
+    """
+    pred, true, to_camera = (np.asarray(a, float) for a in (pred, true, to_camera))
+    if not pred.shape == true.shape == to_camera.shape or pred.ndim != 2 or pred.shape[1] != 7:
+        shapes = f"{pred.shape}, {true.shape}, {to_camera.shape}"
+        raise ValueError(f"pred, true and to_camera must all be (N, 7), got {shapes}")
+    if len(true) == 0:
+        return {}
+    error = quat_rotate(to_camera[:, 3:], pred[:, :3] - true[:, :3])  # a difference: A's translation cancels
+    at = quat_rotate(to_camera[:, 3:], true[:, :3]) + to_camera[:, :3]
+    ray = at / np.linalg.norm(at, axis=1, keepdims=True)
+    along = np.einsum("ij,ij->i", error, ray)
+    lateral = np.linalg.norm(error - along[:, None] * ray, axis=1)
+    return {
+        "depth_cm_mean": float(100 * np.abs(along).mean()),
+        "depth_cm_signed_mean": float(100 * along.mean()),
+        "lateral_cm_mean": float(100 * lateral.mean()),
     }
 
 

@@ -20,7 +20,7 @@ import numpy as np
 from mfpose.config import RefineConfig
 from mfpose.data.dataset import NOCLASS, Dataset, read_image_checked
 from mfpose.data.schema import POSE_COLUMNS
-from mfpose.evaluation.evaluate import split_metrics
+from mfpose.evaluation.evaluate import label_to_camera, split_metrics
 from mfpose.geometry import position_error_cm, rotation_error_deg
 from mfpose.io import write_image, write_json, write_text
 from mfpose.training import StageProgress
@@ -69,8 +69,9 @@ def evaluate_tracker(
             true = np.stack([f.pose for f, _ in objects])
             refined = np.stack([e.raw_pose for _, e in objects])
             regressed = np.stack([e.regressor_pose for _, e in objects])
-            metrics["splits"][split] = split_metrics(refined, true)
-            metrics["tracker_regressor_splits"][split] = split_metrics(regressed, true)
+            to_camera = label_to_camera(ds, [f for f, _ in objects])
+            metrics["splits"][split] = split_metrics(refined, true, to_camera)
+            metrics["tracker_regressor_splits"][split] = split_metrics(regressed, true, to_camera)
             absent = [e for f, e in results if f.object == NOCLASS]
             metrics["lost"][split] = {
                 "object_frames": float(np.mean([e.lost for _, e in objects])),

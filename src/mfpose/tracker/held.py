@@ -144,7 +144,7 @@ def evaluate_held(ds, predictions: Path | str, prefix: str = "refined", inlier_d
     :class:`~mfpose.data.dataset.Dataset`); a :class:`~mfpose.data.schema.DatasetError` names a dataset without them."""
     from mfpose.data.importers.bop_results import read_predictions
     from mfpose.data.schema import DatasetError
-    from mfpose.evaluation.evaluate import split_metrics
+    from mfpose.evaluation.evaluate import label_to_camera, split_metrics
 
     check_kinematics(ds)
     poses, splits = read_predictions(predictions, prefix)
@@ -166,7 +166,9 @@ def evaluate_held(ds, predictions: Path | str, prefix: str = "refined", inlier_d
             ee = np.stack([f.ee_pose for f in group])
             held.append(held_poses(poses_of, ee, origin, [f.round for f in group], used, inlier_deg))
         if held:
-            out[split] = split_metrics(np.concatenate(held), np.stack([f.pose for f in chosen]))
+            out[split] = split_metrics(
+                np.concatenate(held), np.stack([f.pose for f in chosen]), label_to_camera(ds, chosen)
+            )
     return out
 
 
