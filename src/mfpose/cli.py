@@ -859,8 +859,6 @@ def _print_pose_metrics(metrics: dict, title: str = "Pose errors (baseline: pred
         "cm median",
         "deg mean",
         "deg median",
-        "depth cm",
-        "across cm",
         "5cm/5°",
         "10cm/10°",
         "baseline cm",
@@ -876,15 +874,26 @@ def _print_pose_metrics(metrics: dict, title: str = "Pose errors (baseline: pred
             f"{m['position_cm_median']:.2f}",
             f"{m['orientation_deg_mean']:.2f}",
             f"{m['orientation_deg_median']:.2f}",
-            # along the line of sight (signed: + too far) and across it; none where the camera is unknown
-            f"{m['depth_cm_mean']:.2f} ({m['depth_cm_signed_mean']:+.2f})" if "depth_cm_mean" in m else "-",
-            f"{m['lateral_cm_mean']:.2f}" if "lateral_cm_mean" in m else "-",
             f"{m['acc_5cm_5deg']:.2f}",
             f"{m['acc_10cm_10deg']:.2f}",
             f"{b.get('position_cm_mean', float('nan')):.2f}",
             f"{b.get('orientation_deg_mean', float('nan')):.2f}",
         )
     console.print(t)
+    along = {split: m for split, m in metrics["splits"].items() if "depth_cm_mean" in m}
+    if along:  # where the camera is known: one view measures depth worst
+        t = Table(
+            "split",
+            "depth cm",
+            "signed (+: too far)",
+            "across cm",
+            title="The position error along the line of sight and across it",
+        )
+        for split, m in along.items():
+            t.add_row(
+                split, f"{m['depth_cm_mean']:.2f}", f"{m['depth_cm_signed_mean']:+.2f}", f"{m['lateral_cm_mean']:.2f}"
+            )
+        console.print(t)
 
 
 @app.command("evaluate")

@@ -40,13 +40,19 @@ def test_train_evaluate_and_metrics_json(tiny_collection, tmp_path):
             "acc_5cm_5deg",
             "acc_10cm_10deg",
             "roll_deg_mean",
+            "depth_cm_mean",  # the simulator's camera is known: the error along the line of sight and across it
+            "lateral_cm_mean",
         } <= set(s)
+        assert (
+            s["depth_cm_mean"] <= s["position_cm_mean"] + 1e-9 and s["lateral_cm_mean"] <= s["position_cm_mean"] + 1e-9
+        )
         assert m["mean_pose_baseline"][split]["n"] == s["n"]
     assert {"labeler_iou", "cam_iou", "segmenter_iou"} <= set(m)
     n = sum(s["n"] for s in m["splits"].values())
     assert len((run / "predictions.csv").read_text().splitlines()) == n + 1
     assert (run / "plots" / "error_histograms.png").is_file()
-    assert runner.invoke(app, ["evaluate", str(run)]).exit_code == 0
+    r = runner.invoke(app, ["evaluate", str(run)], terminal_width=200)
+    assert r.exit_code == 0 and "along the line of sight" in r.output
 
 
 def test_resume_gives_the_same_model_as_an_uninterrupted_run(tiny_collection, tmp_path):
