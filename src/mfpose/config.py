@@ -821,7 +821,8 @@ class RefineConfig(_Settings):
     # the tracker: where the members disagree (one over spin_spread_deg from their mean), the turn is in doubt and
     # the start turned by -spin_deg and +spin_deg about the object's z axis (up, as it stood at its origin pose)
     # is refined too, the best scoring kept (0: off; without members, never). The seed-0 pitcher's new grasp
-    # hides its handle and leaves its turn about the axis open (test2 16.31 -> 14.5 deg, offline)
+    # hides its handle and leaves its turn about the axis open (test2 16.31 -> 13.18 deg); on the mug the score
+    # picks wrong turns and it costs every split (test2 35.12 -> 36.93), so no shipped config turns it on
     spin_deg: NonNegative = 0.0
     spin_spread_deg: NonNegative = 8.0
     lost_iou: Fraction = 0.4
