@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from mfpose.data.contact_sheet import label_in_camera
-from mfpose.evaluation.evaluate import label_to_camera, split_metrics
+from mfpose.data.contact_sheet import label_in_camera, labels_to_camera
+from mfpose.evaluation.evaluate import split_metrics
 from mfpose.evaluation.metrics import depth_error_summary
 from mfpose.geometry import pose_compose, random_quaternions
 
@@ -49,7 +49,7 @@ def test_split_metrics_add_the_depth_split_where_the_camera_is_known(tiny_collec
     frames = [f for f in ds.frames if f.object != "noclass" and f.pose is not None][:6]
     true = np.stack([f.pose for f in frames])
     pred = true + [0.01, 0, 0, 0, 0, 0, 0]
-    to_camera = label_to_camera(ds, frames)
+    to_camera = labels_to_camera(ds, frames)
     for a, f in zip(to_camera, frames):  # the label taken into the camera, as the contact sheets draw it
         assert np.allclose(pose_compose(a, f.pose)[:3], label_in_camera(ds, f)[:3], atol=1e-9)
     m = split_metrics(pred, true, to_camera)

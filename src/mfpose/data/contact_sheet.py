@@ -13,15 +13,31 @@ from mfpose.io import write_image
 AXIS_COLORS = ((230, 40, 40), (40, 200, 40), (50, 90, 255))  # x red, y green, z blue
 
 
+def origin_in_camera(ds: Dataset, obj: str) -> np.ndarray | None:
+    """The pose ``(7,)`` ``inverse(camera_to_robot) ∘ O`` of ``obj``'s origin in the OpenCV camera frame, which
+    takes its labels into the camera; ``None`` when the dataset lacks the camera's pose or the origin pose."""
+    O, cam = ds.origin_pose(obj), ds.camera_to_robot
+    return None if O is None or cam is None else pose_compose(pose_inverse(cam), O)
+
+
+def labels_to_camera(ds: Dataset, frames: list[Frame]) -> np.ndarray | None:
+    """``(N, 7)``: per frame its object's :func:`origin_in_camera`, which takes the frame's label into the camera;
+    None when the dataset lacks the camera or an origin pose."""
+    origins = {obj: origin_in_camera(ds, obj) for obj in {f.object for f in frames}}
+    if any(o is None for o in origins.values()):
+        return None
+    return np.stack([origins[f.object] for f in frames]) if frames else np.zeros((0, 7))
+
+
 def label_in_camera(ds: Dataset, frame: Frame) -> np.ndarray | None:
     """The object's pose ``(7,)`` in the OpenCV camera frame: ``inverse(camera_to_robot) ∘ O ∘ label``.
 
     ``None`` when the frame has no label or the dataset lacks the camera model or the origin pose.
     """
-    O, cam = ds.origin_pose(frame.object), ds.camera_to_robot
-    if frame.pose is None or O is None or cam is None or ds.K is None:
+    origin = origin_in_camera(ds, frame.object)
+    if frame.pose is None or origin is None or ds.K is None:
         return None
-    return pose_compose(pose_compose(pose_inverse(cam), O), frame.pose)
+    return pose_compose(origin, frame.pose)
 
 
 def draw_axes(

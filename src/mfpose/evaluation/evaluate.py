@@ -8,7 +8,6 @@ from pathlib import Path
 import numpy as np
 
 from mfpose.evaluation.metrics import depth_error_summary, pose_error_summary
-from mfpose.geometry import pose_compose, pose_inverse
 from mfpose.io import read_json_object, write_json
 
 METRIC_DEFAULTS = {"splits": {}, "mean_pose_baseline": {}, "labeler_iou": None, "cam_iou": None, "segmenter_iou": None}
@@ -42,18 +41,7 @@ def axis_errors_deg(pred_q: np.ndarray, true_q: np.ndarray) -> dict[str, float]:
 
 def split_metrics(pred: np.ndarray, true: np.ndarray, to_camera: np.ndarray | None = None) -> dict:
     """The errors of poses ``pred`` against ``true`` (both ``(N, 7)``): summary and per-axis rotation; with
-    ``to_camera`` (:func:`label_to_camera`) also the position error along and across the line of sight."""
+    ``to_camera`` (:func:`~mfpose.data.contact_sheet.labels_to_camera`) also the position error along and
+    across the line of sight."""
     depth = {} if to_camera is None else depth_error_summary(pred, true, to_camera)
     return {**pose_error_summary(pred, true), **axis_errors_deg(pred[:, 3:], true[:, 3:]), **depth}
-
-
-def label_to_camera(ds, frames) -> np.ndarray | None:
-    """``(N, 7)``: per frame the pose ``inverse(camera_to_robot) ∘ O`` that takes its label into the camera
-    (``ds`` a :class:`~mfpose.data.dataset.Dataset`); None when the dataset lacks the camera or an origin pose."""
-    cam = ds.camera_to_robot
-    origins = [ds.origin_pose(f.object) for f in frames]
-    if cam is None or any(o is None for o in origins):
-        return None
-    if not frames:
-        return np.zeros((0, 7))
-    return np.stack([pose_compose(pose_inverse(np.asarray(cam, float)), np.asarray(o, float)) for o in origins])

@@ -10,10 +10,11 @@ from pathlib import Path
 
 import numpy as np
 
+from mfpose.data.contact_sheet import labels_to_camera
 from mfpose.data.dataset import Dataset
 from mfpose.data.images import load_float_images
 from mfpose.data.schema import POSE_COLUMNS
-from mfpose.evaluation.evaluate import label_to_camera, merge_metrics, split_metrics
+from mfpose.evaluation.evaluate import merge_metrics, split_metrics
 from mfpose.evaluation.metrics import mean_pose
 from mfpose.geometry import position_error_cm, rotation_error_deg
 from mfpose.io import atomic_write, write_text
@@ -35,7 +36,7 @@ def evaluate_regressor(run: Path, data: Path | None = None) -> dict:
         images = load_float_images(image_paths(ds, frames, cfg), ds.image_size, input_size(ds, cfg))
         pred = predict_poses(model, norm, images, cropper, [f.object for f in frames])
         preds[split] = (pred, true)
-        results[split] = split_metrics(pred, true, label_to_camera(ds, frames))
+        results[split] = split_metrics(pred, true, labels_to_camera(ds, frames))
         baseline[split] = split_metrics(np.broadcast_to(train_mean, true.shape).copy(), true)
         pos, rot = position_error_cm(pred[:, :3], true[:, :3]), rotation_error_deg(pred[:, 3:], true[:, 3:])
         rows += [(f, split, p, t, pc, rd) for f, p, t, pc, rd in zip(frames, pred, true, pos, rot)]

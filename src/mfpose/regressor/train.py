@@ -284,16 +284,15 @@ def view_changes(ds: Dataset, frames: list, size: tuple[int, int], cfg: Regresso
     dataset's camera model, so a dataset without one is refused."""
     if not (cfg.rotate_deg or cfg.pan_tilt_deg or cfg.zoom):
         return None
-    from mfpose.geometry import pose_compose, pose_inverse
+    from mfpose.data.contact_sheet import labels_to_camera
 
-    origins = {f.object: ds.origin_pose(f.object) for f in frames}
-    if ds.K is None or ds.camera_to_robot is None or any(o is None for o in origins.values()):
+    to_camera = labels_to_camera(ds, frames)
+    if ds.K is None or to_camera is None:
         raise RegressorError(
             f"{ds.root}: --rotate-deg, --pan-tilt-deg and --zoom need the dataset's camera model (K, "
             "camera_to_robot, origin poses) to move the labels with the images"
         )
-    to_cam = {o: pose_compose(pose_inverse(ds.camera_to_robot), origin) for o, origin in origins.items()}
-    label_to_camera = torch.tensor(np.stack([to_cam[f.object] for f in frames]), dtype=torch.float32)
+    label_to_camera = torch.tensor(to_camera, dtype=torch.float32)
     fill = 0.5 if cfg.input == "raw" else 0.0
     return cfg.rotate_deg, cfg.pan_tilt_deg, cfg.zoom, label_to_camera, input_K(ds, size), fill
 

@@ -18,9 +18,10 @@ from pathlib import Path
 import numpy as np
 
 from mfpose.config import RefineConfig
+from mfpose.data.contact_sheet import labels_to_camera
 from mfpose.data.dataset import NOCLASS, Dataset, read_image_checked
 from mfpose.data.schema import POSE_COLUMNS
-from mfpose.evaluation.evaluate import label_to_camera, split_metrics
+from mfpose.evaluation.evaluate import split_metrics
 from mfpose.geometry import position_error_cm, rotation_error_deg
 from mfpose.io import write_image, write_json, write_text
 from mfpose.training import StageProgress
@@ -69,7 +70,7 @@ def evaluate_tracker(
             true = np.stack([f.pose for f, _ in objects])
             refined = np.stack([e.raw_pose for _, e in objects])
             regressed = np.stack([e.regressor_pose for _, e in objects])
-            to_camera = label_to_camera(ds, [f for f, _ in objects])
+            to_camera = labels_to_camera(ds, [f for f, _ in objects])
             metrics["splits"][split] = split_metrics(refined, true, to_camera)
             metrics["tracker_regressor_splits"][split] = split_metrics(regressed, true, to_camera)
             absent = [e for f, e in results if f.object == NOCLASS]

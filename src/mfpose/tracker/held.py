@@ -142,9 +142,10 @@ def evaluate_held(ds, predictions: Path | str, prefix: str = "refined", inlier_d
     ``predictions.csv``'s ``<prefix>_*`` poses (:func:`held_poses`: each frame from the frames of its round up to
     it, in the dataset's order, lost frames not measuring) with the gripper poses of ``ds`` (a
     :class:`~mfpose.data.dataset.Dataset`); a :class:`~mfpose.data.schema.DatasetError` names a dataset without them."""
+    from mfpose.data.contact_sheet import labels_to_camera
     from mfpose.data.importers.bop_results import read_predictions
     from mfpose.data.schema import DatasetError
-    from mfpose.evaluation.evaluate import label_to_camera, split_metrics
+    from mfpose.evaluation.evaluate import split_metrics
 
     check_kinematics(ds)
     poses, splits = read_predictions(predictions, prefix)
@@ -167,7 +168,7 @@ def evaluate_held(ds, predictions: Path | str, prefix: str = "refined", inlier_d
             held.append(held_poses(poses_of, ee, origin, [f.round for f in group], used, inlier_deg))
         if held:
             out[split] = split_metrics(
-                np.concatenate(held), np.stack([f.pose for f in chosen]), label_to_camera(ds, chosen)
+                np.concatenate(held), np.stack([f.pose for f in chosen]), labels_to_camera(ds, chosen)
             )
     return out
 

@@ -313,3 +313,16 @@ def test_robot_masks_hold_the_gripper_and_leave_the_frames_alone(tmp_path):
         ys, xs = np.nonzero(robot)
         near.append(len(xs) > 0 and np.hypot(xs - u, ys - v).min() < 6)  # 7 % of the width
     assert len(near) >= 10 and np.mean(near) > 0.9
+
+
+def test_a_resumed_collection_removes_a_killed_rounds_temporary(tiny_collection, tmp_path):
+    import shutil
+
+    out = tmp_path / "tiny"
+    shutil.copytree(tiny_collection.root, out)
+    rounds = sorted(p.name for p in (out / ".rounds").iterdir())
+    stale = out / ".rounds" / ".mug-r1.json.ab12cd_9.tmp.json"  # killed while saving a round
+    stale.write_text('{"frames": [')
+    cfg = CollectConfig(objects=["mug", "remote"], image_size=(48, 85), grid="6x2", seed=0)
+    collect_sim(cfg, out, workers=1, show_progress=False)
+    assert sorted(p.name for p in (out / ".rounds").iterdir()) == rounds
