@@ -826,6 +826,10 @@ class RefineConfig(_Settings):
     spin_deg: NonNegative = 0.0
     spin_spread_deg: NonNegative = 8.0
     lost_iou: Fraction = 0.4
+    # the tracker, given the gripper's pose E with a frame and the robot's hand (a dataset's hand/): the pixels
+    # where the hand is nearer than the object's far side are left out of the outline and the score, so that a
+    # mask cut by the fingers does not push the pose away (issue 13, "the hand in front")
+    hand: bool = True
 
     KIND = "refine"
 

@@ -174,3 +174,19 @@ def test_the_hand_holds_the_object_at_one_place_per_grasp(tiny_collection, copy)
     info = dict(ds.info, source="bop")
     imported = Dataset(root=ds.root, info=info, frames=ds.frames, rounds=ds.rounds)
     assert not imported.has_kinematics and imported.hand_in_object(ds.frames[0]) is None
+
+
+def test_the_robots_hand_is_read_back_and_a_broken_file_is_named(tiny_collection, copy):
+    from mfpose.data.dataset import write_hand_points
+
+    ds = Dataset.load(tiny_collection.root)
+    hand = ds.hand_points("mug")
+    assert hand.shape == (8000, 3) and np.ptp(hand, 0).max() < 0.3  # the Panda's hand and fingers, about 20 cm
+    write_hand_points(copy, "mug", hand[:10])
+    assert np.allclose(Dataset.load(copy).hand_points("mug"), hand[:10])
+    info = dict(ds.info, source="bop")  # an import: its gripper poses are the labels, no hand holds anything
+    assert Dataset(root=ds.root, info=info, frames=ds.frames, rounds=ds.rounds).hand_points("mug") is None
+    (copy / "hand" / "mug.ply").write_bytes(b"ply\nformat nonsense\n")
+    with pytest.raises(DatasetError, match=r"mug\.ply: not a readable PLY point cloud"):
+        Dataset.load(copy).hand_points("mug")
+    assert [p for p in validate_dataset(copy) if "mug.ply" in p]

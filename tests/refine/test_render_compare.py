@@ -117,3 +117,35 @@ def test_bilinear_sampling_is_exact_on_pixel_centres_and_linear_images_and_clamp
     np.testing.assert_allclose(bilinear(ramp, u, v), 2 * (u - 0.5) + 3 * (v - 0.5), atol=0.01)
     np.testing.assert_allclose(bilinear(a, u, v)[:, 1], bilinear(a[..., 1], u, v))  # channels alike
     np.testing.assert_allclose(bilinear(ramp, np.array([-5.0]), np.array([-5.0])), [0.0])  # the corner pixel's
+
+
+def _hand_over_the_top(box, mask, depth=0.3):
+    """A depth map ``(H, W)`` of a plate ``depth`` m from the camera over the image's rows above 45 % of the mask's
+    height (the robot's hand in front of what it holds), and the mask with those rows cut away."""
+    ys, _ = np.nonzero(mask)
+    top = int(ys.min() + 0.45 * (ys.max() - ys.min()))
+    occluder = np.full(mask.shape, np.inf, np.float32)
+    occluder[:top] = depth
+    cut = mask.copy()
+    cut[:top] = False
+    return occluder, cut
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_known_occluder_in_front_is_left_out_and_the_pose_holds(box, box_model, seed):
+    rng = np.random.default_rng(seed)
+    truth = look_at(0.4 * np.array([0.6, 0.5, 0.62]))
+    mask, image = box.render(truth)
+    occluder, cut = _hand_over_the_top(box, mask)
+    assert 0.3 < 1 - cut.sum() / mask.sum() < 0.6  # the plate hides a third to a half of the box
+    delta = rotvec_to_quat(np.radians(8) * _unit(rng))
+    start = np.concatenate([truth[:3] + rng.normal(0, 0.006, 3), pose_compose(np.r_[0, 0, 0, delta], truth)[3:]])
+    cfg = RefineConfig(prior_deg=30)
+    whole = refine_pose(box_model, image, mask, box.K, start, cfg)
+    seen = refine_pose(box_model, image, cut, box.K, start, cfg, occluder=occluder)
+    blind = refine_pose(box_model, image, cut, box.K, start, cfg)  # the cut edge taken for the box's
+    assert rotation_error_deg(seen.pose[3:], truth[3:]) < 3 and np.linalg.norm(seen.pose[:3] - whole.pose[:3]) < 0.01
+    assert seen.iou > whole.iou - 0.03  # counted where the plate is not, it explains the cut mask as well
+    assert rotation_error_deg(blind.pose[3:], truth[3:]) > 10 or blind.pose[2] - truth[2] > 0.02
+    behind = refine_pose(box_model, image, cut, box.K, start, cfg, occluder=np.where(occluder < 1, 2.0, occluder))
+    assert np.allclose(behind.pose, blind.pose)  # a plate 2 m away, behind the box, hides nothing

@@ -381,3 +381,36 @@ def test_members_that_disagree_search_the_turn_about_the_objects_axis(box, box_v
     assert rotation_error_deg(found.raw_pose[3:], truth[3:]) < 3  # the start turned back by 40 deg settles there
     close = [[0.5, 0, 0], [-0.5, 0, 0], [0, 0.5, 0]]  # agreeing members: no search
     assert rotation_error_deg(track(close, spin_deg=40.0, spin_spread_deg=3.0).raw_pose[3:], truth[3:]) > 10
+
+
+def test_the_robots_hand_in_front_of_the_object_is_left_out_of_refinement(box, box_views, box_model):
+    from mfpose.config import RefineConfig
+    from mfpose.geometry import rotation_error_deg
+    from mfpose.refine import Refiner
+
+    camera, truth, mask, image, _ = _box_seen(box, box_views)
+    ys, _ = np.nonzero(mask)
+    top = int(ys.min() + 0.45 * (ys.max() - ys.min()))
+    v, u = np.mgrid[:top, : box.SIZE[1]] + 0.5
+    ee = np.array([0.0, 0, 0.3, 0, 0, 0, 1])  # the gripper 0.3 m in front of the camera, the box behind it
+    hand = 0.3 * np.stack([u.ravel(), v.ravel(), np.ones(u.size)], 1) @ np.linalg.inv(box.K).T - ee[:3]  # E's frame
+    camera.hands["box"] = hand  # a plate over the rows above 45 % of the box's height
+    cut = mask.copy()
+    cut[:top] = False
+    labels = torch.from_numpy(cut.astype(np.int64))[None]
+
+    def track(ee_pose, **cfg):
+        refiner = Refiner(box_model, RefineConfig.for_profile("tiny", prior_deg=30, **cfg))
+        net = _CropRegressor(truth, truth, None)
+        return Tracker(net, lambda x: labels, ["noclass", "box"], "box", camera=camera, refiner=refiner).update(
+            image, ee_pose=ee_pose
+        )
+
+    def errors(est):
+        return np.linalg.norm(est.raw_pose[:3] - truth[:3]), rotation_error_deg(est.raw_pose[3:], truth[3:])
+
+    held = track(ee)
+    assert errors(held)[0] < 0.01 and errors(held)[1] < 3
+    for blind in (track(None), track(ee, hand=False)):  # no gripper pose, or told to ignore the hand
+        assert errors(blind)[0] > 0.02 or errors(blind)[1] > 10
+        assert blind.refined_iou < held.refined_iou - 0.1  # the cut edge is not explained

@@ -7,6 +7,8 @@ A dataset is a folder::
     frames.csv     one row per image (columns FRAME_COLUMNS): raw end-effector pose E (ee_*) and the
                    relative object pose label (x..qw, empty for noclass frames)
     images/        the images, paths relative to the dataset folder
+    hand/          optional, per object: OBJECT.ply, points on the robot's hand in E's frame as it held
+                   that object (a robot's own shape, known to it: what hides part of the object it holds)
     truth.csv      simulated data only: the simulator's true relative object pose   (evaluation only)
     gt_masks/      simulated data only: PNG masks, object = 255, same path and stem  (evaluation only)
 
@@ -41,10 +43,11 @@ from mfpose.data.schema import (  # noqa: F401  (re-exported: the format's names
     parse_pose,
 )
 from mfpose.geometry import pose_compose, pose_inverse
-from mfpose.io import read_json_object, write_json, write_text
+from mfpose.io import atomic_write, read_json_object, write_json, write_text
 
 # dataset sources whose frames' gripper poses stand in for the labels (no robot held the object)
 NO_KINEMATICS = ("bop", "folder")
+HAND_DIR = "hand"
 
 
 @dataclass
@@ -199,6 +202,15 @@ class Dataset:
         if not self.has_kinematics or frame.pose is None or O is None:
             return None
         return pose_compose(pose_inverse(pose_compose(O, frame.pose)), frame.ee_pose)[:3]
+
+    def hand_points(self, obj: str) -> np.ndarray | None:
+        """Points ``(N, 3)`` (m) on the robot's hand in the gripper's frame E as it held ``obj``
+        (``hand/OBJECT.ply``); ``None`` where the dataset has none or no robot's kinematics. A file that is not
+        a point cloud is a :class:`DatasetError` naming it."""
+        path = self.root / HAND_DIR / f"{obj}.ply"
+        if not self.has_kinematics or not path.is_file():
+            return None
+        return read_hand_points(path)
 
     def image_path(self, frame: Frame) -> Path:
         """The frame's image file, inside the dataset folder (else a :class:`DatasetError` naming the row)."""
@@ -386,6 +398,28 @@ def _parse_frames(path: Path, reader: csv.DictReader, classes: Sequence[str]) ->
             )
         )
     return frames, problems
+
+
+def read_hand_points(path: Path) -> np.ndarray:
+    """The ``(N, 3)`` points of a PLY point cloud or mesh (its vertices); a :class:`DatasetError` names a file
+    that is not one."""
+    import trimesh
+
+    try:
+        points = np.asarray(trimesh.load(path, file_type="ply", process=False).vertices, np.float64)
+    except Exception as e:  # noqa: BLE001  (trimesh's PLY parser raises many kinds)
+        raise DatasetError(f"{path}: not a readable PLY point cloud of the robot's hand ({type(e).__name__})") from None
+    if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0 or not np.isfinite(points).all():
+        raise DatasetError(f"{path}: the robot's hand holds no finite 3-D points")
+    return points
+
+
+def write_hand_points(root: Path, obj: str, points: np.ndarray) -> Path:
+    """Write ``root/hand/OBJECT.ply`` (:meth:`Dataset.hand_points`), atomically."""
+    import trimesh
+
+    data = trimesh.PointCloud(np.asarray(points, np.float64)).export(file_type="ply")
+    return atomic_write(root / HAND_DIR / f"{obj}.ply", lambda p: p.write_bytes(data))
 
 
 def read_image_checked(path: Path, size: tuple[int, int] | None = None) -> np.ndarray:

@@ -4,7 +4,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mfpose.data.dataset import Dataset, read_frames, read_image_checked, read_info, read_rounds
+from mfpose.data.dataset import (
+    HAND_DIR,
+    Dataset,
+    read_frames,
+    read_hand_points,
+    read_image_checked,
+    read_info,
+    read_rounds,
+)
 from mfpose.data.ground_truth import validate_ground_truth
 from mfpose.data.schema import NEW_ENVIRONMENT_SPLITS, TRAINING_SPLITS, DatasetError
 
@@ -15,7 +23,8 @@ def validate_dataset(root: str | Path, check_images: bool = True) -> list[str]:
     Checks the three manifests, each row (numbers, NaN, unit quaternions, classes, splits, duplicate
     ids, paths that stay inside the folder), each round's frame count against ``rounds.json`` (a
     ``frames.csv`` cut short), every image (present, decodable, of the declared size), split leaks
-    between rounds and environments, and the simulator's ``truth.csv`` and ``gt_masks/`` where present.
+    between rounds and environments, the robot's hand (``hand/``) and the simulator's ``truth.csv`` and
+    ``gt_masks/`` where present.
     """
     root = Path(root)
     if not root.is_dir():
@@ -89,5 +98,12 @@ def validate_dataset(root: str | Path, check_images: bool = True) -> list[str]:
             except DatasetError as e:
                 problems.append(f"{e} (frame_id {f.frame_id!r})" if f.frame_id not in str(e) else str(e))
 
+    for path in sorted((root / HAND_DIR).glob("*.ply")):
+        if path.stem not in info["classes"]:
+            problems.append(f"{path}: the robot's hand as it held {path.stem!r}, which is not one of the classes")
+        try:
+            read_hand_points(path)
+        except DatasetError as e:
+            problems.append(str(e))
     problems += validate_ground_truth(root, frames, size, check_images)
     return problems

@@ -118,13 +118,20 @@ class Refiner:
         return starts
 
     def refine(
-        self, image: np.ndarray | None, mask: np.ndarray, K: np.ndarray, pose: np.ndarray, retrieve: bool = True
+        self,
+        image: np.ndarray | None,
+        mask: np.ndarray,
+        K: np.ndarray,
+        pose: np.ndarray,
+        retrieve: bool = True,
+        occluder: np.ndarray | None = None,
     ) -> Refined:
         """The best of the refined starts: ``pose``'s own (``start`` 0) unless a retrieved one scores
-        (:func:`score`) more than ``cfg.retrieval_margin`` higher."""
+        (:func:`score`) more than ``cfg.retrieval_margin`` higher; ``occluder``: the depth map of what is known
+        to hide the object (:meth:`PoseRefiner.refine`)."""
         best, bar = None, -np.inf
         for i, start in enumerate(self.starts(image, mask, pose, retrieve, K)):
-            r = self.pose_refiner.refine(image, mask, K, start)
+            r = self.pose_refiner.refine(image, mask, K, start, occluder)
             r.start = i
             if score(r) > bar:
                 best, bar = r, score(r) + (self.cfg.retrieval_margin if i == 0 else 0.0)

@@ -8,7 +8,10 @@ silhouette's own there, so the rendered outline is pulled onto the mask's from b
 prior on the change from the start (``prior_cm``, ``prior_deg``) holds what the outline leaves open.
 With ``colour_weight`` > 0 the sample points a z-buffer finds visible add the difference between their
 colour and the image's. Residuals are Huber-weighted; the step is damped (Levenberg-Marquardt) and
-clipped.
+clipped. Where something known stands in front of the object (``occluder``: the robot's hand, rendered
+at its pose from its kinematics) the mask says nothing: the outline and colour residuals that land there are
+left out, the mask's outline is taken as if the object went on under it, and the IoU is counted
+outside it.
 
 The update is ``R <- exp(w) R``, ``t <- t + d`` with ``xi = (d, w)`` in the camera frame: a rotation
 about the object's origin, so that translation and rotation stay apart. Conventions: poses ``(7,)``
@@ -146,8 +149,10 @@ def _silhouette(ui: np.ndarray, vi: np.ndarray, size: int) -> np.ndarray:
     return pixel_silhouette(ui, vi, (size, size))
 
 
-def _iou(sil: np.ndarray, mask: np.ndarray) -> float:
+def _iou(sil: np.ndarray, mask: np.ndarray, hidden: np.ndarray | None = None) -> float:
     s = sil.astype(bool)
+    if hidden is not None:
+        s, mask = s & ~hidden, mask & ~hidden
     union = (s | mask).sum()
     return float((s & mask).sum() / union) if union else 0.0
 
@@ -163,9 +168,19 @@ class PoseRefiner:
     def __init__(self, model: ObjectModel, cfg: RefineConfig | None = None, seed: int = 0):
         self.cfg = cfg or RefineConfig()
         self.surface = Surface.of(model, self.cfg.vertices, self.cfg.points, seed)
+        self.reach = float(np.linalg.norm(self.surface.vertices, axis=1).max())  # the object's far side from its origin
 
-    def refine(self, image: np.ndarray | None, mask: np.ndarray, K: np.ndarray, pose: np.ndarray) -> Refined:
-        """``pose`` moved so that the model's outline matches ``mask`` (and its colours ``image``)."""
+    def refine(
+        self,
+        image: np.ndarray | None,
+        mask: np.ndarray,
+        K: np.ndarray,
+        pose: np.ndarray,
+        occluder: np.ndarray | None = None,
+    ) -> Refined:
+        """``pose`` moved so that the model's outline matches ``mask`` (and its colours ``image``). ``occluder``
+        ``(H, W)``: the depth (m, inf where nothing) of something known in front of the object, such as the
+        robot's hand; where it is nearer than the object's far side at ``pose`` the mask cannot show the object."""
         cfg = self.cfg
         R, t = quat_to_matrix(np.asarray(pose[3:], np.float64)), np.asarray(pose[:3], np.float64).copy()
         R_start, t_start = R.copy(), t.copy()
@@ -176,7 +191,11 @@ class PoseRefiner:
         window = Window.around(mask, start_uv, cfg.crop)
         Kc = window.A @ K
         mask_c = window.warp(mask.astype(np.uint8) * 255) > 127
-        sdf = signed_distance(mask_c)
+        hidden = None
+        if occluder is not None:
+            hidden = window.warp((occluder < t[2] + self.reach).astype(np.uint8) * 255, cv2.INTER_NEAREST) > 0
+            hidden = hidden if hidden.any() else None
+        sdf = signed_distance(mask_c if hidden is None else mask_c | hidden)
         target = np.dstack([sdf, *np.gradient(sdf, axis=(1, 0))])  # (S, S, 3): the distance, its d/du, d/dv
         image_c = None if image is None else window.warp(image)  # the image on the window, warped once
         picture = None
@@ -186,12 +205,12 @@ class PoseRefiner:
         steps = 0
         while steps < cfg.iterations:
             steps += 1
-            system = self._outline_system(R, t, Kc, target)
+            system = self._outline_system(R, t, Kc, target, hidden)
             if system is None:
                 break
             H, g, n = system
             if picture is not None:
-                Hc, gc = self._colour_system(R, t, Kc, picture, n)
+                Hc, gc = self._colour_system(R, t, Kc, picture, n, hidden)
                 H, g = H + Hc, g + gc
             # a prior pulls towards the start along what the outline leaves open (a mug's turn about its axis)
             prior = n * np.array([(100 / cfg.prior_cm) ** 2] * 3 + [1 / np.radians(cfg.prior_deg) ** 2] * 3)
@@ -204,12 +223,13 @@ class PoseRefiner:
             if np.linalg.norm(xi[3:]) < 1e-4 and np.linalg.norm(xi[:3]) < 1e-5:
                 break
         vu, vv, vin = _pixels(_project(self.surface.vertices @ R.T + t, Kc), cfg.crop)
-        iou = _iou(_silhouette(vu[vin], vv[vin], cfg.crop), mask_c)
-        error = float("nan") if image_c is None else self._colour_error(R, t, Kc, image_c)
+        iou = _iou(_silhouette(vu[vin], vv[vin], cfg.crop), mask_c, hidden)
+        error = float("nan") if image_c is None else self._colour_error(R, t, Kc, image_c, hidden)
         return Refined(np.concatenate([t, matrix_to_quat(R)]), iou, error, steps)
 
-    def _outline_system(self, R, t, Kc, target) -> tuple[np.ndarray, np.ndarray, int] | None:
-        """``(J^T W J, J^T W r, n)`` of the ``n`` outline residuals at ``(R, t)``; None without an outline."""
+    def _outline_system(self, R, t, Kc, target, hidden=None) -> tuple[np.ndarray, np.ndarray, int] | None:
+        """``(J^T W J, J^T W r, n)`` of the ``n`` outline residuals at ``(R, t)`` outside ``hidden``; None without
+        an outline."""
         size = self.cfg.crop
         V = self.surface.vertices @ R.T  # rotated, before translation: a rotation's lever arm about the origin
         uv = _project(V + t, Kc)
@@ -217,6 +237,8 @@ class PoseRefiner:
         sil = _silhouette(ui[inside], vi[inside], size)
         band = sil & ~cv2.erode(sil, np.ones((5, 5), np.uint8))
         outline = inside & (band[vi, ui] > 0)
+        if hidden is not None:
+            outline &= ~hidden[vi, ui]
         if outline.sum() < 6:
             return None
         u, v = uv[outline, 0], uv[outline, 1]
@@ -228,14 +250,14 @@ class PoseRefiner:
         w = _huber(r, OUTLINE_HUBER_PX)
         return J.T @ (w[:, None] * J), J.T @ (w * r), len(r)
 
-    def _colour_system(self, R, t, Kc, picture, n_outline: int) -> tuple[np.ndarray, np.ndarray]:
+    def _colour_system(self, R, t, Kc, picture, n_outline: int, hidden=None) -> tuple[np.ndarray, np.ndarray]:
         """``(J^T W J, J^T W r)`` of the visible sample points' colour residuals, weighted against the outline's."""
         img, iu, iv = picture
         P = self.surface.points @ R.T
         cam = P + t
         uv = _project(cam, Kc)
         ui, vi, inside = _pixels(uv, self.cfg.crop)
-        seen = self._visible(cam, R, ui, vi, inside, self.cfg.crop)
+        seen = self._visible(cam, R, ui, vi, inside, self.cfg.crop, hidden)
         if not seen.any():
             return np.zeros((6, 6)), np.zeros(6)
         u, v = uv[seen, 0], uv[seen, 1]
@@ -246,24 +268,26 @@ class PoseRefiner:
         w = _huber(r, COLOUR_HUBER) * self.cfg.colour_weight**2 * n_outline / len(r)
         return J.T @ (w[:, None] * J), J.T @ (w * r)
 
-    def _colour_error(self, R, t, Kc, image_c: np.ndarray) -> float:
+    def _colour_error(self, R, t, Kc, image_c: np.ndarray, hidden=None) -> float:
         """Mean absolute difference (0-255) between the visible sample points' colours and the image's."""
         cam = self.surface.points @ R.T + t
         uv = _project(cam, Kc)
         ui, vi, inside = _pixels(uv, self.cfg.crop)
-        seen = self._visible(cam, R, ui, vi, inside, self.cfg.crop)
+        seen = self._visible(cam, R, ui, vi, inside, self.cfg.crop, hidden)
         if not seen.any():
             return float("nan")
         sampled = bilinear(image_c.astype(np.float32), uv[seen, 0], uv[seen, 1])
         return float(np.abs(sampled - 255 * self.surface.colours[seen]).mean())
 
-    def _visible(self, cam, R, ui, vi, inside, size) -> np.ndarray:
-        """The points facing the camera and no more than VISIBLE_TOLERANCE_M behind the splatted z-buffer."""
+    def _visible(self, cam, R, ui, vi, inside, size, hidden=None) -> np.ndarray:
+        """The points facing the camera, no more than VISIBLE_TOLERANCE_M behind the splatted z-buffer and
+        outside ``hidden``."""
         zbuf = np.full((size, size), np.inf, np.float32)
         np.minimum.at(zbuf, (vi[inside], ui[inside]), cam[inside, 2].astype(np.float32))
         zbuf = cv2.erode(np.where(np.isfinite(zbuf), zbuf, 1e9).astype(np.float32), np.ones((3, 3), np.uint8))
         facing = np.einsum("ij,ij->i", self.surface.normals @ R.T, cam) < 0
-        return inside & facing & (cam[:, 2] <= zbuf[vi, ui] + VISIBLE_TOLERANCE_M)
+        seen = inside & facing & (cam[:, 2] <= zbuf[vi, ui] + VISIBLE_TOLERANCE_M)
+        return seen if hidden is None else seen & ~hidden[vi, ui]
 
 
 def refine_pose(
@@ -273,9 +297,10 @@ def refine_pose(
     K: np.ndarray,
     pose: np.ndarray,
     cfg: RefineConfig | None = None,
+    occluder: np.ndarray | None = None,
 ) -> Refined:
     """One start ``pose`` refined against ``mask`` (and ``image``) with a fresh :class:`PoseRefiner`."""
-    return PoseRefiner(model, cfg).refine(image, mask, K, pose)
+    return PoseRefiner(model, cfg).refine(image, mask, K, pose, occluder)
 
 
 def silhouette_iou(model: ObjectModel, pose: np.ndarray, K: np.ndarray, mask: np.ndarray) -> float:

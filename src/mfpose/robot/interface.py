@@ -53,7 +53,8 @@ class Robot(Protocol):
     Optional attributes the driver uses when present: ``simulated`` (no operator prompts; rounds may run
     in parallel worker processes), ``camera`` (the robot's own :class:`Camera`), ``grasp_names(object)``,
     ``origin_pose(object)``, ``true_object_pose()`` (simulation's truth, label frame), ``sweep(targets,
-    hz, speed)`` (continuous mode), ``source`` (``dataset.json``'s ``source``).
+    hz, speed)`` (continuous mode), ``source`` (``dataset.json``'s ``source``), ``hand_points(object)``
+    (points ``(N, 3)`` on the hand in E's frame as it holds the object: ``hand/OBJECT.ply``).
     """
 
     def start_round(self, plan, rng: np.random.Generator) -> None: ...

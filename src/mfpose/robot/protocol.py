@@ -37,7 +37,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from mfpose.config import CollectConfig, save_config
-from mfpose.data.dataset import NOCLASS, Dataset, Frame, Round, frames_csv, new_info
+from mfpose.data.dataset import HAND_DIR, NOCLASS, Dataset, Frame, Round, frames_csv, new_info, write_hand_points
 from mfpose.data.ground_truth import extras_csv, gt_mask_path, gt_objects_path, gt_robot_path, truth_csv
 from mfpose.data.paths import frame_output, inside
 from mfpose.data.schema import SPLITS
@@ -438,6 +438,10 @@ def collect(
             source=getattr(robot, "source", "robot"),
             truth=hasattr(robot, "true_object_pose"),
         )
+        hand = getattr(robot, "hand_points", None)
+        for obj in cfg.objects if hand is not None else ():
+            if not (out / HAND_DIR / f"{obj}.ply").is_file():
+                write_hand_points(out, obj, hand(obj))
         if (out / ".rounds").is_dir():
             remove_stale_temps(out / ".rounds")  # a kill while saving a round: the round is redone
         todo = [p for p in plans if not (out / ".rounds" / f"{p.key}.json").is_file()]

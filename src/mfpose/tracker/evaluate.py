@@ -55,7 +55,7 @@ def evaluate_tracker(
             for f in [*frames, *noclass.get(split, [])]:
                 tracker.reset()
                 image = read_image_checked(ds.image_path(f), ds.image_size)
-                est = tracker.update(image)
+                est = tracker.update(image, ee_pose=f.ee_pose if ds.has_kinematics else None)
                 refine_ms.append(est.latency_ms.get("refine", 0.0))
                 results.append((f, est))
                 if split == "test2" and f.object != NOCLASS and drawn < overlays:

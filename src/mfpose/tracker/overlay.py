@@ -5,7 +5,7 @@ the corner; saved as images in a folder or as an mp4 video."""
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -22,21 +22,35 @@ OUTLINE = (60, 255, 60)  # the refined model's outline
 
 @dataclass
 class CameraModel:
-    """``K`` (3x3) for images of ``image_size`` (H, W), ``camera_to_robot`` (7,) and each object's origin O (7,)."""
+    """``K`` (3x3) for images of ``image_size`` (H, W), ``camera_to_robot`` (7,), each object's origin O (7,)
+    and, where the robot knows it, its hand's shape as it holds each object (points ``(N, 3)`` in E's frame)."""
 
     K: np.ndarray
     image_size: tuple[int, int]
     camera_to_robot: np.ndarray
     origins: dict[str, np.ndarray]
+    hands: dict[str, np.ndarray] = field(default_factory=dict)
 
     @classmethod
     def from_dataset(cls, ds) -> CameraModel | None:
-        """The camera model in ``dataset.json``; ``None`` when it lacks ``K``, ``camera_to_robot`` or every origin."""
+        """The camera model in ``dataset.json`` (and ``hand/``); ``None`` when it lacks ``K``, ``camera_to_robot``
+        or every origin."""
         origins = {c: ds.origin_pose(c) for c in ds.classes}
         origins = {c: o for c, o in origins.items() if o is not None}
         if ds.K is None or ds.camera_to_robot is None or not origins:
             return None
-        return cls(ds.K, ds.image_size, ds.camera_to_robot, origins)
+        hands = {c: ds.hand_points(c) for c in origins}
+        return cls(ds.K, ds.image_size, ds.camera_to_robot, origins, {c: h for c, h in hands.items() if h is not None})
+
+    def hand_depth(self, ee_pose: np.ndarray, object_name: str, h: int, w: int) -> np.ndarray | None:
+        """``(h, w)`` depth map (m, inf where none) of the robot's hand holding ``object_name`` with the
+        gripper at ``ee_pose`` (E, robot frame); ``None`` where the hand's shape is not known."""
+        from mfpose.model.render import depth_map
+
+        points = self.hands.get(object_name)
+        if points is None:
+            return None
+        return depth_map(points, self.K_for(h, w), pose_compose(pose_inverse(self.camera_to_robot), ee_pose), (h, w))
 
     def in_camera(self, pose: np.ndarray, object_name: str | None = None) -> np.ndarray | None:
         """A label pose ``(7,)`` as the object's pose in the OpenCV camera frame:

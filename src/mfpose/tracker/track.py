@@ -66,7 +66,8 @@ def track(
     try:
         grasp = None
         for frame in readable_frames(source, max_frames, report, skipped, progress):
-            est = tracker.update(frame.image, dt=1.0 if last is None else float(frame.index - last))
+            dt = 1.0 if last is None else float(frame.index - last)
+            est = tracker.update(frame.image, dt=dt, ee_pose=frame.ee_pose)  # a dataset's frames know the gripper's
             last = frame.index
             if held is not None:
                 if frame.ee_pose is None:

@@ -391,8 +391,13 @@ class Tracker:
         self._was_lost = True
 
     @torch.no_grad()
-    def update(self, image: np.ndarray, dt: float = 1.0, region: np.ndarray | None = None) -> PoseEstimate:
+    def update(
+        self, image: np.ndarray, dt: float = 1.0, region: np.ndarray | None = None, ee_pose: np.ndarray | None = None
+    ) -> PoseEstimate:
         """Track one RGB uint8 image ``(H, W, 3)``; ``dt``: frames since the previous call.
+
+        ``ee_pose`` ``(7,)``: the gripper's pose E (robot frame) when the image was taken; with refinement and
+        the robot's hand in the camera model (``RefineConfig.hand``), the pixels the hand may hide are left out.
 
         ``region`` ``(H, W)`` bool: where the object is (the library's presence map); only the parts of the
         Segmenter's mask (8-connected) that touch it are kept (all, when none does), before the mask's
@@ -429,7 +434,7 @@ class Tracker:
         t = _lap(ms, "regress", t)
         regressed, iou = raw, float("nan")
         if self.refiner is not None:
-            raw, iou = self._refine(image, mask_in, raw, signals, x, spread)
+            raw, iou = self._refine(image, mask_in, raw, signals, x, spread, ee_pose)
             agreed = self.refiner.cfg.agreed_deg
             if raw is not regressed and agreed > 0 and spread <= agreed:
                 raw = np.concatenate([raw[:3], regressed[3:]])  # RefineConfig.agreed_deg: the members' turn
@@ -454,27 +459,33 @@ class Tracker:
         signals: dict,
         x: torch.Tensor,
         spread: float = float("inf"),
+        ee_pose: np.ndarray | None = None,
     ) -> tuple[np.ndarray, float]:
         """The refined label pose and its IoU; ``signals["refine"]`` its confidence (0 when nothing to refine).
         ``x``: the networks' input, for ``RefineConfig.recrop`` (:meth:`_crop_moved`); ``spread``: how far the
-        Regressor's members are apart (:func:`members_spread_deg`), for ``RefineConfig.spin_deg``."""
+        Regressor's members are apart (:func:`members_spread_deg`), for ``RefineConfig.spin_deg``; ``ee_pose``:
+        the gripper's, for ``RefineConfig.hand``."""
         h, w = image.shape[:2]
         if self.camera.in_camera(pose, self.object_name) is None:
             raise TrackerError(f"the camera model has no origin pose for {self.object_name!r}; refinement needs it")
         retrieve = self.retrieval == "always" or self._was_lost
         K = self.camera.K_for(h, w)
+        occluder = None
+        if ee_pose is not None and self.refiner.cfg.hand:
+            occluder = self.camera.hand_depth(ee_pose, self.object_name, h, w)
         recrop = self.refiner.cfg.recrop
         begin = pose
         if recrop:  # the mask's centre, at the Regressor's depth, may put the crop where training's were
             centre = self._mask_centre(mask, K, pose)
             if centre is not None and self._crop_moved(pose[:3], centre):
                 begin = np.concatenate([pose[:3], self._orientation_at(x, centre)])
-        refined = self.refiner.refine(image, mask, K, self.camera.in_camera(begin, self.object_name), retrieve=retrieve)
+        start = self.camera.in_camera(begin, self.object_name)
+        refined = self.refiner.refine(image, mask, K, start, retrieve=retrieve, occluder=occluder)
         if refined.steps and recrop:
-            refined = self._recropped(image, mask, K, begin, refined, x)
+            refined = self._recropped(image, mask, K, begin, refined, x, occluder)
         spin = self.refiner.cfg.spin_deg
         if refined.steps and spin > 0 and self.refiner.cfg.spin_spread_deg < spread < float("inf"):
-            refined = self._spun(image, mask, K, begin, refined, spin)
+            refined = self._spun(image, mask, K, begin, refined, spin, occluder)
         signals["refine"] = self.refiner.confidence(refined)
         if refined.steps == 0:  # nothing to refine against (an empty mask): the Regressor's pose stands
             return pose, refined.iou
@@ -501,7 +512,7 @@ class Tracker:
         """The orientation sibling's label quaternion ``(4,)`` on a crop of ``x`` at label ``position``."""
         return self.net.orientation_at(x, position[None])[0].detach().double().numpy()
 
-    def _recropped(self, image, mask, K, pose: np.ndarray, refined: Refined, x: torch.Tensor) -> Refined:
+    def _recropped(self, image, mask, K, pose: np.ndarray, refined: Refined, x: torch.Tensor, occluder) -> Refined:
         """After refinement (``RefineConfig.recrop``): where the refined position moves the orientation crop
         beyond the training jitter (:meth:`_crop_moved`), the sibling's answer on a crop there, at the refined
         position, is refined too, and the better scoring of the two is kept."""
@@ -511,11 +522,11 @@ class Tracker:
         if not self._crop_moved(pose[:3], position):
             return refined
         start = self.camera.in_camera(np.concatenate([position, self._orientation_at(x, position)]), self.object_name)
-        second = self.refiner.refine(image, mask, K, start, retrieve=False)
+        second = self.refiner.refine(image, mask, K, start, retrieve=False, occluder=occluder)
         second.start = RECROP_START
         return second if score(second) > score(refined) else refined
 
-    def _spun(self, image, mask, K, pose: np.ndarray, refined: Refined, deg: float) -> Refined:
+    def _spun(self, image, mask, K, pose: np.ndarray, refined: Refined, deg: float, occluder) -> Refined:
         """``RefineConfig.spin_deg``: label ``pose`` turned by -``deg`` and +``deg`` about the object's z axis, each
         refined; the best scoring of those and ``refined``."""
         from mfpose.refine.refiner import score
@@ -523,7 +534,7 @@ class Tracker:
         best = refined
         for sign, start in ((-1, SPIN_START_BELOW), (1, SPIN_START_ABOVE)):
             turned = self.camera.in_camera(spun(pose, sign * deg), self.object_name)
-            found = self.refiner.refine(image, mask, K, turned, retrieve=False)
+            found = self.refiner.refine(image, mask, K, turned, retrieve=False, occluder=occluder)
             found.start = start
             best = found if score(found) > score(best) else best
         return best

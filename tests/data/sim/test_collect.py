@@ -297,6 +297,7 @@ def test_extra_objects_stand_still_in_view_with_their_truth(tiny_collection, mul
 def test_robot_masks_hold_the_gripper_and_leave_the_frames_alone(tmp_path):
     from mfpose.data.ground_truth import load_gt_robot_mask
     from mfpose.geometry import pose_compose, pose_inverse, project_points
+    from mfpose.model.render import depth_map
 
     settings = dict(objects=["mug"], image_size=(48, 85), grid="2x1", seed=0)
     plain = collect_sim(CollectConfig(**settings), tmp_path / "plain", workers=1, show_progress=False)
@@ -313,6 +314,13 @@ def test_robot_masks_hold_the_gripper_and_leave_the_frames_alone(tmp_path):
         ys, xs = np.nonzero(robot)
         near.append(len(xs) > 0 and np.hypot(xs - u, ys - v).min() < 6)  # 7 % of the width
     assert len(near) >= 10 and np.mean(near) > 0.9
+    # the hand the collection wrote (hand/mug.ply), drawn at each frame's gripper pose, lies on the robot's pixels
+    hand, on = ds.hand_points("mug"), []
+    for f in ds.frames:
+        drawn = np.isfinite(depth_map(hand, ds.K, pose_compose(to_camera, f.ee_pose), ds.image_size, splat=1))
+        shown = load_gt_robot_mask(ds.root, f) | load_gt_mask(ds.root, f)  # the mug may hide a finger
+        on.append((drawn & shown).sum() / drawn.sum())
+    assert np.mean(on) > 0.85, np.round(on, 2)
 
 
 def test_a_resumed_collection_removes_a_killed_rounds_temporary(tiny_collection, tmp_path):

@@ -104,6 +104,11 @@ class SimRobot:
 
         return ORIGIN_POSE
 
+    def hand_points(self, obj: str) -> np.ndarray:
+        from mfpose.data.sim.scene import hand_points
+
+        return hand_points(FINGER_OPENING[obj])
+
     def start_round(self, plan, rng: np.random.Generator) -> None:
         from mfpose.data.sim.scene import World
 

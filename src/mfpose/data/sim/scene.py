@@ -16,13 +16,14 @@ import pybullet as p
 import pybullet_data
 from scipy.spatial.transform import Rotation
 
-from mfpose.geometry import pose_compose, pose_inverse, rotation_error_deg
+from mfpose.geometry import pose_compose, pose_inverse, pose_to_matrix, rotation_error_deg
 
 ASSETS = Path(__file__).parent / "assets"
 DEFAULT_BACKGROUNDS = {"wall": ASSETS / "backgrounds" / "wall", "room": ASSETS / "backgrounds" / "room"}
 EE_LINK = 11  # panda_grasptarget: between the fingertips, z along the approach direction
 ARM_JOINTS = tuple(range(7))
 FINGER_JOINTS = (9, 10)
+HAND_LINKS = (6, 7, 8, 9, 10)  # panda_link7 to the fingers: after the last revolute joint, fixed to the grasp target
 REST_POSE = (0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8)
 # IK starts, tried in order: PyBullet's IK is local, and wrist-rolled targets need a start near them.
 IK_STARTS = (
@@ -358,6 +359,42 @@ def extra_placements(names: list[str], rng: np.random.Generator) -> list[tuple[s
     return [
         (name, float(rng.uniform(*EXTRA_X)), float(y), float(rng.uniform(-180, 180))) for name, y in zip(names, slots)
     ]
+
+
+def hand_points(finger_opening: float = 0.04, n: int = 8000, seed: int = 0) -> np.ndarray:
+    """``(n, 3)`` points on the Panda's hand (:data:`HAND_LINKS`: the wrist's last link, the hand, the fingers
+    ``finger_opening`` m apart each) in the grasp-target frame (E's), spread evenly by area: what the robot
+    knows of the shape that hides part of the object it holds. A PyBullet client of its own."""
+    import trimesh
+
+    cid = p.connect(p.DIRECT)
+    try:
+        p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=cid)
+        robot = p.loadURDF("franka_panda/panda.urdf", useFixedBase=True, physicsClientId=cid)
+        for j, q in enumerate(REST_POSE):
+            p.resetJointState(robot, j, q, physicsClientId=cid)
+        for j in FINGER_JOINTS:
+            p.resetJointState(robot, j, finger_opening, physicsClientId=cid)
+        ee = p.getLinkState(robot, EE_LINK, computeForwardKinematics=True, physicsClientId=cid)
+        to_ee = pose_inverse(np.array([*ee[4], *ee[5]]))
+        meshes = []
+        for shape in p.getVisualShapeData(robot, physicsClientId=cid):
+            link = shape[1]
+            if link not in HAND_LINKS:
+                continue
+            state = p.getLinkState(robot, link, computeForwardKinematics=True, physicsClientId=cid)
+            # the visual origin is given in the URDF link frame (checked: the points' pixels cover 0.96 IoU
+            # of PyBullet's own segmentation of these links)
+            in_ee = pose_compose(
+                to_ee, pose_compose(np.array([*state[4], *state[5]]), np.array([*shape[5], *shape[6]]))
+            )
+            mesh = trimesh.load(shape[4].decode(), force="mesh", process=False)
+            mesh.apply_transform(pose_to_matrix(in_ee))
+            meshes.append(mesh)
+    finally:
+        p.disconnect(physicsClientId=cid)
+    points, _ = trimesh.sample.sample_surface(trimesh.util.concatenate(meshes), n, seed=seed)
+    return np.asarray(points, np.float64)
 
 
 class World:
