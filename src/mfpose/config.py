@@ -826,9 +826,10 @@ class RefineConfig(_Settings):
     spin_deg: NonNegative = 0.0
     spin_spread_deg: NonNegative = 8.0
     lost_iou: Fraction = 0.4
-    # the tracker, given the gripper's pose E with a frame and the robot's hand (a dataset's hand/): the pixels
-    # where the hand is nearer than the object's far side are left out of the outline and the score, so that a
-    # mask cut by the fingers does not push the pose away (issue 13, "the hand in front")
+    # the tracker, given the gripper's pose E with a frame and the robot's hand (a dataset's hand/): after the
+    # refinement against the whole mask, the position moves again with the pixels where the hand is in front of
+    # the model left out of the outline and the score, so that a mask cut by the fingers does not push the object
+    # away; the turn stays (RESULTS, issue 13, "the hand in front": mug test2 4.18 -> 3.36 cm, +2.94 -> +1.32 depth)
     hand: bool = True
 
     KIND = "refine"

@@ -132,7 +132,7 @@ def _hand_over_the_top(box, mask, depth=0.3):
 
 
 @pytest.mark.parametrize("seed", [0, 1])
-def test_a_known_occluder_in_front_is_left_out_and_the_pose_holds(box, box_model, seed):
+def test_a_known_occluder_in_front_is_left_out_of_the_position_and_the_turn_is_the_masks(box, box_model, seed):
     rng = np.random.default_rng(seed)
     truth = look_at(0.4 * np.array([0.6, 0.5, 0.62]))
     mask, image = box.render(truth)
@@ -141,11 +141,12 @@ def test_a_known_occluder_in_front_is_left_out_and_the_pose_holds(box, box_model
     delta = rotvec_to_quat(np.radians(8) * _unit(rng))
     start = np.concatenate([truth[:3] + rng.normal(0, 0.006, 3), pose_compose(np.r_[0, 0, 0, delta], truth)[3:]])
     cfg = RefineConfig(prior_deg=30)
-    whole = refine_pose(box_model, image, mask, box.K, start, cfg)
     seen = refine_pose(box_model, image, cut, box.K, start, cfg, occluder=occluder)
     blind = refine_pose(box_model, image, cut, box.K, start, cfg)  # the cut edge taken for the box's
-    assert rotation_error_deg(seen.pose[3:], truth[3:]) < 3 and np.linalg.norm(seen.pose[:3] - whole.pose[:3]) < 0.01
-    assert seen.iou > whole.iou - 0.03  # counted where the plate is not, it explains the cut mask as well
-    assert rotation_error_deg(blind.pose[3:], truth[3:]) > 10 or blind.pose[2] - truth[2] > 0.02
+    assert blind.pose[2] - truth[2] > 0.02  # the cut mask, taken whole, puts the box too far away
+    off = np.linalg.norm(seen.pose[:3] - truth[:3])
+    assert off < 0.5 * np.linalg.norm(blind.pose[:3] - truth[:3]) and abs(seen.pose[2] - truth[2]) < 0.02
+    assert rotation_error_deg(seen.pose[3:], blind.pose[3:]) < 0.01  # the turn is the whole mask's, as it was
+    assert seen.iou > blind.iou + 0.03  # counted where the plate is not, the nearer box explains the cut mask better
     behind = refine_pose(box_model, image, cut, box.K, start, cfg, occluder=np.where(occluder < 1, 2.0, occluder))
     assert np.allclose(behind.pose, blind.pose)  # a plate 2 m away, behind the box, hides nothing

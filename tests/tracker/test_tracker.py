@@ -410,7 +410,7 @@ def test_the_robots_hand_in_front_of_the_object_is_left_out_of_refinement(box, b
         return np.linalg.norm(est.raw_pose[:3] - truth[:3]), rotation_error_deg(est.raw_pose[3:], truth[3:])
 
     held = track(ee)
-    assert errors(held)[0] < 0.01 and errors(held)[1] < 3
     for blind in (track(None), track(ee, hand=False)):  # no gripper pose, or told to ignore the hand
-        assert errors(blind)[0] > 0.02 or errors(blind)[1] > 10
-        assert blind.refined_iou < held.refined_iou - 0.1  # the cut edge is not explained
+        assert errors(blind)[0] > 0.03 and errors(held)[0] < 0.01  # the cut edge taken for the box's, or not
+        assert rotation_error_deg(held.raw_pose[3:], blind.raw_pose[3:]) < 0.01  # the turn is the whole mask's
+        assert blind.refined_iou < held.refined_iou - 0.1  # counted where the hand is not, the nearer box explains more

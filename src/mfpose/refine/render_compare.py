@@ -9,9 +9,10 @@ prior on the change from the start (``prior_cm``, ``prior_deg``) holds what the 
 With ``colour_weight`` > 0 the sample points a z-buffer finds visible add the difference between their
 colour and the image's. Residuals are Huber-weighted; the step is damped (Levenberg-Marquardt) and
 clipped. Where something known stands in front of the object (``occluder``: the robot's hand, rendered
-at its pose from its kinematics) the mask says nothing: the outline and colour residuals that land there are
-left out, the mask's outline is taken as if the object went on under it, and the IoU is counted
-outside it.
+at its pose from its kinematics) the mask says nothing: after the refinement against the whole mask, the
+position alone is refined again with the outline and colour residuals that land there left out and the mask's
+outline taken as if the object went on under it; the IoU is counted outside it. The turn stays the whole
+mask's: set free, it turns the hidden part under the hand.
 
 The update is ``R <- exp(w) R``, ``t <- t + d`` with ``xi = (d, w)`` in the camera frame: a rotation
 about the object's origin, so that translation and rotation stay apart. Conventions: poses ``(7,)``
@@ -125,6 +126,12 @@ def signed_distance(mask: np.ndarray) -> np.ndarray:
     return np.where(mask, sdf + 0.5, sdf - 0.5).astype(np.float32)  # the outline lies between the pixels
 
 
+def _target(mask: np.ndarray) -> np.ndarray:
+    """``(S, S, 3)``: the signed distance to ``mask``'s outline (:func:`signed_distance`), its d/du, d/dv."""
+    sdf = signed_distance(mask)
+    return np.dstack([sdf, *np.gradient(sdf, axis=(1, 0))])
+
+
 def bilinear(a: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """``a`` (H, W[, C]) at pixel coordinates ``u``, ``v`` (N,), clamped to the border."""
     h, w = a.shape[:2]
@@ -180,7 +187,8 @@ class PoseRefiner:
     ) -> Refined:
         """``pose`` moved so that the model's outline matches ``mask`` (and its colours ``image``). ``occluder``
         ``(H, W)``: the depth (m, inf where nothing) of something known in front of the object, such as the
-        robot's hand; where it is nearer than the object's far side at ``pose`` the mask cannot show the object."""
+        robot's hand; where it is in front of the model refined against the whole mask, the mask cannot show the
+        object, and the position is refined again without it."""
         cfg = self.cfg
         R, t = quat_to_matrix(np.asarray(pose[3:], np.float64)), np.asarray(pose[:3], np.float64).copy()
         R_start, t_start = R.copy(), t.copy()
@@ -191,17 +199,30 @@ class PoseRefiner:
         window = Window.around(mask, start_uv, cfg.crop)
         Kc = window.A @ K
         mask_c = window.warp(mask.astype(np.uint8) * 255) > 127
-        hidden = None
-        if occluder is not None:
-            hidden = window.warp((occluder < t[2] + self.reach).astype(np.uint8) * 255, cv2.INTER_NEAREST) > 0
-            hidden = hidden if hidden.any() else None
-        sdf = signed_distance(mask_c if hidden is None else mask_c | hidden)
-        target = np.dstack([sdf, *np.gradient(sdf, axis=(1, 0))])  # (S, S, 3): the distance, its d/du, d/dv
         image_c = None if image is None else window.warp(image)  # the image on the window, warped once
         picture = None
         if image_c is not None and cfg.colour_weight > 0:
             img = image_c.astype(np.float32) / 255
             picture = (img, *np.gradient(img, axis=(1, 0)))  # the image and its d/du, d/dv
+        start = (R_start, t_start)
+        R, t, steps = self._settle(R, t, start, Kc, _target(mask_c), picture, None, turn=True)
+        hidden = None if occluder is None else self._hidden(window.warp(occluder, cv2.INTER_NEAREST), R, t, Kc)
+        if hidden is not None and steps:
+            # the turn stays the whole mask's: left free where the hand hides the object, it turns the hidden
+            # part under the hand (RESULTS, issue 13, "the hand in front"); the position moves from there
+            R, t, more = self._settle(R, t, start, Kc, _target(mask_c | hidden), picture, hidden, turn=False)
+            steps += more
+        vu, vv, vin = _pixels(_project(self.surface.vertices @ R.T + t, Kc), cfg.crop)
+        iou = _iou(_silhouette(vu[vin], vv[vin], cfg.crop), mask_c, hidden)
+        error = float("nan") if image_c is None else self._colour_error(R, t, Kc, image_c, hidden)
+        return Refined(np.concatenate([t, matrix_to_quat(R)]), iou, error, steps)
+
+    def _settle(self, R, t, start, Kc, target, picture, hidden, turn: bool) -> tuple[np.ndarray, np.ndarray, int]:
+        """Damped Gauss-Newton steps from ``(R, t)`` until they stop moving or ``iterations`` are spent: the
+        refined ``(R, t)`` and the steps taken; ``turn=False`` moves the position only."""
+        cfg = self.cfg
+        R_start, t_start = start
+        free = slice(0, 6) if turn else slice(0, 3)
         steps = 0
         while steps < cfg.iterations:
             steps += 1
@@ -216,16 +237,28 @@ class PoseRefiner:
             prior = n * np.array([(100 / cfg.prior_cm) ** 2] * 3 + [1 / np.radians(cfg.prior_deg) ** 2] * 3)
             H = H + np.diag(prior)
             g = g + prior * np.concatenate([t - t_start, _rotvec(R @ R_start.T)])
-            xi = -np.linalg.solve(H + 1e-3 * np.diag(np.diag(H)) + 1e-6 * np.eye(6), g)
+            H, g = H[free, free], g[free]
+            xi = np.zeros(6)
+            xi[free] = -np.linalg.solve(H + 1e-3 * np.diag(np.diag(H)) + 1e-6 * np.eye(len(g)), g)
             xi[:3] *= min(1.0, MAX_STEP_DEPTH * t[2] / max(np.linalg.norm(xi[:3]), 1e-12))
             xi[3:] *= min(1.0, MAX_STEP_RAD / max(np.linalg.norm(xi[3:]), 1e-12))
             R, t = _exp(xi[3:]) @ R, t + xi[:3]
             if np.linalg.norm(xi[3:]) < 1e-4 and np.linalg.norm(xi[:3]) < 1e-5:
                 break
-        vu, vv, vin = _pixels(_project(self.surface.vertices @ R.T + t, Kc), cfg.crop)
-        iou = _iou(_silhouette(vu[vin], vv[vin], cfg.crop), mask_c, hidden)
-        error = float("nan") if image_c is None else self._colour_error(R, t, Kc, image_c, hidden)
-        return Refined(np.concatenate([t, matrix_to_quat(R)]), iou, error, steps)
+        return R, t, steps
+
+    def _hidden(self, occluder_c: np.ndarray, R, t, Kc) -> np.ndarray | None:
+        """The window's pixels where ``occluder_c`` (S, S) is in front of the model's surface at ``(R, t)`` or,
+        off its silhouette, nearer than its far side (it may hide a part the start has not put there); None
+        where there are none."""
+        size = self.cfg.crop
+        cam = self.surface.vertices @ R.T + t
+        ui, vi, inside = _pixels(_project(cam, Kc), size)
+        front = np.full((size, size), 1e9, np.float32)
+        np.minimum.at(front, (vi[inside], ui[inside]), cam[inside, 2].astype(np.float32))
+        front = cv2.erode(front, np.ones((5, 5), np.uint8))  # the splatted vertices' holes filled
+        hidden = np.where(front < 1e9, occluder_c < front, occluder_c < t[2] + self.reach)
+        return hidden if hidden.any() else None
 
     def _outline_system(self, R, t, Kc, target, hidden=None) -> tuple[np.ndarray, np.ndarray, int] | None:
         """``(J^T W J, J^T W r, n)`` of the ``n`` outline residuals at ``(R, t)`` outside ``hidden``; None without
