@@ -438,12 +438,13 @@ def collect(
             source=getattr(robot, "source", "robot"),
             truth=hasattr(robot, "true_object_pose"),
         )
+        for folder in (out / ".rounds", out / HAND_DIR):
+            if folder.is_dir():
+                remove_stale_temps(folder)  # a kill while saving a round or a hand: it is written again
         hand = getattr(robot, "hand_points", None)
         for obj in cfg.objects if hand is not None else ():
             if not (out / HAND_DIR / f"{obj}.ply").is_file():
                 write_hand_points(out, obj, hand(obj))
-        if (out / ".rounds").is_dir():
-            remove_stale_temps(out / ".rounds")  # a kill while saving a round: the round is redone
         todo = [p for p in plans if not (out / ".rounds" / f"{p.key}.json").is_file()]
         if todo and simulated:
             robot.close()

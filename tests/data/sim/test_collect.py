@@ -323,7 +323,7 @@ def test_robot_masks_hold_the_gripper_and_leave_the_frames_alone(tmp_path):
     assert np.mean(on) > 0.85, np.round(on, 2)
 
 
-def test_a_resumed_collection_removes_a_killed_rounds_temporary(tiny_collection, tmp_path):
+def test_a_resumed_collection_removes_a_killed_rounds_and_hands_temporaries(tiny_collection, tmp_path):
     import shutil
 
     out = tmp_path / "tiny"
@@ -331,6 +331,8 @@ def test_a_resumed_collection_removes_a_killed_rounds_temporary(tiny_collection,
     rounds = sorted(p.name for p in (out / ".rounds").iterdir())
     stale = out / ".rounds" / ".mug-r1.json.ab12cd_9.tmp.json"  # killed while saving a round
     stale.write_text('{"frames": [')
+    (out / "hand" / "remote.ply").rename(out / "hand" / ".remote.ply.ab12cd_9.tmp.ply")  # or a hand
     cfg = CollectConfig(objects=["mug", "remote"], image_size=(48, 85), grid="6x2", seed=0)
     collect_sim(cfg, out, workers=1, show_progress=False)
     assert sorted(p.name for p in (out / ".rounds").iterdir()) == rounds
+    assert sorted(p.name for p in (out / "hand").iterdir()) == ["mug.ply", "remote.ply"]
