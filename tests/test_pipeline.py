@@ -95,6 +95,20 @@ def test_a_changed_stage_reruns_it_and_the_stages_after_it(tiny_collection, firs
     assert statuses(r) == {"label": "skipped", "segment": "ran", "regress": "ran", "evaluate": "ran"}
 
 
+def test_a_stage_whose_outputs_were_moved_away_reruns_and_so_do_the_stages_after_it(
+    tiny_collection, first_run, tmp_path
+):
+    run, _ = first_run
+    copy = tmp_path / "copy"
+    shutil.copytree(run, copy)
+    (copy / "metrics.json").write_text(json.dumps({"splits": {}}))  # what the evaluate stage would write again
+    shutil.rmtree(copy / "regressor")  # moved away, as the error for outputs without a record says
+    (copy / "stages" / "regress.json").unlink()
+    r = run_pipeline(tiny_collection.root, copy, tiny(), show_progress=False)
+    assert statuses(r) == {"label": "skipped", "segment": "skipped", "regress": "ran", "evaluate": "ran"}
+    assert json.loads((copy / "metrics.json").read_text())["splits"].keys() >= {"test", "test2"}
+
+
 def test_config_file_and_flags(tiny_collection, tmp_path):
     toml = tmp_path / "exp.toml"
     toml.write_text(

@@ -23,7 +23,8 @@ experiments reuse (one per SOL object, one for MOL)::
 
 ``SHARED`` is ``RUN/shared`` unless given. A stage's stamp hashes its resolved config, the stamps of
 the stages it reads and the dataset's manifests: a stage is skipped when its stamp is unchanged and
-it finished; changing a stage's settings re-runs it and the stages after it, nothing before. A stage
+it finished and no stage it reads ran; changing a stage's settings re-runs it and the stages after it,
+nothing before (as does a stage's outputs moved away with its record). A stage
 interrupted part-way keeps its stamp marked unfinished and the next run resumes it (the trainers go
 on from their checkpoints); a stage whose stamp changed starts over in emptied folders. Shared stages
 run under a lock file, so that concurrent experiments (shards of a grid) never train one twice.
@@ -522,14 +523,15 @@ def _clear(stage: Stage) -> None:
         write_json(metrics, {k: v for k, v in m.items() if k not in stage.metrics})
 
 
-def run_stage(stage: Stage, stamp: str) -> tuple[str, float]:
-    """Run, resume or skip one stage; returns ``(ran | resumed | skipped, seconds)``."""
+def run_stage(stage: Stage, stamp: str, rerun: bool = False) -> tuple[str, float]:
+    """Run, resume or skip one stage; returns ``(ran | resumed | skipped, seconds)``. ``rerun``: a stage it reads
+    ran again with the same stamp (its outputs had been moved away), so its own outputs may be out of date."""
     record_path = _record_path(stage)
     with file_lock(record_path.with_suffix(".lock")):  # grid shards share the Labeler / Segmenter stages: wait
         record = read_json_object(record_path, PipelineError) if record_path.is_file() else None
-        if record and record.get("stamp") == stamp and record.get("done"):
+        if record and record.get("stamp") == stamp and record.get("done") and not rerun:
             return "skipped", 0.0
-        resumed = bool(record and record.get("stamp") == stamp)
+        resumed = bool(record and record.get("stamp") == stamp and not record.get("done") and not rerun)
         if record is None:  # outputs without a record were not made by a pipeline: never clear them
             found = _outputs(stage)
             if found:
@@ -583,12 +585,14 @@ def _run_pipeline(
         run / "config.json",
         {"pipeline": cfg.to_json(), "data": str(data.resolve()), "shared": str(shared.resolve()), "resolved": resolved},
     )
-    data_stamp, stamps, report = dataset_stamp(data), {}, []
+    data_stamp, stamps, report, ran = dataset_stamp(data), {}, [], set()
     for st in stages:
         stamps[st.name] = stamp = stage_stamp(st, [stamps[i] for i in st.inputs], data_stamp)
         if log:
             log(f"{st.name}: {st.folder}")
-        status, seconds = run_stage(st, stamp)
+        status, seconds = run_stage(st, stamp, rerun=bool(ran & set(st.inputs)))
+        if status != "skipped":
+            ran.add(st.name)
         report.append(
             {
                 "name": st.name,
