@@ -37,6 +37,7 @@ MIN_MASK_PIXELS = 20  # a smaller mask cannot pin down a pose: the frame is left
 OUTLINE_HUBER_PX = 2.0
 COLOUR_HUBER = 0.1
 VISIBLE_TOLERANCE_M = 0.004
+EMPTY_DEPTH = 1e9  # a z-buffer's pixel that no point reached
 MAX_STEP_RAD = 0.15
 MAX_STEP_DEPTH = 0.05  # of the object's distance, per step
 
@@ -124,6 +125,14 @@ def signed_distance(mask: np.ndarray) -> np.ndarray:
     m = mask.astype(np.uint8)
     sdf = cv2.distanceTransform(1 - m, cv2.DIST_L2, 5) - cv2.distanceTransform(m, cv2.DIST_L2, 5)
     return np.where(mask, sdf + 0.5, sdf - 0.5).astype(np.float32)  # the outline lies between the pixels
+
+
+def _zbuffer(cam: np.ndarray, ui, vi, inside, size: int, splat: int) -> np.ndarray:
+    """``(S, S)`` float32: the nearest depth of the points ``cam`` (N, 3) at their pixels ``ui``, ``vi``, each
+    covering ``splat`` x ``splat`` pixels (erosion of depth = the nearest neighbour); ``EMPTY_DEPTH`` where none."""
+    zbuf = np.full((size, size), EMPTY_DEPTH, np.float32)
+    np.minimum.at(zbuf, (vi[inside], ui[inside]), cam[inside, 2].astype(np.float32))
+    return cv2.erode(zbuf, np.ones((splat, splat), np.uint8))
 
 
 def _target(mask: np.ndarray) -> np.ndarray:
@@ -254,10 +263,8 @@ class PoseRefiner:
         size = self.cfg.crop
         cam = self.surface.vertices @ R.T + t
         ui, vi, inside = _pixels(_project(cam, Kc), size)
-        front = np.full((size, size), 1e9, np.float32)
-        np.minimum.at(front, (vi[inside], ui[inside]), cam[inside, 2].astype(np.float32))
-        front = cv2.erode(front, np.ones((5, 5), np.uint8))  # the splatted vertices' holes filled
-        hidden = np.where(front < 1e9, occluder_c < front, occluder_c < t[2] + self.reach)
+        front = _zbuffer(cam, ui, vi, inside, size, 5)  # the splatted vertices' holes filled
+        hidden = np.where(front < EMPTY_DEPTH, occluder_c < front, occluder_c < t[2] + self.reach)
         return hidden if hidden.any() else None
 
     def _outline_system(self, R, t, Kc, target, hidden=None) -> tuple[np.ndarray, np.ndarray, int] | None:
@@ -315,9 +322,7 @@ class PoseRefiner:
     def _visible(self, cam, R, ui, vi, inside, size, hidden=None) -> np.ndarray:
         """The points facing the camera, no more than VISIBLE_TOLERANCE_M behind the splatted z-buffer and
         outside ``hidden``."""
-        zbuf = np.full((size, size), np.inf, np.float32)
-        np.minimum.at(zbuf, (vi[inside], ui[inside]), cam[inside, 2].astype(np.float32))
-        zbuf = cv2.erode(np.where(np.isfinite(zbuf), zbuf, 1e9).astype(np.float32), np.ones((3, 3), np.uint8))
+        zbuf = _zbuffer(cam, ui, vi, inside, size, 3)
         facing = np.einsum("ij,ij->i", self.surface.normals @ R.T, cam) < 0
         seen = inside & facing & (cam[:, 2] <= zbuf[vi, ui] + VISIBLE_TOLERANCE_M)
         return seen if hidden is None else seen & ~hidden[vi, ui]
