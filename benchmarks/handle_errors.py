@@ -6,11 +6,14 @@ in front of the body the handle shows inside the silhouette only (shading, edges
 Each frame is put in one of the three from its true pose, with the simulator's mesh (evaluation only):
 the mesh's points beyond the body's cylinder are the handle; it is ``outline`` when it adds at least
 ``--outline`` of the body's area to the silhouette, else ``front`` when at least ``--front`` of its points
-are seen (a z-buffer), else ``behind``. Then each variant's error, and its split into the axis' tilt
-and the spin about it (``axis_errors.py``), per class::
+are seen (a z-buffer), else ``behind``. Then each variant's error, its split into the axis' tilt and the
+spin about it (``axis_errors.py``), and the position error with its signed part along the line of sight
+(> 0: too far), per class. FRAMES is ``refine_ablation.py --frames``' CSV or a refine stage's
+``RUN/refine/predictions.csv`` (two variants: ``regressor`` and ``refined``)::
 
     python benchmarks/refine_ablation.py data/v64 runs/g64 --only "regressor;outline" --frames frames.csv
     python benchmarks/handle_errors.py data/v64 frames.csv
+    python benchmarks/handle_errors.py data/sim0 runs/s0m3/refine/predictions.csv
 """
 
 from __future__ import annotations
@@ -22,13 +25,34 @@ from pathlib import Path
 import numpy as np
 from axis_errors import swing_twist_deg
 
-from mfpose.data.contact_sheet import label_in_camera
+from mfpose.data.contact_sheet import label_in_camera, origin_in_camera
 from mfpose.data.dataset import Dataset
+from mfpose.evaluation.metrics import depth_error_summary
 from mfpose.geometry import quat_inverse, quat_multiply
 from mfpose.model.evaluate import reference
 from mfpose.model.render import depth_map
 
 CLASSES = ("outline", "front", "behind")
+POSE = ("x", "y", "z", "qx", "qy", "qz", "qw")
+
+
+def variant_rows(rows: list[dict]) -> list[dict]:
+    """``refine_ablation.py --frames`` rows as they are; a refine stage's ``predictions.csv`` rows (its object
+    frames) as two rows each, variants ``regressor`` and ``refined``, in the same columns."""
+    if not rows or "variant" in rows[0]:
+        return rows
+    return [
+        {
+            "variant": v,
+            "split": r["split"],
+            "frame_id": r["frame_id"],
+            "deg": r[f"{v}_deg"],
+            **{k: r[f"{v}_{k}"] for k in POSE},
+        }
+        for v in ("regressor", "refined")
+        for r in rows
+        if r["true_x"]
+    ]
 
 
 def handle_split(points: np.ndarray) -> np.ndarray:
@@ -64,27 +88,31 @@ def main() -> None:
     points, _ = reference(ds, "mug").surface(20_000)
     handle = handle_split(points)
     by_id = {f.frame_id: f for f in ds.frames}
-    rows = list(csv.DictReader(open(args.frames)))
+    rows = variant_rows(list(csv.DictReader(open(args.frames))))
     classes = {}
     for fid in {r["frame_id"] for r in rows}:
         classes[fid] = classify(
             points, handle, K, label_in_camera(ds, by_id[fid]), ds.image_size, args.outline, args.front
         )
-    cells = {}  # (variant, split, class) -> [(deg, tilt, spin)]
+    to_camera = origin_in_camera(ds, "mug")
+    cells = {}  # (variant, split, class) -> [(deg, tilt, spin, cm, depth cm signed)]
     for r in rows:
         f = by_id[r["frame_id"]]
-        q = np.array([[float(r[k]) for k in ("qx", "qy", "qz", "qw")]])
-        tilt, spin = swing_twist_deg(quat_multiply(quat_inverse(f.pose[None, 3:]), q))
+        pose = np.array([[float(r[k]) for k in POSE]])
+        tilt, spin = swing_twist_deg(quat_multiply(quat_inverse(f.pose[None, 3:]), pose[:, 3:]))
+        depth = depth_error_summary(pose, f.pose[None], to_camera[None])["depth_cm_signed_mean"]
+        cm = 100 * np.linalg.norm(pose[0, :3] - f.pose[:3])
         for c in (classes[r["frame_id"]], "all"):
-            cells.setdefault((r["variant"], r["split"], c), []).append((float(r["deg"]), tilt[0], spin[0]))
-    print("| variant | split | class | frames | deg mean (median) | tilt | spin | > 60° |")
-    print("|---|---|---|---|---|---|---|---|")
+            cells.setdefault((r["variant"], r["split"], c), []).append((float(r["deg"]), tilt[0], spin[0], cm, depth))
+    print("| variant | split | class | frames | deg mean (median) | tilt | spin | > 60° | cm | along the ray, signed |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     ranks = [list(dict.fromkeys(r[k] for r in rows)) for k in ("variant", "split")] + [[*CLASSES, "all"]]
     for (variant, split, c), v in sorted(cells.items(), key=lambda kv: [o.index(x) for o, x in zip(ranks, kv[0])]):
         a = np.array(v)
         print(
             f"| {variant} | {split} | {c} | {len(a)} | {a[:, 0].mean():.2f} ({np.median(a[:, 0]):.2f}) | "
-            f"{a[:, 1].mean():.2f} | {a[:, 2].mean():.2f} | {(a[:, 0] > 60).sum()} |"
+            f"{a[:, 1].mean():.2f} | {a[:, 2].mean():.2f} | {(a[:, 0] > 60).sum()} | {a[:, 3].mean():.2f} | "
+            f"{a[:, 4].mean():+.2f} |"
         )
 
 
