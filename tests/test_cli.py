@@ -195,3 +195,35 @@ def test_track_resizes_frames_of_another_size_or_refuses_them(tiny_run, tiny_col
     assert r.exit_code == 1 and "96x170 but this run was trained on 48x85" in r.output, r.output
     r = runner.invoke(app, line)
     assert r.exit_code == 0 and "resizing them to 48x85" in r.output and "2 frames tracked" in r.output, r.output
+
+
+def test_the_demo_refines_the_segmented_run_and_prints_it_held_too(tiny_collection, tmp_path, monkeypatch):
+    """``mfpose demo`` end to end on the tiny collection (its own takes minutes): Baseline, Segmented, Segmented +
+    refined and the refined poses held in the gripper, each in the headline; the held errors kept in the run."""
+    import json
+    import shutil
+
+    from mfpose.data.dataset import Dataset
+
+    def copy_tiny(cfg, out, **kwargs):
+        shutil.copytree(tiny_collection.root, out)
+        return Dataset.load(out)
+
+    monkeypatch.setattr("mfpose.robot.collect_sim", copy_tiny)
+    out = tmp_path / "demo"
+    result = runner.invoke(app, ["demo", "--out", str(out), "--profile", "tiny"])
+    assert result.exit_code == 0, result.output
+    headline = result.output.split("Mean errors next to the mean-pose baseline")[1]
+    rows = {line.split("│")[1].strip(): line for line in headline.splitlines() if line.count("│") == 6}
+    names = [n for n in rows if n and not n.startswith("experiment")]
+    assert [n.split(" (")[0] for n in names] == [
+        "Baseline",
+        "Segmented",
+        "Segmented + refined",
+        "Segmented + refined, held in the gripper",
+        "mean-pose baseline",
+    ]
+    metrics = json.loads((out / "runs" / "sol-mug-segmented-mse+quatdif" / "metrics.json").read_text())
+    assert {"test", "test2"} <= set(metrics["held"]["splits"]) and metrics["held"]["poses"] == "refined"
+    held_test = f"{metrics['held']['splits']['test']['position_cm_mean']:.2f}"
+    assert held_test in rows[names[3]] and (out / "report.html").is_file()

@@ -438,10 +438,12 @@ def demo(
     object_name: str = typer.Option("mug", "--object", help="The object to learn (SOL): mug, pitcher or remote."),
     loss: Loss = typer.Option("mse+quatdif", help="The Regressor's loss."),
 ) -> None:
-    """Collect a small simulated dataset, run the pipeline as Baseline and Segmented, write the report."""
+    """Collect a small simulated dataset, run the pipeline as Baseline and Segmented (refined with the object model
+    it builds), write the report; print the errors, and the Segmented run's as the object held in the gripper."""
     from mfpose.data.contact_sheet import write_contact_sheet
     from mfpose.data.sim import CollectionError
     from mfpose.data.validate import validate_dataset
+    from mfpose.evaluation.evaluate import merge_metrics
     from mfpose.evaluation.report import write_report
     from mfpose.experiments import Experiment, run_experiments
     from mfpose.pipeline import stage_errors
@@ -462,12 +464,16 @@ def demo(
         grid = [Experiment("sol", object_name, inp, loss) for inp in ("baseline", "segmented")]
         try:
             summary = run_experiments(
-                data, out, grid, PipelineConfig(profile=profile, seed=seed), grid="demo", log=_log
+                data, out, grid, PipelineConfig(profile=profile, seed=seed, refine=True), grid="demo", log=_log
             )
+            segmented = out / grid[1].run
+            held = {}
+            if (segmented / "stages" / "evaluate.json").is_file():
+                held = merge_metrics(segmented, {"held": _held_metrics(ds, segmented, True)})["held"]["splits"]
             report = write_report(out)
         except stage_errors() as e:
             fail(str(e))
-    _print_headline(summary)
+    _print_headline(summary, held)
     console.print(f"report: {report['html']} (and {report['markdown']})")
 
 
@@ -475,9 +481,10 @@ def _log(line: str) -> None:
     console.print(line, highlight=False)
 
 
-def _print_headline(summary: dict) -> None:
-    """Test and test2 errors of each finished experiment, and of the mean-pose baseline."""
-    from mfpose.evaluation.tables import name
+def _print_headline(summary: dict, held: dict | None = None) -> None:
+    """Test and test2 errors of each finished experiment (its refined poses too, where it refined), of the ``held``
+    poses (per split, :func:`~mfpose.tracker.held.evaluate_held`) and of the mean-pose baseline."""
+    from mfpose.evaluation.tables import name, with_refined
 
     splits = ("test", "test2")
     t = Table(
@@ -485,7 +492,7 @@ def _print_headline(summary: dict) -> None:
         *(f"{s} {u}" for s in splits for u in ("cm", "deg")),
         title="Mean errors next to the mean-pose baseline (predict the training mean pose)",
     )
-    done = [r for r in summary["experiments"] if r["status"] == "done"]
+    done = with_refined(summary["experiments"])
 
     def cells(d: dict) -> list[str]:
         return [
@@ -494,6 +501,8 @@ def _print_headline(summary: dict) -> None:
 
     for r in done:
         t.add_row(f"{name(r['input'])} ({name(r['setting'])} {r['object']}, {name(r['loss'])})", *cells(r["splits"]))
+    if held:
+        t.add_row("Segmented + refined, held in the gripper (--held)", *cells(held))
     for obj in dict.fromkeys(r["object"] for r in done):
         t.add_row(
             f"mean-pose baseline ({obj})", *cells(next(r for r in done if r["object"] == obj)["mean_pose_baseline"])
