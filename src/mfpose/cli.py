@@ -1998,7 +1998,7 @@ def track_cmd(
                     f"{name!r} in its dataset.json"
                 )
             check_kinematics(src.dataset)
-            holding = HeldObject(origin)
+            holding = HeldObject(origin, camera=camera.camera_to_robot)
         frames = Frames(camera=camera_frame, robot=robot_frame, object=name or "object")
         outputs = _track_outputs(
             lambda: Published(frames, camera, name),

@@ -11,6 +11,8 @@ from mfpose.cli import app
 from mfpose.data.dataset import Dataset
 from mfpose.data.schema import DatasetError
 from mfpose.geometry import (
+    pose_compose,
+    pose_inverse,
     position_error_cm,
     quat_average,
     quat_multiply,
@@ -95,6 +97,35 @@ def test_frames_turned_wrong_at_the_right_place_do_not_move_the_held_positions(r
         robust_grasp(labels[:, :3], ee, ORIGIN)
 
 
+def test_a_depth_bias_along_each_line_of_sight_is_triangulated_away(rng):
+    """Every frame puts the object 3 cm too far along its line of sight (a silhouette read too small) and 3 mm off
+    across it: the median grasp keeps the bias, the grasp triangulated with the camera's place does not, and with
+    every frame exact both are exact."""
+    camera = np.array([1.3, 0.1, 0.6, 0, 0, 0, 1.0])
+    ee = _gripper_poses(rng, 60)
+    true = np.stack([label_from_grasp(e, GRASP, ORIGIN) for e in ee])
+    seen = []
+    for label in true:
+        at = pose_compose(ORIGIN, label)  # the object in the robot's frame
+        ray = (at[:3] - camera[:3]) / np.linalg.norm(at[:3] - camera[:3])
+        across = rng.normal(0, 0.003, 3)
+        at[:3] += 0.03 * ray + across - (across @ ray) * ray
+        seen.append(pose_compose(pose_inverse(ORIGIN), at))
+    seen = np.stack(seen)
+    for labels, median_off in ((true, (0, 1e-4)), (seen, (2.0, 4.0))):
+        median = robust_grasp(labels, ee, ORIGIN)
+        triangulated = robust_grasp(labels, ee, ORIGIN, camera=camera)
+        assert median_off[0] <= position_error_cm(median[:3], GRASP[:3]) <= median_off[1]
+        assert position_error_cm(triangulated[:3], GRASP[:3]) < 0.3
+        assert np.allclose(median[3:], triangulated[3:])  # the turn is the same either way
+    held = HeldObject(ORIGIN, camera=camera)
+    for label, e in zip(seen, ee):
+        held.add(label, e)
+    assert position_error_cm(held.grasp[:3], GRASP[:3]) < 0.3
+    with pytest.raises(ValueError, match="must be poses"):
+        HeldObject(ORIGIN, camera=camera[:3])
+
+
 def test_held_poses_are_causal_per_round_and_skip_lost_frames(rng):
     ee = _gripper_poses(rng, 12)
     labels = np.stack([_turned(label_from_grasp(e, GRASP, ORIGIN), rng, 3) for e in ee])
@@ -175,6 +206,7 @@ def test_cli_track_held_equals_the_offline_held_poses_of_its_own_raw_track(tiny_
         tiny_collection.origin_pose("mug"),
         [(f.object, f.round) for f in frames],
         np.array([r["lost"] == "0" for r in raw]),
+        camera=tiny_collection.camera_to_robot,
     )
     got = np.array([[float(r[c]) for c in cols] for r in held])
     assert position_error_cm(got[:, :3], expected[:, :3]).max() < 1e-3

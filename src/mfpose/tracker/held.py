@@ -5,8 +5,11 @@ pose is ``L = O^-1 E D^-1 O`` (``E`` the gripper's pose in the robot's frame, ``
 ``D`` the round's grasp record; the labels the collection computes, tested against the simulator's truth), so
 each frame's estimated label pose ``L_i`` measures that one transform, ``G_i = E_i^-1 O L_i O^-1``.
 :func:`robust_grasp` takes the geodesic medoid of their rotations, then the chordal mean of those within
-``inlier_deg`` of it, and the median of the positions that put the object, so turned, where each frame saw it:
-frames whose pose is off by a wrong turn of the object (a mug's handle it cannot see) do not move it. A frame's
+``inlier_deg`` of it, and the position that puts the object, so turned, where the frames saw it: frames whose pose
+is off by a wrong turn of the object (a mug's handle it cannot see) do not move it. Given the camera's place, the
+position is triangulated: one image measures the object's place across its line of sight far better than along
+it (a silhouette's size is its depth), and as the robot turns the object the lines of sight turn in the gripper's
+frame, so each frame's error along its own is left out (weighted ``DEPTH_WEIGHT``); without, the median. A frame's
 held pose is ``O^-1 E G O``: every frame of the grasp gets the one error of ``G`` instead of its own.
 
 :class:`HeldObject` does this online, from the frames so far (``mfpose track --held``: each tracked frame's
@@ -29,7 +32,12 @@ from pathlib import Path
 
 import numpy as np
 
-from mfpose.geometry import pose_compose, pose_inverse, quat_average, relative_object_pose
+from mfpose.geometry import pose_compose, pose_inverse, quat_average, quat_to_matrix, relative_object_pose
+
+# a frame's position error along its line of sight counts this much of its error across it in the triangulated
+# grasp (0 would leave a grasp seen along one line of sight undetermined). Seed-0 refined poses: the mug's test2
+# held 2.42 cm with the median, 0.84 at 0.03, 0.69 at 0.01, 0.61 at 0 (RESULTS, session 32)
+DEPTH_WEIGHT = 0.01
 
 
 def check_kinematics(ds) -> None:
@@ -55,12 +63,20 @@ def label_from_grasp(ee_pose: np.ndarray, grasp: np.ndarray, origin: np.ndarray)
     return relative_object_pose(ee_pose, pose_inverse(grasp), origin)
 
 
-def robust_grasp(poses: np.ndarray, ee_poses: np.ndarray, origin: np.ndarray, inlier_deg: float = 20.0) -> np.ndarray:
+def robust_grasp(
+    poses: np.ndarray,
+    ee_poses: np.ndarray,
+    origin: np.ndarray,
+    inlier_deg: float = 20.0,
+    camera: np.ndarray | None = None,
+) -> np.ndarray:
     """One grasp ``(7,)`` from frames' label poses ``(N, 7)`` at gripper poses ``(N, 7)``. Its rotation: the
     geodesic medoid of the grasps' rotations the frames imply, refined to the chordal mean of those within
-    ``inlier_deg`` of it (three rounds). Its position: the median of the positions that put the object, so
-    turned, where each frame saw it; not of the frames' own grasps, whose positions carry each frame's error in
-    turn times the lever from the robot's base to the object (5 deg at 0.5 m: 4 cm)."""
+    ``inlier_deg`` of it (three rounds). Its position: from the positions that put the object, so turned, where
+    each frame saw it (not the frames' own grasps, whose positions carry each frame's error in turn times the lever
+    from the robot's base to the object: 5 deg at 0.5 m, 4 cm): with ``camera`` (the camera's pose in the robot's
+    frame, ``camera_to_robot`` (7,)) the least-squares position where each one's error along its frame's line of
+    sight weighs ``DEPTH_WEIGHT`` of its error across it, else their median."""
     poses, ee_poses = np.asarray(poses, np.float64), np.asarray(ee_poses, np.float64)
     if poses.ndim != 2 or poses.shape[1:] != (7,) or not len(poses) or ee_poses.shape != poses.shape:
         raise ValueError(f"poses {poses.shape} and gripper poses {ee_poses.shape} must be (N, 7) with N >= 1")
@@ -73,21 +89,45 @@ def robust_grasp(poses: np.ndarray, ee_poses: np.ndarray, origin: np.ndarray, in
         mean = quat_average(q[near]) if near.any() else mean
     turned = label_from_grasp(ee_poses, np.concatenate([np.zeros(3), mean]), origin)[:, 3:]
     positions = grasp_from_label(np.concatenate([poses[:, :3], turned], axis=1), ee_poses, origin)[:, :3]
-    return np.concatenate([np.median(positions, axis=0), mean])
+    if camera is None:
+        return np.concatenate([np.median(positions, axis=0), mean])
+    return np.concatenate([triangulated(positions, poses, ee_poses, origin, np.asarray(camera, np.float64)), mean])
+
+
+def triangulated(
+    positions: np.ndarray, poses: np.ndarray, ee_poses: np.ndarray, origin: np.ndarray, camera: np.ndarray
+) -> np.ndarray:
+    """The grasp position ``(3,)`` nearest the frames' ``positions`` ``(N, 3)`` (gripper frame) across their lines of
+    sight: the rays from the camera (``camera_to_robot`` (7,)) to the object where each frame's label pose ``(N, 7)``
+    put it, turned into the gripper's frame at ``ee_poses`` ``(N, 7)``; along them each error counts
+    ``DEPTH_WEIGHT``."""
+    seen = pose_compose(origin[None], poses)[:, :3] - camera[:3]  # camera to object, robot frame
+    ray = np.einsum("nji,nj->ni", quat_to_matrix(ee_poses[:, 3:]), seen)  # in the gripper's frame
+    ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+    weights = np.eye(3)[None] - (1 - DEPTH_WEIGHT) * ray[:, :, None] * ray[:, None, :]  # (N, 3, 3)
+    return np.linalg.solve(weights.sum(0), np.einsum("nij,nj->i", weights, positions))
 
 
 class HeldObject:
     """The grasp of the held object from the frames so far: :meth:`add` each frame's label pose with its gripper
     pose; :meth:`pose` gives the held label pose at a gripper pose (``None`` before the first frame).
     ``window``: keep only the last this many measurements (a grasp that slips, and a bounded cost: 300 take about
-    4 ms a frame on 2 cores); ``None``: all since :meth:`reset`.
+    4 ms a frame on 2 cores); ``None``: all since :meth:`reset`. ``camera``: the camera's pose in the robot's frame
+    (``camera_to_robot`` (7,)), to triangulate the grasp's position (:func:`robust_grasp`).
     """
 
-    def __init__(self, origin: np.ndarray, inlier_deg: float = 20.0, window: int | None = 300):
+    def __init__(
+        self,
+        origin: np.ndarray,
+        inlier_deg: float = 20.0,
+        window: int | None = 300,
+        camera: np.ndarray | None = None,
+    ):
         origin = np.asarray(origin, np.float64)
-        if origin.shape != (7,):
-            raise ValueError(f"origin must be a pose (7,), not {origin.shape}")
+        if origin.shape != (7,) or (camera is not None and np.shape(camera) != (7,)):
+            raise ValueError(f"origin and camera must be poses (7,), not {origin.shape} and {np.shape(camera)}")
         self.origin, self.inlier_deg, self.window = origin, inlier_deg, window
+        self.camera = None if camera is None else np.asarray(camera, np.float64)
         self.measured: list[tuple[np.ndarray, np.ndarray]] = []  # (label pose, gripper pose) per frame
         self.grasp: np.ndarray | None = None
 
@@ -101,7 +141,7 @@ class HeldObject:
         if self.window is not None:
             self.measured = self.measured[-self.window :]
         poses, ee_poses = (np.stack(m) for m in zip(*self.measured))
-        self.grasp = robust_grasp(poses, ee_poses, self.origin, self.inlier_deg)
+        self.grasp = robust_grasp(poses, ee_poses, self.origin, self.inlier_deg, self.camera)
 
     def pose(self, ee_pose: np.ndarray) -> np.ndarray | None:
         """The held object's label pose ``(7,)`` at the gripper pose ``ee_pose``; ``None`` with no grasp yet."""
@@ -117,11 +157,12 @@ def held_poses(
     grasps: Sequence[Hashable],
     used: np.ndarray | None = None,
     inlier_deg: float = 20.0,
+    camera: np.ndarray | None = None,
 ) -> np.ndarray:
     """Each frame's held label pose ``(N, 7)``, from the frames of its grasp up to and including it, in the order
     given (the order they were seen). ``grasps``: each frame's grasp (a collection's round); ``used`` ``(N,)``
     bool: the frames whose pose measures the grasp (not lost); a frame before its grasp's first measurement keeps
-    its own pose."""
+    its own pose; ``camera``: as :class:`HeldObject`'s."""
     poses, ee_poses = np.asarray(poses, np.float64), np.asarray(ee_poses, np.float64)
     if poses.shape != ee_poses.shape or poses.ndim != 2 or poses.shape[1:] != (7,) or len(grasps) != len(poses):
         raise ValueError(f"poses {poses.shape}, gripper poses {ee_poses.shape} and {len(grasps)} grasps must agree")
@@ -129,7 +170,7 @@ def held_poses(
     held: dict[Hashable, HeldObject] = {}
     out = poses.copy()
     for i, key in enumerate(grasps):
-        h = held.setdefault(key, HeldObject(origin, inlier_deg))
+        h = held.setdefault(key, HeldObject(origin, inlier_deg, camera=camera))
         if used[i]:
             h.add(poses[i], ee_poses[i])
         if h.grasp is not None:
@@ -140,8 +181,9 @@ def held_poses(
 def evaluate_held(ds, predictions: Path | str, prefix: str = "refined", inlier_deg: float = 20.0) -> dict:
     """Per split, the errors (:func:`~mfpose.evaluation.evaluate.split_metrics`) of the held poses made from a
     ``predictions.csv``'s ``<prefix>_*`` poses (:func:`held_poses`: each frame from the frames of its round up to
-    it, in the dataset's order, lost frames not measuring) with the gripper poses of ``ds`` (a
-    :class:`~mfpose.data.dataset.Dataset`); a :class:`~mfpose.data.schema.DatasetError` names a dataset without them."""
+    it, in the dataset's order, lost frames not measuring, the position triangulated with the dataset's camera pose)
+    with the gripper poses of ``ds`` (a :class:`~mfpose.data.dataset.Dataset`); a
+    :class:`~mfpose.data.schema.DatasetError` names a dataset without them."""
     from mfpose.data.contact_sheet import labels_to_camera
     from mfpose.data.importers.bop_results import read_predictions
     from mfpose.data.schema import DatasetError
@@ -165,7 +207,8 @@ def evaluate_held(ds, predictions: Path | str, prefix: str = "refined", inlier_d
             used = np.array([f.frame_id not in lost for f in group])
             poses_of = np.stack([poses[f.frame_id] for f in group])
             ee = np.stack([f.ee_pose for f in group])
-            held.append(held_poses(poses_of, ee, origin, [f.round for f in group], used, inlier_deg))
+            grasps = [f.round for f in group]
+            held.append(held_poses(poses_of, ee, origin, grasps, used, inlier_deg, ds.camera_to_robot))
         if held:
             out[split] = split_metrics(
                 np.concatenate(held), np.stack([f.pose for f in chosen]), labels_to_camera(ds, chosen)
