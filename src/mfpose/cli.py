@@ -1940,8 +1940,14 @@ def track_cmd(
         False,
         "--held",
         help="The object is held in the gripper: each pose from the grasp its round's frames so far give, with "
-        "the robot's kinematics (a dataset split's gripper poses); replaces --filter.",
+        "the robot's kinematics (a dataset split's gripper poses, or --robot's); replaces --filter.",
     ),
+    robot: str | None = typer.Option(
+        None,
+        help="A live camera's frames come with this robot's gripper pose (package.module:Name, as collect robot's; "
+        "SOURCE robot: its own camera), for --held and, with --refine, the hand left out.",
+    ),
+    robot_option: list[str] | None = ROBOT_OPTIONS_OPTION,
     threads: int = threads_option(2),
 ) -> None:
     """Track the object through a stream: a pose, confidence, lost flag and stage latencies per frame."""
@@ -1977,7 +1983,7 @@ def track_cmd(
             _track_library(tracker, src, out, overlay, camera, max_frames, outputs)
             return
         chosen = objects or ([tracker.object_name, NOCLASS] if tracker.object_name else None)
-        src = open_source(source, split, chosen)
+        src = open_source(source, split, chosen, _live_robot(robot, robot_option) if robot else None)
         if runtime != "torch":
             from mfpose.tracker.export import exported_tracker
 
@@ -1992,12 +1998,13 @@ def track_cmd(
             from mfpose.tracker.held import HeldObject, check_kinematics
 
             origin = None if camera is None else camera.origins.get(name)
-            if origin is None or src.dataset is None:
+            if origin is None or (src.dataset is None and getattr(src, "robot", None) is None):
                 fail(
-                    f"--held needs a dataset split as SOURCE (its frames' gripper poses) and the origin pose of "
-                    f"{name!r} in its dataset.json"
+                    f"--held needs the gripper's pose with every frame (a dataset split as SOURCE, or a camera with "
+                    f"--robot) and the origin pose of {name!r} in the run's dataset.json"
                 )
-            check_kinematics(src.dataset)
+            if src.dataset is not None:
+                check_kinematics(src.dataset)
             holding = HeldObject(origin, camera=camera.camera_to_robot)
         frames = Frames(camera=camera_frame, robot=robot_frame, object=name or "object")
         outputs = _track_outputs(
@@ -2031,6 +2038,20 @@ def track_cmd(
             + (f"; ended: {c['ended']}" if c["ended"] else ""),
             highlight=False,
         )
+
+
+def _live_robot(spec: str, options: list[str] | None):
+    """The robot named ``spec`` (``package.module:Name``, built as ``collect robot`` builds it) whose gripper pose
+    goes with each live frame; its connection failing is one sentence."""
+    from mfpose.robot import RobotError, load_driver, parse_options
+    from mfpose.robot.interface import build
+
+    try:
+        return build(
+            load_driver(spec, "--robot"), CollectConfig(), parse_options(options, "--robot-option"), spec, "--robot"
+        )
+    except RobotError as e:
+        fail(str(e))
 
 
 def _track_library(tracker, src, out, overlay, camera, max_frames, outputs) -> None:

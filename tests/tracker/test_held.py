@@ -217,7 +217,7 @@ def test_cli_track_held_equals_the_offline_held_poses_of_its_own_raw_track(tiny_
     photos.mkdir()
     (photos / "a.png").write_bytes(tiny_collection.image_path(tiny_collection.frames[0]).read_bytes())
     folder = runner.invoke(app, ["track", str(tiny_run), str(photos), "--out", str(tmp_path / "x.csv"), "--held"])
-    assert folder.exit_code == 1 and "--held needs a dataset split" in folder.output
+    assert folder.exit_code == 1 and "--held needs the gripper's pose with every frame" in folder.output
 
 
 def test_cli_evaluate_held_adds_the_held_errors_to_the_runs_metrics(tiny_run, copy_run):
@@ -228,3 +228,61 @@ def test_cli_evaluate_held_adds_the_held_errors_to_the_runs_metrics(tiny_run, co
     metrics = json.loads((run / "metrics.json").read_text())
     assert metrics["held"]["poses"] == "regressor" and set(metrics["held"]["splits"]) <= set(metrics["splits"])
     assert all(metrics["held"]["splits"][s]["n"] == metrics["splits"][s]["n"] for s in metrics["held"]["splits"])
+
+
+def test_cli_track_held_on_a_live_robot_equals_the_same_frames_from_the_dataset(
+    tiny_run, tiny_collection, tmp_path, monkeypatch
+):
+    """``mfpose track RUN robot --robot DRIVER --held``: a robot whose camera shows the test2 frames of the mug and
+    whose gripper is where the dataset says, frame by frame, gives the poses the dataset split gives; the robot is
+    read once per frame and closed; a robot with a dataset SOURCE, or a live camera without one, is refused."""
+    import mfpose.robot
+    from mfpose.data.dataset import read_image_checked
+    from mfpose.robot import RobotError
+    from mfpose.robot.interface import Capture
+
+    frames = tiny_collection.select(("test2",), ["mug"])
+    seen = {"reads": 0, "closed": 0}
+
+    class Replay:  # the robot's own camera: the dataset's images, then it gives up
+        def __init__(self):
+            self.i = -1
+
+        def grab(self):
+            self.i += 1
+            if self.i == len(frames):
+                raise RobotError("the replay has no more frames")
+            return Capture(read_image_checked(tiny_collection.image_path(frames[self.i]), None), float(self.i))
+
+        def close(self):
+            pass
+
+    class Arm:
+        def __init__(self, config, **options):
+            self.camera = Replay()
+
+        def ee_pose(self):
+            seen["reads"] += 1
+            return frames[self.camera.i].ee_pose
+
+        def close(self):
+            seen["closed"] += 1
+
+    monkeypatch.setattr(mfpose.robot, "load_driver", lambda spec, what="--robot": Arm)
+    runner = CliRunner()
+    base = ["track", str(tiny_run), "--threads", "1", "--held"]
+    live = runner.invoke(app, [*base, "robot", "--robot", "my.arm:Arm", "--out", str(tmp_path / "live.csv")])
+    assert live.exit_code == 0, live.output
+    assert seen == {"reads": len(frames), "closed": 1}
+    split = [*base, f"{tiny_collection.root}:test2", "--objects", "mug", "--out", str(tmp_path / "split.csv")]
+    assert runner.invoke(app, split).exit_code == 0
+    cols = ("x", "y", "z", "qx", "qy", "qz", "qw")
+    got, expected = (
+        np.array([[float(r[c]) for c in cols] for r in csv.DictReader((tmp_path / n).open())])
+        for n in ("live.csv", "split.csv")
+    )
+    assert got.shape == expected.shape == (len(frames), 7) and np.abs(got - expected).max() < 1e-6
+    both = runner.invoke(app, [*split[:-1], str(tmp_path / "x.csv"), "--robot", "my.arm:Arm"])
+    assert both.exit_code == 1 and "give a camera as SOURCE" in both.output
+    camera_only = runner.invoke(app, [*base, "robot", "--out", str(tmp_path / "y.csv")])
+    assert camera_only.exit_code == 1 and "give --robot" in camera_only.output

@@ -4,7 +4,9 @@
 
 - a live camera: ``opencv:INDEX`` (or just the index, ``0``) or ``realsense[:SERIAL]``
   (:mod:`mfpose.robot.adapters.cameras`: frames that do not come are counted as dropped, the device is
-  reopened, and the stream ends with a sentence when it stays dead),
+  reopened, and the stream ends with a sentence when it stays dead), or ``robot``: the camera of the ``robot``
+  given; with a ``robot`` (:class:`mfpose.robot.interface.Robot`: only its ``ee_pose()`` is used) each live frame
+  carries the gripper's pose read just after the image, and one grasp (the robot holds the object throughout),
 - a dataset folder (it has ``dataset.json``): its ``split`` (default ``test2``), or ``DATASET:SPLIT``;
   its frames carry their labels, so the tracker can report its accuracy,
 - a folder of images, in natural name order (``frame2`` before ``frame10``),
@@ -26,6 +28,8 @@ import numpy as np
 from mfpose.data.dataset import NOCLASS, SPLITS, Dataset, DatasetError, read_image_checked
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
+LIVE_GRASP = "live"  # a live robot's frames: one grasp, the object held throughout
+ROBOT_CAMERA = "robot"  # SOURCE: the camera of the robot given
 
 
 class SourceError(ValueError):
@@ -34,9 +38,10 @@ class SourceError(ValueError):
 
 @dataclass
 class SourceFrame:
-    """One frame of a stream; ``truth`` (the label ``(7,)``), ``object``, ``ee_pose`` (the gripper's pose
-    ``(7,)`` in the robot's frame) and ``grasp`` (its round, ``object-rROUND``) only from a dataset split;
-    ``stamp`` (seconds, increasing) only from a live camera."""
+    """One frame of a stream; ``truth`` (the label ``(7,)``) and ``object`` only from a dataset split; ``ee_pose``
+    (the gripper's pose ``(7,)`` in the robot's frame) and ``grasp`` (a dataset's round, ``object-rROUND``; a live
+    robot's ``LIVE_GRASP``) from a dataset split or a live camera with a robot; ``stamp`` (seconds, increasing) only
+    from a live camera."""
 
     index: int
     name: str
@@ -104,10 +109,13 @@ class VideoSource:
 
 class CameraSource:
     """A live camera (:class:`mfpose.robot.interface.Camera`) until it gives up or the caller stops;
-    ``stats()`` counts dropped frames and reconnects, and says why the stream ended."""
+    ``stats()`` counts dropped frames and reconnects, and says why the stream ended. With ``robot`` each frame
+    carries its ``ee_pose()`` read just after the image (a robot moving while it is grabbed puts it a little
+    ahead) and the grasp ``LIVE_GRASP``; the source closes the robot with the camera."""
 
-    def __init__(self, camera, spec: str):
+    def __init__(self, camera, spec: str, robot=None):
         self.camera, self.spec, self.fps, self.dataset, self.ended = camera, spec, None, None, None
+        self.robot = robot
 
     def __len__(self) -> int:
         return 0
@@ -120,13 +128,19 @@ class CameraSource:
             while True:
                 try:
                     shot = self.camera.grab()
+                    ee_pose = None if self.robot is None else np.asarray(self.robot.ee_pose(), np.float64)
                 except RobotError as e:
                     self.ended = str(e)
                     return
-                yield SourceFrame(i, f"frame_{i:06d}", shot.image, stamp=float(shot.stamp))
+                grasp = None if self.robot is None else LIVE_GRASP
+                yield SourceFrame(
+                    i, f"frame_{i:06d}", shot.image, stamp=float(shot.stamp), ee_pose=ee_pose, grasp=grasp
+                )
                 i += 1
         finally:
             self.camera.close()
+            if self.robot is not None:
+                self.robot.close()
 
     def stats(self) -> dict:
         return {
@@ -137,13 +151,23 @@ class CameraSource:
         }
 
 
-def open_camera_source(spec: str) -> CameraSource:
-    """``opencv:INDEX`` / ``INDEX`` / ``realsense[:SERIAL]`` as a :class:`CameraSource`."""
+def open_camera_source(spec: str, robot=None) -> CameraSource:
+    """``opencv:INDEX`` / ``INDEX`` / ``realsense[:SERIAL]`` / ``robot`` (``robot``'s own camera) as a
+    :class:`CameraSource` (with ``robot``'s gripper poses, when one is given)."""
     from mfpose.robot import RobotError
     from mfpose.robot.adapters.cameras import open_camera
 
+    if spec == ROBOT_CAMERA:
+        camera = getattr(robot, "camera", None)
+        if camera is None:
+            raise SourceError(
+                "SOURCE robot is the camera of --robot: give --robot"
+                if robot is None
+                else "SOURCE robot is the camera of --robot, and it has none of its own: name a camera as SOURCE"
+            )
+        return CameraSource(camera, spec, robot)
     try:
-        return CameraSource(open_camera(f"opencv:{spec}" if spec.isdigit() else spec), spec)
+        return CameraSource(open_camera(f"opencv:{spec}" if spec.isdigit() else spec), spec, robot)
     except RobotError as e:
         raise SourceError(str(e)) from None
 
@@ -175,11 +199,17 @@ class DatasetSource:
             )
 
 
-def open_source(spec: str | Path, split: str | None = None, objects: Sequence[str] | None = None):
-    """The stream named by ``spec`` (see the module docstring); a :class:`SourceError` if there is none."""
+def open_source(spec: str | Path, split: str | None = None, objects: Sequence[str] | None = None, robot=None):
+    """The stream named by ``spec`` (see the module docstring); a :class:`SourceError` if there is none, or if
+    a ``robot`` (whose gripper poses go with live frames) comes with a stream that is not a live camera."""
     text = str(spec)
-    if text.isdigit() or text.split(":")[0] in ("opencv", "realsense"):
-        return open_camera_source(text)
+    if text.isdigit() or text == ROBOT_CAMERA or text.split(":")[0] in ("opencv", "realsense"):
+        return open_camera_source(text, robot)
+    if robot is not None:
+        raise SourceError(
+            f"{text}: a robot's gripper poses go with a live camera's frames (a dataset split has its own): "
+            "give a camera as SOURCE, or no --robot"
+        )
     path = Path(text)
     head, _, tail = text.rpartition(":")
     if not path.exists() and head and (Path(head) / "dataset.json").is_file():
