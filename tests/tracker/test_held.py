@@ -21,11 +21,13 @@ from mfpose.geometry import (
     rotvec_to_quat,
 )
 from mfpose.tracker.held import (
+    DOUBTFUL_SPREAD_DEG,
     HeldObject,
     evaluate_held,
     grasp_from_label,
     held_poses,
     label_from_grasp,
+    measures_grasp,
     robust_grasp,
 )
 from mfpose.tracker.track import summary_path
@@ -155,14 +157,32 @@ def test_held_poses_are_causal_per_round_and_skip_lost_frames(rng):
         held_poses(labels, ee[:3], ORIGIN, rounds)
 
 
-def _write_predictions(path, frames, poses, lost=None):
+def _write_predictions(path, frames, poses, lost=None, members=None):
     with path.open("w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(
-            ["frame_id", "split", "object", *(f"refined_{c}" for c in ("x", "y", "z", "qx", "qy", "qz", "qw")), "lost"]
-        )
+        pose = [f"refined_{c}" for c in ("x", "y", "z", "qx", "qy", "qz", "qw")]
+        w.writerow(["frame_id", "split", "object", *pose, "lost", "members_deg"])
         for i, (f, p) in enumerate(zip(frames, poses)):
-            w.writerow([f.frame_id, f.split, f.object, *p, int(lost is not None and lost[i])])
+            spread = "" if members is None or not np.isfinite(members[i]) else f"{members[i]:.4f}"
+            w.writerow([f.frame_id, f.split, f.object, *p, int(lost is not None and lost[i]), spread])
+
+
+def test_frames_whose_members_disagree_do_not_measure_the_grasp(tiny_collection, tmp_path, rng):
+    """Every third frame (not a round's first) turned 12 deg about the mug's axis (inside the inliers' 20 deg):
+    where its Regressor's members disagree (15 deg apart) it measures nothing and the held turn is the others';
+    where they agree, or there are no members (inf), it pulls the turn with the rest."""
+    assert measures_grasp(False, float("inf")) and measures_grasp(False, 3.0)
+    assert not measures_grasp(False, DOUBTFUL_SPREAD_DEG + 1) and not measures_grasp(True, 0.0)
+    frames = tiny_collection.select(("train",), ["mug"])
+    firsts = {f.frame_id for f in frames if f is next(g for g in frames if g.round == f.round)}
+    turned = [i % 3 == 0 and f.frame_id not in firsts for i, f in enumerate(frames)]  # a round starts measured
+    poses = [_turned(f.pose, rng, 12, [0, 0, 1]) if t else f.pose for f, t in zip(frames, turned)]
+    held = {}
+    for name, spread in (("doubtful", 15.0), ("agreeing", 2.0), ("no members", float("inf"))):
+        members = [spread if t else 1.0 for t in turned]
+        _write_predictions(tmp_path / f"{name}.csv", frames, poses, members=members)
+        held[name] = evaluate_held(tiny_collection, tmp_path / f"{name}.csv")["train"]["orientation_deg_mean"]
+    assert held["doubtful"] < 0.1 < 1 < held["agreeing"] == held["no members"]
 
 
 def test_a_split_evaluated_held_beats_its_frames_on_the_collections_own_kinematics(tiny_collection, tmp_path, rng):

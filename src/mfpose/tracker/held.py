@@ -38,6 +38,16 @@ from mfpose.geometry import pose_compose, pose_inverse, quat_average, quat_to_ma
 # grasp (0 would leave a grasp seen along one line of sight undetermined). Seed-0 refined poses: the mug's test2
 # held 2.42 cm with the median, 0.84 at 0.03, 0.69 at 0.01, 0.61 at 0 (RESULTS, session 32)
 DEPTH_WEIGHT = 0.01
+# a frame whose Regressor members (RegressorConfig.members) lie further than this from their mean turn measures
+# nothing of the grasp: its turn is in doubt. Chosen on val (seed-0 mug, three members, refined: val 1.91 -> 1.78
+# deg, test 3.51 -> 3.22, test2 8.71 -> 7.49, test2_bg 1.55 -> 1.56; RESULTS, session 32)
+DOUBTFUL_SPREAD_DEG = 8.0
+
+
+def measures_grasp(lost: bool, members_deg: float) -> bool:
+    """Whether a frame measures the grasp: not lost, and its Regressor's members (``inf`` without members) within
+    ``DOUBTFUL_SPREAD_DEG`` of their mean."""
+    return not lost and not (np.isfinite(members_deg) and members_deg > DOUBTFUL_SPREAD_DEG)
 
 
 def check_kinematics(ds) -> None:
@@ -181,9 +191,10 @@ def held_poses(
 def evaluate_held(ds, predictions: Path | str, prefix: str = "refined", inlier_deg: float = 20.0) -> dict:
     """Per split, the errors (:func:`~mfpose.evaluation.evaluate.split_metrics`) of the held poses made from a
     ``predictions.csv``'s ``<prefix>_*`` poses (:func:`held_poses`: each frame from the frames of its round up to
-    it, in the dataset's order, lost frames not measuring, the position triangulated with the dataset's camera pose)
-    with the gripper poses of ``ds`` (a :class:`~mfpose.data.dataset.Dataset`); a
-    :class:`~mfpose.data.schema.DatasetError` names a dataset without them."""
+    it, in the dataset's order, those that do not measure it left out (:func:`measures_grasp`), the position
+    triangulated with the dataset's camera pose) with the gripper poses of ``ds`` (a
+    :class:`~mfpose.data.dataset.Dataset`); a :class:`~mfpose.data.schema.DatasetError` names a dataset without
+    them."""
     from mfpose.data.contact_sheet import labels_to_camera
     from mfpose.data.importers.bop_results import read_predictions
     from mfpose.data.schema import DatasetError
@@ -191,7 +202,7 @@ def evaluate_held(ds, predictions: Path | str, prefix: str = "refined", inlier_d
 
     check_kinematics(ds)
     poses, splits = read_predictions(predictions, prefix)
-    lost = _lost_frames(Path(predictions))
+    unmeasured = _unmeasured_frames(Path(predictions))
     frames = {f.frame_id: f for f in ds.frames}
     out = {}
     for split, ids in splits.items():
@@ -204,7 +215,7 @@ def evaluate_held(ds, predictions: Path | str, prefix: str = "refined", inlier_d
                 raise DatasetError(
                     f"{ds.root}: no gripper pose or origin of {obj!r} for the {split} frames; the held pose needs both"
                 )
-            used = np.array([f.frame_id not in lost for f in group])
+            used = np.array([f.frame_id not in unmeasured for f in group])
             poses_of = np.stack([poses[f.frame_id] for f in group])
             ee = np.stack([f.ee_pose for f in group])
             grasps = [f.round for f in group]
@@ -216,9 +227,14 @@ def evaluate_held(ds, predictions: Path | str, prefix: str = "refined", inlier_d
     return out
 
 
-def _lost_frames(path: Path) -> set[str]:
-    """The frames a refine stage's ``predictions.csv`` flags lost (none without its ``lost`` column)."""
+def _unmeasured_frames(path: Path) -> set[str]:
+    """The frames of a refine stage's ``predictions.csv`` that do not measure the grasp (:func:`measures_grasp`: its
+    ``lost`` and ``members_deg`` columns; every frame measures without them)."""
     import csv
 
     with path.open(newline="") as fh:
-        return {r["frame_id"] for r in csv.DictReader(fh) if r.get("lost") == "1"}
+        return {
+            r["frame_id"]
+            for r in csv.DictReader(fh)
+            if not measures_grasp(r.get("lost") == "1", float(r.get("members_deg") or "inf"))
+        }

@@ -24,7 +24,7 @@ from mfpose.data.dataset import NOCLASS, POSE_COLUMNS
 from mfpose.evaluation.metrics import pose_error_summary
 from mfpose.geometry import position_error_cm, quat_inverse, quat_multiply, rotation_error_deg
 from mfpose.io import write_json, write_text
-from mfpose.tracker.held import HeldObject
+from mfpose.tracker.held import HeldObject, measures_grasp
 from mfpose.tracker.overlay import CameraModel, OverlayWriter, draw_estimate
 from mfpose.tracker.tracker import Tracker, TrackerError
 
@@ -46,8 +46,9 @@ def track(
     (:mod:`mfpose.tracker.outputs`: ROS bag, rosbridge, Rerun; closed here); returns the summary.
 
     ``held``: the object is held in the gripper: each frame's pose becomes the held pose
-    (:mod:`mfpose.tracker.held`: its grasp from the frames of its round so far that are not lost, with their
-    gripper poses, a dataset split's ``ee_*``), lost frames included (the kinematics still place the object).
+    (:mod:`mfpose.tracker.held`: its grasp from the frames of its round so far that measure it, not lost and their
+    Regressor's members agreeing (:func:`~mfpose.tracker.held.measures_grasp`), with their gripper poses, a dataset
+    split's or a live robot's), every frame included (the kinematics still place the object).
 
     Outputs are stamped with the time tracking started plus the frame's own stamp (a live camera's) or
     its index at the source's frame rate (10 fps when it has none), so stamps increase frame by frame.
@@ -77,7 +78,7 @@ def track(
                 if frame.grasp != grasp:  # a new round: a new grasp
                     held.reset()
                     grasp = frame.grasp
-                if not est.lost:
+                if measures_grasp(est.lost, est.members_deg):
                     held.add(est.raw_pose, frame.ee_pose)
                 if (pose := held.pose(frame.ee_pose)) is not None:
                     est.pose = pose
