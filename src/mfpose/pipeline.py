@@ -342,9 +342,16 @@ def _render_views(data: Path, group: Path, out: Path, vcfg: dict) -> None:
 
 
 def _refine(data: Path, run: Path, rcfg: RefineConfig, show_progress: bool) -> None:
-    from mfpose.tracker.evaluate import evaluate_tracker
+    """The refine stage: the tracker with refinement over the evaluated splits (``RUN/refine``), with the spin
+    search where it costs val nothing (:func:`~mfpose.tracker.evaluate.spin_search_on_val`; the settings used go
+    to ``RUN/refine/metrics.json`` ``config``, which tracking the run reads)."""
+    from mfpose.io import write_json
+    from mfpose.tracker.evaluate import evaluate_tracker, spin_search_on_val
 
-    evaluate_tracker(data, run, run / "refine", rcfg, overlays=REFINE_OVERLAYS, show_progress=show_progress)
+    used, choice = spin_search_on_val(data, run, rcfg)
+    metrics = evaluate_tracker(data, run, run / "refine", used, overlays=REFINE_OVERLAYS, show_progress=show_progress)
+    if choice is not None:
+        write_json(run / "refine" / "metrics.json", {**metrics, "spin_search": choice})
 
 
 def _evaluate(run: Path, regressor: Path, group: Path | None, cfg: PipelineConfig) -> None:

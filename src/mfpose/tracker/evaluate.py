@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import csv
 import io
+from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -30,20 +32,26 @@ from mfpose.training import StageProgress
 def evaluate_tracker(
     data: Path | str,
     run: Path | str,
-    out: Path | str,
+    out: Path | str | None,
     cfg: RefineConfig,
     overlays: int = 8,
     show_progress: bool = True,
+    only: Sequence[str] | None = None,
 ) -> dict:
-    """Track every evaluated frame of ``data`` with ``run``'s tracker refined by ``cfg``; returns the metrics."""
+    """Track every evaluated frame of ``data`` (of the splits ``only``, default all but train) with ``run``'s
+    tracker refined by ``cfg``; returns the metrics, and writes them to ``out`` (nothing with ``None``)."""
     from mfpose.regressor.predict import select_frames
     from mfpose.tracker.overlay import draw_estimate
     from mfpose.tracker.tracker import Tracker
 
-    run, out = Path(run), Path(out)
+    run = Path(run)
     tracker = Tracker.load(run, refine=True, refine_config=cfg, retrieval="always", data=data)
     ds = Dataset.load(data)
-    splits = {s: f for s, f in select_frames(ds, tracker.regressor_config).items() if f and s != "train"}
+    splits = {
+        s: f
+        for s, f in select_frames(ds, tracker.regressor_config).items()
+        if f and s != "train" and (only is None or s in only)
+    }
     noclass = {s: list(ds.select((s,), [NOCLASS])) for s in splits} if NOCLASS in ds.classes else {}
     total = sum(map(len, splits.values())) + sum(map(len, noclass.values()))
     rows, metrics, drawn = [], {"splits": {}, "tracker_regressor_splits": {}, "lost": {}, "score": {}}, 0
@@ -58,12 +66,12 @@ def evaluate_tracker(
                 est = tracker.update(image, ee_pose=f.ee_pose if ds.has_kinematics else None)
                 refine_ms.append(est.latency_ms.get("refine", 0.0))
                 results.append((f, est))
-                if split == "test2" and f.object != NOCLASS and drawn < overlays:
+                if out is not None and split == "test2" and f.object != NOCLASS and drawn < overlays:
                     caption = f"{f.frame_id}  IoU {est.refined_iou:.2f}"
                     picture = draw_estimate(
                         image, est, tracker.camera, tracker.object_name, caption, tracker.refiner.model
                     )
-                    write_image(out / "overlays" / f"{split}_{f.frame_id}.jpg", picture)
+                    write_image(Path(out) / "overlays" / f"{split}_{f.frame_id}.jpg", picture)
                     drawn += 1
                 progress.advance()
             objects = [(f, e) for f, e in results if f.object != NOCLASS]
@@ -88,9 +96,32 @@ def evaluate_tracker(
                 rows.append((f, split, e))
     metrics["refine_ms_mean"] = float(np.mean(refine_ms)) if refine_ms else None
     metrics["config"] = cfg.to_json()
-    _write_predictions(out / "predictions.csv", rows)
-    write_json(out / "metrics.json", metrics)
+    if out is not None:
+        _write_predictions(Path(out) / "predictions.csv", rows)
+        write_json(Path(out) / "metrics.json", metrics)
     return metrics
+
+
+def spin_search_on_val(data: Path | str, run: Path | str, cfg: RefineConfig) -> tuple[RefineConfig, dict | None]:
+    """``cfg``, its spin search (``spin_deg``) dropped where it costs the val split's mean orientation error: it
+    gains where the model's outline tells the object's turns apart and costs where it does not (RESULTS, issue 13:
+    the seed-0 pitcher's test2 15.84 -> 14.78 deg, the mug's val 7.25 -> 9.18). Also the val errors both ways and
+    whether it was kept; ``None`` without a spin search or val frames."""
+    if cfg.spin_deg <= 0:
+        return cfg, None
+    without = replace(cfg, spin_deg=0.0)
+    with_spin, plain = (
+        evaluate_tracker(data, run, None, c, overlays=0, show_progress=False, only=("val",))["splits"].get("val")
+        for c in (cfg, without)
+    )
+    if with_spin is None:
+        return cfg, None
+    kept = with_spin["orientation_deg_mean"] <= plain["orientation_deg_mean"]
+    choice = {
+        "val_deg": {"with": with_spin["orientation_deg_mean"], "without": plain["orientation_deg_mean"]},
+        "kept": kept,
+    }
+    return (cfg if kept else without), choice
 
 
 def _write_predictions(path: Path, rows) -> None:

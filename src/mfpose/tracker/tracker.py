@@ -840,13 +840,17 @@ def _load_refiner(run: Path, stages: Path, cfg):
 
 
 def run_refine_config(run: Path):
-    """The refiner settings a pipeline run refined with (``RUN/config.json``, resolved ``refine``), else the
-    cpu profile's: tracking a run refines as its evaluation did."""
+    """The refiner settings a pipeline run refined with (``RUN/refine/metrics.json`` ``config``: what its refine
+    stage used, the spin search chosen on val; else ``RUN/config.json``'s resolved ``refine``), else the cpu
+    profile's: tracking a run refines as its evaluation did."""
     from mfpose.config import RefineConfig
 
-    record = Path(run) / "config.json"
-    resolved = read_json_object(record, TrackerError).get("resolved") if record.is_file() else None
-    settings = resolved.get("refine") if isinstance(resolved, dict) else None
+    used, record = Path(run) / "refine" / "metrics.json", Path(run) / "config.json"
+    if used.is_file():
+        record, settings = used, read_json_object(used, TrackerError).get("config")
+    else:
+        resolved = read_json_object(record, TrackerError).get("resolved") if record.is_file() else None
+        settings = resolved.get("refine") if isinstance(resolved, dict) else None
     if not isinstance(settings, dict):
         return RefineConfig()
     try:
