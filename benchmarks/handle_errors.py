@@ -27,13 +27,13 @@ from axis_errors import swing_twist_deg
 
 from mfpose.data.contact_sheet import label_in_camera, origin_in_camera
 from mfpose.data.dataset import Dataset
+from mfpose.data.schema import POSE_COLUMNS
 from mfpose.evaluation.metrics import depth_error_summary
-from mfpose.geometry import quat_inverse, quat_multiply
+from mfpose.geometry import position_error_cm, quat_inverse, quat_multiply
 from mfpose.model.evaluate import reference
 from mfpose.model.render import depth_map
 
 CLASSES = ("outline", "front", "behind")
-POSE = ("x", "y", "z", "qx", "qy", "qz", "qw")
 
 
 def variant_rows(rows: list[dict]) -> list[dict]:
@@ -47,7 +47,7 @@ def variant_rows(rows: list[dict]) -> list[dict]:
             "split": r["split"],
             "frame_id": r["frame_id"],
             "deg": r[f"{v}_deg"],
-            **{k: r[f"{v}_{k}"] for k in POSE},
+            **{k: r[f"{v}_{k}"] for k in POSE_COLUMNS},
         }
         for v in ("regressor", "refined")
         for r in rows
@@ -98,10 +98,10 @@ def main() -> None:
     cells = {}  # (variant, split, class) -> [(deg, tilt, spin, cm, depth cm signed)]
     for r in rows:
         f = by_id[r["frame_id"]]
-        pose = np.array([[float(r[k]) for k in POSE]])
+        pose = np.array([[float(r[k]) for k in POSE_COLUMNS]])
         tilt, spin = swing_twist_deg(quat_multiply(quat_inverse(f.pose[None, 3:]), pose[:, 3:]))
         depth = depth_error_summary(pose, f.pose[None], to_camera[None])["depth_cm_signed_mean"]
-        cm = 100 * np.linalg.norm(pose[0, :3] - f.pose[:3])
+        cm = float(position_error_cm(pose[0, :3], f.pose[:3]))
         for c in (classes[r["frame_id"]], "all"):
             cells.setdefault((r["variant"], r["split"], c), []).append((float(r["deg"]), tilt[0], spin[0], cm, depth))
     print("| variant | split | class | frames | deg mean (median) | tilt | spin | > 60° | cm | along the ray, signed |")
