@@ -1635,6 +1635,14 @@ def model_build_cmd(
     max_views: int | None = typer.Option(
         None, help="Frames used at the most, spread over the training rounds (default 400)."
     ),
+    snap_iterations: int | None = typer.Option(
+        None,
+        help="Snap the masks onto the images' edges by this many GrabCut iterations before they carve; the "
+        "tracker then snaps its masks the same way before refinement (0: as they are, the default).",
+    ),
+    snap_band_px: int | None = typer.Option(
+        None, help="See --snap-iterations: the mask eroded by this is surely the object (px, default 2)."
+    ),
 ) -> None:
     """Carve the object from its training frames' poses and masks, colour it, write PLY files and a card;
     in simulation, its distance to the simulator's object goes to RUN/metrics.json under 'model'."""
@@ -1657,6 +1665,8 @@ def model_build_cmd(
             min_views=min_views,
             max_views=max_views,
             mask_source=mask_source,
+            snap_iterations=snap_iterations,
+            snap_band_px=snap_band_px,
         )
         with writing(run):
             card = build_object_model(data, run, cfg, out=out, masks=masks, log=_log, calibrate=silhouette_scale)

@@ -728,8 +728,9 @@ class ModelConfig(_Settings):
     (:mod:`mfpose.model.retrieval`, crops of ``retrieval_size`` pixels). ``mask_source``: whose masks
     carve: ``segmenter`` (the run's Segmenter's predictions on the frames), ``labeler`` (its training
     labels), ``auto`` (the Segmenter's when the run has one, except after the posed Labeler, whose masks
-    are a hull's projections or the dataset's own). Profiles: ``tiny`` (tests; the Labeler's masks),
-    ``cpu``, ``thesis`` (the same).
+    are a hull's projections or the dataset's own). ``snap_iterations``: GrabCut moves each mask's border onto
+    its image's edges first (:func:`~mfpose.model.snap.snap_mask`), and the tracker's masks the same way.
+    Profiles: ``tiny`` (tests; the Labeler's masks), ``cpu``, ``thesis`` (the same).
     """
 
     profile: Profile = "cpu"
@@ -757,6 +758,11 @@ class ModelConfig(_Settings):
     # the Labeler's masks drop a mug's thin handle in a tenth of the views, so a 0.95 vote carves it away; the
     # Segmenter, trained on all of them, keeps it (benchmarks/RESULTS.md, issue 13: "the handle")
     mask_source: MaskSource = "auto"
+    # the masks snapped onto the image's edges by this many GrabCut iterations before they carve, the tracker's the
+    # same way before refinement (the card says how; :mod:`mfpose.model.snap`; 0: as they are): the Segmenter's
+    # border is soft (benchmarks/RESULTS.md, "The masks snapped onto the image's edges")
+    snap_iterations: Natural = 0
+    snap_band_px: Count = 2  # the mask's core eroded by this is the object; a ring twice as wide, maybe background
 
     KIND = "model"
 

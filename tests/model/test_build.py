@@ -37,11 +37,14 @@ def test_model_build_writes_a_model_near_the_simulated_object(tiny_collection, t
     assert 0.8 < model.card["silhouette_scale"] < 1.25  # the refiner's, calibrated on the views
     assert (run / "model" / "retrieval.npz").is_file() and model.card["retrieval_views"] == model.card["views"]
     assert model.card["config"]["grasp_vote"] == 0.99  # a collection's rounds: the grasp vote is on
+    assert "snap" not in model.card  # the tiny profile carves the masks as they are
     plain = ["--object", "mug", "--grasp-vote", "0", "--hand-radius-m", "0.03", "--out", str(tmp_path / "plain")]
+    plain += ["--snap-iterations", "2", "--snap-band-px", "1"]
     r = runner.invoke(app, ["model", "build", str(tiny_collection.root), str(run), "--profile", "tiny", *plain])
     assert r.exit_code == 0, r.output
-    cfg = ObjectModel.load(tmp_path / "plain").card["config"]
-    assert cfg["grasp_vote"] == 0 and cfg["hand_radius_m"] == 0.03
+    card = ObjectModel.load(tmp_path / "plain").card
+    assert card["config"]["grasp_vote"] == 0 and card["config"]["hand_radius_m"] == 0.03
+    assert card["snap"] == {"iterations": 2, "band_px": 1}  # the tracker snaps its masks as these were
 
 
 def test_the_simulators_masks_are_refused_and_bad_masks_named(tiny_collection, tmp_path):

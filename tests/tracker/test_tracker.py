@@ -414,3 +414,26 @@ def test_the_robots_hand_in_front_of_the_object_is_left_out_of_refinement(box, b
         assert errors(blind)[0] > 0.03 and errors(held)[0] < 0.01  # the cut edge taken for the box's, or not
         assert rotation_error_deg(held.raw_pose[3:], blind.raw_pose[3:]) < 0.01  # the turn is the whole mask's
         assert blind.refined_iou < held.refined_iou - 0.1  # counted where the hand is not, the nearer box explains more
+
+
+def test_the_mask_is_snapped_onto_the_image_as_the_models_own_masks_were(box, box_views, box_model):
+    import cv2
+
+    from mfpose.config import RefineConfig
+    from mfpose.model import ObjectModel
+    from mfpose.refine import Refiner
+
+    camera, truth, mask, image, _ = _box_seen(box, box_views)
+    soft = cv2.dilate(mask.astype(np.uint8), np.ones((7, 7), np.uint8))  # a Segmenter's border, 3 px too wide
+    labels = torch.from_numpy(soft.astype(np.int64))[None]
+
+    def depth_error(card: dict) -> float:
+        model = ObjectModel(box_model.vertices, box_model.faces, box_model.normals, box_model.colours, card)
+        refiner = Refiner(model, RefineConfig.for_profile("tiny"))
+        net = _CropRegressor(truth, truth, None)
+        est = Tracker(net, lambda x: labels, ["noclass", "box"], "box", camera=camera, refiner=refiner).update(image)
+        return abs(est.raw_pose[2] - truth[2])
+
+    snap = {"iterations": 3, "band_px": 3}
+    plain, snapped = depth_error(box_model.card), depth_error({**box_model.card, "snap": snap})
+    assert plain > 0.03 and snapped < min(0.01, plain / 5)  # the wide mask pulls the box 4.8 cm nearer; snapped, 0.5

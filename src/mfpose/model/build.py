@@ -19,6 +19,7 @@ from mfpose.model.evaluate import compare_to_reference, reference
 from mfpose.model.figure import write_turntable
 from mfpose.model.object_model import ModelError, ObjectModel
 from mfpose.model.retrieval import RetrievalBank
+from mfpose.model.snap import snap_mask
 
 
 def labeler_masks(run: Path) -> Path:
@@ -82,6 +83,18 @@ def segmenter_masks(run: Path, name: str) -> Callable[[Frame, np.ndarray], np.nd
     return lambda frame, image: segmenter.predict(image[None])[0] == index
 
 
+def snapped(
+    mask_of: Callable[[Frame, np.ndarray], np.ndarray | None], iterations: int, band_px: int
+) -> Callable[[Frame, np.ndarray], np.ndarray | None]:
+    """``mask_of``'s masks snapped onto their images' edges (:func:`~mfpose.model.snap.snap_mask`)."""
+
+    def snapped_mask(frame: Frame, image: np.ndarray) -> np.ndarray | None:
+        mask = mask_of(frame, image)
+        return None if mask is None else snap_mask(image, mask, iterations, band_px)
+
+    return snapped_mask
+
+
 def mask_in(folder: Path, frame: Frame) -> Path:
     """``folder/<image path>.png`` (a Labeler's layout), else ``folder/<image path less images/>.png``
     (``gt_masks/``'s)."""
@@ -131,6 +144,8 @@ def build_object_model(
         which = "the run names no object" if name is None else f"object {name!r} is not in the dataset"
         raise ModelError(f"{ds.root}: {which} ({', '.join(objects)}); give --object")
     mask_of = segmenter_masks(folder.parent, name) if source == "segmenter" else folder_masks(ds, folder)
+    if cfg.snap_iterations:
+        mask_of = snapped(mask_of, cfg.snap_iterations, cfg.snap_band_px)
     frames = spread([f for f in ds.select(cfg.splits, [name]) if f.pose is not None], cfg.max_views)
     views, missing = dataset_views(ds, frames, mask_of)
     if len(views) < cfg.min_views:
@@ -144,6 +159,8 @@ def build_object_model(
     model.card.update(
         object=name, masks=str(folder), mask_source=source, frames_without_mask=missing, data=str(ds.root.resolve())
     )
+    if cfg.snap_iterations:  # the tracker snaps its masks as these were, to compare like with like
+        model.card["snap"] = {"iterations": cfg.snap_iterations, "band_px": cfg.snap_band_px}
     truth = reference(ds, name)
     if truth is not None:
         kind = "sim" if ds.info.get("source") == "sim" else "cad"

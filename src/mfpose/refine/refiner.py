@@ -20,6 +20,7 @@ from mfpose.config import RefineConfig
 from mfpose.geometry import quat_multiply, rotvec_to_quat
 from mfpose.model.object_model import ModelError, ObjectModel
 from mfpose.model.retrieval import RetrievalBank
+from mfpose.model.snap import snap_mask
 from mfpose.refine.render_compare import PoseRefiner, Refined
 
 
@@ -136,6 +137,12 @@ class Refiner:
             if score(r) > bar:
                 best, bar = r, score(r) + (self.cfg.retrieval_margin if i == 0 else 0.0)
         return best
+
+    def snap(self, image: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """``mask`` ``(H, W)`` bool snapped onto RGB ``image``'s edges as the masks the model was carved from were
+        (its card's ``snap``, :func:`~mfpose.model.snap.snap_mask`); ``mask`` itself where they were not."""
+        how = self.model.card.get("snap")
+        return mask if not how else snap_mask(image, mask, int(how["iterations"]), int(how["band_px"]))
 
     def confidence(self, refined: Refined) -> float:
         """The refined IoU as a confidence in [0, 1]: 0.5 at ``lost_iou``, 1 from twice it up."""

@@ -469,6 +469,7 @@ class Tracker:
         if self.camera.in_camera(pose, self.object_name) is None:
             raise TrackerError(f"the camera model has no origin pose for {self.object_name!r}; refinement needs it")
         retrieve = self.retrieval == "always" or self._was_lost
+        mask = self.refiner.snap(image, mask)  # as the model's masks were: like with like
         K = self.camera.K_for(h, w)
         occluder = None
         if ee_pose is not None and self.refiner.cfg.hand:
