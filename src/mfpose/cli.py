@@ -1638,7 +1638,7 @@ def model_build_cmd(
     snap_iterations: int | None = typer.Option(
         None,
         help="Snap the masks onto the images' edges by this many GrabCut iterations before they carve; the "
-        "tracker then snaps its masks the same way before refinement (0: as they are, the default).",
+        "tracker then snaps its masks the same way before refinement (0: as they are; default 1, tiny 0).",
     ),
     snap_band_px: int | None = typer.Option(
         None, help="See --snap-iterations: the mask eroded by this is surely the object (px, default 2)."

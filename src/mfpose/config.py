@@ -730,7 +730,7 @@ class ModelConfig(_Settings):
     labels), ``auto`` (the Segmenter's when the run has one, except after the posed Labeler, whose masks
     are a hull's projections or the dataset's own). ``snap_iterations``: GrabCut moves each mask's border onto
     its image's edges first (:func:`~mfpose.model.snap.snap_mask`), and the tracker's masks the same way.
-    Profiles: ``tiny`` (tests; the Labeler's masks), ``cpu``, ``thesis`` (the same).
+    Profiles: ``tiny`` (tests; the Labeler's masks, not snapped), ``cpu``, ``thesis`` (the same).
     """
 
     profile: Profile = "cpu"
@@ -760,8 +760,9 @@ class ModelConfig(_Settings):
     mask_source: MaskSource = "auto"
     # the masks snapped onto the image's edges by this many GrabCut iterations before they carve, the tracker's the
     # same way before refinement (the card says how; :mod:`mfpose.model.snap`; 0: as they are): the Segmenter's
-    # border is soft (benchmarks/RESULTS.md, "The masks snapped onto the image's edges")
-    snap_iterations: Natural = 0
+    # border is soft. Seed-0, three members: every split of both objects gains in position, all but one in turn
+    # (benchmarks/RESULTS.md, "The masks snapped onto the image's edges"); one iteration does what three do
+    snap_iterations: Natural = 1
     snap_band_px: Count = 2  # the mask's core eroded by this is the object; a ring twice as wide, maybe background
 
     KIND = "model"
@@ -770,7 +771,8 @@ class ModelConfig(_Settings):
     def for_profile(cls, name: str, **overrides) -> ModelConfig:
         """The named size profile (``tiny``, ``cpu``, ``thesis``) with ``overrides`` (``None`` ignored)."""
         # tiny: the Labeler's masks, as a tests-sized Segmenter does not segment 48x85 images (IoU 0.03)
-        tiny = dict(voxel_mm=5.0, min_views=3, max_views=60, mask_source="labeler")
+        # and as they are: a 2 px band is a tenth of a 48x85 image's object
+        tiny = dict(voxel_mm=5.0, min_views=3, max_views=60, mask_source="labeler", snap_iterations=0)
         profiles = {"tiny": tiny, "cpu": dict(), "thesis": dict()}
         return cls._profile(name, profiles, overrides)
 

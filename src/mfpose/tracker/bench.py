@@ -46,7 +46,8 @@ BENCH_MODEL_VERTICES = 14524  # the seed-0 mug's self-built model (benchmarks/RE
 
 
 def bench_refinement(image_size: tuple[int, int], warmup: int, repeats: int) -> dict[str, float]:
-    """Median ms of refining one start and of refining with retrieval (1 + ``retrieval`` starts) on a rendered frame."""
+    """Median ms of refining one start and of refining with retrieval (1 + ``retrieval`` starts) on a rendered frame,
+    its mask first snapped onto the image as the cpu profile's models have the tracker do."""
     import trimesh
 
     from mfpose.config import ModelConfig, RefineConfig
@@ -58,14 +59,16 @@ def bench_refinement(image_size: tuple[int, int], warmup: int, repeats: int) -> 
     level = next(n for n in range(1, 9) if 10 * 4**n + 2 >= BENCH_MODEL_VERTICES)
     sphere = trimesh.creation.icosphere(subdivisions=level, radius=0.05)
     colours = np.full((len(sphere.vertices), 3), 128, np.uint8)
+    card = {"snap": {"iterations": ModelConfig().snap_iterations, "band_px": ModelConfig().snap_band_px}}
     model = ObjectModel(
-        np.asarray(sphere.vertices), np.asarray(sphere.faces), np.asarray(sphere.vertex_normals), colours
+        np.asarray(sphere.vertices), np.asarray(sphere.faces), np.asarray(sphere.vertex_normals), colours, card
     )
     h, w = image_size
     K = np.array([[0.77 * w, 0, w / 2], [0, 0.77 * w, h / 2], [0, 0, 1.0]])
     truth = np.array([0.02, -0.01, 0.6, 0, 0, 0, 1.0])
     mask = np.isfinite(depth_map(model.vertices, K, truth, image_size))
     image = np.random.default_rng(0).integers(0, 256, (h, w, 3), dtype=np.uint8)
+    image[mask] = image[mask] // 4 + 160  # an object that GrabCut can tell from the background
     cfg = RefineConfig(retrieval=4)  # re-detection as a user who turns retrieval on would run it
     describer = Describer()
     size = ModelConfig().retrieval_size
@@ -78,11 +81,11 @@ def bench_refinement(image_size: tuple[int, int], warmup: int, repeats: int) -> 
     out = {}
     for key, retrieve in (("refine", False), ("refine_redetect", True)):
         for _ in range(warmup):
-            refiner.refine(image, mask, K, start, retrieve=retrieve)
+            refiner.refine(image, refiner.snap(image, mask), K, start, retrieve=retrieve)
         times = []
         for _ in range(repeats):
             t = time.perf_counter()
-            refiner.refine(image, mask, K, start, retrieve=retrieve)
+            refiner.refine(image, refiner.snap(image, mask), K, start, retrieve=retrieve)  # as the tracker does
             times.append(1000 * (time.perf_counter() - t))
         out[key] = float(np.median(times))
     return out
