@@ -760,8 +760,8 @@ class ModelConfig(_Settings):
     mask_source: MaskSource = "auto"
     # the masks snapped onto the image's edges by this many GrabCut iterations before they carve, the tracker's the
     # same way before refinement (the card says how; :mod:`mfpose.model.snap`; 0: as they are): the Segmenter's
-    # border is soft. Seed-0, three members: every split of both objects gains in position, all but one in turn
-    # (benchmarks/RESULTS.md, "The masks snapped onto the image's edges"); one iteration does what three do
+    # border is soft. Seed-0, three members: every refined split of the mug and the pitcher gains in position and
+    # turn (benchmarks/RESULTS.md, "The masks snapped onto the image's edges"); one iteration does what three do
     snap_iterations: Natural = 1
     snap_band_px: Count = 2  # the mask's core eroded by this is the object; a ring twice as wide, maybe background
 
