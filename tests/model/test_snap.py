@@ -32,7 +32,7 @@ def _iou(a, b):
 def test_a_border_too_wide_or_too_tight_moves_onto_the_objects_edge(grow):
     image, truth = _scene(handle=False)
     soft = _grown(truth, grow)
-    assert _iou(snap_mask(image, soft, 3), truth) > 0.97 > _iou(soft, truth) + 0.15
+    assert _iou(snap_mask(image, soft, 3, band_px=3), truth) > 0.97 > _iou(soft, truth) + 0.15  # its error < band
 
 
 def test_a_thin_part_the_mask_holds_is_kept_and_its_hole_stays_open():

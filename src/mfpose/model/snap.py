@@ -17,10 +17,10 @@ import numpy as np
 MIN_CORE_PIXELS = 20  # GrabCut needs pixels of both kinds to fit its colour models
 
 
-def snap_mask(image: np.ndarray, mask: np.ndarray, iterations: int, band_px: int = 3) -> np.ndarray:
-    """``mask`` ``(H, W)`` bool snapped onto RGB uint8 ``image`` ``(H, W, 3)`` by ``iterations`` of GrabCut;
-    ``mask`` itself where there is too little of it to cut (its eroded core under 20 pixels) or ``iterations``
-    is 0. Deterministic (OpenCV's RNG reseeded).
+def snap_mask(image: np.ndarray, mask: np.ndarray, iterations: int, band_px: int = 2) -> np.ndarray:
+    """``mask`` ``(H, W)`` bool snapped onto RGB uint8 ``image`` ``(H, W, 3)`` by ``iterations`` of GrabCut: a
+    border wrong by less than ``band_px`` moves onto the image's edge. ``mask`` itself where there is too little
+    of it to cut (its eroded core under 20 pixels) or ``iterations`` is 0. Deterministic (OpenCV's RNG reseeded).
 
     >>> image = np.zeros((40, 40, 3), np.uint8); image[10:30, 10:30] = 200
     >>> mask = np.zeros((40, 40), bool); mask[8:32, 8:32] = True   # two pixels too wide all round
@@ -31,10 +31,12 @@ def snap_mask(image: np.ndarray, mask: np.ndarray, iterations: int, band_px: int
 
     if mask.shape != image.shape[:2]:
         raise ValueError(f"the mask is {mask.shape}, the image {image.shape[:2]}")
+    if iterations <= 0:
+        return mask
     band = max(int(band_px), 1)
     m = mask.astype(np.uint8)
-    n, parts, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
-    if iterations <= 0 or n < 2:
+    n, _, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    if n < 2:
         return mask
     x, y, w, h = stats[1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA])), :4]
     pad = 2 * band + 2
