@@ -78,6 +78,21 @@ def test_a_broken_retrieval_index_is_named(box_model, tmp_path):
     assert Refiner.load(tmp_path).bank is None  # no index: refinement from the given pose only
 
 
+@pytest.mark.parametrize(
+    "snap", [{"iterations": "one", "band_px": 2}, {"iterations": 1}, [1, 2], {"iterations": -1, "band_px": 2}]
+)
+def test_a_model_card_whose_snap_does_not_read_is_named(box_model, tmp_path, snap):
+    import json
+
+    box_model.save(tmp_path)
+    card = json.loads((tmp_path / "model.json").read_text())
+    (tmp_path / "model.json").write_text(json.dumps({**card, "snap": {"iterations": 1, "band_px": 2}}))
+    assert Refiner.load(tmp_path).model.card["snap"] == {"iterations": 1, "band_px": 2}
+    (tmp_path / "model.json").write_text(json.dumps({**card, "snap": snap}))
+    with pytest.raises(ModelError, match="model.json: its 'snap' is not"):
+        Refiner.load(tmp_path)
+
+
 @pytest.mark.parametrize("shift", [[0.12, -0.05, 0.0], [-0.06, 0.04, 0.15], [0.0, 0.0, -0.1]])
 def test_a_start_far_off_is_moved_onto_the_mask(box, box_views, box_model, shift):
     from mfpose.refine.refiner import mask_start

@@ -115,6 +115,14 @@ class ObjectModel:
 
         folder = Path(folder)
         card = read_json_object(folder / CARD, ModelError, missing="no object model here (mfpose model build)")
+        snap = card.get("snap")
+        if snap is not None and not (
+            isinstance(snap, dict)
+            and all(type(snap.get(k)) is int for k in ("iterations", "band_px"))
+            and snap["iterations"] >= 0
+            and snap["band_px"] >= 1
+        ):
+            raise ModelError(f'{folder / CARD}: its \'snap\' is not {{"iterations": N >= 0, "band_px": P >= 1}}')
         path = folder / MESH
         if not path.is_file():
             raise ModelError(f"{path}: the model's mesh is missing")
