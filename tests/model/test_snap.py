@@ -57,10 +57,15 @@ def test_specks_away_from_the_object_and_tiny_masks_are_left_as_they_are():
 
 
 def test_snapping_is_deterministic_and_checks_shapes():
-    image, truth = _scene(2)
-    soft = _grown(truth, 2)
-    cv2.setRNGSeed(123)  # whatever OpenCV's RNG holds before
-    first = snap_mask(image, soft, 2)
-    assert (first == snap_mask(image, soft, 2)).all()
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 256, (120, 160, 3)).astype(np.uint8)  # noise: GrabCut's k-means start then matters
+    soft = np.zeros((120, 160), bool)
+    soft[30:90, 40:120] = True
+    image[soft] = (image[soft] * 0.6 + 60).astype(np.uint8)
+    snapped = []
+    for seed in (1, 2, 3, 123):  # whatever OpenCV's global RNG holds before
+        cv2.setRNGSeed(seed)
+        snapped.append(snap_mask(image, soft, 2, band_px=3))
+    assert all((s == snapped[0]).all() for s in snapped)  # without its own reseed, 27-74 pixels differ
     with pytest.raises(ValueError, match="the mask is"):
         snap_mask(image, soft[:-1], 2)

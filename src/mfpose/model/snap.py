@@ -4,7 +4,7 @@ The Segmenter's masks are soft at the object's outline: on the seed-0 collection
 visible mug (IoU 0.80) and 1.02-1.05x the pitcher (0.91-0.93). GrabCut, seeded with the mask (its core eroded by
 ``band_px``: the object; the mask: probably the object; a ring ``2 * band_px`` wide around it: probably
 background; its holes and beyond the ring: background), moves the border onto the image's colour edges: IoU
-0.87-0.88 and 0.94-0.98. Holes stay background: GrabCut's smoothness fills a handle's hole, which shows the
+0.89 and 0.97-0.98 at one iteration. Holes stay background: GrabCut's smoothness fills a handle's hole, which shows the
 turn. Only the window around the mask's largest part is cut: the specks a Segmenter leaves in a new room
 would make it ten times larger. What it gains and costs end to end: benchmarks/RESULTS.md, "The masks snapped
 onto the image's edges" (the pitcher gains on every split; the mug's position gains, its turn does not).

@@ -59,7 +59,8 @@ def bench_refinement(image_size: tuple[int, int], warmup: int, repeats: int) -> 
     level = next(n for n in range(1, 9) if 10 * 4**n + 2 >= BENCH_MODEL_VERTICES)
     sphere = trimesh.creation.icosphere(subdivisions=level, radius=0.05)
     colours = np.full((len(sphere.vertices), 3), 128, np.uint8)
-    card = {"snap": {"iterations": ModelConfig().snap_iterations, "band_px": ModelConfig().snap_band_px}}
+    cpu = ModelConfig()
+    card = {"snap": {"iterations": cpu.snap_iterations, "band_px": cpu.snap_band_px}}
     model = ObjectModel(
         np.asarray(sphere.vertices), np.asarray(sphere.faces), np.asarray(sphere.vertex_normals), colours, card
     )
@@ -71,9 +72,9 @@ def bench_refinement(image_size: tuple[int, int], warmup: int, repeats: int) -> 
     image[mask] = image[mask] // 4 + 160  # an object that GrabCut can tell from the background
     cfg = RefineConfig(retrieval=4)  # re-detection as a user who turns retrieval on would run it
     describer = Describer()
-    size = ModelConfig().retrieval_size
+    size = cpu.retrieval_size
     dim = describer(np.zeros((1, size, size, 3), np.uint8)).shape[1]
-    views = ModelConfig().max_views  # an index as large as the cpu profile's
+    views = cpu.max_views  # an index as large as the cpu profile's
     features = np.random.default_rng(0).normal(size=(views, dim)).astype(np.float32)
     bank = RetrievalBank(features, np.tile(truth, (views, 1)), size, describer)
     refiner = Refiner(model, cfg, bank)
