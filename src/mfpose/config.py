@@ -839,6 +839,11 @@ class RefineConfig(_Settings):
     # the model left out of the outline and the score, so that a mask cut by the fingers does not push the object
     # away; the turn stays (RESULTS, issue 13, "the hand in front": mug test2 4.18 -> 3.36 cm, +2.94 -> +1.32 depth)
     hand: bool = True
+    # the Gauss-Newton steps of that second, position-only pass: from where the first left the object it moves by
+    # millimetres in its first steps, then back and forth by a third of one (the outline is pixels); six settle
+    # even a box moved 3 cm from behind a plate (tests), and the seed-0 pitcher's and mug's splits stay within
+    # 0.2 deg and 0.02 cm of twelve at 3 and 6 (RESULTS, session 34)
+    hand_iterations: Count = 6
 
     KIND = "refine"
 

@@ -74,7 +74,14 @@ NOT_STAMPED = {"regress": ("segmented_dir", "paste_masks", "paste_backgrounds", 
 UNSTAMPED_DEFAULTS = {
     "regress": {"heads": 1, "allocentric": False, "members": 1},
     "model": {"snap_iterations": 0, "snap_band_px": 2},
-    "refine": {"mask_threshold": None, "agreed_deg": 0.0, "spin_deg": 0.0, "spin_spread_deg": 8.0, "hand": False},
+    "refine": {
+        "mask_threshold": None,
+        "agreed_deg": 0.0,
+        "spin_deg": 0.0,
+        "spin_spread_deg": 8.0,
+        "hand": False,
+        "hand_iterations": 12,
+    },
 }
 
 

@@ -150,3 +150,20 @@ def test_a_known_occluder_in_front_is_left_out_of_the_position_and_the_turn_is_t
     assert seen.iou > blind.iou + 0.03  # counted where the plate is not, the nearer box explains the cut mask better
     behind = refine_pose(box_model, image, cut, box.K, start, cfg, occluder=np.where(occluder < 1, 2.0, occluder))
     assert np.allclose(behind.pose, blind.pose)  # a plate 2 m away, behind the box, hides nothing
+
+
+def test_the_position_pass_behind_an_occluder_takes_its_own_few_steps_and_lands_where_more_would(box, box_model):
+    truth = look_at(0.4 * np.array([0.6, 0.5, 0.62]))
+    mask, image = box.render(truth)
+    occluder, cut = _hand_over_the_top(box, mask)
+    start = np.concatenate([truth[:3] + [0.004, -0.003, 0.01], truth[3:]])
+    first = refine_pose(box_model, image, cut, box.K, start, RefineConfig(prior_deg=30))  # no occluder: one pass
+    few, many = (
+        refine_pose(
+            box_model, image, cut, box.K, start, RefineConfig(prior_deg=30, hand_iterations=n), occluder=occluder
+        )
+        for n in (6, 12)
+    )
+    assert few.steps - first.steps == 6 and many.steps - first.steps == 12  # the second pass's own budget
+    assert np.linalg.norm(few.pose[:3] - many.pose[:3]) < 0.001  # within 1 mm of twelve steps
+    assert np.linalg.norm(few.pose[:3] - truth[:3]) < 0.5 * np.linalg.norm(first.pose[:3] - truth[:3])
