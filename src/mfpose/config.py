@@ -842,7 +842,7 @@ class RefineConfig(_Settings):
     # the Gauss-Newton steps of that second, position-only pass: from where the first left the object it moves by
     # millimetres in its first steps, then back and forth by a third of one (the outline is pixels); six settle
     # even a box moved 3 cm from behind a plate (tests), and the seed-0 pitcher's and mug's splits stay within
-    # 0.2 deg and 0.02 cm of twelve at 3 and 6 (RESULTS, session 34)
+    # 0.2 deg and 0.05 cm of twelve at 3 and 6 (RESULTS, session 34)
     hand_iterations: Count = 6
 
     KIND = "refine"

@@ -11,8 +11,9 @@ Configurations (batch 1, default 240x427), each timed through the PyTorch tracke
   GAP head reading its base features as the presence signal;
 - ``refine``: ``fast`` + render-and-compare refinement (:mod:`mfpose.refine`, cpu profile) of a model
   with as many vertices as the self-built mug's (a 10 cm sphere at 0.6 m, rendered into the frame: a
-  random Segmenter's mask would not be an object's), from one start (tracking) and, as ``refine_redetect``,
-  with 4 retrieved starts too (re-detection after a lost frame, with ``retrieval=4``);
+  random Segmenter's mask would not be an object's; the robot's hand in front of its top third), from one
+  start (tracking) and, as ``refine_redetect``, with 4 retrieved starts too (re-detection after a lost
+  frame, with ``retrieval=4``);
 - ``library``: an object library (:class:`~mfpose.tracker.tracker.LibraryTracker`) of ``fast`` objects
   with a segmented-input Regressor each, one shared base and the presence heads, with 1, 3 and 5 objects
   known and 1 or 2 present (:data:`LIBRARY_SIZES`; the presence heads' biases say which are present).
@@ -47,7 +48,8 @@ BENCH_MODEL_VERTICES = 14524  # the seed-0 mug's self-built model (benchmarks/RE
 
 def bench_refinement(image_size: tuple[int, int], warmup: int, repeats: int) -> dict[str, float]:
     """Median ms of refining one start and of refining with retrieval (1 + ``retrieval`` starts) on a rendered frame,
-    its mask first snapped onto the image as the cpu profile's models have the tracker do."""
+    its mask first snapped onto the image as the cpu profile's models have the tracker do, the robot's hand in front
+    of a third of the object (``RefineConfig.hand``: the position refined again behind it)."""
     import trimesh
 
     from mfpose.config import ModelConfig, RefineConfig
@@ -67,7 +69,11 @@ def bench_refinement(image_size: tuple[int, int], warmup: int, repeats: int) -> 
     h, w = image_size
     K = np.array([[0.77 * w, 0, w / 2], [0, 0.77 * w, h / 2], [0, 0, 1.0]])
     truth = np.array([0.02, -0.01, 0.6, 0, 0, 0, 1.0])
-    mask = np.isfinite(depth_map(model.vertices, K, truth, image_size))
+    whole = np.isfinite(depth_map(model.vertices, K, truth, image_size))
+    rows = np.nonzero(whole)[0]
+    hand = np.full(image_size, np.inf, np.float32)  # the robot's hand, 10 cm in front, over the object's top third
+    hand[: int(rows.min() + (rows.max() - rows.min()) / 3)] = truth[2] - 0.1
+    mask = whole & ~np.isfinite(hand)
     image = np.random.default_rng(0).integers(0, 256, (h, w, 3), dtype=np.uint8)
     image[mask] = image[mask] // 4 + 160  # an object that GrabCut can tell from the background
     cfg = RefineConfig(retrieval=4)  # re-detection as a user who turns retrieval on would run it
@@ -82,11 +88,12 @@ def bench_refinement(image_size: tuple[int, int], warmup: int, repeats: int) -> 
     out = {}
     for key, retrieve in (("refine", False), ("refine_redetect", True)):
         for _ in range(warmup):
-            refiner.refine(image, refiner.snap(image, mask), K, start, retrieve=retrieve)
+            refiner.refine(image, refiner.snap(image, mask), K, start, retrieve=retrieve, occluder=hand)
         times = []
         for _ in range(repeats):
             t = time.perf_counter()
-            refiner.refine(image, refiner.snap(image, mask), K, start, retrieve=retrieve)  # as the tracker does
+            # as the tracker with a robot does: the mask snapped, the position refined again behind the hand
+            refiner.refine(image, refiner.snap(image, mask), K, start, retrieve=retrieve, occluder=hand)
             times.append(1000 * (time.perf_counter() - t))
         out[key] = float(np.median(times))
     return out
