@@ -833,6 +833,11 @@ class RefineConfig(_Settings):
     # picks wrong turns and it costs every split (test2 35.12 -> 36.93), so no shipped config turns it on
     spin_deg: NonNegative = 0.0
     spin_spread_deg: NonNegative = 8.0
+    # a turned start replaces the refined pose only where it scores this much higher (as retrieval_margin): on the
+    # seed-0 pitcher's --split positions val one frame scoring 0.03-0.05 higher at a wrong turn cost the search
+    # 0.9 deg, and the refine stage dropped it; 0.05 is the least of 0, 0.01, 0.02, 0.03, 0.05 that costs val
+    # nothing there (RESULTS, session 34: its test2 15.58 -> 14.63 deg; the thesis split's 13.17 -> 14.53)
+    spin_margin: Fraction = 0.05
     lost_iou: Fraction = 0.4
     # the tracker, given the gripper's pose E with a frame and the robot's hand (a dataset's hand/): after the
     # refinement against the whole mask, the position moves again with the pixels where the hand is in front of

@@ -81,6 +81,7 @@ UNSTAMPED_DEFAULTS = {
         "spin_spread_deg": 8.0,
         "hand": False,
         "hand_iterations": 12,
+        "spin_margin": 0.0,
     },
 }
 

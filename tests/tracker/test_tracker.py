@@ -379,6 +379,8 @@ def test_members_that_disagree_search_the_turn_about_the_objects_axis(box, box_v
     assert rotation_error_deg(track(apart).raw_pose[3:], truth[3:]) > 10  # the outline alone keeps the turn
     found = track(apart, spin_deg=40.0, spin_spread_deg=3.0)
     assert rotation_error_deg(found.raw_pose[3:], truth[3:]) < 3  # the start turned back by 40 deg settles there
+    kept = track(apart, spin_deg=40.0, spin_spread_deg=3.0, spin_margin=1.0)  # no score beats the refined by 1
+    assert np.allclose(kept.raw_pose, track(apart).raw_pose)
     close = [[0.5, 0, 0], [-0.5, 0, 0], [0, 0.5, 0]]  # agreeing members: no search
     assert rotation_error_deg(track(close, spin_deg=40.0, spin_spread_deg=3.0).raw_pose[3:], truth[3:]) > 10
 

@@ -529,15 +529,16 @@ class Tracker:
 
     def _spun(self, image, mask, K, pose: np.ndarray, refined: Refined, deg: float, occluder) -> Refined:
         """``RefineConfig.spin_deg``: label ``pose`` turned by -``deg`` and +``deg`` about the object's z axis, each
-        refined; the best scoring of those and ``refined``."""
+        refined; the best scoring of those, where it beats ``refined``'s score by ``spin_margin``, else ``refined``."""
         from mfpose.refine.refiner import score
 
-        best = refined
+        best, bar = refined, score(refined) + self.refiner.cfg.spin_margin
         for sign, start in ((-1, SPIN_START_BELOW), (1, SPIN_START_ABOVE)):
             turned = self.camera.in_camera(spun(pose, sign * deg), self.object_name)
             found = self.refiner.refine(image, mask, K, turned, retrieve=False, occluder=occluder)
             found.start = start
-            best = found if score(found) > score(best) else best
+            if score(found) > bar:
+                best, bar = found, score(found)
         return best
 
     def _fit(self, image: np.ndarray) -> np.ndarray:
