@@ -830,7 +830,8 @@ class RefineConfig(_Settings):
     # the start turned by -spin_deg and +spin_deg about the object's z axis (up, as it stood at its origin pose)
     # is refined too, the best scoring kept (0: off; without members, never). The seed-0 pitcher's new grasp
     # hides its handle and leaves its turn about the axis open (test2 16.31 -> 13.18 deg); on the mug the score
-    # picks wrong turns and it costs every split (test2 35.12 -> 36.93), so no shipped config turns it on
+    # picks wrong turns (test2 35.12 -> 36.93), so the pipeline's refine stage keeps it only where it costs val
+    # nothing (benchmarks/generalise_cpu.toml sets 45; mfpose.tracker.evaluate.spin_search_on_val)
     spin_deg: NonNegative = 0.0
     spin_spread_deg: NonNegative = 8.0
     # a turned start replaces the refined pose only where it scores this much higher (as retrieval_margin): on the
