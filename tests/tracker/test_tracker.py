@@ -429,13 +429,18 @@ def test_the_mask_is_snapped_onto_the_image_as_the_models_own_masks_were(box, bo
     soft = cv2.dilate(mask.astype(np.uint8), np.ones((7, 7), np.uint8))  # a Segmenter's border, 3 px too wide
     labels = torch.from_numpy(soft.astype(np.int64))[None]
 
-    def depth_error(card: dict) -> float:
+    def track(card: dict):
         model = ObjectModel(box_model.vertices, box_model.faces, box_model.normals, box_model.colours, card)
         refiner = Refiner(model, RefineConfig.for_profile("tiny"))
         net = _CropRegressor(truth, truth, None)
-        est = Tracker(net, lambda x: labels, ["noclass", "box"], "box", camera=camera, refiner=refiner).update(image)
-        return abs(est.raw_pose[2] - truth[2])
+        return Tracker(net, lambda x: labels, ["noclass", "box"], "box", camera=camera, refiner=refiner).update(image)
+
+    def iou(a, b):
+        return (a & b).sum() / (a | b).sum()
 
     snap = {"iterations": 3, "band_px": 3}
-    plain, snapped = depth_error(box_model.card), depth_error({**box_model.card, "snap": snap})
-    assert plain > 0.03 and snapped < min(0.01, plain / 5)  # the wide mask pulls the box 4.8 cm nearer; snapped, 0.5
+    plain, snapped = track(box_model.card), track({**box_model.card, "snap": snap})
+    depth_error = [abs(est.raw_pose[2] - truth[2]) for est in (plain, snapped)]
+    assert depth_error[0] > 0.03 and depth_error[1] < min(0.01, depth_error[0] / 5)  # the wide mask pulls the box
+    # 4.8 cm nearer; snapped, 0.5. The mask given out is the one the pose was fitted to: snapped where the model's were
+    assert (plain.mask == soft.astype(bool)).all() and iou(snapped.mask, mask) > 0.95 > iou(soft.astype(bool), mask)

@@ -67,7 +67,8 @@ class TrackerError(ValueError):
 class PoseEstimate:
     """One frame's result. ``pose`` ``(7,)`` is filtered, ``raw_pose`` before the filter (the refined pose with
     refinement), ``regressor_pose`` the Regressor's own; ``refined_iou`` the refinement's score (nan without);
-    ``latency_ms`` maps each stage (and ``total``) to milliseconds; ``mask`` ``(H, W)`` bool when segmented;
+    ``latency_ms`` maps each stage (and ``total``) to milliseconds; ``mask`` ``(H, W)`` bool when segmented (with
+    refinement, snapped onto the image's edges as the object model's masks were: the mask the pose was fitted to);
     ``members_deg`` the farthest orientation member from the members' mean (:func:`members_spread_deg`), inf
     where the refiner holds no vote (``agreed_deg``, ``spin_deg``) or the Regressor has no members."""
 
@@ -434,7 +435,8 @@ class Tracker:
         t = _lap(ms, "regress", t)
         regressed, iou = raw, float("nan")
         if self.refiner is not None:
-            raw, iou = self._refine(image, mask_in, raw, signals, x, spread, ee_pose)
+            raw, iou, mask_in = self._refine(image, mask_in, raw, signals, x, spread, ee_pose)
+            mask = _resized_mask(mask_in, size)  # the mask refinement compared the model with
             agreed = self.refiner.cfg.agreed_deg
             if raw is not regressed and agreed > 0 and spread <= agreed:
                 raw = np.concatenate([raw[:3], regressed[3:]])  # RefineConfig.agreed_deg: the members' turn
@@ -460,8 +462,9 @@ class Tracker:
         x: torch.Tensor,
         spread: float = float("inf"),
         ee_pose: np.ndarray | None = None,
-    ) -> tuple[np.ndarray, float]:
-        """The refined label pose and its IoU; ``signals["refine"]`` its confidence (0 when nothing to refine).
+    ) -> tuple[np.ndarray, float, np.ndarray]:
+        """The refined label pose, its IoU and the mask it was refined against (``mask`` snapped onto the image as
+        the model's masks were, :meth:`Refiner.snap`); ``signals["refine"]`` its confidence (0 when nothing to refine).
         ``x``: the networks' input, for ``RefineConfig.recrop`` (:meth:`_crop_moved`); ``spread``: how far the
         Regressor's members are apart (:func:`members_spread_deg`), for ``RefineConfig.spin_deg``; ``ee_pose``:
         the gripper's, for ``RefineConfig.hand``."""
@@ -489,8 +492,8 @@ class Tracker:
             refined = self._spun(image, mask, K, begin, refined, spin, occluder)
         signals["refine"] = self.refiner.confidence(refined)
         if refined.steps == 0:  # nothing to refine against (an empty mask): the Regressor's pose stands
-            return pose, refined.iou
-        return self.camera.to_label(refined.pose, self.object_name), refined.iou
+            return pose, refined.iou, mask
+        return self.camera.to_label(refined.pose, self.object_name), refined.iou, mask
 
     def _mask_centre(self, mask: np.ndarray, K: np.ndarray, pose: np.ndarray) -> np.ndarray | None:
         """The label position on the ray through the mask's centre at ``pose``'s depth; ``None`` for a mask
