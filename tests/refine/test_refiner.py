@@ -7,7 +7,7 @@ from mfpose.config import RefineConfig
 from mfpose.geometry import quat_to_matrix, rotation_error_deg, rotvec_to_quat
 from mfpose.model.figure import look_at
 from mfpose.model.object_model import ModelError
-from mfpose.model.retrieval import BANK, RetrievalBank
+from mfpose.model.retrieval import BANK, DESCRIPTOR, RetrievalBank, segmented_crop
 from mfpose.refine import Refined, Refiner, along_ray
 
 
@@ -61,6 +61,32 @@ def test_the_bank_round_trips_and_finds_a_view_by_its_own_picture(box_views, tmp
     assert loaded.size == 64 and np.allclose(loaded.features, bank.features, atol=1e-3)
     v = box_views[5]
     assert np.allclose(loaded.nearest(v.image, v.mask, 1)[0], v.pose)
+
+
+def test_a_speck_far_off_leaves_the_views_crop_as_it_is(box_views):
+    v = box_views[5]
+    specked = v.mask.copy()
+    far = np.unravel_index(np.argmax(np.where(v.mask, 0, np.indices(v.mask.shape).sum(0))), v.mask.shape)
+    specked[far] = True  # one pixel of a Segmenter's false positive in the far corner
+    crops = [segmented_crop(v.image, m, 64) for m in (v.mask, specked)]
+    assert (crops[0] == crops[1]).all() and (crops[0] > 0).mean() > 0.3  # the object fills the crop, not a corner
+
+
+def test_an_index_of_another_descriptor_is_not_queried(box_model, box_views, tmp_path):
+    import warnings
+
+    box_model.save(tmp_path)
+    RetrievalBank.build(box_views[:4], 64).save(tmp_path)
+    assert Refiner.load(tmp_path).bank.descriptor == DESCRIPTOR
+    with np.load(tmp_path / BANK) as z:  # as an older mfpose wrote it: pooled features, no descriptor saved
+        old = {k: z[k] for k in ("poses", "size")}
+    np.savez(tmp_path / BANK, features=np.ones((4, 8), np.float16), **old)
+    assert RetrievalBank.load(tmp_path).descriptor != DESCRIPTOR
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # retrieval off: nothing to say
+        assert Refiner.load(tmp_path).bank is None
+    with pytest.warns(UserWarning, match=f"{BANK}: an index of .* retrieval is off until `mfpose model build`"):
+        assert Refiner.load(tmp_path, RefineConfig(retrieval=3)).bank is None
 
 
 def test_confidence_is_one_half_at_the_lost_iou(box_model):

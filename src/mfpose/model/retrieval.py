@@ -1,10 +1,13 @@
 """An index of the training views for retrieval: which posed training view looks most like a frame.
 
-Each view's object (its mask's pixels, background black), cut to a square around the mask's box and
-resized to ``size`` pixels, is described by the frozen ImageNet efficientnet_lite0's average-pooled
-features at strides 16 and 32 (L2-normalised); ``RetrievalBank.nearest`` gives the poses of the ``k``
-views whose descriptors have the highest cosine similarity to the frame's. Saved as
-``MODEL/retrieval.npz`` (``features`` (N, D) float16, ``poses`` (N, 7) in each view's camera, ``size``).
+Each view's object (the pixels of its mask's largest region, background black), cut to a square around
+that region's box and resized to ``size`` pixels, is described by the frozen ImageNet efficientnet_lite0's
+stride-16 feature map with its layout kept (each location's feature L2-normalised, the map flattened and
+L2-normalised: where the mug's handle is counts, which an average over the map throws away);
+``RetrievalBank.nearest`` gives the poses of the ``k`` views whose descriptors have the highest cosine
+similarity to the frame's. Saved as ``MODEL/retrieval.npz`` (``features`` (N, D) float16, ``poses`` (N, 7)
+in each view's camera, ``size``, ``descriptor``). An index of another descriptor (an older mfpose's) loads
+with its ``descriptor`` named; :class:`~mfpose.refine.Refiner` does not query it.
 """
 
 from __future__ import annotations
@@ -17,14 +20,19 @@ import numpy as np
 from mfpose.io import atomic_write
 
 BANK = "retrieval.npz"
-BACKBONE = ("efficientnet_lite0", "stride32")
-ENDS = ("stride16", "stride32")
+BACKBONE = ("efficientnet_lite0", "stride16")
+DESCRIPTOR = "stride16-layout"  # what the features are; an index of another one is not compared with
 
 
 def segmented_crop(image: np.ndarray, mask: np.ndarray, size: int) -> np.ndarray:
-    """``(size, size, 3)`` uint8: the object's pixels (background black) in a square around its mask's box."""
+    """``(size, size, 3)`` uint8: the pixels of ``mask``'s largest region (8-connected; background black) in a
+    square around its box. (A Segmenter's specks far off in a new room would otherwise widen the box and
+    shrink the object to a few pixels of the crop.)"""
     import cv2
 
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    if n > 2:
+        mask = labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
     ys, xs = np.nonzero(mask)
     cy, cx = (ys.min() + ys.max() + 1) / 2, (xs.min() + xs.max() + 1) / 2
     half = 0.6 * max(np.ptp(ys), np.ptp(xs)) + 2
@@ -46,8 +54,8 @@ class Describer:
 
         with torch.no_grad():
             x = torch.as_tensor(crops).permute(0, 3, 1, 2).float() / 255
-            f = torch.cat([a.mean((2, 3)) for a in self.net.features(x, ENDS)], 1)
-            return torch.nn.functional.normalize(f, dim=1).numpy()
+            (f,) = self.net.features(x, (BACKBONE[1],))
+            return torch.nn.functional.normalize(torch.nn.functional.normalize(f, dim=1).flatten(1), dim=1).numpy()
 
 
 @dataclass
@@ -58,6 +66,7 @@ class RetrievalBank:
     poses: np.ndarray
     size: int
     describer: Describer | None = None
+    descriptor: str = DESCRIPTOR
 
     @classmethod
     def build(cls, views, size: int, batch: int = 32) -> RetrievalBank:
@@ -82,7 +91,13 @@ class RetrievalBank:
 
         def write(p):
             with open(p, "wb") as f:
-                np.savez(f, features=self.features.astype(np.float16), poses=self.poses, size=self.size)
+                np.savez(
+                    f,
+                    features=self.features.astype(np.float16),
+                    poses=self.poses,
+                    size=self.size,
+                    descriptor=self.descriptor,
+                )
 
         atomic_write(path, write)
         return path
@@ -96,11 +111,13 @@ class RetrievalBank:
         try:
             with np.load(path, allow_pickle=False) as z:
                 features, poses, size = z["features"].astype(np.float32), z["poses"].astype(np.float64), int(z["size"])
+                # before the descriptor was saved, indexes held the pooled stride-16 and -32 features
+                descriptor = str(z["descriptor"]) if "descriptor" in z.files else "pooled-stride16+32"
         except Exception as e:  # noqa: BLE001  (zip, key and format errors alike)
             raise ValueError(f"{path}: not a retrieval index ({type(e).__name__})") from None
         if features.ndim != 2 or poses.shape != (len(features), 7):
             raise ValueError(f"{path}: not a retrieval index (features {features.shape}, poses {poses.shape})")
-        return cls(features, poses, size)
+        return cls(features, poses, size, descriptor=descriptor)
 
     def nearest(self, image: np.ndarray, mask: np.ndarray, k: int) -> np.ndarray:
         """The camera poses ``(k, 7)`` of the ``k`` training views most like the frame's segmented object."""
@@ -112,4 +129,4 @@ class RetrievalBank:
         return self.poses[np.argsort(-(self.features @ d))[:k]]
 
 
-__all__ = ["RetrievalBank", "segmented_crop", "BANK"]
+__all__ = ["RetrievalBank", "segmented_crop", "BANK", "DESCRIPTOR"]

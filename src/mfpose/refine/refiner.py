@@ -12,6 +12,7 @@ maps its IoU to [0, 1] with 0.5 at ``cfg.lost_iou``, the tracker's lost threshol
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +20,7 @@ import numpy as np
 from mfpose.config import RefineConfig
 from mfpose.geometry import quat_multiply, rotvec_to_quat
 from mfpose.model.object_model import ModelError, ObjectModel
-from mfpose.model.retrieval import RetrievalBank
+from mfpose.model.retrieval import BANK, DESCRIPTOR, RetrievalBank
 from mfpose.model.snap import snap_mask
 from mfpose.refine.render_compare import PoseRefiner, Refined
 
@@ -92,6 +93,14 @@ class Refiner:
             bank = RetrievalBank.load(folder)
         except ValueError as e:
             raise ModelError(str(e)) from None
+        if bank is not None and bank.descriptor != DESCRIPTOR:  # an older mfpose's index: not comparable
+            if (cfg or RefineConfig()).retrieval:
+                warnings.warn(
+                    f"{Path(folder) / BANK}: an index of {bank.descriptor!r} features, not {DESCRIPTOR!r}; retrieval "
+                    f"is off until `mfpose model build` builds the model again",
+                    stacklevel=2,
+                )
+            bank = None
         return cls(model, cfg, bank)
 
     def starts(
