@@ -68,6 +68,20 @@ def test_a_fake_ur_collection_runs_the_protocol_end_to_end(rig, tmp_path):
     assert ds.image_size == (40, 71) and ds.info["source"] == "robot"
 
 
+def test_an_arm_without_an_origin_tracks_but_does_not_collect(rig, tmp_path):
+    from mfpose.robot.interface import build
+
+    arm = build(URArm, _cfg(), {"host": "h", "gripper_pin": 0}, "ur", "--robot")  # as `mfpose track --robot` builds it
+    assert np.allclose(arm.ee_pose(), rig.tool)  # the gripper's pose is all that tracking reads
+    with pytest.raises(RobotError, match="origin pose O to collect"):
+        arm.origin_pose("mug")
+    arm.close()
+    hw = Hardware(URArm, {"host": "unreachable", "gripper_pin": 0}, "ur", camera_spec="mfpose_test_fakes:FakeCamera")
+    with pytest.raises(RobotError, match="origin pose O to collect"):  # said before the arm is reached
+        collect(_cfg(), tmp_path / "none", hw, show_progress=False, ask=lambda m: None)
+    assert not (tmp_path / "none" / "frames.csv").exists()
+
+
 def test_a_fake_franka_collection_asks_the_operator_to_guide_each_grasp(rig, tmp_path):
     held = iter(
         [[0.62, 0.0, 0.15, *DOWN], [0.66, 0.04, 0.14, *DOWN], [0.66, 0.0, 0.17, *DOWN], [0.63, 0.0, 0.15, *DOWN]]

@@ -8,8 +8,9 @@ program control, the operator is asked instead).
 
 Options every arm takes (``--robot-option NAME=VALUE``):
 
-- ``origin``: the object's origin pose O in the robot frame, ``"x,y,z,qx,qy,qz,qw"`` (required: the
-  labels are relative to it, SPEC §3);
+- ``origin``: the object's origin pose O in the robot frame, ``"x,y,z,qx,qy,qz,qw"`` (required to collect:
+  the labels are relative to it, SPEC §3; ``mfpose track --robot`` reads only the gripper's pose, and the
+  run's dataset holds O);
 - ``grasps``: a JSON file ``{object: {grasp name: end-effector pose (7) in the robot frame}}`` of the
   poses that grasp the object sitting at O; a round whose grasp is not in it asks the operator to
   guide the arm to the grasp by hand (the pendant, or hand-guiding) and confirm;
@@ -61,6 +62,9 @@ def read_grasps(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
     return {o: {g: parse_pose(p, f"{path}: grasp {o}/{g}") for g, p in grasps.items()} for o, grasps in doc.items()}
 
 
+NEEDS_ORIGIN = "the arm needs the object's origin pose O to collect: --robot-option origin=x,y,z,qx,qy,qz,qw"
+
+
 class Arm:
     """A real arm: the operator sets each round up; the arm grasps (from ``grasps`` or by hand), lifts,
     visits the targets, lowers and releases. Subclasses connect and move (see the module docstring)."""
@@ -69,9 +73,7 @@ class Arm:
     source = "robot"
 
     def __init__(self, config, origin=None, grasps: str | None = None, lift: float = 0.10, **connection):
-        if origin is None:
-            raise RobotError("the arm needs the object's origin pose O: --robot-option origin=x,y,z,qx,qy,qz,qw")
-        self.origin = parse_pose(origin, "origin")
+        self.origin = None if origin is None else parse_pose(origin, "origin")
         self.grasps = read_grasps(grasps) if grasps else {}
         self.lift = float(lift)
         self.ask: Callable[[str], None] | None = None
@@ -99,6 +101,8 @@ class Arm:
         return list(self.grasps[obj]) if obj in self.grasps else ["grasp1", "grasp2", "grasp3"]
 
     def origin_pose(self, obj: str) -> np.ndarray:
+        if self.origin is None:
+            raise RobotError(NEEDS_ORIGIN)
         return self.origin
 
     def start_round(self, plan, rng) -> None:

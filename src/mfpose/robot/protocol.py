@@ -373,8 +373,11 @@ class Hardware:
 
     def open(self, cfg: CollectConfig):
         from mfpose.robot.adapters.cameras import open_camera
+        from mfpose.robot.arm import NEEDS_ORIGIN, Arm
         from mfpose.robot.interface import build
 
+        if isinstance(self.robot, type) and issubclass(self.robot, Arm) and "origin" not in self.robot_options:
+            raise RobotError(NEEDS_ORIGIN)  # before connecting: a collection cannot label without O
         robot = build(self.robot, cfg, self.robot_options, self.robot_spec, "--robot")
         if self.camera_spec is None:
             camera = getattr(robot, "camera", None)
