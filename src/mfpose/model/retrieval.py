@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mfpose.data.masks import largest_region
 from mfpose.io import atomic_write
 
 BANK = "retrieval.npz"
@@ -30,9 +31,7 @@ def segmented_crop(image: np.ndarray, mask: np.ndarray, size: int) -> np.ndarray
     shrink the object to a few pixels of the crop.)"""
     import cv2
 
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
-    if n > 2:
-        mask = labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    mask = largest_region(mask)
     ys, xs = np.nonzero(mask)
     cy, cx = (ys.min() + ys.max() + 1) / 2, (xs.min() + xs.max() + 1) / 2
     half = 0.6 * max(np.ptp(ys), np.ptp(xs)) + 2

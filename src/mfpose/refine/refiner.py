@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from mfpose.config import RefineConfig
+from mfpose.data.masks import largest_region
 from mfpose.geometry import quat_multiply, rotvec_to_quat
 from mfpose.model.object_model import ModelError, ObjectModel
 from mfpose.model.retrieval import BANK, DESCRIPTOR, RetrievalBank
@@ -42,15 +43,11 @@ def mask_start(
     silhouette centred on the region's centre, at the depth that makes the silhouette's area the region's.
     ``None`` when the mask or the silhouette is too small to say (fewer than 20 pixels), or when the depth
     would change by more than ``max_depth_ratio`` either way."""
-    import cv2
-
     from mfpose.model.render import depth_map
 
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
-    if n < 2 or pose[2] <= 0:
+    if pose[2] <= 0:
         return None
-    region = labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    ys, xs = np.nonzero(region)
+    ys, xs = np.nonzero(largest_region(mask))
     if len(xs) < 20:
         return None
     Kinv = np.linalg.inv(K)

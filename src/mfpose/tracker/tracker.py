@@ -412,7 +412,7 @@ class Tracker:
             image = self._fit(image)
         x = torch.tensor(image).permute(2, 0, 1)[None].float().div_(255)  # a copy: camera buffers may be read-only
         t = _lap(ms, "preprocess", t)
-        mask, mask_in, signals = None, None, {}
+        mask_in, signals = None, {}
         if self.segment_net is not None:
             labels = self.segment_net(x)[0]
             if region is not None:
@@ -422,8 +422,7 @@ class Tracker:
             signals["mask"] = min(1.0, float(mask_t.float().mean()) / self.mask_reference)
             if self.segment_input:  # every class on black, as the offline pass (segment_dataset) wrote them
                 x = x * (labels > 0).to(x.dtype)
-            mask = mask_in = mask_t.numpy()  # mask_in: at the size the networks saw (the image's, fitted)
-            mask = _resized_mask(mask, size)  # the mask of the image as given
+            mask_in = mask_t.numpy()  # at the size the networks saw (the image's, fitted)
             t = _lap(ms, "segment", t)
         voting = self.refiner is not None and (self.refiner.cfg.agreed_deg > 0 or self.refiner.cfg.spin_deg > 0)
         with members_seen(self.net if voting else None) as members:
@@ -435,12 +434,12 @@ class Tracker:
         t = _lap(ms, "regress", t)
         regressed, iou = raw, float("nan")
         if self.refiner is not None:
-            raw, iou, mask_in = self._refine(image, mask_in, raw, signals, x, spread, ee_pose)
-            mask = _resized_mask(mask_in, size)  # the mask refinement compared the model with
+            raw, iou, mask_in = self._refine(image, mask_in, raw, signals, x, spread, ee_pose)  # the mask it fitted
             agreed = self.refiner.cfg.agreed_deg
             if raw is not regressed and agreed > 0 and spread <= agreed:
                 raw = np.concatenate([raw[:3], regressed[3:]])  # RefineConfig.agreed_deg: the members' turn
             t = _lap(ms, "refine", t)
+        mask = None if mask_in is None else _resized_mask(mask_in, size)  # the mask of the image as given
         confidence = min(signals.values()) if signals else 1.0
         lost = confidence < self.lost_threshold
         self._was_lost = lost
