@@ -65,6 +65,14 @@ def test_regress_train_options_reach_the_config(tmp_path, monkeypatch):
     assert cfg.iterations == RegressorConfig.for_profile("cpu").iterations  # the rest is the profile's
 
 
+def test_segment_train_options_reach_the_config(tmp_path, monkeypatch):
+    seen = _captured(monkeypatch, "mfpose.segmenter", "train_segmenter")
+    line = ["--paste-objects", "0.5", "--occluders", "2", "--camera-effects", "0.25", "--class-weights", "balanced"]
+    runner.invoke(app, ["segment", "train", str(tmp_path), str(tmp_path / "run"), "--profile", "cpu", *line])
+    cfg = seen[0]
+    assert (cfg.paste_objects, cfg.occluders, cfg.camera_effects, cfg.class_weights) == (0.5, 2, 0.25, "balanced")
+    assert cfg.iterations == SegmenterConfig.for_profile("cpu").iterations
+
 def test_collect_and_pipeline_without_options_use_the_config_defaults(tmp_path, monkeypatch):
     seen = _captured(monkeypatch, "mfpose.robot", "collect_sim")
     runner.invoke(app, ["collect", "sim", str(tmp_path / "ds")])
@@ -85,6 +93,7 @@ BAD_VALUES = [  # (command line, what the sentence names)
     ("label train {t}/d {t}/r --threads 0", "--threads"),
     ("label train {t}/d {t}/r --setting both", "--setting"),
     ("segment train {t}/d {t}/r --iterations 0", "iterations"),
+    ("segment train {t}/d {t}/r --paste-objects 1.5", "paste_objects"),
     ("segment run {t}/d {t}/r --threads -1", "--threads"),
     ("regress train {t}/d {t}/r --image-scale 0", "image_scale"),
     ("regress train {t}/d {t}/r --orientation-crop -5", "orientation_crop"),

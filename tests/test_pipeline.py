@@ -260,6 +260,15 @@ def test_a_refine_stage_stamped_before_mask_threshold_stays_up_to_date_while_it_
     assert stage_stamp(stage({**before, "mask_threshold": 0.2}), [], "d") != stage_stamp(stage(before), [], "d")
 
 
+def test_a_segment_stage_stamped_before_copy_paste_stays_up_to_date_without_it(tmp_path):
+    from mfpose.pipeline import Stage, stage_stamp
+
+    stage = lambda config: Stage("segment", tmp_path, config, (), (), (), lambda: None)  # noqa: E731
+    before = {"iterations": 300, "occluders": 0}
+    assert stage_stamp(stage({**before, "paste_objects": 0.0}), [], "d") == stage_stamp(stage(before), [], "d")
+    assert stage_stamp(stage({**before, "paste_objects": 0.5}), [], "d") != stage_stamp(stage(before), [], "d")
+
+
 def test_refine_needs_the_segmenter():
     with pytest.raises(ValueError, match="--refine"):
         tiny(refine=True, input="baseline")

@@ -1275,6 +1275,9 @@ def segment_train_cmd(
     occluders: int | None = typer.Option(
         None, help="Real clutter: up to this many patches of other frames over the object, labelled background."
     ),
+    paste_objects: float | None = typer.Option(
+        None, help="Copy-paste: with this probability a frame gets another's object at a random place (default 0)."
+    ),
     class_weights: Literal["none", "balanced"] | None = typer.Option(
         None, help="balanced: weight the loss by 1/sqrt(class share), for small objects (default none)."
     ),
@@ -1299,6 +1302,7 @@ def segment_train_cmd(
             image_size=image_size,
             camera_effects=camera_effects,
             occluders=occluders,
+            paste_objects=paste_objects,
             class_weights=class_weights,
         )
         with writing(run):

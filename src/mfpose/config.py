@@ -649,7 +649,8 @@ class SegmenterConfig(_Settings):
     both decayed exponentially to ``lr_final_fraction`` of themselves. ``image_size`` is the network's
     input in training and prediction (``None``: the dataset's); predictions are upsampled to the
     input image. Augmentation, on image and mask together: random scale in ``scale_range``,
-    pad by ``pad_fraction`` and crop back, mirror; then colour jitter of strength ``colour_jitter``.
+    pad by ``pad_fraction`` and crop back, mirror; with probability ``paste_objects`` another frame's
+    object pasted at a random place and size (copy-paste); then colour jitter of strength ``colour_jitter``.
     Labels are the Labeler's masks only (``RUN/masks/``) of the frames of ``train_splits``; without
     ``setting`` / ``object`` the Segmenter learns the classes of the run's Labeler.
 
@@ -681,6 +682,8 @@ class SegmenterConfig(_Settings):
     colour_jitter: NonNegative = 0.25
     camera_effects: Fraction = 0.0  # real photographs: blur, noise, JPEG, lighting, each with this probability
     occluders: Natural = 0  # real clutter: up to this many patches of other frames over the object (labels: background)
+    # copy-paste: with this probability an image gets another one's object pasted at a random place and size
+    paste_objects: Fraction = 0.0
     # balanced: cross-entropy weighted by 1/sqrt(each class's share of the training pixels), so that an object
     # filling 3 % of a real photograph is not drowned by its background (none: the thesis' plain loss)
     class_weights: Literal["none", "balanced"] = "none"

@@ -72,6 +72,7 @@ NOT_STAMPED = {"regress": ("segmented_dir", "paste_masks", "paste_backgrounds", 
 # fields added after runs were stamped: left out of the stamp while they hold the value that keeps the
 # earlier behaviour, so an upgrade re-runs no finished stage
 UNSTAMPED_DEFAULTS = {
+    "segment": {"paste_objects": 0.0},
     "regress": {"heads": 1, "allocentric": False, "members": 1},
     "model": {"snap_iterations": 0, "snap_band_px": 2},
     "refine": {

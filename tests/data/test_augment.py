@@ -149,3 +149,48 @@ def test_segmenter_labels_turn_background_under_occluders():
     assert (y == 0).sum() > (labels == 0).sum()  # some object pixels are now hidden
     changed = (x * 255 - images.float()).abs().sum(1) > 1
     assert torch.all(y[changed & (labels == 1)] == 0)
+
+
+def test_pasted_objects_carry_their_labels_and_leave_the_rest_alone():
+    from mfpose.data.augment import paste_objects
+
+    x = torch.stack([torch.full((3, 40, 60), 0.1 * i) for i in range(4)])
+    labels = torch.zeros(4, 40, 60, dtype=torch.long)
+    x[2, :, 5:15, 10:30], labels[2, 5:15, 10:30] = 0.9, 1  # one image has an object, of another colour
+    x[3, :, 20:30, 40:50], labels[3, 20:30, 40:50] = 0.7, 2
+    y, pasted = paste_objects(x, labels, torch.Generator().manual_seed(0), 1.0, scale=(0.5, 1.5))
+    got = pasted != labels
+    assert got[0].any() and got[1].any()  # the background-only images got an object (for this seed)
+    for i in range(4):
+        new = pasted[i][got[i]]
+        assert torch.all(new > 0)  # a paste adds object pixels only
+        for cls, colour in ((1, 0.9), (2, 0.7)):
+            assert torch.allclose(y[i][:, got[i] & (pasted[i] == cls)], torch.tensor(colour))
+        assert torch.equal(y[i][:, ~got[i] & (pasted[i] == labels[i])], x[i][:, ~got[i] & (pasted[i] == labels[i])])
+    again = paste_objects(x, labels, torch.Generator().manual_seed(0), 1.0, scale=(0.5, 1.5))
+    assert torch.equal(again[0], y) and torch.equal(again[1], pasted)
+
+
+def test_no_paste_keeps_the_batch_and_the_random_draws():
+    from mfpose.data.augment import paste_objects
+
+    x, labels = torch.rand(3, 3, 16, 16), torch.randint(0, 2, (3, 16, 16))
+    gen = torch.Generator().manual_seed(5)
+    y, pasted = paste_objects(x, labels, gen, 0.0)
+    assert torch.equal(y, x) and torch.equal(pasted, labels)
+    assert torch.equal(gen.get_state(), torch.Generator().manual_seed(5).get_state())  # earlier runs repeat
+
+
+def test_the_segmenter_learns_its_object_pasted_on_frames_without_it():
+    from mfpose.config import SegmenterConfig
+    from mfpose.segmenter.train import augment
+
+    images = torch.zeros(4, 3, 32, 32, dtype=torch.uint8)
+    labels = torch.zeros(4, 32, 32, dtype=torch.long)
+    images[0, :, 4:12, 4:12], labels[0, 4:12, 4:12] = 200, 1  # one object frame, three noclass frames
+    cfg = SegmenterConfig.for_profile(
+        "tiny", paste_objects=1.0, scale_range=(1.0, 1.0), pad_fraction=0.0, mirror=False, colour_jitter=0.0
+    )
+    x, y = augment(images, labels, cfg, torch.Generator().manual_seed(0))
+    assert (y[1:] == 1).any((1, 2)).all()  # every noclass frame now holds the object
+    assert torch.allclose(x[1:].permute(1, 0, 2, 3)[:, y[1:] == 1], torch.tensor(200 / 255))

@@ -1,7 +1,8 @@
 """The augmentations of the three trainers (thesis §4.3): colour; random scale + pad-crop + mirror; pasting;
 the label-exact turn of the camera (:func:`turn_camera`: a roll, pan or tilt) and the object moved along
-its ray (:func:`move_along_ray`, to first order); and what real photographs have that the
-simulator's renders do not (:func:`camera_effects`: blur, noise, JPEG, lighting; :func:`paste_occluders`).
+its ray (:func:`move_along_ray`, to first order); what real photographs have that the simulator's
+renders do not (:func:`camera_effects`: blur, noise, JPEG, lighting; :func:`paste_occluders`); and the
+object cut out and pasted elsewhere in another frame (:func:`paste_objects`, copy-paste).
 
 Images are float tensors in ``[0, 1]``, ``(B, 3, H, W)``. Every random transform takes a
 ``torch.Generator`` so that a run is reproducible from its seed, and a resumed run continues the
@@ -329,6 +330,56 @@ def paste_occluders(
     return out, hidden
 
 
+def paste_objects(
+    x: torch.Tensor,
+    labels: torch.Tensor,
+    gen: torch.Generator,
+    p: float,
+    scale: tuple[float, float] = (0.7, 1.3),
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Copy-paste (Ghiasi et al., CVPR 2021): with probability ``p`` each image gets the objects of another
+    image of the batch that holds some, cut out by its labels, scaled by a factor in ``scale``, mirrored at random and
+    pasted at a random place where they fit; the labels follow. The same object then appears in
+    surroundings and at places in the frame it was never photographed in, so that a Segmenter trained on
+    a few frames of one scene cannot learn the scene instead of the object.
+    ``x`` ``(B, 3, H, W)`` float, ``labels`` ``(B, H, W)`` class indices (0: background). Returns both.
+
+    >>> g = torch.Generator().manual_seed(0)
+    >>> x, y = torch.zeros(2, 3, 32, 32), torch.zeros(2, 32, 32, dtype=torch.long)
+    >>> x[1, :, 4:12, 4:12], y[1, 4:12, 4:12] = 1.0, 2
+    >>> px, py = paste_objects(x, y, g, 1.0)
+    >>> bool((py[0] == 2).any()), bool(torch.allclose(px[0][:, py[0] == 2], torch.tensor(1.0)))
+    (True, True)
+    """
+    b, _, h, w = x.shape
+    out, out_labels = x.clone(), labels.clone()
+    holders = (labels > 0).flatten(1).any(1)
+    if p <= 0:
+        return out, out_labels
+    for i in range(b):
+        others = [j for j in range(b) if j != i and holders[j]]
+        if not others or float(torch.rand((), generator=gen)) >= p:
+            continue
+        src = others[int(torch.randint(0, len(others), (), generator=gen))]
+        s = scale[0] + (scale[1] - scale[0]) * float(torch.rand((), generator=gen))
+        flip = float(torch.rand((), generator=gen)) < 0.5
+        ys, xs = torch.nonzero(labels[src] > 0, as_tuple=True)
+        y0, y1, x0, x1 = int(ys.min()), int(ys.max()) + 1, int(xs.min()), int(xs.max()) + 1
+        ph, pw = min(h, max(1, round((y1 - y0) * s))), min(w, max(1, round((x1 - x0) * s)))
+        patch = F.interpolate(x[src : src + 1, :, y0:y1, x0:x1], size=(ph, pw), mode="bilinear", align_corners=False)
+        cut = F.interpolate(labels[src, None, None, y0:y1, x0:x1].float(), size=(ph, pw), mode="nearest")
+        patch, cut = patch[0], cut[0, 0].long()
+        if flip:
+            patch, cut = patch.flip(-1), cut.flip(-1)
+        ty = int(torch.randint(0, h - ph + 1, (), generator=gen))
+        tx = int(torch.randint(0, w - pw + 1, (), generator=gen))
+        on = cut > 0
+        region, region_labels = out[i, :, ty : ty + ph, tx : tx + pw], out_labels[i, ty : ty + ph, tx : tx + pw]
+        region[:, on] = patch[:, on]
+        region_labels[on] = cut[on]
+    return out, out_labels
+
+
 __all__ = [
     "colour_jitter",
     "scale_pad_crop",
@@ -339,4 +390,5 @@ __all__ = [
     "move_along_ray",
     "camera_effects",
     "paste_occluders",
+    "paste_objects",
 ]

@@ -29,7 +29,7 @@ import torch
 import torch.nn.functional as F
 
 from mfpose.config import LabelerConfig, SegmenterConfig, load_config, save_config
-from mfpose.data.augment import camera_effects, colour_jitter, paste_occluders, scale_pad_crop
+from mfpose.data.augment import camera_effects, colour_jitter, paste_objects, paste_occluders, scale_pad_crop
 from mfpose.data.dataset import NOCLASS, Dataset, Frame
 from mfpose.data.images import load_uint8_images
 from mfpose.data.masks import read_mask
@@ -144,7 +144,8 @@ def augment(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Random scale, pad-and-crop back to the input size and mirror, applied to each image and its
     mask together (:func:`mfpose.data.augment.scale_pad_crop`: masks resized nearest and padded with
-    background, images antialiased and padded mid-grey), then colour jitter on the images; then a real
+    background, images antialiased and padded mid-grey), other images' objects pasted in
+    (:func:`~mfpose.data.augment.paste_objects`), then colour jitter on the images; then a real
     camera's effects and occluders centred on the object's pixels, which become background
     (:func:`~mfpose.data.augment.camera_effects`, :func:`~mfpose.data.augment.paste_occluders`).
     ``(B, 3, H, W)`` uint8 and ``(B, H, W)`` -> float in [0, 1] and long.
@@ -152,6 +153,7 @@ def augment(
     x, y = scale_pad_crop(
         images.float() / 255.0, gen, cfg.scale_range, cfg.pad_fraction, mirror=cfg.mirror, masks=labels, antialias=True
     )
+    x, y = paste_objects(x, y, gen, cfg.paste_objects)
     if cfg.colour_jitter > 0:
         j = cfg.colour_jitter
         x = colour_jitter(x, gen, brightness=j, contrast=j, saturation=j)
