@@ -73,6 +73,7 @@ def test_segment_train_options_reach_the_config(tmp_path, monkeypatch):
     assert (cfg.paste_objects, cfg.occluders, cfg.camera_effects, cfg.class_weights) == (0.5, 2, 0.25, "balanced")
     assert cfg.iterations == SegmenterConfig.for_profile("cpu").iterations
 
+
 def test_collect_and_pipeline_without_options_use_the_config_defaults(tmp_path, monkeypatch):
     seen = _captured(monkeypatch, "mfpose.robot", "collect_sim")
     runner.invoke(app, ["collect", "sim", str(tmp_path / "ds")])
