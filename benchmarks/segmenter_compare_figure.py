@@ -38,6 +38,7 @@ def tracker_overlays(data: Path, stage: Path, threshold: float) -> tuple[dict[st
 
     from mfpose.data.dataset import Dataset, read_image_checked
     from mfpose.data.ground_truth import load_gt_mask
+    from mfpose.labeler.evaluate import iou
     from mfpose.segmenter.evaluate import overlay_picture
     from mfpose.segmenter.predict import Segmenter
     from mfpose.tracker.tracker import SegmenterNet
@@ -51,7 +52,7 @@ def tracker_overlays(data: Path, stage: Path, threshold: float) -> tuple[dict[st
         with torch.no_grad():
             pred = net(torch.tensor(image).permute(2, 0, 1)[None].float() / 255)[0].numpy()
         gt = load_gt_mask(ds.root, f) > 0
-        ious.append(((pred > 0) & gt).sum() / max(((pred > 0) | gt).sum(), 1))
+        ious.append(iou(pred > 0, gt))
         picture = overlay_picture(image, pred, gt)
         pictures[f.frame_id] = picture[:, : image.shape[1], ::-1]
     return pictures, float(np.mean(ious))

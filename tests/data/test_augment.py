@@ -166,7 +166,7 @@ def test_pasted_objects_carry_their_labels_and_leave_the_rest_alone():
         assert torch.all(new > 0)  # a paste adds object pixels only
         for cls, colour in ((1, 0.9), (2, 0.7)):
             assert torch.allclose(y[i][:, got[i] & (pasted[i] == cls)], torch.tensor(colour))
-        assert torch.equal(y[i][:, ~got[i] & (pasted[i] == labels[i])], x[i][:, ~got[i] & (pasted[i] == labels[i])])
+        assert torch.equal(y[i][:, ~got[i]], x[i][:, ~got[i]])
     again = paste_objects(x, labels, torch.Generator().manual_seed(0), 1.0, scale=(0.5, 1.5))
     assert torch.equal(again[0], y) and torch.equal(again[1], pasted)
 

@@ -338,11 +338,12 @@ def paste_objects(
     scale: tuple[float, float] = (0.7, 1.3),
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Copy-paste (Ghiasi et al., CVPR 2021): with probability ``p`` each image gets the objects of another
-    image of the batch that holds some, cut out by its labels, scaled by a factor in ``scale``, mirrored at random and
-    pasted at a random place where they fit; the labels follow. The same object then appears in
+    image of the batch that holds some, cut out by its labels, scaled by a factor in ``scale``, mirrored at
+    random and pasted at a random place where they fit; the labels follow. The same object then appears in
     surroundings and at places in the frame it was never photographed in, so that a Segmenter trained on
     a few frames of one scene cannot learn the scene instead of the object.
-    ``x`` ``(B, 3, H, W)`` float, ``labels`` ``(B, H, W)`` class indices (0: background). Returns both.
+    ``x`` ``(B, 3, H, W)`` float, ``labels`` ``(B, H, W)`` class indices (0: background). Returns both
+    (new tensors; with ``p`` 0 the inputs themselves, and no random draw).
 
     >>> g = torch.Generator().manual_seed(0)
     >>> x, y = torch.zeros(2, 3, 32, 32), torch.zeros(2, 32, 32, dtype=torch.long)
@@ -351,11 +352,11 @@ def paste_objects(
     >>> bool((py[0] == 2).any()), bool(torch.allclose(px[0][:, py[0] == 2], torch.tensor(1.0)))
     (True, True)
     """
+    if p <= 0:
+        return x, labels
     b, _, h, w = x.shape
     out, out_labels = x.clone(), labels.clone()
     holders = (labels > 0).flatten(1).any(1)
-    if p <= 0:
-        return out, out_labels
     for i in range(b):
         others = [j for j in range(b) if j != i and holders[j]]
         if not others or float(torch.rand((), generator=gen)) >= p:
