@@ -48,6 +48,7 @@ RegressorInput = Literal["raw", "segmented"]
 Architecture = Literal["vggsibs", "unified"]
 RotationHead = Literal["quat", "6d", "9d"]
 OrientationInit = Literal["mean", "random"]
+Pick = Literal["outline", "features"]
 MaskSource = Literal["auto", "segmenter", "labeler"]
 RegressorSplit = Literal["thesis", "positions"]
 CamClass = Literal["top", "label"]
@@ -842,6 +843,17 @@ class RefineConfig(_Settings):
     # 0.9 deg, and the refine stage dropped it; 0.05 is the least of 0, 0.01, 0.02, 0.03, 0.05 that costs val
     # nothing there (RESULTS, session 34: its test2 15.58 -> 14.63 deg; the thesis split's 13.17 -> 14.53)
     spin_margin: Fraction = 0.05
+    # how the refiner picks among its refined starts: "outline" (the silhouette's IoU, times the colours' agreement
+    # with colour_weight; the given pose unless another beats it by retrieval_margin) or "features": the frozen
+    # base's features where the model's surface points land, against those of the pick_views posed training views
+    # nearest in turn (mfpose.refine.agreement; the model folder's view_features.npz). On LM-O's 20 real training
+    # views the outline cannot tell the driller's turns apart and the features can (benchmarks/RESULTS.md,
+    # "Which start explains the frame"). The tracker's recrop and spin search still compare by the outline.
+    pick: Pick = "outline"
+    pick_views: Count = 3
+    # with the pick by features, the given pose and the pick_starts other starts whose features agree best before
+    # refinement are refined (on LM-O the best of 20 refined is among the top 5 unrefined: the same poses, 1/3 the time)
+    pick_starts: Count = 5
     lost_iou: Fraction = 0.4
     # the tracker, given the gripper's pose E with a frame and the robot's hand (a dataset's hand/): after the
     # refinement against the whole mask, the position moves again with the pixels where the hand is in front of

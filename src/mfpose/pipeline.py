@@ -83,6 +83,9 @@ UNSTAMPED_DEFAULTS = {
         "hand": False,
         "hand_iterations": 12,
         "spin_margin": 0.0,
+        "pick": "outline",
+        "pick_views": 3,
+        "pick_starts": 5,
     },
 }
 

@@ -11,6 +11,7 @@ from typer.testing import CliRunner
 
 from mfpose.cli import app
 from mfpose.model import ObjectModel
+from mfpose.model.view_features import ViewFeatures
 
 runner = CliRunner(env={"COLUMNS": "240"})
 
@@ -36,6 +37,7 @@ def test_model_build_writes_a_model_near_the_simulated_object(tiny_collection, t
     assert cv2.imread(str(run / "model" / "turntable.png")).shape[0] == 320  # the model's row and the simulator's
     assert 0.8 < model.card["silhouette_scale"] < 1.25  # the refiner's, calibrated on the views
     assert (run / "model" / "retrieval.npz").is_file() and model.card["retrieval_views"] == model.card["views"]
+    assert len(ViewFeatures.load(run / "model").poses) == model.card["feature_views"] == model.card["views"]
     assert model.card["config"]["grasp_vote"] == 0.99  # a collection's rounds: the grasp vote is on
     assert "snap" not in model.card  # the tiny profile carves the masks as they are
     plain = ["--object", "mug", "--grasp-vote", "0", "--hand-radius-m", "0.03", "--out", str(tmp_path / "plain")]

@@ -20,6 +20,7 @@ from mfpose.model.figure import write_turntable
 from mfpose.model.object_model import ModelError, ObjectModel
 from mfpose.model.retrieval import RetrievalBank
 from mfpose.model.snap import snap_mask
+from mfpose.model.view_features import ViewFeatures
 
 
 def labeler_masks(run: Path) -> Path:
@@ -167,9 +168,12 @@ def build_object_model(
         model.card["evaluation"] = {"reference": kind, **compare_to_reference(model, truth, cfg.voxel_mm)}
     model.card["turntable"] = str(write_turntable(model, out / "turntable.png", truth))
     bank = RetrievalBank.build(views, cfg.retrieval_size)
+    features = ViewFeatures.build(views)
     model.card["retrieval_views"] = len(bank.features)
+    model.card["feature_views"] = len(features.poses)
     model.save(out)
     bank.save(out)
+    features.save(out)
     save_config(out / "config.json", cfg)
     merge_metrics(
         run,

@@ -6,7 +6,9 @@
 ``retrieve``, as many starts as ``cfg.retrieval`` from the training views that look most like the frame,
 each turned so that it is seen along the ray of ``pose``'s position (of the mask start's, moved onto the
 mask, when there is one); the start whose refined pose
-explains the frame best (:func:`score`: silhouette IoU and colour agreement) wins. ``confidence``
+explains the frame best wins: by :func:`score` (silhouette IoU and colour agreement), or, with
+``cfg.pick = "features"`` and the model's training-view features, by :class:`~mfpose.refine.agreement.ViewAgreement`
+(the frame's features where the model's points land against the training views'). ``confidence``
 maps its IoU to [0, 1] with 0.5 at ``cfg.lost_iou``, the tracker's lost threshold.
 """
 
@@ -23,6 +25,9 @@ from mfpose.geometry import quat_multiply, rotvec_to_quat
 from mfpose.model.object_model import ModelError, ObjectModel
 from mfpose.model.retrieval import BANK, DESCRIPTOR, RetrievalBank
 from mfpose.model.snap import snap_mask
+from mfpose.model.view_features import FILE as VIEW_FEATURES
+from mfpose.model.view_features import ViewFeatures
+from mfpose.refine.agreement import ViewAgreement
 from mfpose.refine.render_compare import PoseRefiner, Refined
 
 
@@ -78,27 +83,45 @@ def score(refined: Refined) -> float:
 class Refiner:
     """Multi-start render-and-compare for one object model (and its retrieval index, when it has one)."""
 
-    def __init__(self, model: ObjectModel, cfg: RefineConfig | None = None, bank: RetrievalBank | None = None):
+    def __init__(
+        self,
+        model: ObjectModel,
+        cfg: RefineConfig | None = None,
+        bank: RetrievalBank | None = None,
+        views: ViewFeatures | None = None,
+    ):
         self.model, self.cfg, self.bank = model, cfg or RefineConfig(), bank
         self.pose_refiner = PoseRefiner(model, self.cfg)
+        self.agreement = None  # the pick by the training views' features (cfg.pick = "features")
+        if views is not None and self.cfg.pick == "features":
+            surface = self.pose_refiner.surface
+            self.agreement = ViewAgreement(views, surface.points, surface.normals, self.cfg.pick_views)
 
     @classmethod
     def load(cls, folder: Path | str, cfg: RefineConfig | None = None) -> Refiner:
         """The refiner of a model folder; a :class:`ModelError` names a missing or broken model or index."""
         model = ObjectModel.load(folder)
+        cfg = cfg or RefineConfig()
         try:
             bank = RetrievalBank.load(folder)
+            views = ViewFeatures.load(folder) if cfg.pick == "features" else None
         except ValueError as e:
             raise ModelError(str(e)) from None
+        if cfg.pick == "features" and views is None:  # a model built by an older mfpose
+            warnings.warn(
+                f"{Path(folder) / VIEW_FEATURES}: not there; the refiner picks by the outline until `mfpose model "
+                f"build` builds the model again",
+                stacklevel=2,
+            )
         if bank is not None and bank.descriptor != DESCRIPTOR:  # an older mfpose's index: not comparable
-            if (cfg or RefineConfig()).retrieval:
+            if cfg.retrieval:
                 warnings.warn(
                     f"{Path(folder) / BANK}: an index of {bank.descriptor!r} features, not {DESCRIPTOR!r}; retrieval "
                     f"is off until `mfpose model build` builds the model again",
                     stacklevel=2,
                 )
             bank = None
-        return cls(model, cfg, bank)
+        return cls(model, cfg, bank, views)
 
     def starts(
         self, image: np.ndarray | None, mask: np.ndarray, pose: np.ndarray, retrieve: bool, K: np.ndarray | None = None
@@ -134,14 +157,26 @@ class Refiner:
         occluder: np.ndarray | None = None,
     ) -> Refined:
         """The best of the refined starts: ``pose``'s own (``start`` 0) unless a retrieved one scores
-        (:func:`score`) more than ``cfg.retrieval_margin`` higher; ``occluder``: the depth map of what is known
+        (:func:`score`) more than ``cfg.retrieval_margin`` higher; with the pick by features (``cfg.pick``), the
+        one whose features agree best with the training views'. ``occluder``: the depth map of what is known
         to hide the object (:meth:`PoseRefiner.refine`)."""
+        starts = list(enumerate(self.starts(image, mask, pose, retrieve, K)))
+        frame = None
+        if self.agreement is not None and image is not None and len(starts) > 1:
+            frame = self.agreement.views.describe(image)
+            before = [self.agreement(start, K, frame, mask) for _, start in starts[1:]]
+            best_first = np.argsort(-np.asarray(before), kind="stable")
+            starts = starts[:1] + [starts[1 + j] for j in sorted(best_first[: self.cfg.pick_starts])]
+        found = []
+        for i, start in starts:
+            found.append(self.pose_refiner.refine(image, mask, K, start, occluder))
+            found[-1].start = i
+        if frame is not None:
+            return max(found, key=lambda r: self.agreement(r.pose, K, frame, mask) if r.steps else -np.inf)
         best, bar = None, -np.inf
-        for i, start in enumerate(self.starts(image, mask, pose, retrieve, K)):
-            r = self.pose_refiner.refine(image, mask, K, start, occluder)
-            r.start = i
+        for r in found:
             if score(r) > bar:
-                best, bar = r, score(r) + (self.cfg.retrieval_margin if i == 0 else 0.0)
+                best, bar = r, score(r) + (self.cfg.retrieval_margin if r.start == 0 else 0.0)
         return best
 
     def snap(self, image: np.ndarray, mask: np.ndarray) -> np.ndarray:
