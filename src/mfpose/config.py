@@ -852,7 +852,7 @@ class RefineConfig(_Settings):
     pick: Pick = "outline"
     pick_views: Count = 3
     # with the pick by features, the given pose and the pick_starts other starts whose features agree best before
-    # refinement are refined (on LM-O the best of 20 refined is among the top 5 unrefined: the same poses, 1/3 the time)
+    # refinement are refined (LM-O: the poses of all 21 refined within one run's noise, in half the time; RESULTS)
     pick_starts: Count = 5
     lost_iou: Fraction = 0.4
     # the tracker, given the gripper's pose E with a frame and the robot's hand (a dataset's hand/): after the
