@@ -263,6 +263,16 @@ def _json_default(o: Any) -> Any:
     raise TypeError(f"cannot write {type(o).__name__} as JSON")
 
 
+def write_npz(path: str | Path, **arrays) -> Path:
+    """Write ``arrays`` to ``path`` as an uncompressed ``.npz`` atomically (an open file: numpy adds no suffix)."""
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as f:
+            np.savez(f, **arrays)
+
+    return atomic_write(path, write)
+
+
 def write_image(path: str | Path, image: np.ndarray, jpeg_quality: int = 95) -> Path:
     """Write an RGB ``(H, W, 3)`` or grey ``(H, W)`` uint8 image atomically; the suffix picks the format."""
     import cv2

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from mfpose.data.masks import largest_region
-from mfpose.io import atomic_write
+from mfpose.io import write_npz
 
 BANK = "retrieval.npz"
 BACKBONE = ("efficientnet_lite0", "stride16")
@@ -86,20 +86,13 @@ class RetrievalBank:
         )
 
     def save(self, folder: Path | str) -> Path:
-        path = Path(folder) / BANK
-
-        def write(p):
-            with open(p, "wb") as f:
-                np.savez(
-                    f,
-                    features=self.features.astype(np.float16),
-                    poses=self.poses,
-                    size=self.size,
-                    descriptor=self.descriptor,
-                )
-
-        atomic_write(path, write)
-        return path
+        return write_npz(
+            Path(folder) / BANK,
+            features=self.features.astype(np.float16),
+            poses=self.poses,
+            size=self.size,
+            descriptor=self.descriptor,
+        )
 
     @classmethod
     def load(cls, folder: Path | str) -> RetrievalBank | None:

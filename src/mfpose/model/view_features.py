@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from mfpose.data.masks import largest_region
-from mfpose.io import atomic_write
+from mfpose.io import write_npz
 
 FILE = "view_features.npz"
 BACKBONE = ("efficientnet_lite0", "stride8")
@@ -82,23 +82,16 @@ class ViewFeatures:
         )
 
     def save(self, folder: Path | str) -> Path:
-        path = Path(folder) / FILE
         flat = np.concatenate([w.reshape(-1, w.shape[-1]) for w in self.windows]) if self.windows else np.zeros((0, 1))
-
-        def write(p):
-            with open(p, "wb") as f:
-                np.savez(
-                    f,
-                    poses=self.poses,
-                    K=self.K,
-                    image_cells=self.image_cells,
-                    boxes=self.boxes,
-                    cells=flat.astype(np.float16),
-                    backbone=np.array("/".join(BACKBONE)),
-                )
-
-        atomic_write(path, write)
-        return path
+        return write_npz(
+            Path(folder) / FILE,
+            poses=self.poses,
+            K=self.K,
+            image_cells=self.image_cells,
+            boxes=self.boxes,
+            cells=flat.astype(np.float16),
+            backbone=np.array("/".join(BACKBONE)),
+        )
 
     @classmethod
     def load(cls, folder: Path | str) -> ViewFeatures | None:
