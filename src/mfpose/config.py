@@ -854,6 +854,14 @@ class RefineConfig(_Settings):
     # with the pick by features, the given pose and the pick_starts other starts whose features agree best before
     # refinement are refined (LM-O: the poses of all 21 refined within one run's noise, in half the time; RESULTS)
     pick_starts: Count = 5
+    # with the pick by features: rounds of a search for the turn near each refined start at which the features agree
+    # best (search_deg about each camera axis, halved down to 1 deg; ViewAgreement.search), each followed by the
+    # outline's refinement again, before the pick (0: off). The features peak within a few degrees of the truth,
+    # where the training views' turns are 15 deg apart; they do not pin the depth, so the position stays the
+    # outline's (LM-O, RESULTS "The turn searched by the features": the median turn 12.5 -> 11.3 deg alternate,
+    # 18.2 -> 10.5 blocks:4, 31.6 -> 25.2 the duck; 3x the refinement's time)
+    search_rounds: Natural = 0
+    search_deg: Positive = 8.0
     lost_iou: Fraction = 0.4
     # the tracker, given the gripper's pose E with a frame and the robot's hand (a dataset's hand/): after the
     # refinement against the whole mask, the position moves again with the pixels where the hand is in front of
@@ -867,6 +875,14 @@ class RefineConfig(_Settings):
     hand_iterations: Count = 6
 
     KIND = "refine"
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.search_rounds and self.pick != "features":
+            raise ValueError(
+                f"refine setting search_rounds = {self.search_rounds}: the search climbs the features' agreement; "
+                f'it needs pick = "features" (pick is {self.pick!r})'
+            )
 
     @classmethod
     def for_profile(cls, name: str, **overrides) -> RefineConfig:

@@ -86,6 +86,8 @@ UNSTAMPED_DEFAULTS = {
         "pick": "outline",
         "pick_views": 3,
         "pick_starts": 5,
+        "search_rounds": 0,
+        "search_deg": 8.0,
     },
 }
 

@@ -78,6 +78,32 @@ def test_the_pick_by_features_keeps_the_start_whose_turn_the_views_show(box, box
     assert rotation_error_deg(one.pose[3:], truth[3:]) < 30  # the start that agrees best before refinement
 
 
+def test_the_search_moves_a_start_off_by_10_degrees_to_where_the_views_features_agree(box, box_model, frame_and_views):
+    truth, mask, image, others = frame_and_views
+    views = ViewFeatures.build(others)
+    axis = np.array([0.6, 0.8, 0.0])  # not the box's z, about which its outline is the same at 180
+    start = np.concatenate([truth[:3] + [0.01, 0, 0], quat_multiply(rotvec_to_quat(np.radians(10) * axis), truth[3:])])
+    found = {}
+    for rounds in (0, 1):
+        cfg = RefineConfig.for_profile("tiny", pick="features", search_rounds=rounds)
+        refiner = Refiner(box_model, cfg, None, views)
+        found[rounds] = rotation_error_deg(refiner.refine(image, mask, box.K, start).pose[3:], truth[3:])
+    # the outline alone leaves most of the turn (its IoU changes little with it); the features do not
+    assert found[1] < 0.5 * found[0] and found[1] < 4
+    agreement, frame = refiner.agreement, views.describe(image)
+    turned = np.concatenate([truth[:3], start[3:]])  # where the outline puts it: the search turns it only
+    searched = agreement.search(turned, box.K, frame, mask, 8.0)
+    assert agreement(searched, box.K, frame, mask) > agreement(turned, box.K, frame, mask)
+    assert rotation_error_deg(searched[3:], truth[3:]) < 8  # of 10; the outline's refinement takes it further
+    np.testing.assert_array_equal(searched[:3], truth[:3])
+    np.testing.assert_array_equal(agreement.search(searched, box.K, frame, mask, 8.0), searched)  # a maximum
+
+
+def test_the_search_needs_the_pick_by_features():
+    with pytest.raises(ValueError, match='refine setting search_rounds = 2: .* it needs pick = "features"'):
+        RefineConfig(search_rounds=2)
+
+
 def test_a_model_without_view_features_picks_by_the_outline_and_says_so(box_model, box_views, tmp_path):
     box_model.save(tmp_path)
     with pytest.warns(UserWarning, match=f"{FILE}: not there; the refiner picks by the outline"):

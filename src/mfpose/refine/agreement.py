@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mfpose.geometry import quat_to_matrix, rotation_error_deg
+from mfpose.geometry import quat_multiply, quat_to_matrix, rotation_error_deg, rotvec_to_quat
 from mfpose.model.view_features import STRIDE, ViewFeatures
 from mfpose.refine.render_compare import bilinear
 
@@ -82,6 +82,28 @@ class ViewAgreement:
             total += float(np.einsum("ij,ij->", here, view_features[shared]))
             count += int(shared.sum())
         return total / count if count else -1.0
+
+    def search(
+        self, pose: np.ndarray, K: np.ndarray, frame: np.ndarray, mask: np.ndarray, step_deg: float
+    ) -> np.ndarray:
+        """``pose`` turned about the object's origin to where the features agree best near it, by a pattern
+        search: turned by ``step_deg`` either way about each camera axis, the best of the six replaces it while it
+        agrees more, then the step halves, down to the last of at least one degree. The position stays (the
+        features do not pin the depth; the outline does). Never agrees less than ``pose``."""
+        best, bar = np.asarray(pose, np.float64), self(pose, K, frame, mask)
+        step = np.radians(step_deg)
+        while np.degrees(step) >= 1.0 - 1e-9:
+            better = True
+            while better:
+                turns = [rotvec_to_quat(sign * step * axis) for axis in np.eye(3) for sign in (-1.0, 1.0)]
+                tries = [np.concatenate([best[:3], quat_multiply(turn, best[3:])]) for turn in turns]
+                scores = [self(t, K, frame, mask) for t in tries]
+                j = int(np.argmax(scores))
+                better = scores[j] > bar
+                if better:
+                    best, bar = tries[j], scores[j]
+            step /= 2
+        return best
 
     def _view(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         """View ``i``'s seen points (on its stored cells) and their features there, ``(N,)`` and ``(N, C)``."""

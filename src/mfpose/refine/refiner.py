@@ -158,19 +158,23 @@ class Refiner:
     ) -> Refined:
         """The best of the refined starts: ``pose``'s own (``start`` 0) unless a retrieved one scores
         (:func:`score`) more than ``cfg.retrieval_margin`` higher; with the pick by features (``cfg.pick``), the
-        one whose features agree best with the training views'. ``occluder``: the depth map of what is known
+        one whose features agree best with the training views', each refined start first turned to where they agree
+        best near it (``cfg.search_rounds``). ``occluder``: the depth map of what is known
         to hide the object (:meth:`PoseRefiner.refine`)."""
         starts = list(enumerate(self.starts(image, mask, pose, retrieve, K)))
         frame = None
-        if self.agreement is not None and image is not None and len(starts) > 1:
+        if self.agreement is not None and image is not None and (len(starts) > 1 or self.cfg.search_rounds):
             frame = self.agreement.views.describe(image)
             before = [self.agreement(start, K, frame, mask) for _, start in starts[1:]]
             best_first = np.argsort(-np.asarray(before), kind="stable")
             starts = starts[:1] + [starts[1 + j] for j in sorted(best_first[: self.cfg.pick_starts])]
         found = []
         for i, start in starts:
-            found.append(self.pose_refiner.refine(image, mask, K, start, occluder))
-            found[-1].start = i
+            refined = self.pose_refiner.refine(image, mask, K, start, occluder)
+            if frame is not None:
+                refined = self._searched(image, mask, K, refined, frame, occluder)
+            refined.start = i
+            found.append(refined)
         if frame is not None:
             return max(found, key=lambda r: self.agreement(r.pose, K, frame, mask) if r.steps else -np.inf)
         best, bar = None, -np.inf
@@ -178,6 +182,16 @@ class Refiner:
             if score(r) > bar:
                 best, bar = r, score(r) + (self.cfg.retrieval_margin if r.start == 0 else 0.0)
         return best
+
+    def _searched(self, image, mask, K, refined: Refined, frame: np.ndarray, occluder) -> Refined:
+        """``refined`` after ``cfg.search_rounds`` rounds of the features' search for its turn
+        (:meth:`ViewAgreement.search`), each refined against the outline again."""
+        for _ in range(self.cfg.search_rounds if refined.steps else 0):
+            turned = self.agreement.search(refined.pose, K, frame, mask, self.cfg.search_deg)
+            again = self.pose_refiner.refine(image, mask, K, turned, occluder)
+            if again.steps:
+                refined = again
+        return refined
 
     def snap(self, image: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """``mask`` ``(H, W)`` bool snapped onto RGB ``image``'s edges as the masks the model was carved from were
