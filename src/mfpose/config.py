@@ -859,7 +859,7 @@ class RefineConfig(_Settings):
     # outline's refinement again, before the pick (0: off). The features peak within a few degrees of the truth,
     # where the training views' turns are 15 deg apart; they do not pin the depth, so the position stays the
     # outline's (LM-O, RESULTS "The turn searched by the features": the median turn 12.5 -> 11.3 deg alternate,
-    # 18.2 -> 10.5 blocks:4, 31.6 -> 25.2 the duck; 3x the refinement's time)
+    # 18.2 -> 10.5 blocks:4, 31.6 -> 25.2 the duck; with 5 starts, twice the refinement's time)
     search_rounds: Natural = 0
     search_deg: Positive = 8.0
     lost_iou: Fraction = 0.4

@@ -1,4 +1,5 @@
-"""The pick by the training views' features: the points a camera sees, and a turn the outline cannot tell apart."""
+"""The pick by the training views' features: the points a camera sees, a turn the outline cannot tell apart, and
+the search of the turn."""
 
 import dataclasses
 
