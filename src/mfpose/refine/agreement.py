@@ -93,9 +93,9 @@ class ViewAgreement:
         best, bar = np.asarray(pose, np.float64), self(pose, K, frame, mask)
         step = np.radians(step_deg)
         while np.degrees(step) >= 1.0 - 1e-9:
+            turns = [rotvec_to_quat(sign * step * axis) for axis in np.eye(3) for sign in (-1.0, 1.0)]
             better = True
             while better:
-                turns = [rotvec_to_quat(sign * step * axis) for axis in np.eye(3) for sign in (-1.0, 1.0)]
                 tries = [np.concatenate([best[:3], quat_multiply(turn, best[3:])]) for turn in turns]
                 scores = [self(t, K, frame, mask) for t in tries]
                 j = int(np.argmax(scores))

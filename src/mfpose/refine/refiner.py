@@ -109,8 +109,8 @@ class Refiner:
             raise ModelError(str(e)) from None
         if cfg.pick == "features" and views is None:  # a model built by an older mfpose
             warnings.warn(
-                f"{Path(folder) / VIEW_FEATURES}: not there; the refiner picks by the outline until `mfpose model "
-                f"build` builds the model again",
+                f"{Path(folder) / VIEW_FEATURES}: not there; the refiner picks by the outline (and searches no turn) "
+                f"until `mfpose model build` builds the model again",
                 stacklevel=2,
             )
         if bank is not None and bank.descriptor != DESCRIPTOR:  # an older mfpose's index: not comparable
