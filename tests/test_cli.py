@@ -127,7 +127,7 @@ def test_a_bad_value_gets_one_sentence_and_no_work(tmp_path, line, named):
     assert not (tmp_path / "c").exists() and not (tmp_path / "r").exists()  # refused before anything was written
 
 
-def test_a_second_writer_of_a_run_is_refused_naming_the_first(tmp_path):
+def test_a_second_writer_of_a_run_is_refused_naming_the_first(tmp_path, tiny_collection):
     run = tmp_path / "run"
     holder = subprocess.Popen(
         [
@@ -146,7 +146,8 @@ def test_a_second_writer_of_a_run_is_refused_naming_the_first(tmp_path):
             ["evaluate", str(run)],
             ["label", "train", str(tmp_path), str(run)],
             ["segment", "run", str(tmp_path), str(run)],
-            ["pipeline", "run", str(tmp_path), str(run)],
+            # the pipeline checks its dataset and settings before it takes the folder: a real one here
+            ["pipeline", "run", str(tiny_collection.root), str(run), "--profile", "tiny", "--object", "mug"],
         ):
             r = runner.invoke(app, line)
             assert r.exit_code == 1, r.output

@@ -128,12 +128,31 @@ def test_config_file_and_flags(tiny_collection, tmp_path):
     yaml = tmp_path / "bad.yaml"
     yaml.write_text("profile: tiny\nobject: mug\nregressor:\n  iteration: 4\n")
     r = runner.invoke(app, ["pipeline", "run", str(tiny_collection.root), str(tmp_path / "r2"), "--config", str(yaml)])
-    assert r.exit_code == 1 and "regressor has no setting 'iteration'" in r.output
+    assert r.exit_code == 1 and "regressor has no setting 'iteration'" in r.output and str(yaml) in r.output
+    assert not (tmp_path / "r2").exists()  # refused before the run folder was made
+    toml.write_text('profile = "tiny"\n\n[refiner]\ncrop = 0\n')  # a stage the Baseline never runs is checked too
+    with pytest.raises(PipelineError, match=r"exp.toml: \[refiner\] refine setting crop = 0: it must be at least 1"):
+        load_pipeline_config(toml, input="baseline")
+    r = runner.invoke(app, ["pipeline", "run", str(tmp_path / "nothing"), str(tmp_path / "r4"), "--profile", "tiny"])
+    assert r.exit_code == 1 and "no such dataset folder" in r.output and not (tmp_path / "r4").exists()
     toml.write_text('profil = "tiny"\n')
     with pytest.raises(PipelineError, match="unknown setting 'profil'"):
         load_pipeline_config(toml)
     with pytest.raises(PipelineError, match="--object"):
         run_pipeline(tiny_collection.root, tmp_path / "r3", PipelineConfig(profile="tiny"), show_progress=False)
+
+
+def test_the_baseline_loads_and_plans_without_the_segmenters_module(tiny_collection, tmp_path, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "mfpose.segmenter", None)  # as if it could not be imported
+    cfg = load_pipeline_config(None, profile="tiny", input="baseline", object="mug")  # every table checked, still
+    assert [s.name for s in plan(tiny_collection.root, tmp_path / "r", cfg, tmp_path / "shared")] == [
+        "regress",
+        "evaluate",
+    ]
+    with pytest.raises(PipelineError, match="the Segmenter cannot be imported"):
+        plan(tiny_collection.root, tmp_path / "r", PipelineConfig(profile="tiny", object="mug"), tmp_path / "shared")
 
 
 def test_a_stage_never_clears_outputs_no_pipeline_made(tiny_collection, tmp_path):

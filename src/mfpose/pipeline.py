@@ -48,6 +48,7 @@ from mfpose.config import (
     PosedLabelerConfig,
     RefineConfig,
     RegressorConfig,
+    SegmenterConfig,
 )
 from mfpose.data.dataset import NOCLASS, Dataset
 from mfpose.data.paths import inside
@@ -153,7 +154,7 @@ def _stage_config(cls, stage: str, profile: str, defaults: dict, overrides: dict
     try:
         return cls.for_profile(profile, **values)
     except (TypeError, ValueError) as e:
-        raise PipelineError(f"{stage}: {e}") from None
+        raise PipelineError(f"[{stage}] {e}") from None
 
 
 def labeler_config(cfg: PipelineConfig) -> LabelerConfig:
@@ -170,10 +171,9 @@ def posed_labeler_config(cfg: PipelineConfig) -> PosedLabelerConfig:
     )
 
 
-def segmenter_config(cfg: PipelineConfig):
-    seg = _segmenter()
+def segmenter_config(cfg: PipelineConfig) -> SegmenterConfig:
     return _stage_config(
-        seg.SegmenterConfig, "segmenter", cfg.stage_profile, {"seed": cfg.seed}, cfg.overrides("segmenter"), {}
+        SegmenterConfig, "segmenter", cfg.stage_profile, {"seed": cfg.seed}, cfg.overrides("segmenter"), {}
     )
 
 
@@ -393,6 +393,7 @@ def plan(data: Path, run: Path, cfg: PipelineConfig, shared: Path, show_progress
     group = None if cfg.input == "baseline" else shared / group_name(cfg.setting, cfg.object)
     stages = []
     if group is not None:
+        _segmenter()  # a Segmented run without the Segmenter's module is refused now, not after the Labeler
         scfg = segmenter_config(cfg)
         if _has_noclass(data):
             lcfg = labeler_config(cfg)
@@ -587,21 +588,20 @@ def run_pipeline(
     ``log`` receives one line per stage as it starts and ends.
     """
     data, run = Path(data), Path(run)
+    shared = Path(shared) if shared is not None else run / "shared"
+    # the dataset and every stage's settings are checked before the run folder is made: a typo makes no folder
+    cfg = resolve(Dataset.load(data), cfg)
+    stages = plan(data, run, cfg, shared, show_progress)
     try:
         with folder_lock(run):
-            return _run_pipeline(
-                data, run, cfg, Path(shared) if shared is not None else run / "shared", show_progress, log
-            )
+            return _run_pipeline(data, run, cfg, shared, stages, log)
     except FolderInUse as e:
         raise PipelineError(str(e)) from None
 
 
 def _run_pipeline(
-    data: Path, run: Path, cfg: PipelineConfig, shared: Path, show_progress: bool, log: Callable[[str], None] | None
+    data: Path, run: Path, cfg: PipelineConfig, shared: Path, stages: list[Stage], log: Callable[[str], None] | None
 ) -> PipelineResult:
-    ds = Dataset.load(data)
-    cfg = resolve(ds, cfg)
-    stages = plan(data, run, cfg, shared, show_progress)
     resolved = {s.name: s.config for s in stages if s.config}
     write_json(
         run / "config.json",
@@ -633,7 +633,9 @@ def _run_pipeline(
 
 def load_pipeline_config(config_file: Path | str | None = None, **overrides) -> PipelineConfig:
     """A :class:`PipelineConfig` from a TOML / YAML / JSON file (optional), then ``overrides`` (``None``
-    values are ignored: a flag that was not given does not override the file)."""
+    values are ignored: a flag that was not given does not override the file). Every stage's table is checked
+    here, whether or not the run needs the stage: a :class:`PipelineError` names the file, the table and the
+    setting."""
     from mfpose.config import read_config_file
 
     try:
@@ -643,10 +645,18 @@ def load_pipeline_config(config_file: Path | str | None = None, **overrides) -> 
     if overrides.get("input") in ("baseline", "segmented"):  # a flag's input replaces the file's Pasted one
         d.pop("paste_backgrounds", None)
     d = {**d, **{k: v for k, v in overrides.items() if v is not None}}
+    where = str(config_file) if config_file else "the pipeline config"
     try:
-        return PipelineConfig.from_json(d, str(config_file) if config_file else "the pipeline config")
+        cfg = PipelineConfig.from_json(d, where)
     except (TypeError, ValueError) as e:
         raise PipelineError(str(e)) from None
+    try:  # each stage's table now, so that the sentence names the file the bad setting is in
+        for stage_config in (labeler_config, posed_labeler_config, segmenter_config, model_config, refine_config):
+            stage_config(cfg)
+        regressor_config(cfg, None)
+    except PipelineError as e:
+        raise PipelineError(f"{where}: {e}") from None
+    return cfg
 
 
 __all__ = [
