@@ -998,10 +998,7 @@ def _print_bop_metrics(bop: dict) -> None:
                     split,
                     name,
                     str(m["n"]),
-                    f"{m['te_cm_mean']:.2f}",
-                    f"{m['te_cm_median']:.2f}",
-                    f"{m['re_deg_mean']:.2f}",
-                    f"{m['re_deg_median']:.2f}",
+                    *(_with_interval(m, f"{k}_{stat}") for k in ("te_cm", "re_deg") for stat in ("mean", "median")),
                     f"{m['add_10']:.2f}",
                     f"{m['acc_5cm_5deg']:.2f}",
                 )
@@ -1011,6 +1008,27 @@ def _print_bop_metrics(bop: dict) -> None:
                 split, "frames missing: " + ", ".join(f"{k} {v}" for k, v in gone.items()), "", "", "", "", "", "", ""
             )
     console.print(t)
+    for split, e in bop["splits"].items():
+        for name, d in (e.get("paired") or {}).items():
+            diffs = ", ".join(
+                f"{label} {d[f'{k}_diff']:+.2f}{unit} [{d[f'{k}_diff_ci95'][0]:+.2f}, {d[f'{k}_diff_ci95'][1]:+.2f}]"
+                for k, label, unit in (
+                    ("te_cm_median", "te median", " cm"),
+                    ("re_deg_median", "re median", "°"),
+                    ("te_cm_mean", "te mean", " cm"),
+                    ("re_deg_mean", "re mean", "°"),
+                )
+            )
+            console.print(f"{split}: {name} less {d['against']} on the same {e['n']} frames: {diffs}", highlight=False)
+    console.print(
+        "[...]: 95 % bootstrap intervals over the frames (paired: the same frames drawn for both)", highlight=False
+    )
+
+
+def _with_interval(m: dict, key: str) -> str:
+    """``m[key]`` and its bootstrap interval ``m[key + "_ci95"]`` (metrics written before it have none)."""
+    ci = m.get(f"{key}_ci95")
+    return f"{m[key]:.2f}" + (f" [{ci[0]:.1f}, {ci[1]:.1f}]" if ci else "")
 
 
 # ----------------------------------------------------------------------------- label (issue 3)

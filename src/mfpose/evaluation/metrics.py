@@ -161,6 +161,39 @@ def add_accuracy(errors: np.ndarray, diameter: float, fraction: float = 0.1) -> 
     return float(np.mean(errors < fraction * diameter))
 
 
+def bootstrap_interval(
+    values: np.ndarray,
+    statistic=np.median,
+    paired: np.ndarray | None = None,
+    level: float = 0.95,
+    resamples: int = 2000,
+    seed: int = 0,
+) -> tuple[float, float]:
+    """The percentile-bootstrap interval at ``level`` of ``statistic`` (``np.median``, ``np.mean``: any reduction
+    taking ``axis``) of per-frame ``values`` (N,), the frames drawn with replacement; with ``paired`` (N,), of
+    ``statistic(values) - statistic(paired)``, both on the same draws (two methods on the same frames). Seeded:
+    the same numbers give the same interval. What 20 frames can say: a median whose interval holds another's
+    has not been shown to differ from it.
+
+    >>> bootstrap_interval(np.full(20, 3.0))
+    (3.0, 3.0)
+    >>> lo, hi = bootstrap_interval(np.arange(20.0), paired=np.arange(20.0) + 1)  # better by 1 on every frame
+    >>> round(lo, 9), round(hi, 9)
+    (-1.0, -1.0)
+    """
+    values = np.asarray(values, float)
+    if values.ndim != 1 or not len(values):
+        raise ValueError(f"bootstrap_interval needs values (N >= 1,), not {values.shape}")
+    if paired is not None and np.shape(paired) != values.shape:
+        raise ValueError(f"paired {np.shape(paired)} must match values {values.shape}")
+    draws = np.random.default_rng(seed).integers(0, len(values), (resamples, len(values)))
+    stats = statistic(values[draws], axis=1)
+    if paired is not None:
+        stats = stats - statistic(np.asarray(paired, float)[draws], axis=1)
+    lo, hi = np.quantile(stats, [(1 - level) / 2, (1 + level) / 2])
+    return float(lo), float(hi)
+
+
 def re(R_est: np.ndarray, R_gt: np.ndarray) -> np.ndarray | float:
     """BOP rotation error in degrees of rotation matrices ``(..., 3, 3)``: ``arccos((trace(R_e^T R_g) - 1) / 2)``.
 

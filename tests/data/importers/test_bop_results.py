@@ -127,6 +127,14 @@ def test_metrics_score_both_methods_on_the_same_frames(rendered, tmp_path):
     # ADD of a pure translation is its length: 2 cm and 4 cm against 10 % of the driller's 26.1 cm.
     assert e["shifted"]["add_10"] == 1.0 and e["peer"]["add_10"] == 0.0
     assert e["peer"]["acc_5cm_5deg"] == 1.0
+    assert e["exact"]["te_cm_median_ci95"] == pytest.approx([0, 0], abs=1e-9)  # the same error on every frame
+    # each of mfpose's methods less the file's, frame by frame: 2 cm better than its 4 cm on every frame
+    paired = e["paired"]["shifted"]
+    assert paired["against"] == "peer" and set(e["paired"]) == {"exact", "shifted"}
+    assert paired["te_cm_median_diff"] == pytest.approx(-2.0)
+    assert paired["te_cm_median_diff_ci95"] == pytest.approx([-2.0, -2.0]) and paired[
+        "te_cm_mean_diff"
+    ] == pytest.approx(-2)
 
 
 def test_cli_evaluate_compares_a_pipeline_run_with_a_results_file(rendered, tmp_path):
@@ -147,6 +155,8 @@ def test_cli_evaluate_compares_a_pipeline_run_with_a_results_file(rendered, tmp_
     r = CliRunner().invoke(app, ["evaluate", str(run), "--compare", str(tmp_path / "peer.csv")], terminal_width=200)
     assert r.exit_code == 0, r.output
     assert "BOP metrics on the same frames" in r.output and "peer" in r.output
+    said = " ".join(r.output.split())  # the console wraps its lines
+    assert "test: regressor less peer on the same 20 frames: te median +20.00 cm [+20.00, +20.00]" in said, said
     bop = json.loads((run / "metrics.json").read_text())["bop"]
     assert bop["splits"]["test"]["regressor"]["te_cm_mean"] == pytest.approx(20.0)
     assert bop["splits"]["test"]["peer"]["add_10"] == 1.0 and bop["splits"]["test"]["regressor"]["add_10"] == 0.0

@@ -7,7 +7,9 @@ the highest-scoring one counts (single-instance evaluation). The metrics, per fr
 and ``te`` (cm) of :mod:`mfpose.evaluation.metrics`, ADD (ADD-S for an object with symmetries in its
 ``models_info.json``), and per split their mean and median, the fraction with ADD(-S) under 10 % of the
 diameter, and 5 cm / 5°. Both methods are scored on exactly the frames both have a pose for; frames the
-compared file lacks are counted.
+compared file lacks are counted. Each mean and median carries its 95 % bootstrap interval over the frames, and each
+of mfpose's methods its paired difference from the compared file (the same frames drawn for both): on 20 frames a
+median moves by centimetres with the frames drawn, and only an interval that excludes 0 says which method is better.
 """
 
 from __future__ import annotations
@@ -21,10 +23,11 @@ import numpy as np
 from mfpose.data.dataset import Dataset
 from mfpose.data.importers import ImporterError
 from mfpose.data.importers.bop import load_model_points
-from mfpose.evaluation.metrics import add_accuracy, add_metric, adds_metric, re, te
+from mfpose.evaluation.metrics import add_accuracy, add_metric, adds_metric, bootstrap_interval, re, te
 from mfpose.geometry import matrix_to_quat, quat_to_matrix
 
 BOP_COLUMNS = ("scene_id", "im_id", "obj_id", "score", "R", "t")
+STATISTICS = {"mean": np.mean, "median": np.median}
 
 
 def read_bop_results(path: Path | str) -> dict[tuple[int, int, int], np.ndarray]:
@@ -87,17 +90,32 @@ def pose_errors(pred: np.ndarray, true: np.ndarray, points: np.ndarray, symmetri
 
 
 def summarise(errors: dict[str, np.ndarray], diameter: float) -> dict:
-    """Means, medians, ADD(-S) under 10 % of ``diameter`` (m) and 5 cm / 5° of :func:`pose_errors`."""
+    """Means and medians (each with its 95 % bootstrap interval over the frames, ``*_ci95``), ADD(-S) under 10 %
+    of ``diameter`` (m) and 5 cm / 5° of :func:`pose_errors`."""
     r, t = errors["re_deg"], errors["te_cm"]
+    out = {"n": len(r)}
+    for name, values in (("te_cm", t), ("re_deg", r)):
+        for stat, reduce in STATISTICS.items():
+            out[f"{name}_{stat}"] = float(reduce(values))
+            out[f"{name}_{stat}_ci95"] = list(bootstrap_interval(values, reduce))
     return {
-        "n": len(r),
-        "te_cm_mean": float(t.mean()),
-        "te_cm_median": float(np.median(t)),
-        "re_deg_mean": float(r.mean()),
-        "re_deg_median": float(np.median(r)),
+        **out,
         "add_10": add_accuracy(errors["add_m"], diameter),
         "acc_5cm_5deg": float(np.mean((t <= 5) & (r <= 5))),
     }
+
+
+def paired_differences(errors: dict[str, np.ndarray], other: dict[str, np.ndarray]) -> dict:
+    """A method's mean and median ``te`` / ``re`` less ``other``'s on the same frames, each with the 95 % interval
+    of the paired bootstrap (the same frames drawn for both): ``{"te_cm_median_diff": d, "te_cm_median_diff_ci95":
+    [lo, hi], ...}``. An interval below 0 says the method is better on such frames; one holding 0 says 20 frames
+    cannot tell."""
+    out = {}
+    for name in ("te_cm", "re_deg"):
+        for stat, reduce in STATISTICS.items():
+            out[f"{name}_{stat}_diff"] = float(reduce(errors[name]) - reduce(other[name]))
+            out[f"{name}_{stat}_diff_ci95"] = list(bootstrap_interval(errors[name], reduce, paired=other[name]))
+    return out
 
 
 def read_predictions(path: Path | str, prefix: str) -> tuple[dict[str, np.ndarray], dict[str, list[str]]]:
@@ -141,10 +159,11 @@ def compare_bop(
     frames = {f.frame_id: f for f in ds.frames}
     name = next(iter(frames.values())).object
     points, diameter, symmetric = object_metric_info(ds, name)
-    methods = dict(methods)
+    methods, peer = dict(methods), None
     if compare is not None:
         results = read_bop_results(compare)
-        methods[Path(compare).stem] = {fid: results[k] for fid, k in ids.items() if k in results}
+        peer = Path(compare).stem
+        methods[peer] = {fid: results[k] for fid, k in ids.items() if k in results}
     out: dict = {"splits": {}, "compare": str(compare) if compare else None, "symmetric": symmetric}
     for split, fids in splits.items():
         fids = [f for f in fids if f in frames and f in ids]
@@ -152,8 +171,15 @@ def compare_bop(
         entry: dict = {"n": len(common), "missing": {k: sum(f not in m for f in fids) for k, m in methods.items()}}
         if common:
             true = np.stack([frames[f].pose for f in common])
-            for k, m in methods.items():
-                entry[k] = summarise(pose_errors(np.stack([m[f] for f in common]), true, points, symmetric), diameter)
+            errors = {
+                k: pose_errors(np.stack([m[f] for f in common]), true, points, symmetric) for k, m in methods.items()
+            }
+            for k, e in errors.items():
+                entry[k] = summarise(e, diameter)
+            if peer is not None:  # each of mfpose's methods less the compared file, frame by frame
+                entry["paired"] = {
+                    k: {"against": peer, **paired_differences(e, errors[peer])} for k, e in errors.items() if k != peer
+                }
         out["splits"][split] = entry
     return out
 
@@ -164,6 +190,7 @@ __all__ = [
     "bop_frame_ids",
     "pose_errors",
     "summarise",
+    "paired_differences",
     "compare_bop",
     "object_metric_info",
 ]
