@@ -9,7 +9,7 @@ from typing import Literal
 
 import typer
 from rich.console import Console
-from rich.table import Table
+from rich.table import Column, Table
 
 from mfpose.config import (
     Architecture,
@@ -979,36 +979,28 @@ def _bop_metrics(ds, run: Path, pipeline_run: bool, compare: Path | None) -> dic
 
 
 def _print_bop_metrics(bop: dict) -> None:
-    t = Table(
-        "split",
-        "method",
-        "n",
-        "te cm mean",
-        "te cm median",
-        "re ° mean",
-        "re ° median",
-        "ADD(-S) 0.1d",
-        "5cm/5°",
-        title="BOP metrics on the same frames" + (" (ADD-S: a symmetric object)" if bop.get("symmetric") else ""),
+    """One table per split, a column per method, so that an 80-column terminal shows every method's name whole."""
+    rows = (
+        ("te cm mean", "te_cm_mean"),
+        ("te cm median", "te_cm_median"),
+        ("re ° mean", "re_deg_mean"),
+        ("re ° median", "re_deg_median"),
+        ("ADD(-S) 0.1d", "add_10"),
+        ("5cm/5°", "acc_5cm_5deg"),
     )
+    symmetric = " (ADD-S: a symmetric object)" if bop.get("symmetric") else ""
     for split, e in bop["splits"].items():
-        for name, m in e.items():
-            if isinstance(m, dict) and "te_cm_mean" in m:
-                t.add_row(
-                    split,
-                    name,
-                    str(m["n"]),
-                    *(_with_interval(m, f"{k}_{stat}") for k in ("te_cm", "re_deg") for stat in ("mean", "median")),
-                    f"{m['add_10']:.2f}",
-                    f"{m['acc_5cm_5deg']:.2f}",
-                )
-        gone = {k: v for k, v in e["missing"].items() if v}
-        if gone:
-            t.add_row(
-                split, "frames missing: " + ", ".join(f"{k} {v}" for k, v in gone.items()), "", "", "", "", "", "", ""
-            )
-    console.print(t)
-    for split, e in bop["splits"].items():
+        methods = {k: m for k, m in e.items() if isinstance(m, dict) and "te_cm_mean" in m}
+        gone = ", ".join(f"{k} {v}" for k, v in e["missing"].items() if v)
+        t = Table(
+            "",
+            *(Column(name, overflow="fold") for name in methods),
+            title=f"{split}: BOP metrics on the same {e['n']} frames{symmetric}",
+            caption=f"frames missing: {gone}" if gone else None,
+        )
+        for label, key in rows:
+            t.add_row(label, *(_with_interval(m, key) for m in methods.values()))
+        console.print(t)
         for name, d in (e.get("paired") or {}).items():
             diffs = ", ".join(
                 f"{label} {d[f'{k}_diff']:+.2f}{unit} [{d[f'{k}_diff_ci95'][0]:+.2f}, {d[f'{k}_diff_ci95'][1]:+.2f}]"
@@ -1028,7 +1020,7 @@ def _print_bop_metrics(bop: dict) -> None:
 def _with_interval(m: dict, key: str) -> str:
     """``m[key]`` and its bootstrap interval ``m[key + "_ci95"]`` (metrics written before it have none)."""
     ci = m.get(f"{key}_ci95")
-    return f"{m[key]:.2f}" + (f" [{ci[0]:.1f}, {ci[1]:.1f}]" if ci else "")
+    return f"{m[key]:.2f}" + (f"\n[{ci[0]:.1f}, {ci[1]:.1f}]" if ci else "")
 
 
 # ----------------------------------------------------------------------------- label (issue 3)

@@ -151,15 +151,18 @@ def test_cli_evaluate_compares_a_pipeline_run_with_a_results_file(rendered, tmp_
         w.writerow(["frame_id", "split", "object"] + [f"pred_{c}" for c in cols])
         for f in ds.frames:
             w.writerow([f.frame_id, f.split, f.object, *(f.pose + [0.2, 0, 0, 0, 0, 0, 0])])
-    _write_results(tmp_path / "peer.csv", [(*ids[f.frame_id][:2], 8, 1.0, f.pose) for f in ds.frames])
-    r = CliRunner().invoke(app, ["evaluate", str(run), "--compare", str(tmp_path / "peer.csv")], terminal_width=200)
+    peer = tmp_path / "peer_keypoints_predictions.csv"  # the sample's name: a table column must show it whole
+    _write_results(peer, [(*ids[f.frame_id][:2], 8, 1.0, f.pose) for f in ds.frames])
+    r = CliRunner().invoke(app, ["evaluate", str(run), "--compare", str(peer)], terminal_width=80)
     assert r.exit_code == 0, r.output
-    assert "BOP metrics on the same frames" in r.output and "peer" in r.output
+    assert "test: BOP metrics on the same 20 frames" in r.output
+    table = r.output[r.output.index("test: BOP metrics") :]
+    assert "peer_keypoints_predictions" in table and "…" not in table  # nothing cut at 80 columns
     said = " ".join(r.output.split())  # the console wraps its lines
-    assert "test: regressor less peer on the same 20 frames: te median +20.00 cm [+20.00, +20.00]" in said, said
+    assert "test: regressor less peer_keypoints_predictions on the same 20 frames: te median +20.00 cm" in said, said
     bop = json.loads((run / "metrics.json").read_text())["bop"]
     assert bop["splits"]["test"]["regressor"]["te_cm_mean"] == pytest.approx(20.0)
-    assert bop["splits"]["test"]["peer"]["add_10"] == 1.0 and bop["splits"]["test"]["regressor"]["add_10"] == 0.0
+    assert bop["splits"]["test"][peer.stem]["add_10"] == 1.0 and bop["splits"]["test"]["regressor"]["add_10"] == 0.0
     assert "train" not in bop["splits"]
     bad = CliRunner().invoke(app, ["evaluate", str(run), "--compare", str(tmp_path / "none.csv")])
     assert bad.exit_code == 1 and "no such BOP results file" in bad.output and "Traceback" not in bad.output
