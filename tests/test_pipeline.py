@@ -344,8 +344,9 @@ def test_ensemble_regressors_through_the_pipeline_and_stamps_that_survive_the_ne
 
 @pytest.mark.parametrize("val_with_spin, kept", [(9.2, False), (7.0, True), (6.5, True)])
 def test_the_spin_search_is_kept_only_where_it_costs_val_nothing(tmp_path, monkeypatch, val_with_spin, kept):
-    """The refine stage measures val with and without ``spin_deg`` (val 7.0 without), refines every split with the
-    settings that do no worse, records the choice, and tracking the run reads the settings it used."""
+    """The refine stage measures val with and without ``spin_deg`` (val 7.0 without), refines every other split with
+    the settings that do no worse, keeps val as those settings tracked it, records the choice, and tracking the run
+    reads the settings it used."""
     import mfpose.tracker.evaluate as evaluate
     from mfpose.config import RefineConfig
     from mfpose.pipeline import _refine
@@ -353,22 +354,26 @@ def test_the_spin_search_is_kept_only_where_it_costs_val_nothing(tmp_path, monke
 
     seen = []
 
-    def fake(data, run, out, cfg, overlays=8, show_progress=True, only=None):
-        seen.append((cfg.spin_deg, only))
-        metrics = {"splits": {"val": {"orientation_deg_mean": val_with_spin if cfg.spin_deg else 7.0}}}
-        metrics["config"] = cfg.to_json()
-        if out is not None:
-            evaluate.write_json(Path(out) / "metrics.json", metrics)
-        return metrics
+    def fake(data, run, cfg, only=None, skip=(), out=None, overlays=0, show_progress=True):
+        seen.append((cfg.spin_deg, only, tuple(skip)))
+        deg = val_with_spin if cfg.spin_deg else 7.0
+        splits = {
+            s: {"orientation_deg_mean": deg} for s in ("val", "test") if (only is None or s in only) and s not in skip
+        }
+        return {s: evaluate.TrackedSplit({"splits": {s: m}}, [], [1.0]) for s, m in splits.items()}
 
-    monkeypatch.setattr(evaluate, "evaluate_tracker", fake)
+    monkeypatch.setattr(evaluate, "track_splits", fake)
     _refine(tmp_path / "data", tmp_path, RefineConfig(spin_deg=45.0, prior_deg=20.0), show_progress=False)
     used = 45.0 if kept else 0.0
-    assert seen == [(45.0, ("val",)), (0.0, ("val",)), (used, None)]
+    assert seen == [(45.0, ("val",), ()), (0.0, ("val",), ()), (used, None, ("val",))]  # val tracked twice, not thrice
     m = json.loads((tmp_path / "refine" / "metrics.json").read_text())
     assert m["spin_search"] == {"val_deg": {"with": val_with_spin, "without": 7.0}, "kept": kept}
+    assert m["splits"]["val"]["orientation_deg_mean"] == (val_with_spin if kept else 7.0)  # the kept settings' val
+    assert set(m["splits"]) == {"val", "test"}
     tracked = run_refine_config(tmp_path)
     assert (tracked.spin_deg, tracked.prior_deg) == (used, 20.0)
     seen.clear()
     _refine(tmp_path / "data", tmp_path, RefineConfig(), show_progress=False)  # no search: no val pass
-    assert seen == [(0.0, None)] and "spin_search" not in json.loads((tmp_path / "refine" / "metrics.json").read_text())
+    assert seen == [(0.0, None, ())] and "spin_search" not in json.loads(
+        (tmp_path / "refine" / "metrics.json").read_text()
+    )

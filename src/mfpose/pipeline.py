@@ -363,8 +363,10 @@ def _refine(data: Path, run: Path, rcfg: RefineConfig, show_progress: bool) -> N
     from mfpose.io import write_json
     from mfpose.tracker.evaluate import evaluate_tracker, spin_search_on_val
 
-    used, choice = spin_search_on_val(data, run, rcfg)
-    metrics = evaluate_tracker(data, run, run / "refine", used, overlays=REFINE_OVERLAYS, show_progress=show_progress)
+    used, choice, val = spin_search_on_val(data, run, rcfg)  # val tracked with the settings kept is not tracked again
+    metrics = evaluate_tracker(
+        data, run, run / "refine", used, overlays=REFINE_OVERLAYS, show_progress=show_progress, tracked=val
+    )
     if choice is not None:
         write_json(run / "refine" / "metrics.json", {**metrics, "spin_search": choice})
 

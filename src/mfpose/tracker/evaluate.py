@@ -14,7 +14,7 @@ from __future__ import annotations
 import csv
 import io
 from collections.abc import Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -29,17 +29,29 @@ from mfpose.io import write_image, write_json, write_text
 from mfpose.training import StageProgress
 
 
-def evaluate_tracker(
+@dataclass
+class TrackedSplit:
+    """One split through the tracker with one :class:`RefineConfig`: its share of the metrics (``splits``,
+    ``tracker_regressor_splits``, ``lost``, ``score``, each ``{split: ...}``), its rows of ``predictions.csv``
+    and each frame's refine milliseconds."""
+
+    metrics: dict
+    rows: list
+    refine_ms: list[float]
+
+
+def track_splits(
     data: Path | str,
     run: Path | str,
-    out: Path | str | None,
     cfg: RefineConfig,
-    overlays: int = 8,
-    show_progress: bool = True,
     only: Sequence[str] | None = None,
-) -> dict:
-    """Track every evaluated frame of ``data`` (of the splits ``only``, default all but train) with ``run``'s
-    tracker refined by ``cfg``; returns the metrics, and writes them to ``out`` (nothing with ``None``)."""
+    skip: Sequence[str] = (),
+    out: Path | str | None = None,
+    overlays: int = 0,
+    show_progress: bool = True,
+) -> dict[str, TrackedSplit]:
+    """Track every evaluated frame of ``data``'s splits ``only`` (default all but train), less ``skip``, with
+    ``run``'s tracker refined by ``cfg``; up to ``overlays`` test2 frames drawn to ``out/overlays``."""
     from mfpose.regressor.predict import select_frames
     from mfpose.tracker.overlay import draw_estimate
     from mfpose.tracker.tracker import Tracker
@@ -50,16 +62,15 @@ def evaluate_tracker(
     splits = {
         s: f
         for s, f in select_frames(ds, tracker.regressor_config).items()
-        if f and s != "train" and (only is None or s in only)
+        if f and s != "train" and (only is None or s in only) and s not in skip
     }
     noclass = {s: list(ds.select((s,), [NOCLASS])) for s in splits} if NOCLASS in ds.classes else {}
     total = sum(map(len, splits.values())) + sum(map(len, noclass.values()))
-    rows, metrics, drawn = [], {"splits": {}, "tracker_regressor_splits": {}, "lost": {}, "score": {}}, 0
-    refine_ms = []
+    tracked, drawn = {}, 0
     with StageProgress(show_progress) as progress:
         progress.stage("refining", total)
         for split, frames in splits.items():
-            results = []
+            results, refine_ms = [], []
             for f in [*frames, *noclass.get(split, [])]:
                 tracker.reset()
                 image = read_image_checked(ds.image_path(f), ds.image_size)
@@ -79,49 +90,71 @@ def evaluate_tracker(
             refined = np.stack([e.raw_pose for _, e in objects])
             regressed = np.stack([e.regressor_pose for _, e in objects])
             to_camera = labels_to_camera(ds, [f for f, _ in objects])
-            metrics["splits"][split] = split_metrics(refined, true, to_camera)
-            metrics["tracker_regressor_splits"][split] = split_metrics(regressed, true, to_camera)
             absent = [e for f, e in results if f.object == NOCLASS]
-            metrics["lost"][split] = {
-                "object_frames": float(np.mean([e.lost for _, e in objects])),
-                **(
-                    {"noclass_frames": float(np.mean([e.lost for e in absent])), "noclass_n": len(absent)}
-                    if absent
-                    else {}
-                ),
-            }
+            lost = {"object_frames": float(np.mean([e.lost for _, e in objects]))}
+            if absent:
+                lost |= {"noclass_frames": float(np.mean([e.lost for e in absent])), "noclass_n": len(absent)}
             ious = np.array([e.refined_iou for _, e in objects])
-            metrics["score"][split] = {"iou_mean": float(np.nanmean(ious)), "iou_median": float(np.nanmedian(ious))}
-            for f, e in objects:
-                rows.append((f, split, e))
+            metrics = {
+                "splits": split_metrics(refined, true, to_camera),
+                "tracker_regressor_splits": split_metrics(regressed, true, to_camera),
+                "lost": lost,
+                "score": {"iou_mean": float(np.nanmean(ious)), "iou_median": float(np.nanmedian(ious))},
+            }
+            tracked[split] = TrackedSplit(
+                {k: {split: v} for k, v in metrics.items()}, [(f, split, e) for f, e in objects], refine_ms
+            )
+    return tracked
+
+
+def evaluate_tracker(
+    data: Path | str,
+    run: Path | str,
+    out: Path | str | None,
+    cfg: RefineConfig,
+    overlays: int = 8,
+    show_progress: bool = True,
+    only: Sequence[str] | None = None,
+    tracked: dict[str, TrackedSplit] | None = None,
+) -> dict:
+    """Track every evaluated frame of ``data`` (of the splits ``only``, default all but train) with ``run``'s
+    tracker refined by ``cfg``; returns the metrics, and writes them to ``out`` (nothing with ``None``).
+    ``tracked``: splits already tracked with ``cfg`` (:func:`spin_search_on_val`'s val), not tracked again."""
+    tracked = dict(tracked or {})
+    tracked |= track_splits(data, run, cfg, only, tuple(tracked), out, overlays, show_progress)
+    metrics = {"splits": {}, "tracker_regressor_splits": {}, "lost": {}, "score": {}}
+    for part in tracked.values():
+        for k, v in part.metrics.items():
+            metrics[k] |= v
+    refine_ms = [ms for part in tracked.values() for ms in part.refine_ms]
     metrics["refine_ms_mean"] = float(np.mean(refine_ms)) if refine_ms else None
     metrics["config"] = cfg.to_json()
     if out is not None:
-        _write_predictions(Path(out) / "predictions.csv", rows)
+        _write_predictions(Path(out) / "predictions.csv", [row for part in tracked.values() for row in part.rows])
         write_json(Path(out) / "metrics.json", metrics)
     return metrics
 
 
-def spin_search_on_val(data: Path | str, run: Path | str, cfg: RefineConfig) -> tuple[RefineConfig, dict | None]:
+def spin_search_on_val(
+    data: Path | str, run: Path | str, cfg: RefineConfig
+) -> tuple[RefineConfig, dict | None, dict[str, TrackedSplit]]:
     """``cfg``, its spin search (``spin_deg``) dropped where it costs the val split's mean orientation error: it
     gains where the model's outline tells the object's turns apart and costs where it does not (RESULTS, issue 13:
     the seed-0 pitcher's test2 15.84 -> 14.78 deg, the mug's val 7.25 -> 9.18). Also the val errors both ways and
-    whether it was kept; ``None`` without a spin search or val frames."""
+    whether it was kept (``None`` without a spin search or val frames), and val tracked with the settings kept,
+    for :func:`evaluate_tracker`'s ``tracked``."""
     if cfg.spin_deg <= 0:
-        return cfg, None
+        return cfg, None, {}
     without = replace(cfg, spin_deg=0.0)
-    with_spin, plain = (
-        evaluate_tracker(data, run, None, c, overlays=0, show_progress=False, only=("val",))["splits"].get("val")
-        for c in (cfg, without)
-    )
-    if with_spin is None:
-        return cfg, None
-    kept = with_spin["orientation_deg_mean"] <= plain["orientation_deg_mean"]
-    choice = {
-        "val_deg": {"with": with_spin["orientation_deg_mean"], "without": plain["orientation_deg_mean"]},
-        "kept": kept,
+    with_spin, plain = (track_splits(data, run, c, only=("val",), show_progress=False) for c in (cfg, without))
+    if "val" not in with_spin:
+        return cfg, None, {}
+    deg = {
+        name: t["val"].metrics["splits"]["val"]["orientation_deg_mean"]
+        for name, t in (("with", with_spin), ("without", plain))
     }
-    return (cfg if kept else without), choice
+    choice = {"val_deg": deg, "kept": deg["with"] <= deg["without"]}
+    return (cfg, choice, with_spin) if choice["kept"] else (without, choice, plain)
 
 
 def _write_predictions(path: Path, rows) -> None:
@@ -161,4 +194,4 @@ def _write_predictions(path: Path, rows) -> None:
     write_text(path, buf.getvalue())
 
 
-__all__ = ["evaluate_tracker"]
+__all__ = ["TrackedSplit", "track_splits", "evaluate_tracker", "spin_search_on_val"]
