@@ -860,34 +860,31 @@ def regress_merge(
     console.print(f"{len(runs)} runs merged; metrics: {out / 'metrics.json'}")
 
 
-def _print_pose_metrics(metrics: dict, title: str = "Pose errors (baseline: predict the training mean pose)") -> None:
+def _print_pose_metrics(metrics: dict, title: str = "Pose errors (mean pose: predict the training mean pose)") -> None:
+    # the mean pose in rows of its own, not columns: ten columns do not fit an 80-column terminal whole
     t = Table(
-        "split",
+        Column("split", no_wrap=True),
         "n",
         "cm mean",
         "cm median",
         "deg mean",
         "deg median",
-        "5cm/5°",
-        "10cm/10°",
-        "baseline cm",
-        "baseline deg",
+        "5 cm 5°",
+        "10 cm 10°",
         title=title,
     )
     for split, m in metrics["splits"].items():
-        b = metrics["mean_pose_baseline"].get(split, {})
         t.add_row(
             split,
             str(m["n"]),
-            f"{m['position_cm_mean']:.2f}",
-            f"{m['position_cm_median']:.2f}",
-            f"{m['orientation_deg_mean']:.2f}",
-            f"{m['orientation_deg_median']:.2f}",
-            f"{m['acc_5cm_5deg']:.2f}",
-            f"{m['acc_10cm_10deg']:.2f}",
-            f"{b.get('position_cm_mean', float('nan')):.2f}",
-            f"{b.get('orientation_deg_mean', float('nan')):.2f}",
+            *(f"{m[k]:.2f}" for k in ("position_cm_mean", "position_cm_median", "orientation_deg_mean")),
+            *(f"{m[k]:.2f}" for k in ("orientation_deg_median", "acc_5cm_5deg", "acc_10cm_10deg")),
         )
+        b = metrics["mean_pose_baseline"].get(split)
+        if b:
+            t.add_row(
+                "  mean pose", "", f"{b['position_cm_mean']:.2f}", "", f"{b['orientation_deg_mean']:.2f}", style="dim"
+            )
     console.print(t)
     along = {split: m for split, m in metrics["splits"].items() if "depth_cm_mean" in m}
     if along:  # where the camera is known: one view measures depth worst

@@ -156,8 +156,8 @@ def test_cli_evaluate_compares_a_pipeline_run_with_a_results_file(rendered, tmp_
     r = CliRunner().invoke(app, ["evaluate", str(run), "--compare", str(peer)], terminal_width=80)
     assert r.exit_code == 0, r.output
     assert "test: BOP metrics on the same 20 frames" in r.output
-    table = r.output[r.output.index("test: BOP metrics") :]
-    assert "peer_keypoints_predictions" in table and "…" not in table  # nothing cut at 80 columns
+    assert "peer_keypoints_predictions" in r.output and "…" not in r.output  # no name, header or number cut at 80
+    assert "10 cm" in r.output and "mean pose" in r.output
     said = " ".join(r.output.split())  # the console wraps its lines
     assert "test: regressor less peer_keypoints_predictions on the same 20 frames: te median +20.00 cm" in said, said
     bop = json.loads((run / "metrics.json").read_text())["bop"]
