@@ -181,13 +181,9 @@ def test_paste_backgrounds_trains_on_pasted_objects_and_runs_on_raw_images(tiny_
     for name in ("opencv_fruits.jpg", "skimage_grass.jpg"):
         shutil.copy(Path(mfpose.__file__).parent / "data/sim/assets/backgrounds/room" / name, photos)
     run = tmp_path / "run"
-    r = run_pipeline(
-        tiny_collection.root,
-        run,
-        tiny(input="pasted", paste_backgrounds=str(photos)),
-        shared=first_run[0] / "shared",
-        show_progress=False,
-    )
+    # through load_pipeline_config, as `pipeline run --input pasted --paste-backgrounds DIR` goes
+    pasted = load_pipeline_config(None, **{**tiny().to_json(), "input": "pasted", "paste_backgrounds": str(photos)})
+    r = run_pipeline(tiny_collection.root, run, pasted, shared=first_run[0] / "shared", show_progress=False)
     assert statuses(r) == {"label": "skipped", "segment": "skipped", "regress": "ran", "evaluate": "ran"}  # shared
     cfg = json.loads((run / "regressor" / "config.json").read_text())
     assert (

@@ -655,7 +655,8 @@ def load_pipeline_config(config_file: Path | str | None = None, **overrides) -> 
     try:  # each stage's table now, so that the sentence names the file the bad setting is in
         for stage_config in (labeler_config, posed_labeler_config, segmenter_config, model_config, refine_config):
             stage_config(cfg)
-        regressor_config(cfg, None)
+        # the shared group's folder only names paths here (a Segmented or Pasted run's); the run's own comes at plan
+        regressor_config(cfg, None if cfg.input == "baseline" else Path("shared"))
     except PipelineError as e:
         raise PipelineError(f"{where}: {e}") from None
     return cfg
