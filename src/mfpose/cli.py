@@ -1009,6 +1009,14 @@ def _print_bop_metrics(bop: dict) -> None:
                 )
             )
             console.print(f"{split}: {name} less {d['against']} on the same {e['n']} frames: {diffs}", highlight=False)
+        for name, worst in (e.get("worst") or {}).items():
+            for key, what, unit in (("re_deg", "turns", "°"), ("te_cm", "positions", " cm")):
+                frames = ", ".join(
+                    f"{w['frame_id']} {w['value']:.1f}{unit} ({w['share']:.0%} of the sum"
+                    + (f", {w['visib_fract']:.0%} visible)" if w["visib_fract"] is not None else ")")
+                    for w in worst[key]
+                )
+                console.print(f"{split}: {name}'s worst {what}: {frames}", highlight=False)
     console.print(
         "[...]: 95 % bootstrap intervals over the frames (paired: the same frames drawn for both)", highlight=False
     )

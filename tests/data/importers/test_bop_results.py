@@ -13,7 +13,7 @@ from mfpose.config import PosedLabelerConfig
 from mfpose.data.dataset import Dataset
 from mfpose.data.importers import ImporterError, sequence_splits
 from mfpose.data.importers.bop import import_bop
-from mfpose.data.importers.bop_results import bop_frame_ids, compare_bop, read_bop_results
+from mfpose.data.importers.bop_results import bop_frame_ids, compare_bop, read_bop_results, worst_frames
 from mfpose.data.masks import read_mask
 from mfpose.geometry import quat_to_matrix
 from mfpose.model.posed_masks import label_posed
@@ -135,6 +135,21 @@ def test_metrics_score_both_methods_on_the_same_frames(rendered, tmp_path):
     assert paired["te_cm_median_diff_ci95"] == pytest.approx([-2.0, -2.0]) and paired[
         "te_cm_mean_diff"
     ] == pytest.approx(-2)
+    # the frames that carry each of mfpose's means, with how much of the object each shows
+    worst = e["worst"]["shifted"]["te_cm"]
+    assert set(e["worst"]) == {"exact", "shifted"} and len(worst) == 3
+    assert worst[0]["value"] == pytest.approx(2.0) and worst[0]["share"] == pytest.approx(1 / e["n"])
+    assert all(0 < w["visib_fract"] <= 1 for w in worst)
+
+
+def test_worst_frames_are_the_largest_errors_with_their_share_of_the_sum():
+    errors = {"te_cm": np.array([1.0, 6.0, 2.0, 1.0]), "re_deg": np.array([0.0, 0.0, 0.0, 0.0])}
+    worst = worst_frames(["a", "b", "c", "d"], errors, {"b": 0.5}, k=2)
+    assert [(w["frame_id"], w["value"], w["share"], w["visib_fract"]) for w in worst["te_cm"]] == [
+        ("b", 6.0, 0.6, 0.5),
+        ("c", 2.0, 0.2, None),
+    ]
+    assert [w["share"] for w in worst["re_deg"]] == [0.0, 0.0]  # no error at all: no share, no division by 0
 
 
 def test_cli_evaluate_compares_a_pipeline_run_with_a_results_file(rendered, tmp_path):
@@ -160,6 +175,7 @@ def test_cli_evaluate_compares_a_pipeline_run_with_a_results_file(rendered, tmp_
     assert "10 cm" in r.output and "mean pose" in r.output
     said = " ".join(r.output.split())  # the console wraps its lines
     assert "test: regressor less peer_keypoints_predictions on the same 20 frames: te median +20.00 cm" in said, said
+    assert "test: regressor's worst positions: " in said and "20.0 cm (5% of the sum" in said
     bop = json.loads((run / "metrics.json").read_text())["bop"]
     assert bop["splits"]["test"]["regressor"]["te_cm_mean"] == pytest.approx(20.0)
     assert bop["splits"]["test"][peer.stem]["add_10"] == 1.0 and bop["splits"]["test"]["regressor"]["add_10"] == 0.0

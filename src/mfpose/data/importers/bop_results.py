@@ -118,6 +118,31 @@ def paired_differences(errors: dict[str, np.ndarray], other: dict[str, np.ndarra
     return out
 
 
+def worst_frames(frame_ids: list[str], errors: dict[str, np.ndarray], visible: dict[str, float], k: int = 3) -> dict:
+    """The ``k`` frames with the largest ``te_cm`` and the largest ``re_deg``, each with its error, its share of the
+    split's sum (on 20 frames one wrong turn can carry a third of the mean) and its ``visib_fract`` (``None`` when
+    unknown): ``{"te_cm": [{"frame_id", "value", "share", "visib_fract"}, ...], "re_deg": [...]}``."""
+    out = {}
+    for name in ("te_cm", "re_deg"):
+        values, total = errors[name], float(errors[name].sum())
+        out[name] = [
+            {
+                "frame_id": frame_ids[i],
+                "value": float(values[i]),
+                "share": float(values[i] / total) if total > 0 else 0.0,
+                "visib_fract": visible.get(frame_ids[i]),
+            }
+            for i in np.argsort(-values, kind="stable")[:k]
+        ]
+    return out
+
+
+def visible_fractions(root: Path | str) -> dict[str, float]:
+    """``{frame_id: visib_fract}`` of a dataset written by ``mfpose import bop`` (its ``bop_gt_info.csv``)."""
+    with (Path(root) / "bop_gt_info.csv").open(newline="") as fh:
+        return {r["frame_id"]: float(r["visib_fract"]) for r in csv.DictReader(fh) if r.get("visib_fract")}
+
+
 def read_predictions(path: Path | str, prefix: str) -> tuple[dict[str, np.ndarray], dict[str, list[str]]]:
     """``({frame_id: pose}, {split: [frame_id]})`` of an mfpose ``predictions.csv``, the poses from the
     ``<prefix>_x .. <prefix>_qw`` columns (``pred``: a Regressor's; ``refined``, ``regressor``: a refine stage's)."""
@@ -153,9 +178,12 @@ def compare_bop(
     """BOP metrics per split of each of ``methods`` (``{name: {frame_id: pose}}``) and of the ``compare``
     file, on the frames of ``splits`` (``{split: [frame_id]}``) that every method and the file have.
 
-    Returns ``{"splits": {split: {"n", "missing": {method: count}, method: summary, ...}}, "compare": path}``.
+    Returns ``{"splits": {split: {"n", "missing": {method: count}, method: summary, ..., "worst": {method:
+    worst_frames}, "paired": {method: paired_differences}}}, "compare": path}`` (``worst`` and ``paired`` for
+    ``methods``, not the file; ``paired`` only with ``compare``).
     """
     ids = bop_frame_ids(ds.root)
+    visible = visible_fractions(ds.root)
     frames = {f.frame_id: f for f in ds.frames}
     name = next(iter(frames.values())).object
     points, diameter, symmetric = object_metric_info(ds, name)
@@ -176,6 +204,7 @@ def compare_bop(
             }
             for k, e in errors.items():
                 entry[k] = summarise(e, diameter)
+            entry["worst"] = {k: worst_frames(common, e, visible) for k, e in errors.items() if k != peer}
             if peer is not None:  # each of mfpose's methods less the compared file, frame by frame
                 entry["paired"] = {
                     k: {"against": peer, **paired_differences(e, errors[peer])} for k, e in errors.items() if k != peer
@@ -191,6 +220,8 @@ __all__ = [
     "pose_errors",
     "summarise",
     "paired_differences",
+    "worst_frames",
+    "visible_fractions",
     "compare_bop",
     "object_metric_info",
 ]
