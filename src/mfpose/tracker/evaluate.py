@@ -146,9 +146,10 @@ def spin_search_on_val(
     if cfg.spin_deg <= 0:
         return cfg, None, {}
     without = replace(cfg, spin_deg=0.0)
-    with_spin, plain = (track_splits(data, run, c, only=("val",), show_progress=False) for c in (cfg, without))
-    if "val" not in with_spin:
+    with_spin = track_splits(data, run, cfg, only=("val",), show_progress=False)
+    if "val" not in with_spin:  # no val frames: nothing to choose on, and no second pass
         return cfg, None, {}
+    plain = track_splits(data, run, without, only=("val",), show_progress=False)
     deg = {
         name: t["val"].metrics["splits"]["val"]["orientation_deg_mean"]
         for name, t in (("with", with_spin), ("without", plain))

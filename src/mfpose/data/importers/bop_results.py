@@ -66,6 +66,11 @@ def read_bop_results(path: Path | str) -> dict[tuple[int, int, int], np.ndarray]
 
 def bop_frame_ids(root: Path | str) -> dict[str, tuple[int, int, int]]:
     """``{frame_id: (scene_id, im_id, obj_id)}`` of a dataset written by ``mfpose import bop``."""
+    return _gt_info(root)[0]
+
+
+def _gt_info(root: Path | str) -> tuple[dict[str, tuple[int, int, int]], dict[str, float]]:
+    """:func:`bop_frame_ids` and ``{frame_id: visib_fract}`` from one read of the import's ``bop_gt_info.csv``."""
     root = Path(root)
     path = root / "bop_gt_info.csv"
     info = json.loads((root / "dataset.json").read_text())
@@ -75,7 +80,9 @@ def bop_frame_ids(root: Path | str) -> dict[str, tuple[int, int, int]]:
         )
     obj_id = int(info["bop"]["obj_id"])
     with path.open(newline="") as fh:
-        return {r["frame_id"]: (int(r["scene"]), int(r["im_id"]), obj_id) for r in csv.DictReader(fh)}
+        rows = list(csv.DictReader(fh))
+    ids = {r["frame_id"]: (int(r["scene"]), int(r["im_id"]), obj_id) for r in rows}
+    return ids, {r["frame_id"]: float(r["visib_fract"]) for r in rows if r.get("visib_fract")}
 
 
 def pose_errors(pred: np.ndarray, true: np.ndarray, points: np.ndarray, symmetric: bool) -> dict[str, np.ndarray]:
@@ -137,12 +144,6 @@ def worst_frames(frame_ids: list[str], errors: dict[str, np.ndarray], visible: d
     return out
 
 
-def visible_fractions(root: Path | str) -> dict[str, float]:
-    """``{frame_id: visib_fract}`` of a dataset written by ``mfpose import bop`` (its ``bop_gt_info.csv``)."""
-    with (Path(root) / "bop_gt_info.csv").open(newline="") as fh:
-        return {r["frame_id"]: float(r["visib_fract"]) for r in csv.DictReader(fh) if r.get("visib_fract")}
-
-
 def read_predictions(path: Path | str, prefix: str) -> tuple[dict[str, np.ndarray], dict[str, list[str]]]:
     """``({frame_id: pose}, {split: [frame_id]})`` of an mfpose ``predictions.csv``, the poses from the
     ``<prefix>_x .. <prefix>_qw`` columns (``pred``: a Regressor's; ``refined``, ``regressor``: a refine stage's)."""
@@ -182,8 +183,7 @@ def compare_bop(
     worst_frames}, "paired": {method: paired_differences}}}, "compare": path}`` (``worst`` and ``paired`` for
     ``methods``, not the file; ``paired`` only with ``compare``).
     """
-    ids = bop_frame_ids(ds.root)
-    visible = visible_fractions(ds.root)
+    ids, visible = _gt_info(ds.root)
     frames = {f.frame_id: f for f in ds.frames}
     name = next(iter(frames.values())).object
     points, diameter, symmetric = object_metric_info(ds, name)
@@ -221,7 +221,6 @@ __all__ = [
     "summarise",
     "paired_differences",
     "worst_frames",
-    "visible_fractions",
     "compare_bop",
     "object_metric_info",
 ]
